@@ -1,0 +1,267 @@
+"""Time-optimal planning: point-to-point moves, speed changes and multi-axis synchronization.
+
+A move from a state inside the limits to rest at the target has one of two forms:
+
+    cruise:    transition to (+-vmax, 0), cruise at +-vmax, transition to rest
+    no cruise: push at full jerk (and then at the acceleration limit) for a time tau in the
+               direction of the target, then the least-time transition to rest
+
+With tau = 0 the move is a plain stop; the distance grows with tau until the stop would have
+to pass vmax, which is where the cruise form takes over. So the distance fixes the form, the
+direction and tau, found by a bracketed root search. Pushing toward the target from a state
+moving away from it is how the axis first brakes and reverses.
+
+A start outside the limits (|a| above its limit, or a speed that will pass vmax whatever the
+axis does) first brakes at full jerk until it is back inside, without reversing.
+
+Planning happens in normalized units (jmax = amax = 1) so the numerics do not depend on
+whether the user works in metres or in drive counts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+from controller.trajectory.profile import Trajectory
+from controller.trajectory.shapes import (
+    Pieces,
+    duration,
+    integrate,
+    stop_velocity,
+    transition,
+)
+from controller.trajectory.types import Limits, PlanningError, State, check_number
+
+# Segments shorter than this (normalized time) are rounding noise, not motion.
+_MIN_PIECE = 1e-13
+_ROOT_ITERATIONS = 200
+
+
+class _Normalized:
+    """Scales between user units and the planner's units where jmax = amax = 1."""
+
+    __slots__ = ("a", "dmax", "j", "p", "t", "v", "vmax")
+
+    def __init__(self, limits: Limits) -> None:
+        self.t = limits.amax / limits.jmax  # time to reach amax at full jerk
+        self.a = limits.amax
+        self.v = limits.amax * self.t
+        self.p = self.v * self.t
+        self.j = limits.jmax
+        self.vmax = limits.vmax / self.v
+        self.dmax = limits.decel / limits.amax
+
+    def to_user(self, pieces: Pieces) -> Pieces:
+        return [(t * self.t, j * self.j) for t, j in pieces if t > _MIN_PIECE]
+
+
+def _truncate(pieces: Pieces, tau: float) -> Pieces:
+    """The first ``tau`` seconds of ``pieces``."""
+    out = []
+    for t, j in pieces:
+        if tau <= 0.0:
+            break
+        out.append((min(t, tau), j))
+        tau -= t
+    return out
+
+
+def _check_state(start: object) -> State:
+    if isinstance(start, State):
+        return start
+    if isinstance(start, tuple | list) and 1 <= len(start) <= 3:
+        return State(*start)
+    raise PlanningError(f"start must be a State(p, v, a), got {start!r}")
+
+
+def _check_limits(limits: object) -> Limits:
+    if not isinstance(limits, Limits):
+        raise PlanningError(f"limits must be a Limits(vmax, amax, jmax, dmax), got {limits!r}")
+    return limits
+
+
+class _MoveSolver:
+    """The least-time move over distance ``d`` from (v0, a0), in normalized units."""
+
+    __slots__ = ("a", "brake", "d", "dmax", "v", "vmax")
+
+    def __init__(self, v0: float, a0: float, d: float, vmax: float, dmax: float) -> None:
+        self.vmax, self.dmax = vmax, dmax
+        self.brake = self._brake(v0, a0)
+        p, self.v, self.a = integrate(self.brake, 0.0, v0, a0)
+        self.d = d - p
+
+    def _brake(self, v: float, a: float) -> Pieces:
+        """Full-jerk pieces that bring a state outside the limits back inside."""
+        pieces: Pieces = []
+        a_limit = 1.0 if a * v >= 0.0 else self.dmax  # speeding up, or slowing down
+        if abs(a) > a_limit:
+            pieces.append(((abs(a) - a_limit) / 1.0, -math.copysign(1.0, a)))
+            _, v, a = integrate(pieces, 0.0, v, a)
+        v_stop = stop_velocity(v, a, 1.0)
+        if abs(v_stop) > self.vmax:
+            # Slow to where a full-jerk release would end exactly at vmax; keep the direction.
+            pieces += transition(v, a, math.copysign(self.vmax, v_stop), 1.0, 1.0, self.dmax)[:-1]
+        return pieces
+
+    def to_rest(self, v: float, a: float) -> Pieces:
+        return transition(v, a, 0.0, 1.0, 1.0, self.dmax)
+
+    def cruise_move(self, vp: float) -> Pieces | None:
+        """Transition to (vp, 0), cruise, transition to rest; None if the cruise would be < 0."""
+        first = transition(self.v, self.a, vp, 1.0, 1.0, self.dmax)
+        second = self.to_rest(vp, 0.0)
+        dist = integrate(first, 0.0, self.v, self.a)[0] + integrate(second, 0.0, vp, 0.0)[0]
+        cruise = (self.d - dist) / vp
+        if cruise < 0.0:
+            return None
+        return [*self.brake, *first, (cruise, 0.0), *second]
+
+    def pushed(self, push: Pieces, tau: float) -> tuple[float, Pieces]:
+        """Distance and pieces of pushing for ``tau`` then stopping."""
+        head = _truncate(push, tau)
+        p, v, a = integrate(head, 0.0, self.v, self.a)
+        tail = self.to_rest(v, a)
+        return p + integrate(tail, 0.0, v, a)[0], head + tail
+
+    def direction(self) -> float:
+        """+1 or -1: the way to push; 0 when a plain stop lands on the target."""
+        stop = self.to_rest(self.v, self.a)
+        error = integrate(stop, 0.0, self.v, self.a)[0] - self.d
+        if abs(error) <= 1e-14 * max(1.0, abs(self.d)):
+            return 0.0
+        return 1.0 if error < 0.0 else -1.0
+
+    def solve(self) -> Pieces:
+        sign = self.direction()
+        if sign == 0.0:
+            return [*self.brake, *self.to_rest(self.v, self.a)]
+        cruise = self.cruise_move(sign * self.vmax)
+        if cruise is not None:
+            return cruise
+        # Push at full jerk (then at the limit) for tau, up to where the stop would pass vmax.
+        push = transition(self.v, self.a, sign * self.vmax, 1.0, 1.0, self.dmax)[:-1]
+        tau = _illinois(lambda t: self.pushed(push, t)[0] - self.d, 0.0, duration(push), self.d)
+        return [*self.brake, *self.pushed(push, tau)[1]]
+
+
+def _illinois(f: Callable[[float], float], lo: float, hi: float, d: float) -> float:
+    """A root of the monotone ``f`` on [lo, hi]: regula falsi with the Illinois fix."""
+    tol = 1e-14 * max(1.0, abs(d))
+    f_lo, f_hi = f(lo), f(hi)
+    if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
+        return lo if abs(f_lo) <= abs(f_hi) else hi
+    side = 0
+    x = lo
+    for _ in range(_ROOT_ITERATIONS):
+        x = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        if not lo < x < hi:
+            x = 0.5 * (lo + hi)
+        f_x = f(x)
+        if abs(f_x) <= tol or hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
+            return x
+        if (f_x < 0.0) == (f_lo < 0.0):
+            lo, f_lo = x, f_x
+            if side == -1:
+                f_hi *= 0.5
+            side = -1
+        else:
+            hi, f_hi = x, f_x
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
+    return x
+
+
+def _solver(start: State, target: float, limits: Limits) -> tuple[_Normalized, _MoveSolver]:
+    n = _Normalized(limits)
+    d = (target - start.p) / n.p
+    return n, _MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax)
+
+
+def plan_move(start: State, target: float, limits: Limits) -> Trajectory:
+    """The least-time trajectory from ``start`` to rest at ``target``.
+
+    >>> traj = plan_move(State(0.0), 10.0, Limits(vmax=2.0, amax=1.0, jmax=1.0))
+    >>> round(traj.duration, 6)
+    8.0
+    """
+    start = _check_state(start)
+    target = check_number("target", target)
+    limits = _check_limits(limits)
+    if target == start.p and start.v == 0.0 and start.a == 0.0:
+        return Trajectory((start.p, 0.0, 0.0), [], end_p=target)
+    n, solver = _solver(start, target, limits)
+    return Trajectory((start.p, start.v, start.a), n.to_user(solver.solve()), end_p=target)
+
+
+def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
+    """The least-time speed transition from ``start`` to ``velocity`` with a = 0 (jog, stop).
+
+    >>> traj = plan_velocity(State(), 1.0, Limits(vmax=2.0, amax=1.0, jmax=1.0))
+    >>> round(traj.duration, 6), traj.at(10.0)[1]
+    (2.0, 1.0)
+    """
+    start = _check_state(start)
+    velocity = check_number("velocity", velocity)
+    limits = _check_limits(limits)
+    if abs(velocity) > limits.vmax:
+        raise PlanningError(f"velocity {velocity!r} exceeds vmax {limits.vmax!r}")
+    n = _Normalized(limits)
+    pieces = transition(start.v / n.v, start.a / n.a, velocity / n.v, 1.0, 1.0, n.dmax)
+    return Trajectory((start.p, start.v, start.a), n.to_user(pieces))
+
+
+def _stretched(start: State, target: float, limits: Limits, total_s: float) -> Trajectory:
+    """A move to ``target`` that takes ``total_s`` (>= its least time), by a slower cruise.
+
+    Lowering the cruise speed lengthens the move continuously. Where no cruise speed gives
+    exactly ``total_s`` (a move that is nearly a plain stop), the axis arrives early and rests.
+    """
+    n, solver = _solver(start, target, limits)
+    origin = (start.p, start.v, start.a)
+    want = total_s / n.t
+    sign = solver.direction()
+    best: Pieces | None = None
+    if sign != 0.0:
+        lo, hi = 1e-12 * solver.vmax, solver.vmax  # the move takes longer as the speed falls
+        for _ in range(_ROOT_ITERATIONS):
+            mid = 0.5 * (lo + hi)
+            pieces = solver.cruise_move(sign * mid)
+            if pieces is None or duration(pieces) < want:
+                hi = mid
+            else:
+                lo = mid
+                best = pieces
+                if duration(pieces) - want <= 1e-12 * want:
+                    break
+            if hi - lo <= 1e-15 * hi:
+                break
+    if best is None or duration(best) - want > 1e-9 * want:
+        best = solver.solve()
+        best.append((want - duration(best), 0.0))
+    return Trajectory(origin, n.to_user(best), end_p=target)
+
+
+def plan_sync(
+    starts: Sequence[State], targets: Sequence[float], limits: Limits | Sequence[Limits]
+) -> list[Trajectory]:
+    """Moves for several axes that start together and arrive together at the earliest time.
+
+    ``limits`` is one Limits for all axes or one per axis; each axis keeps its own.
+    """
+    if len(starts) != len(targets):
+        raise PlanningError(f"{len(starts)} start states but {len(targets)} targets")
+    per_axis = [limits] * len(starts) if isinstance(limits, Limits) else list(limits)
+    if len(per_axis) != len(starts):
+        raise PlanningError(f"{len(starts)} axes but {len(per_axis)} limits")
+    fastest = [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, per_axis, strict=True)]
+    total_s = max((t.duration for t in fastest), default=0.0)
+    result = []
+    for traj, s, t, lim in zip(fastest, starts, targets, per_axis, strict=True):
+        if traj.duration >= total_s * (1.0 - 1e-12):
+            result.append(traj)
+        else:
+            result.append(_stretched(_check_state(s), check_number("target", t), lim, total_s))
+    return result

@@ -1,0 +1,176 @@
+"""A planned trajectory: a chain of constant-jerk segments and how to evaluate it.
+
+Names: ``t`` is trajectory time in seconds (0 at the start of the profile); p, v, a, j are
+position, velocity, acceleration and jerk in user units.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from controller.trajectory import roots
+
+
+class Segment(NamedTuple):
+    """One constant-jerk piece: its duration, jerk and the state it starts from."""
+
+    duration: float
+    jerk: float
+    p: float
+    v: float
+    a: float
+
+
+def advance(p: float, v: float, a: float, j: float, t: float) -> tuple[float, float, float]:
+    """The state after ``t`` seconds at constant jerk ``j`` (seed eqs. 5.7-5.9, 5.11-5.13)."""
+    return (
+        p + t * (v + t * (a / 2.0 + t * j / 6.0)),
+        v + t * (a + t * j / 2.0),
+        a + t * j,
+    )
+
+
+class Trajectory:
+    """Constant-jerk segments from ``start`` on; after the end it continues at constant velocity.
+
+    >>> from controller.trajectory import Limits, State, plan_move
+    >>> traj = plan_move(State(), 1.0, Limits(vmax=1.0, amax=1.0, jmax=1.0))
+    >>> round(traj.at(traj.duration)[0], 12)
+    1.0
+    """
+
+    __slots__ = ("_a", "_end", "_j", "_p", "_t0", "_v", "duration", "segments")
+
+    def __init__(
+        self,
+        start: tuple[float, float, float],
+        pieces: Sequence[tuple[float, float]],
+        end_p: float | None = None,
+    ) -> None:
+        """Chain ``pieces`` of (duration_s, jerk) from ``start`` = (p, v, a).
+
+        ``end_p`` pins the final position exactly (the planner's target); it differs from the
+        integrated position only by rounding.
+        """
+        p, v, a = start
+        segments: list[Segment] = []
+        t0: list[float] = []
+        t = 0.0
+        for duration, jerk in pieces:
+            if duration <= 0.0:
+                continue
+            segments.append(Segment(duration, jerk, p, v, a))
+            t0.append(t)
+            t += duration
+            p, v, a = advance(p, v, a, jerk, duration)
+        self.segments: tuple[Segment, ...] = tuple(segments)
+        self.duration: float = t
+        if end_p is not None:
+            p = end_p
+        # Tiny residual accelerations from rounding are not real: the profile ends with a = 0.
+        self._end = (p, v, 0.0 if segments else a)
+        self._t0 = t0
+        self._p = [s.p for s in segments]
+        self._v = [s.v for s in segments]
+        self._a = [s.a for s in segments]
+        self._j = [s.jerk for s in segments]
+
+    @property
+    def start(self) -> tuple[float, float, float]:
+        """(p, v, a) at t = 0."""
+        if self.segments:
+            s = self.segments[0]
+            return (s.p, s.v, s.a)
+        return self._end
+
+    @property
+    def end(self) -> tuple[float, float, float]:
+        """(p, v, a) at the end of the profile."""
+        return self._end
+
+    def at(self, t: float) -> tuple[float, float, float, float]:
+        """(p, v, a, j) at trajectory time ``t``; the start before 0, constant velocity after."""
+        if t >= self.duration or not self.segments:
+            p, v, _ = self._end
+            dt = t - self.duration if t > self.duration else 0.0
+            return (p + v * dt, v, 0.0, 0.0)
+        if t <= 0.0:
+            s = self.segments[0]
+            return (s.p, s.v, s.a, 0.0)
+        i = bisect.bisect_right(self._t0, t) - 1
+        dt = t - self._t0[i]
+        j = self._j[i]
+        a = self._a[i]
+        v = self._v[i]
+        return (
+            self._p[i] + dt * (v + dt * (a / 2.0 + dt * j / 6.0)),
+            v + dt * (a + dt * j / 2.0),
+            a + dt * j,
+            j,
+        )
+
+    def sample(self, ts: np.ndarray) -> np.ndarray:
+        """Vectorized ``at``: an array of shape (4, len(ts)) holding p, v, a, j."""
+        ts = np.asarray(ts, dtype=float)
+        out = np.empty((4, ts.size))
+        if not self.segments:
+            p, v, _ = self._end
+            out[0] = p + v * np.maximum(ts, 0.0)
+            out[1] = v
+            out[2:] = 0.0
+            return out
+        # Append the after-the-end state as one more jerk-free "segment" so one formula serves.
+        t0 = np.array([*self._t0, self.duration])
+        p0 = np.array([*self._p, self._end[0]])
+        v0 = np.array([*self._v, self._end[1]])
+        a0 = np.array([*self._a, 0.0])
+        j0 = np.array([*self._j, 0.0])
+        idx = np.searchsorted(t0, ts, side="right") - 1
+        before = idx < 0
+        idx = np.clip(idx, 0, None)
+        dt = np.where(before, 0.0, ts - t0[idx])
+        j = np.where(before, 0.0, j0[idx])
+        a = a0[idx]
+        v = v0[idx]
+        out[0] = p0[idx] + dt * (v + dt * (a / 2.0 + dt * j / 6.0))
+        out[1] = v + dt * (a + dt * j / 2.0)
+        out[2] = a + dt * j
+        out[3] = j
+        return out
+
+    def time_at_position(self, p: float) -> float | None:
+        """The first time the profile passes position ``p`` (a cubic solve per segment), or None."""
+        if not math.isfinite(p):
+            return None
+        for t0, seg in zip(self._t0, self.segments, strict=True):
+            t = roots.first_cubic_root(
+                seg.jerk / 6.0, seg.a / 2.0, seg.v, seg.p - p, seg.duration
+            )
+            if t is not None:
+                return t0 + t
+        p_end, v_end, _ = self._end
+        if p_end == p:
+            return self.duration
+        if v_end != 0.0 and (p - p_end) / v_end > 0.0:
+            return self.duration + (p - p_end) / v_end
+        return None
+
+    def time_at_velocity(self, v: float) -> float | None:
+        """The first time the profile reaches velocity ``v`` (a quadratic solve), or None."""
+        if not math.isfinite(v):
+            return None
+        for t0, seg in zip(self._t0, self.segments, strict=True):
+            t = roots.first_quadratic_root(seg.jerk / 2.0, seg.a, seg.v - v, seg.duration)
+            if t is not None:
+                return t0 + t
+        if self._end[1] == v:
+            return self.duration
+        return None
+
+    def __repr__(self) -> str:
+        return f"Trajectory(duration={self.duration:.6g}s, segments={len(self.segments)})"

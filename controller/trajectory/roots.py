@@ -1,0 +1,74 @@
+"""Polynomial root finding on an interval: pure math for the trajectory look-ups."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+
+def quadratic_roots(c2: float, c1: float, c0: float) -> list[float]:
+    """Real roots of c2 t^2 + c1 t + c0, ascending, computed without cancellation."""
+    if c2 == 0.0:
+        return [] if c1 == 0.0 else [-c0 / c1]
+    disc = c1 * c1 - 4.0 * c2 * c0
+    if disc < 0.0:
+        # A double root hidden by rounding still counts as a touch.
+        if disc > -1e-12 * c1 * c1:
+            return [-c1 / (2.0 * c2)]
+        return []
+    q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
+    if q == 0.0:
+        return [0.0]
+    return sorted((q / c2, c0 / q))
+
+
+def first_quadratic_root(c2: float, c1: float, c0: float, t_max: float) -> float | None:
+    """The least t in [0, t_max] with c2 t^2 + c1 t + c0 = 0, or None."""
+    if c0 == 0.0:
+        return 0.0
+    for t in quadratic_roots(c2, c1, c0):
+        if 0.0 <= t <= t_max:
+            return t
+    return None
+
+
+def _bisect_monotone(f: Callable[[float], float], lo: float, hi: float, f_lo: float) -> float:
+    """A root of ``f`` on [lo, hi] where f changes sign once; bisection to full precision."""
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        f_mid = f(mid)
+        if f_mid == 0.0:
+            return mid
+        if (f_mid < 0.0) == (f_lo < 0.0):
+            lo, f_lo = mid, f_mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def first_cubic_root(c3: float, c2: float, c1: float, c0: float, t_max: float) -> float | None:
+    """The least t in [0, t_max] with c3 t^3 + c2 t^2 + c1 t + c0 = 0, or None.
+
+    The interval is cut at the cubic's turning points, so each piece is monotone and holds
+    at most one root; a root that only touches zero at a turning point is found there too.
+    """
+
+    def f(t: float) -> float:
+        return ((c3 * t + c2) * t + c1) * t + c0
+
+    if c0 == 0.0:
+        return 0.0
+    cuts = [t for t in quadratic_roots(3.0 * c3, 2.0 * c2, c1) if 0.0 < t < t_max]
+    points = [0.0, *cuts, t_max]
+    scale = abs(c0) + abs(c1) * t_max + abs(c2) * t_max**2 + abs(c3) * t_max**3
+    f_lo = c0
+    for lo, hi in zip(points, points[1:], strict=False):
+        f_hi = f(hi)
+        if abs(f_hi) <= 1e-15 * scale:
+            return hi
+        if (f_lo < 0.0) != (f_hi < 0.0):
+            return _bisect_monotone(f, lo, hi, f_lo)
+        f_lo = f_hi
+    return None
