@@ -128,8 +128,9 @@ class _MoveSolver:
     def direction(self) -> float:
         """+1 or -1: the way to push; 0 when a plain stop lands on the target."""
         stop = self.to_rest(self.v, self.a)
-        error = integrate(stop, 0.0, self.v, self.a)[0] - self.d
-        if abs(error) <= 1e-14 * max(1.0, abs(self.d)):
+        stop_d = integrate(stop, 0.0, self.v, self.a)[0]
+        error = stop_d - self.d
+        if abs(error) <= 1e-15 * max(abs(self.d), abs(stop_d)):
             return 0.0
         return 1.0 if error < 0.0 else -1.0
 
@@ -142,24 +143,31 @@ class _MoveSolver:
             return cruise
         # Push at full jerk (then at the limit) for tau, up to where the stop would pass vmax.
         push = transition(self.v, self.a, sign * self.vmax, 1.0, 1.0, self.dmax)[:-1]
-        tau = _illinois(lambda t: self.pushed(push, t)[0] - self.d, 0.0, duration(push), self.d)
+        tau = _illinois(lambda t: self.pushed(push, t)[0] - self.d, 0.0, duration(push))
         return [*self.brake, *self.pushed(push, tau)[1]]
 
 
-def _illinois(f: Callable[[float], float], lo: float, hi: float, d: float) -> float:
-    """A root of the monotone ``f`` on [lo, hi]: regula falsi with the Illinois fix."""
-    tol = 1e-14 * max(1.0, abs(d))
+def _illinois(f: Callable[[float], float], lo: float, hi: float) -> float:
+    """A root of ``f`` on [lo, hi]: regula falsi with the Illinois fix, safeguarded by bisection.
+
+    The distance can be flat over part of the bracket (pushing along the stop's own first arc
+    changes nothing), where regula falsi alone crawls; a bisection step follows any step that
+    failed to halve the bracket.
+    """
     f_lo, f_hi = f(lo), f(hi)
+    tol = 1e-15 * max(abs(f_lo), abs(f_hi))  # relative to the problem's own scale
     if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
         return lo if abs(f_lo) <= abs(f_hi) else hi
     side = 0
+    bisect = False
     x = lo
     for _ in range(_ROOT_ITERATIONS):
-        x = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        width = hi - lo
+        x = 0.5 * (lo + hi) if bisect else (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
         if not lo < x < hi:
             x = 0.5 * (lo + hi)
         f_x = f(x)
-        if abs(f_x) <= tol or hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
+        if abs(f_x) <= tol:
             return x
         if (f_x < 0.0) == (f_lo < 0.0):
             lo, f_lo = x, f_x
@@ -171,6 +179,9 @@ def _illinois(f: Callable[[float], float], lo: float, hi: float, d: float) -> fl
             if side == 1:
                 f_lo *= 0.5
             side = 1
+        if hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
+            break
+        bisect = hi - lo > 0.5 * width and not bisect
     return x
 
 
@@ -191,9 +202,12 @@ def plan_move(start: State, target: float, limits: Limits) -> Trajectory:
     target = check_number("target", target)
     limits = _check_limits(limits)
     if target == start.p and start.v == 0.0 and start.a == 0.0:
-        return Trajectory((start.p, 0.0, 0.0), [], end_p=target)
+        return Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0, a_scale=limits.amax)
     n, solver = _solver(start, target, limits)
-    return Trajectory((start.p, start.v, start.a), n.to_user(solver.solve()), end_p=target)
+    pieces = n.to_user(solver.solve())
+    return Trajectory(
+        (start.p, start.v, start.a), pieces, end_p=target, end_v=0.0, a_scale=limits.amax
+    )
 
 
 def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
@@ -210,7 +224,9 @@ def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
         raise PlanningError(f"velocity {velocity!r} exceeds vmax {limits.vmax!r}")
     n = _Normalized(limits)
     pieces = transition(start.v / n.v, start.a / n.a, velocity / n.v, 1.0, 1.0, n.dmax)
-    return Trajectory((start.p, start.v, start.a), n.to_user(pieces))
+    return Trajectory(
+        (start.p, start.v, start.a), n.to_user(pieces), end_v=velocity, a_scale=limits.amax
+    )
 
 
 def _stretched(start: State, target: float, limits: Limits, total_s: float) -> Trajectory:
@@ -241,7 +257,7 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float) -> T
     if best is None or duration(best) - want > 1e-9 * want:
         best = solver.solve()
         best.append((want - duration(best), 0.0))
-    return Trajectory(origin, n.to_user(best), end_p=target)
+    return Trajectory(origin, n.to_user(best), end_p=target, end_v=0.0, a_scale=limits.amax)
 
 
 def plan_sync(

@@ -26,12 +26,21 @@ class Segment(NamedTuple):
     a: float
 
 
-def advance(p: float, v: float, a: float, j: float, t: float) -> tuple[float, float, float]:
-    """The state after ``t`` seconds at constant jerk ``j`` (seed eqs. 5.7-5.9, 5.11-5.13)."""
+def advance(
+    p: float, v: float, a: float, j: float, t: float, a_dust: float = 0.0
+) -> tuple[float, float, float]:
+    """The state after ``t`` seconds at constant jerk ``j`` (seed eqs. 5.7-5.9, 5.11-5.13).
+
+    An end acceleration within ``a_dust`` of zero is taken as zero: a piece planned to end at
+    a = 0 leaves rounding dust that a long cruise after it would integrate into a position error.
+    """
+    a_end = a + t * j
+    if abs(a_end) <= a_dust:
+        a_end = 0.0
     return (
         p + t * (v + t * (a / 2.0 + t * j / 6.0)),
         v + t * (a + t * j / 2.0),
-        a + t * j,
+        a_end,
     )
 
 
@@ -51,12 +60,16 @@ class Trajectory:
         start: tuple[float, float, float],
         pieces: Sequence[tuple[float, float]],
         end_p: float | None = None,
+        end_v: float | None = None,
+        a_scale: float = 0.0,
     ) -> None:
         """Chain ``pieces`` of (duration_s, jerk) from ``start`` = (p, v, a).
 
-        ``end_p`` pins the final position exactly (the planner's target); it differs from the
-        integrated position only by rounding.
+        ``end_p`` and ``end_v`` pin the final state exactly (the planner's target); they differ
+        from the integrated state only by rounding. ``a_scale`` is the acceleration limit, the
+        scale of that rounding.
         """
+        a_dust = 1e-12 * a_scale
         p, v, a = start
         segments: list[Segment] = []
         t0: list[float] = []
@@ -67,13 +80,15 @@ class Trajectory:
             segments.append(Segment(duration, jerk, p, v, a))
             t0.append(t)
             t += duration
-            p, v, a = advance(p, v, a, jerk, duration)
+            p, v, a = advance(p, v, a, jerk, duration, a_dust)
         self.segments: tuple[Segment, ...] = tuple(segments)
         self.duration: float = t
         if end_p is not None:
             p = end_p
-        # Tiny residual accelerations from rounding are not real: the profile ends with a = 0.
-        self._end = (p, v, 0.0 if segments else a)
+        if end_v is not None:
+            v = end_v
+        # Every planned profile ends with a = 0; what is left is rounding.
+        self._end = (p, v, 0.0)
         self._t0 = t0
         self._p = [s.p for s in segments]
         self._v = [s.v for s in segments]
@@ -148,9 +163,7 @@ class Trajectory:
         if not math.isfinite(p):
             return None
         for t0, seg in zip(self._t0, self.segments, strict=True):
-            t = roots.first_cubic_root(
-                seg.jerk / 6.0, seg.a / 2.0, seg.v, seg.p - p, seg.duration
-            )
+            t = roots.first_cubic_root(seg.jerk / 6.0, seg.a / 2.0, seg.v, seg.p - p, seg.duration)
             if t is not None:
                 return t0 + t
         p_end, v_end, _ = self._end

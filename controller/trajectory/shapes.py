@@ -62,11 +62,12 @@ def transition(
 
 
 def integrate(pieces: Pieces, p: float, v: float, a: float) -> tuple[float, float, float]:
-    """The state after running ``pieces`` from (p, v, a)."""
+    """The state after running ``pieces`` from (p, v, a), in normalized units (amax = 1)."""
     for t, j in pieces:
         p += t * (v + t * (a / 2.0 + t * j / 6.0))
         v += t * (a + t * j / 2.0)
-        a += t * j
+        a_end = a + t * j
+        a = 0.0 if abs(a_end) <= 1e-12 else a_end  # rounding dust (amax = 1), see profile.advance
     return p, v, a
 
 

@@ -1,0 +1,320 @@
+"""The trajectory generator against Ruckig, the seed's equations, and dense checks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controller.trajectory import Limits, PlanningError, State, plan_move, plan_sync, plan_velocity
+from controller.trajectory.shapes import stop_velocity
+from tests.trajectory_oracle import Oracle, check_profile
+
+CASES_PER_FAMILY = 25_000  # four families below: 100,000 oracle comparisons in all
+
+
+def _random_limits(rng: np.random.Generator, asymmetric: bool = False) -> Limits:
+    vmax, amax, jmax, dmax = 10.0 ** rng.uniform(-1.5, 1.5, 4)
+    return Limits(vmax, amax, jmax, dmax if asymmetric else None)
+
+
+def _inside_start(rng: np.random.Generator, lim: Limits, forward_only: bool = False) -> State:
+    """A start strictly inside the limits: |a| below both limits, stop speed below vmax."""
+    while True:
+        v0 = rng.uniform(0.0 if forward_only else -1.0, 1.0) * lim.vmax
+        a0 = rng.uniform(-1.0, 1.0) * min(lim.amax, lim.decel) * 0.999
+        v_stop = stop_velocity(v0, a0, lim.jmax)
+        if abs(v_stop) < lim.vmax * 0.999 and (not forward_only or v_stop >= 0.0):
+            return State(rng.normal() * 10.0, v0, a0)
+
+
+def _distance(rng: np.random.Generator) -> float:
+    return float(rng.normal() * 10.0 ** rng.uniform(-4, 2.5))
+
+
+def test_matches_ruckig_from_states_inside_the_limits() -> None:
+    rng = np.random.default_rng(20261212)
+    oracle = Oracle()
+    worst = 0.0
+    for _ in range(CASES_PER_FAMILY):
+        lim = _random_limits(rng)
+        start = _inside_start(rng, lim)
+        target = start.p + _distance(rng)
+        ours = plan_move(start, target, lim).duration
+        theirs = oracle.move([(start.p, start.v, start.a)], [target], [lim])
+        worst = max(worst, abs(ours - theirs) / theirs)
+    assert worst <= 1e-6
+
+
+def test_never_slower_than_ruckig_from_states_outside_the_limits() -> None:
+    rng = np.random.default_rng(7)
+    oracle = Oracle()
+    unsolved = 0
+    for _ in range(CASES_PER_FAMILY):
+        lim = _random_limits(rng)
+        # Up to 3x over the velocity limit and 2x over the acceleration limit.
+        start = State(0.0, rng.uniform(-3, 3) * lim.vmax, rng.uniform(-2, 2) * lim.amax)
+        target = _distance(rng)
+        ours = plan_move(start, target, lim).duration
+        theirs = oracle.move([(start.p, start.v, start.a)], [target], [lim])
+        if math.isnan(theirs):
+            unsolved += 1  # Ruckig has no answer for some extreme starts; we always do
+            continue
+        assert ours <= theirs * (1 + 1e-6), (start, target, lim)
+    assert unsolved < CASES_PER_FAMILY // 10  # measured: about 4% at these extremes
+
+
+def test_asymmetric_limits_match_ruckig_per_direction_limits() -> None:
+    """Moves ahead of the stopping point: accelerate with amax, brake with dmax, as Ruckig."""
+    rng = np.random.default_rng(11)
+    oracle = Oracle()
+    compared = 0
+    while compared < CASES_PER_FAMILY:
+        lim = _random_limits(rng, asymmetric=True)
+        start = _inside_start(rng, lim, forward_only=True)
+        stop_at = plan_velocity(start, 0.0, lim).end[0]
+        target = stop_at + abs(_distance(rng))
+        ours = plan_move(start, target, lim).duration
+        theirs = oracle.move([(start.p, start.v, start.a)], [target], [lim])
+        assert abs(ours - theirs) <= 1e-6 * theirs, (start, target, lim)
+        compared += 1
+
+
+def test_velocity_mode_and_sync_match_ruckig() -> None:
+    rng = np.random.default_rng(5)
+    one = Oracle()
+    three = Oracle(3)
+    unsolved = 0
+    for i in range(CASES_PER_FAMILY):
+        lim = _random_limits(rng)
+        if i % 2:
+            start = _inside_start(rng, lim)
+            v1 = rng.uniform(-1, 1) * lim.vmax
+            ours = plan_velocity(start, v1, lim).duration
+            theirs = one.velocity(start.v, start.a, v1, lim)
+            assert abs(ours - theirs) <= 1e-6 * max(theirs, 1e-9), (start, v1, lim)
+        else:
+            limits = [_random_limits(rng) for _ in range(3)]
+            starts = [State(rng.normal()) for _ in range(3)]
+            targets = [s.p + _distance(rng) for s in starts]
+            trajs = plan_sync(starts, targets, limits)
+            theirs = three.move([(s.p, 0.0, 0.0) for s in starts], targets, limits)
+            durations = [t.duration for t in trajs]
+            assert max(durations) - min(durations) <= 1e-9 * max(durations)
+            if math.isnan(theirs):
+                unsolved += 1  # Ruckig's own synchronization sometimes gives up
+                continue
+            assert abs(durations[0] - theirs) <= 1e-6 * theirs
+    assert unsolved < CASES_PER_FAMILY // 100
+
+
+limit_values = st.floats(1e-2, 1e2)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    vmax=limit_values,
+    amax=limit_values,
+    jmax=limit_values,
+    dmax=limit_values,
+    v_frac=st.floats(-1, 1),
+    a_frac=st.floats(-1, 1),
+    distance=st.floats(-1e3, 1e3),
+)
+def test_every_profile_keeps_the_limits_and_ends_exactly(
+    vmax: float,
+    amax: float,
+    jmax: float,
+    dmax: float,
+    v_frac: float,
+    a_frac: float,
+    distance: float,
+) -> None:
+    lim = Limits(vmax, amax, jmax, dmax)
+    start = State(3.0, v_frac * vmax, a_frac * min(amax, dmax))
+    traj = plan_move(start, 3.0 + distance, lim)
+    v_stop = abs(stop_velocity(start.v, start.a, jmax))
+    check_profile(traj, lim, target=3.0 + distance, vmax_seen=v_stop)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    v_frac=st.floats(-3, 3),
+    a_frac=st.floats(-3, 3),
+    distance=st.floats(-100, 100),
+)
+def test_outside_start_brakes_without_reversing(v_frac: float, a_frac: float, distance: float):
+    lim = Limits(1.0, 2.0, 5.0)
+    start = State(0.0, v_frac, a_frac)
+    traj = plan_move(start, distance, lim)
+    ts = np.linspace(0, traj.duration, 3001)
+    v = traj.sample(ts)[1]
+    assert abs(traj.at(traj.duration)[0] - distance) <= 1e-9 * max(1, abs(distance))
+    if abs(stop_velocity(start.v, start.a, lim.jmax)) > lim.vmax:
+        # Braking back to vmax keeps the sign: the axis is never reversed to obey the limit.
+        first_inside = np.argmax(np.abs(v) <= lim.vmax * (1 + 1e-9))
+        assert np.all(np.sign(v[:first_inside]) == np.sign(start.v or start.a))
+    # Once back inside after the unavoidable overshoot, the velocity stays inside.
+    peak = int(np.argmax(np.abs(v)))
+    inside = np.nonzero(np.abs(v[peak:]) <= lim.vmax * (1 + 1e-9))[0]
+    if inside.size:
+        assert np.all(np.abs(v[peak + inside[0] :]) <= lim.vmax * (1 + 1e-6))
+
+
+def test_replanning_from_sampled_states_gives_the_remaining_time() -> None:
+    """Symmetric limits: with dmax != amax a transition through v = 0 uses min(amax, dmax)
+    (see shapes.py), so a perturbed state at the very end of a move can need a slower reversal.
+    """
+    rng = np.random.default_rng(3)
+    for _ in range(400):
+        lim = _random_limits(rng)
+        start = _inside_start(rng, lim)
+        target = start.p + _distance(rng)
+        traj = plan_move(start, target, lim)
+        for t in rng.uniform(0, traj.duration, 5):
+            p, v, a, _ = traj.at(t)
+            # Near the end a jerk-limited approach covers d ~ j t^3 / 6, so a position error
+            # dp (rounding of the sample itself, or added noise) costs ~ (6 dp / j)^(1/3).
+            for dp in (4e-16 * max(1.0, abs(p)), 1e-13 * max(1.0, abs(p))):
+                state = State(p + dp, v * (1 + dp / max(1.0, abs(p))), a)
+                rest = plan_move(state, target, lim).duration
+                bound = 4 * (6 * dp / lim.jmax) ** (1 / 3) + 1e-6 * traj.duration
+                assert abs(rest - (traj.duration - t)) <= bound
+
+
+def _jerk_signs(traj) -> str:
+    return "".join("+" if s.jerk > 0 else "-" if s.jerk < 0 else "0" for s in traj.segments)
+
+
+def test_shapes() -> None:
+    lim = Limits(vmax=2.0, amax=1.0, jmax=1.0)
+    # Full seven segments with a cruise: jerk +, 0, -, cruise, -, 0, +.
+    assert _jerk_signs(plan_move(State(), 10.0, lim)) == "+0-0-0+"
+    # No cruise: peak speed below vmax (the two - pieces merge into one).
+    short = plan_move(State(), 5.0, lim)
+    assert _jerk_signs(short) == "+0-0+"
+    assert max(abs(short.sample(np.linspace(0, short.duration, 999))[1])) < 2.0
+    # Ideal S-curve without a constant-acceleration phase: amax never reached.
+    tiny = plan_move(State(), 0.5, lim)
+    assert _jerk_signs(tiny) == "+-+"
+    assert max(abs(tiny.sample(np.linspace(0, tiny.duration, 999))[2])) < 1.0
+    # Start moving away from the target: reverse and come back.
+    back = plan_move(State(0.0, -0.8, 0.0), 1.0, lim)
+    v = back.sample(np.linspace(0, back.duration, 999))[1]
+    assert v.min() < 0 < v.max()
+    # Too fast to stop before the target: pass it, reverse, return.
+    over = plan_move(State(0.0, 1.0, 0.0), 0.1, lim)
+    assert over.sample(np.linspace(0, over.duration, 999))[0].max() > 0.1
+    # Zero-length move at rest.
+    zero = plan_move(State(5.0), 5.0, lim)
+    assert zero.duration == 0.0 and zero.at(1.0) == (5.0, 0.0, 0.0, 0.0)
+
+
+def test_seed_equations() -> None:
+    """Durations from the seed's closed forms (5.22 speed transition; 5.5 linear period)."""
+    j, a_s = 2.0, 1.5
+    lim = Limits(vmax=100.0, amax=a_s, jmax=j)
+    for a0, dv in [(0.0, 0.3), (0.4, 0.5), (-0.3, 0.2)]:
+        expected = (-a0 + math.sqrt(2 * a0 * a0 + 4 * dv * j)) / j  # (5.22)
+        assert plan_velocity(State(0, 0, a0), dv, lim).duration == pytest.approx(expected)
+    dv = 5.0  # large: t1 = a_s/j at each end, linear period between (5.29-5.33)
+    t1 = a_s / j
+    linear = (dv - a_s * a_s / j) / a_s
+    traj = plan_velocity(State(), dv, lim)
+    assert traj.duration == pytest.approx(2 * t1 + linear)
+    # (5.16): the distance of a full S rise equals that of the constant ramp.
+    assert traj.end[0] == pytest.approx(dv * dv / 2 / (dv / traj.duration))
+
+
+@pytest.mark.parametrize("distance", [1e-12, 1e-6, 1.0, 1e7])
+def test_extreme_distances(distance: float) -> None:
+    lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
+    traj = plan_move(State(1.0), 1.0 + distance, lim)
+    check_profile(traj, lim, target=1.0 + distance)
+    assert traj.duration > 0
+
+
+def test_scale_free_counts_and_metres() -> None:
+    """The same move in drive counts and in metres has the same duration and shape."""
+    counts_per_m = 2e9
+    metres = Limits(vmax=1e-3, amax=1e-2, jmax=1e-1)
+    counts = Limits(vmax=1e-3 * counts_per_m, amax=1e-2 * counts_per_m, jmax=1e-1 * counts_per_m)
+    start_m = State(0.1, 2e-4, -1e-3)
+    a = plan_move(start_m, 0.1 + 3e-3, metres)
+    b = plan_move(
+        State(start_m.p * counts_per_m, start_m.v * counts_per_m, start_m.a * counts_per_m),
+        (0.1 + 3e-3) * counts_per_m,
+        counts,
+    )
+    assert a.duration == pytest.approx(b.duration, rel=1e-9)
+    check_profile(a, metres, target=0.1 + 3e-3)
+    check_profile(b, counts, target=(0.1 + 3e-3) * counts_per_m)
+
+
+def test_sample_matches_at_and_extends_past_the_ends() -> None:
+    traj = plan_move(State(1.0, 0.2, 0.1), 4.0, Limits(1.0, 2.0, 3.0, 1.0))
+    ts = np.linspace(-1.0, traj.duration + 2.0, 777)
+    sampled = traj.sample(ts)
+    for k, t in enumerate(ts):
+        assert sampled[:, k] == pytest.approx(traj.at(t), abs=1e-12)
+    assert traj.at(-1.0) == (1.0, 0.2, 0.1, 0.0)
+    assert traj.at(traj.duration + 5.0) == (pytest.approx(4.0), 0.0, 0.0, 0.0)
+    jog = plan_velocity(State(0.0), 0.5, Limits(1.0, 1.0, 1.0))
+    p, v, a, j = jog.at(jog.duration + 2.0)
+    assert v == 0.5 and a == 0.0 and p == pytest.approx(jog.end[0] + 1.0)
+
+
+def test_time_at_position_and_velocity() -> None:
+    traj = plan_move(State(0.0, -0.5, 0.0), 2.0, Limits(1.0, 1.0, 1.0))
+    for p in [-0.1, 0.0, 0.7, 1.9, 2.0]:
+        t = traj.time_at_position(p)
+        assert t is not None and traj.at(t)[0] == pytest.approx(p, abs=1e-9)
+        # The first crossing: no earlier sample is already past p on the way there.
+        before = traj.sample(np.linspace(0, t, 200)[:-1])[0]
+        assert np.all(before > p) if p < 0 else np.all(before < p + 1e-12) or p == 0.0
+    assert traj.time_at_position(5.0) is None
+    for v in [-0.5, -0.2, 0.0, 0.6]:
+        t = traj.time_at_velocity(v)
+        assert t is not None and traj.at(t)[1] == pytest.approx(v, abs=1e-9)
+    assert traj.time_at_velocity(3.0) is None
+    jog = plan_velocity(State(0.0), 1.0, Limits(1.0, 1.0, 1.0))
+    t = jog.time_at_position(10.0)
+    assert t is not None and jog.at(t)[0] == pytest.approx(10.0)
+
+
+def test_sync_stretches_the_faster_axes() -> None:
+    limits = [Limits(1.0, 1.0, 1.0), Limits(2.0, 1.0, 5.0), Limits(0.5, 3.0, 9.0)]
+    starts = [State(0.0), State(1.0, 0.3, 0.0), State(-1.0)]
+    targets = [5.0, 1.5, -1.0]  # the third does not move at all
+    trajs = plan_sync(starts, targets, limits)
+    durations = {round(t.duration, 9) for t in trajs}
+    assert len(durations) == 1
+    for traj, lim, target in zip(trajs, limits, targets, strict=True):
+        check_profile(traj, lim, target=target)
+
+
+BAD = [
+    (lambda: Limits(float("nan"), 1, 1), "Limits.vmax"),
+    (lambda: Limits(1, float("inf"), 1), "Limits.amax"),
+    (lambda: Limits(1, 1, 0), "Limits.jmax"),
+    (lambda: Limits(1, 1, 1, -2), "Limits.dmax"),
+    (lambda: Limits("1", 1, 1), "Limits.vmax"),
+    (lambda: Limits(True, 1, 1), "Limits.vmax"),
+    (lambda: State(float("nan")), "State.p"),
+    (lambda: plan_move(State(), float("inf"), Limits(1, 1, 1)), "target"),
+    (lambda: plan_move(State(), None, Limits(1, 1, 1)), "target"),
+    (lambda: plan_move("here", 1.0, Limits(1, 1, 1)), "start"),
+    (lambda: plan_move(State(), 1.0, {"vmax": 1}), "limits"),
+    (lambda: plan_velocity(State(), 2.0, Limits(1, 1, 1)), "velocity"),
+    (lambda: plan_velocity(State(), float("nan"), Limits(1, 1, 1)), "velocity"),
+    (lambda: plan_sync([State()], [1.0, 2.0], Limits(1, 1, 1)), "targets"),
+]
+
+
+@pytest.mark.parametrize(("call", "name"), BAD)
+def test_bad_input_names_the_value(call, name: str) -> None:
+    with pytest.raises(PlanningError, match=name):
+        call()

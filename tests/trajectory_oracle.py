@@ -1,0 +1,110 @@
+"""Ruckig as the test oracle for durations, and helpers that check a profile densely."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError
+from ruckig import Trajectory as RuckigTrajectory
+
+from controller.trajectory import Limits, Trajectory
+
+_OK = (Result.Working, Result.Finished)
+
+
+class Oracle:
+    """Ruckig's least time for the same problem, with per-direction acceleration limits."""
+
+    def __init__(self, dofs: int = 1) -> None:
+        self.otg = Ruckig(dofs)
+        self.inp = InputParameter(dofs)
+        self.out = RuckigTrajectory(dofs)
+        self.dofs = dofs
+
+    def _limits(self, limits: list[Limits], forward: list[bool]) -> None:
+        # Ruckig limits acceleration per sign; a forward move speeds up with a > 0.
+        self.inp.max_velocity = [lim.vmax for lim in limits]
+        self.inp.max_jerk = [lim.jmax for lim in limits]
+        self.inp.max_acceleration = [
+            lim.amax if fwd else lim.decel for lim, fwd in zip(limits, forward, strict=True)
+        ]
+        self.inp.min_acceleration = [
+            -(lim.decel if fwd else lim.amax) for lim, fwd in zip(limits, forward, strict=True)
+        ]
+
+    def move(
+        self,
+        starts: list[tuple[float, float, float]],
+        targets: list[float],
+        limits: list[Limits],
+        forward: list[bool] | None = None,
+    ) -> float:
+        self.inp.control_interface = ControlInterface.Position
+        self.inp.current_position = [s[0] for s in starts]
+        self.inp.current_velocity = [s[1] for s in starts]
+        self.inp.current_acceleration = [s[2] for s in starts]
+        self.inp.target_position = list(targets)
+        self.inp.target_velocity = [0.0] * self.dofs
+        self.inp.target_acceleration = [0.0] * self.dofs
+        self._limits(limits, forward or [True] * self.dofs)
+        return self._calculate()
+
+    def _calculate(self) -> float:
+        """Ruckig's duration; NaN where Ruckig itself finds no solution."""
+        try:
+            result = self.otg.calculate(self.inp, self.out)
+        except (RuckigError, ValueError):  # ValueError: a result code the binding lacks
+            return math.nan
+        return float(self.out.duration) if result in _OK else math.nan
+
+    def velocity(self, v0: float, a0: float, v1: float, limits: Limits) -> float:
+        self.inp.control_interface = ControlInterface.Velocity
+        self.inp.current_position = [0.0]
+        self.inp.current_velocity = [v0]
+        self.inp.current_acceleration = [a0]
+        self.inp.target_velocity = [v1]
+        self.inp.target_acceleration = [0.0]
+        self._limits([limits], [True])
+        return self._calculate()
+
+
+def check_profile(
+    traj: Trajectory,
+    limits: Limits,
+    *,
+    target: float | None = None,
+    points: int = 4001,
+    vmax_seen: float | None = None,
+) -> None:
+    """Dense checks: limits (speeding up vs slowing down), continuity, end state."""
+    rel = 1e-9
+    ts = np.linspace(0.0, traj.duration, points)
+    p, v, a, j = traj.sample(ts)
+    assert np.all(np.isfinite(traj.sample(ts)))
+    assert np.max(np.abs(j)) <= limits.jmax * (1 + rel)
+    # A start that will overshoot vmax whatever it does may reach ``vmax_seen`` (its stop speed).
+    v_bound = max(limits.vmax, vmax_seen or 0.0)
+    assert np.max(np.abs(v), initial=0.0) <= v_bound * (1 + 1e-9) + 1e-12 * limits.vmax
+    speeding = a * v > 0.0
+    assert np.all(np.abs(a[speeding]) <= limits.amax * (1 + rel))
+    assert np.all(np.abs(a[~speeding]) <= limits.decel * (1 + rel) + 1e-12 * limits.amax)
+    # Continuity at every segment boundary: each piece starts where the previous one ended.
+    scale_p = max(1.0, *(abs(s.p) for s in traj.segments)) if traj.segments else 1.0
+    for prev, nxt in zip(traj.segments, traj.segments[1:], strict=False):
+        t = prev.duration
+        end_p = prev.p + t * (prev.v + t * (prev.a / 2 + t * prev.jerk / 6))
+        end_v = prev.v + t * (prev.a + t * prev.jerk / 2)
+        end_a = prev.a + t * prev.jerk
+        assert abs(end_p - nxt.p) <= 1e-9 * scale_p
+        assert abs(end_v - nxt.v) <= 1e-9 * limits.vmax
+        assert abs(end_a - nxt.a) <= 1e-9 * limits.amax
+    if target is not None:
+        p_end, v_end, a_end, _ = traj.at(traj.duration)
+        assert abs(p_end - target) <= 1e-9 * max(1.0, abs(target))
+        assert v_end == 0.0 and a_end == 0.0
+        last = traj.segments[-1] if traj.segments else None
+        if last is not None:
+            t = last.duration
+            integrated = last.p + t * (last.v + t * (last.a / 2 + t * last.jerk / 6))
+            assert abs(integrated - target) <= 1e-9 * max(1.0, abs(target), scale_p)
