@@ -1,0 +1,405 @@
+"""One axis at run time: bring-up, the active trajectory, commands, supervision, fault reaction.
+
+Called once per cycle by the runtime (``update``), after the received frames were applied to
+``view``. Commands from other threads are queued and applied inside the cycle, so planning
+always starts from the commanded state of the last setpoint: no discontinuity, ever.
+
+Time names: ``*_ns`` on the loop's clock; ``traj_t`` is trajectory time in seconds.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+from collections.abc import Callable, Generator
+from dataclasses import dataclass
+from enum import Enum
+
+import can
+
+from controller.config import AxisConfig, LoopConfig
+from controller.drive.cia402 import ENABLE_PATH, Command, PowerState
+from controller.drive.nmt import NmtCommand
+from controller.drive.node import DriveView
+from controller.drive.scaling import Scaling
+from controller.drive.sdo import SdoClient, Transfer
+from controller.drive.wire import Wire
+from controller.errors import DriveFault, InputError
+from controller.trajectory import Limits, State, Trajectory, plan_move, plan_velocity
+
+log = logging.getLogger(__name__)
+
+STEP_TIMEOUT_NS = 1_000_000_000  # each start-up step must be confirmed within this
+RESET_TRIES = 5
+FEEDBACK_CYCLES = 3  # cycles without TPDO1 before feedback counts as lost
+
+
+class AxisState(Enum):
+    STARTING = "STARTING"  # NMT, SDO configuration, enabling
+    READY = "READY"  # enabled, holding position
+    MOVING = "MOVING"
+    STOPPING = "STOPPING"
+    FAULT = "FAULT"
+    DISABLED = "DISABLED"
+
+
+@dataclass(frozen=True)
+class Fault:
+    code: str  # heartbeat_lost, feedback_lost, following_error, drive_fault, emcy, bus, startup
+    message: str
+    communication: bool = False  # exit code 4 rather than 3
+
+    def as_dict(self) -> dict[str, str]:
+        return {"code": self.code, "message": self.message}
+
+
+class StartupError(Exception):
+    pass
+
+
+def _interpolation_period(period_ms: float) -> tuple[int, int]:
+    """0x60C2 (value, index): the period as value * 10^index seconds, value in 1..255."""
+    for index in (-3, -4, -5):
+        value = period_ms * 10 ** (-3 - index)
+        if abs(value - round(value)) < 1e-9 and 1 <= round(value) <= 255:
+            return round(value), index
+    raise InputError(f"loop.period_ms {period_ms!r} cannot be written to 0x60C2")
+
+
+class Axis:
+    def __init__(self, cfg: AxisConfig, loop_cfg: LoopConfig, wire: Wire, sdo: SdoClient) -> None:
+        self.cfg = cfg
+        self.name = cfg.name
+        self.node = cfg.node_id
+        self.loop_cfg = loop_cfg
+        self.period_ns = loop_cfg.period_ns
+        self.wire = wire
+        self.sdo = sdo
+        self.scaling = Scaling(cfg.counts_per_unit, cfg.invert, cfg.offset)
+        self.limits = cfg.limits
+        self.view = DriveView(cfg.node_id)
+        self.state = AxisState.STARTING
+        self.faults: list[Fault] = []
+        self.commands: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self.outbox: list[can.Message] = []
+        self.controlword = 0
+        self._sent_controlword: int | None = None
+        self.traj: Trajectory | None = None
+        self.traj_start_ns = 0
+        self.cmd = State()  # commanded state at cmd_ns (user units)
+        self.cmd_ns = 0
+        self.setpoint: tuple[int, int] | None = None  # next RPDO1 (counts, counts/s)
+        self.max_following_error = 0.0
+        self.moves_done = 0
+        self.now_ns = 0
+        self._enabled_ns: int | None = None
+        self._seen_emcy = 0
+        self._cycles_without_feedback = 0
+        self._task: Generator[None, None, None] | None = self._bring_up()
+
+    # -- frames out ----------------------------------------------------------------------------
+
+    def frames(self) -> list[can.Message]:
+        """This cycle's frames after SYNC: RPDO1, RPDO2 on a controlword change, then others."""
+        out = []
+        if self.setpoint is not None:
+            out.append(self.wire.encode("RPDO1", self.node, TargetPosition=self.setpoint[0],
+                                        VelocityOffset=self.setpoint[1]))  # fmt: skip
+        if self.controlword != self._sent_controlword and self.view.nmt_state is not None:
+            out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
+            self._sent_controlword = self.controlword
+        out += self.outbox
+        self.outbox = []
+        return out
+
+    # -- the cycle -------------------------------------------------------------------------------
+
+    def update(self, now_ns: int) -> None:
+        self.now_ns = now_ns
+        while True:
+            try:
+                self.commands.get_nowait()()
+            except queue.Empty:
+                break
+        if self._task is not None:
+            try:
+                next(self._task)
+            except StopIteration:
+                self._task = None
+            except StartupError as err:
+                self._task = None
+                self._fault(Fault("startup", str(err), communication="no reply" in str(err)))
+        if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
+            self._supervise(now_ns)
+        # Trajectory time advances one period per cycle: after a stall (a late, skipped cycle)
+        # the profile resumes where it was instead of jumping the setpoint ahead.
+        self._next_setpoint(self.cmd_ns + self.period_ns)
+
+    def _next_setpoint(self, at_ns: int) -> None:
+        """Evaluate the trajectory for the next setpoint, one period after the last one."""
+        if self.state == AxisState.FAULT and self.view.state != PowerState.OPERATION_ENABLED:
+            self._track_actual()
+            return
+        if self.state in (AxisState.STARTING, AxisState.DISABLED) or self._enabled_ns is None:
+            self._track_actual()
+            return
+        if self.traj is not None:
+            p, v, a, _ = self.traj.at((at_ns - self.traj_start_ns) / 1e9)
+            self.cmd = State(p, v, a)
+            if at_ns - self.traj_start_ns >= self.traj.duration * 1e9:
+                self.traj = None
+                if self.state in (AxisState.MOVING, AxisState.STOPPING):
+                    self.state = AxisState.READY
+                    self.moves_done += 1
+        self.cmd_ns = at_ns
+        self.setpoint = (self.scaling.position_counts(self.cmd.p),
+                         self.scaling.velocity_counts(self.cmd.v))  # fmt: skip
+
+    def _track_actual(self) -> None:
+        """Not commanding motion: the setpoint follows the drive, so enabling never jumps."""
+        if self.view.position_counts is not None:
+            self.cmd = State(self.scaling.position(self.view.position_counts))
+            self.cmd_ns = self.now_ns + self.period_ns
+            self.setpoint = (self.view.position_counts, 0)
+            self.traj = None
+
+    # -- bring-up --------------------------------------------------------------------------------
+
+    def _wait(self, done: Callable[[], bool], what: str) -> Generator[None, None, None]:
+        deadline = self.now_ns + STEP_TIMEOUT_NS
+        while not done():
+            if self.now_ns > deadline:
+                raise StartupError(f"axis {self.name}: {what}: no reply within 1 s")
+            yield
+
+    def _sdo_write(self, index: int, sub: int, value: int, size: int) -> Generator[None, None, None]:
+        t: Transfer = self.sdo.write(self.node, index, sub, value, size, self.now_ns)
+        assert t.request is not None
+        self.outbox.append(t.request)
+        while not t.done:
+            yield
+        if t.error:
+            raise StartupError(f"axis {self.name}: {t.error}")
+
+    def _bring_up(self) -> Generator[None, None, None]:
+        """NMT start, SDO configuration, then enable (DESIGN.md "Wire format")."""
+        self.outbox.append(self.wire.encode("NMT", NMT_Command=int(NmtCommand.START),
+                                            NMT_Node=self.node))  # fmt: skip
+        value, index = _interpolation_period(self.loop_cfg.period_ms)
+        sc = self.scaling
+        lo, hi = sorted(sc.position_counts(x) for x in self.cfg.soft_limits)
+        fe_window = max(1, round(self.cfg.following_error * self.cfg.counts_per_unit * 2))
+        writes = [
+            (0x6060, 0, 8, 1),  # modes of operation: cyclic synchronous position
+            (0x60C2, 2, index, 1),
+            (0x60C2, 1, value, 1),
+            (0x1006, 0, round(self.loop_cfg.period_ms * 1000), 4),
+            (0x1017, 0, self.cfg.heartbeat_ms, 2),
+            (0x6065, 0, fe_window, 4),  # the drive's own window: twice ours, a backstop
+            (0x607D, 1, lo, 4),
+            (0x607D, 2, hi, 4),
+            *((i, s, v, n) for i, s, n, v in self.cfg.sdo_writes),
+        ]
+        for idx, sub, val, size in writes:
+            yield from self._sdo_write(idx, sub, val, size)
+        yield from self._enable()
+
+    def _enable(self) -> Generator[None, None, None]:
+        yield from self._wait(lambda: self.view.position_counts is not None, "first TPDO1")
+        self._track_actual()  # the setpoint starts where the motor is
+        deadline = self.now_ns + 3 * STEP_TIMEOUT_NS
+        while self.view.state != PowerState.OPERATION_ENABLED:
+            if self.view.state == PowerState.FAULT:
+                raise StartupError(f"axis {self.name}: drive in FAULT; run `motion reset`")
+            command = ENABLE_PATH.get(self.view.state)
+            if command is not None:
+                self.controlword = int(command)
+            if self.now_ns > deadline:
+                raise StartupError(f"axis {self.name}: drive stuck in {self.view.state.value}: "
+                                   "no reply within 3 s")  # fmt: skip
+            self._track_actual()
+            yield
+        self._track_actual()
+        self._enabled_ns = self.now_ns
+        self._cycles_without_feedback = 0
+        self._seen_emcy = len(self.view.emergencies)
+        self.state = AxisState.READY
+        log.info("axis %s: operation enabled at %.6f %s", self.name, self.cmd.p, self.cfg.unit)
+
+    # -- supervision -----------------------------------------------------------------------------
+
+    def _supervise(self, now_ns: int) -> None:
+        v = self.view
+        hb_ns = self.cfg.heartbeat_ms * 1_000_000
+        since = v.last_heartbeat_ns if v.last_heartbeat_ns is not None else self._enabled_ns or 0
+        if now_ns - since > 3 * hb_ns:
+            self._fault(Fault("heartbeat_lost", f"heartbeat lost: node {self.node} silent for "
+                              f"{(now_ns - since) / 1e6:.0f} ms", communication=True))  # fmt: skip
+            return
+        # Counted in cycles, not time: a stall of this process is not lost feedback.
+        self._cycles_without_feedback = (
+            0 if v.last_tpdo1_ns == now_ns else self._cycles_without_feedback + 1
+        )
+        if self._cycles_without_feedback >= FEEDBACK_CYCLES:
+            self._fault(Fault("feedback_lost", f"feedback lost: no TPDO1 from node {self.node} "
+                              f"for {self._cycles_without_feedback} cycles",
+                              communication=True))  # fmt: skip
+            return
+        if len(v.emergencies) > self._seen_emcy:
+            e = v.emergencies[-1]
+            self._seen_emcy = len(v.emergencies)
+            self._fault(Fault("emcy", f"EMCY 0x{e.code:04X}: {e.message}"))
+            return
+        if v.state != PowerState.OPERATION_ENABLED:
+            what = "drive fault" if v.state == PowerState.FAULT else "drive left OPERATION_ENABLED"
+            self._fault(Fault("drive_fault", f"{what} (now {v.state.value}, statusword "
+                              f"0x{v.statusword or 0:04X})"))  # fmt: skip
+            return
+        fe = abs(self.scaling.distance(v.following_error_counts))
+        self.max_following_error = max(self.max_following_error, fe)
+        if fe > self.cfg.following_error:
+            self._fault(Fault("following_error", f"following error {fe:.6g} {self.cfg.unit} "
+                              f"exceeds the limit {self.cfg.following_error:g} {self.cfg.unit}"))
+
+    def _fault(self, fault: Fault) -> None:
+        """Stop commanding motion, bring the axis to a controlled stop, report the cause."""
+        log.warning("axis %s: %s", self.name, fault.message)
+        self.faults.append(fault)
+        del self.faults[:-16]
+        self.state = AxisState.FAULT
+        if fault.communication:
+            # The drive may not hear us: have it stop on its own ramp.
+            self.controlword = int(Command.QUICK_STOP)
+            self.traj = None
+        elif self.view.state == PowerState.OPERATION_ENABLED:
+            self.traj = plan_velocity(self.cmd, 0.0, self.limits)  # jerk-limited stop
+            self.traj_start_ns = self.cmd_ns
+
+    # -- commands (thread-safe: validated here, applied inside the cycle) ------------------------
+
+    def _check_can_move(self) -> None:
+        if self.state == AxisState.FAULT:
+            raise DriveFault(f"axis {self.name} is in fault: {self.faults[-1].message}; "
+                             "run `motion reset`")  # fmt: skip
+        if self.state != AxisState.READY and self.state not in (AxisState.MOVING,
+                                                                 AxisState.STOPPING):
+            raise DriveFault(f"axis {self.name} is {self.state.value}, not enabled")
+
+    def check_target(self, target: float) -> None:
+        lo, hi = self.cfg.soft_limits
+        if not lo <= target <= hi:
+            raise InputError(f"target {target:g} {self.cfg.unit} is outside the soft limits "
+                             f"[{lo:g}, {hi:g}] of axis {self.name}")  # fmt: skip
+        self.scaling.position_counts(target)
+
+    def move(self, target: float, limits: Limits | None = None) -> None:
+        self.check_target(target)
+        self._check_can_move()
+        lim = limits or self.limits
+
+        def apply() -> None:
+            if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
+                self.traj = plan_move(self.cmd, target, lim)
+                self.traj_start_ns = self.cmd_ns
+                self.state = AxisState.MOVING
+
+        self.commands.put(apply)
+
+    def jog(self, velocity: float, limits: Limits | None = None) -> None:
+        """Move at ``velocity`` until stopped, stopping by itself at the soft limit."""
+        lim = limits or self.limits
+        if abs(velocity) > lim.vmax:
+            raise InputError(f"jog velocity {velocity:g} exceeds vmax {lim.vmax:g} {self.cfg.unit}/s")
+        self._check_can_move()
+        if velocity == 0.0:
+            self.stop()
+            return
+        edge = self.cfg.soft_limits[1] if velocity > 0 else self.cfg.soft_limits[0]
+        jog_limits = Limits(abs(velocity), lim.amax, lim.jmax, lim.dmax)
+
+        def apply() -> None:
+            if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
+                self.traj = plan_move(self.cmd, edge, jog_limits)
+                self.traj_start_ns = self.cmd_ns
+                self.state = AxisState.MOVING
+
+        self.commands.put(apply)
+
+    def stop(self, quick: bool = False) -> None:
+        def apply() -> None:
+            if quick and self.view.state == PowerState.OPERATION_ENABLED:
+                self.controlword = int(Command.QUICK_STOP)
+                self.state = AxisState.DISABLED
+                self._enabled_ns = None
+            elif self.state in (AxisState.MOVING, AxisState.STOPPING, AxisState.READY):
+                self.traj = plan_velocity(self.cmd, 0.0, self.limits)
+                self.traj_start_ns = self.cmd_ns
+                self.state = AxisState.STOPPING
+
+        self.commands.put(apply)
+
+    def disable(self) -> None:
+        def apply() -> None:
+            self.controlword = int(Command.SHUTDOWN)
+            self.state = AxisState.DISABLED
+            self._enabled_ns = None
+            self._task = None
+
+        self.commands.put(apply)
+
+    def enable(self) -> None:
+        def apply() -> None:
+            if self.state in (AxisState.DISABLED, AxisState.STARTING) and self._task is None:
+                self.state = AxisState.STARTING
+                self._task = self._enable()
+
+        self.commands.put(apply)
+
+    def reset(self) -> None:
+        """Clear faults: fault-reset edge on the drive (retried), then enable again."""
+
+        def apply() -> None:
+            self._task = self._reset()
+
+        self.commands.put(apply)
+
+    def _reset(self) -> Generator[None, None, None]:
+        self.state = AxisState.STARTING
+        self._enabled_ns = None
+        for _ in range(RESET_TRIES):
+            if self.view.state != PowerState.FAULT:
+                break
+            self.controlword = 0x00
+            yield
+            self.controlword = int(Command.FAULT_RESET)
+            deadline = self.now_ns + STEP_TIMEOUT_NS // 5
+            while self.view.state == PowerState.FAULT and self.now_ns < deadline:
+                yield
+        if self.view.state == PowerState.FAULT:
+            raise StartupError(f"axis {self.name}: drive stays in FAULT after {RESET_TRIES} resets")
+        self.faults.clear()
+        self._seen_emcy = len(self.view.emergencies)
+        yield from self._enable()
+
+    # -- reporting -------------------------------------------------------------------------------
+
+    @property
+    def position(self) -> float | None:
+        c = self.view.position_counts
+        return None if c is None else self.scaling.position(c)
+
+    @property
+    def moving(self) -> bool:
+        return self.traj is not None
+
+    def status(self) -> dict:
+        return {
+            "name": self.name,
+            "state": self.view.state.value,
+            "axis_state": self.state.value,
+            "position": self.position,
+            "commanded_position": self.cmd.p,
+            "velocity": self.scaling.velocity(self.view.velocity_counts),
+            "moving": self.moving,
+            "faults": [f.as_dict() for f in self.faults],
+        }

@@ -1,0 +1,1 @@
+"""`motion`: the command-line interface, one module per subcommand."""

@@ -1,0 +1,56 @@
+"""Entry point of `motion`: parse the subcommand, run it, map errors to exit codes."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Sequence
+
+from controller.cli import check, move, plan, sim
+from controller.config import ConfigError
+from controller.errors import MotionError
+from controller.trajectory import PlanningError
+
+SUBCOMMANDS = (move, plan, check, sim)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="motion", description="CAN-bus servo motion controller (CiA 402 CSP)."
+    )
+    parser.add_argument("--config", help="config file (default: $MOTION_CONFIG, ./config.toml, "
+                        "/etc/motion/config.toml, built-in)")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in SUBCOMMANDS:
+        module.add_subparser(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = args.func(args)
+    except (PlanningError, ConfigError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except MotionError as err:
+        if args.debug:
+            traceback.print_exc()
+        print(f"error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # the last line of defence: say what broke, exit 1
+        if args.debug:
+            traceback.print_exc()
+        print(f"error: internal: {type(err).__name__}: {err}", file=sys.stderr)
+        return 1
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

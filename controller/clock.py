@@ -1,0 +1,72 @@
+"""Clocks for the control loop: the monotonic wall clock, and simulated time for tests.
+
+Names: ``*_ns`` are nanoseconds on the clock's own time line (monotonic, not calendar time).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+# Sleep in the kernel until this close to the deadline, then yield-spin the rest: the kernel
+# wakes late by tens of microseconds, and a spin that yields (sleep(0)) never starves other
+# threads of the interpreter (the embedded simulator, a receive thread).
+SPIN_NS = 200_000
+
+
+class Clock(Protocol):
+    def now_ns(self) -> int: ...
+
+    def sleep_until(self, deadline_ns: int) -> None: ...
+
+
+class MonotonicClock:
+    """Real time: ``time.monotonic_ns`` and a sleep that wakes early and finishes precisely."""
+
+    def __init__(self, spin_ns: int = SPIN_NS) -> None:
+        self.spin_ns = spin_ns
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        remaining = deadline_ns - time.monotonic_ns()
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) / 1e9)
+        while time.monotonic_ns() < deadline_ns:
+            time.sleep(0)  # releases the GIL
+
+
+class SimClock:
+    """Simulated time: sleeping jumps to the deadline, so a 10 s move runs in a blink.
+
+    ``peers`` (the embedded simulator's poll) run while the loop sleeps: once just after the
+    loop's frames went out, as a drive answers a SYNC within microseconds, and once at the
+    deadline for the peers' own timers.
+    """
+
+    def __init__(self, start_ns: int = 1_000_000_000, reply_ns: int = 50_000) -> None:
+        self.t_ns = start_ns
+        self.reply_ns = reply_ns
+        self.peers: list[Callable[[int], None]] = []
+
+    def now_ns(self) -> int:
+        return self.t_ns
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        if deadline_ns <= self.t_ns:
+            return
+        reply = min(deadline_ns, self.t_ns + self.reply_ns)
+        for peer in self.peers:
+            peer(reply)
+        self.t_ns = deadline_ns
+        for peer in self.peers:
+            peer(deadline_ns)
+
+    def advance(self, seconds: float) -> None:
+        """Let simulated time pass with nobody cycling (e.g. a controller that died)."""
+        end = self.t_ns + round(seconds * 1e9)
+        step = 1_000_000
+        while self.t_ns < end:
+            self.sleep_until(min(end, self.t_ns + step))

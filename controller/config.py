@@ -1,0 +1,314 @@
+"""Configuration: find, load and validate ``config.toml``; every error names the key and value.
+
+Search order: ``--config``, then ``$MOTION_CONFIG``, then ``./config.toml``, then
+``/etc/motion/config.toml``, then the built-in default (one axis on the embedded simulator).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from controller.trajectory import Limits
+
+SYSTEM_CONFIG = Path("/etc/motion/config.toml")
+INT32_MAX = 2**31 - 1
+
+
+class ConfigError(ValueError):
+    """The configuration is invalid; the message names the key and the value."""
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str = "virtual"
+    channel: str = "motion0"
+    bitrate: int = 1_000_000
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    period_ms: float = 2.0
+    realtime: str = "auto"  # "auto" | "on" | "off"
+    tpdo2_every: int = 1  # the drive sends TPDO2 every N SYNCs
+
+    @property
+    def period_ns(self) -> int:
+        return round(self.period_ms * 1e6)
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    socket: str = "/run/motiond/motiond.sock"
+    allowed_groups: tuple[str, ...] = ("motion",)
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    name: str = "x"
+    node_id: int = 1
+    unit: str = "mm"
+    counts_per_unit: float = 1000.0
+    invert: bool = False
+    offset: float = 0.0  # user-unit position of count 0
+    vmax: float = 100.0
+    amax: float = 1000.0
+    dmax: float = 1000.0
+    jmax: float = 10000.0
+    soft_limits: tuple[float, float] = (-1000.0, 1000.0)
+    following_error: float = 1.0  # user units
+    heartbeat_ms: int = 100
+    sdo_writes: tuple[tuple[int, int, int, int], ...] = ()  # (index, subindex, size, value)
+
+    @property
+    def limits(self) -> Limits:
+        return Limits(self.vmax, self.amax, self.jmax, self.dmax)
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """The virtual drive's plant, in drive counts (so it serves any axis scaling)."""
+
+    enabled: bool = True
+    kp: float = 300.0  # position loop gain, 1/s
+    kv: float = 0.95  # fraction of the velocity feed-forward the drive applies
+    velocity_bandwidth_hz: float = 150.0  # velocity loop
+    accel_limit: float = 5e7  # counts/s^2 the motor can deliver (torque limit)
+    friction: float = 2.0  # viscous friction, 1/s
+    quick_stop_decel: float = 2e6  # counts/s^2, the drive's own stop ramp
+    watchdog_periods: int = 50  # SYNC periods without SYNC before the drive faults (0x8250)
+
+
+@dataclass(frozen=True)
+class Config:
+    bus: BusConfig = field(default_factory=BusConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
+    axes: tuple[AxisConfig, ...] = (AxisConfig(),)
+    simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
+    source: str = "built-in default"
+
+    def axis(self, name: str | None) -> AxisConfig:
+        """The axis called ``name``, or the first axis when ``name`` is None."""
+        if name is None:
+            return self.axes[0]
+        for axis in self.axes:
+            if axis.name == name:
+                return axis
+        names = ", ".join(a.name for a in self.axes)
+        raise ConfigError(f"no axis named {name!r} (configured: {names})")
+
+
+def _number(key: str, value: Any, *, positive: bool = False, minimum: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{key} must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ConfigError(f"{key} must be finite, got {value!r}")
+    if positive and number <= 0:
+        raise ConfigError(f"{key} must be > 0, got {value!r}")
+    if minimum is not None and number < minimum:
+        raise ConfigError(f"{key} must be >= {minimum:g}, got {value!r}")
+    return number
+
+
+def _integer(key: str, value: Any, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{key} must be an integer, got {value!r}")
+    if not lo <= value <= hi:
+        raise ConfigError(f"{key} must be in {lo}..{hi}, got {value!r}")
+    return value
+
+
+def _string(key: str, value: Any) -> str:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{key} must be a non-empty string, got {value!r}")
+    return value
+
+
+def _boolean(key: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{key} must be true or false, got {value!r}")
+    return value
+
+
+def _table(key: str, value: Any, known: set[str]) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"[{key}] must be a table, got {value!r}")
+    unknown = sorted(set(value) - known)
+    if unknown:
+        raise ConfigError(f"unknown key {key}.{unknown[0]} (known: {', '.join(sorted(known))})")
+    return value
+
+
+def _bus(raw: Any) -> BusConfig:
+    t = _table("bus", raw, {"interface", "channel", "bitrate"})
+    d = BusConfig()
+    return BusConfig(
+        interface=_string("bus.interface", t.get("interface", d.interface)),
+        channel=str(t.get("channel", d.channel)),
+        bitrate=_integer("bus.bitrate", t.get("bitrate", d.bitrate), 10_000, 8_000_000),
+    )
+
+
+def _loop(raw: Any) -> LoopConfig:
+    t = _table("loop", raw, {"period_ms", "realtime", "tpdo2_every"})
+    d = LoopConfig()
+    period = _number("loop.period_ms", t.get("period_ms", d.period_ms), positive=True)
+    if not 0.25 <= period <= 100:
+        raise ConfigError(f"loop.period_ms must be in 0.25..100, got {period!r}")
+    realtime = t.get("realtime", d.realtime)
+    if realtime not in ("auto", "on", "off"):
+        raise ConfigError(f'loop.realtime must be "auto", "on" or "off", got {realtime!r}')
+    every = _integer("loop.tpdo2_every", t.get("tpdo2_every", d.tpdo2_every), 1, 240)
+    return LoopConfig(period_ms=period, realtime=realtime, tpdo2_every=every)
+
+
+def _service(raw: Any) -> ServiceConfig:
+    t = _table("service", raw, {"socket", "allowed_groups"})
+    d = ServiceConfig()
+    groups = t.get("allowed_groups", list(d.allowed_groups))
+    if not isinstance(groups, list) or not all(isinstance(g, str) and g for g in groups):
+        raise ConfigError(f"service.allowed_groups must be a list of group names, got {groups!r}")
+    return ServiceConfig(_string("service.socket", t.get("socket", d.socket)), tuple(groups))
+
+
+_AXIS_KEYS = {
+    "name", "node_id", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
+    "jmax", "soft_limits", "following_error", "heartbeat_ms", "sdo_writes",
+}  # fmt: skip
+
+
+def _axis(i: int, raw: Any) -> AxisConfig:
+    k = f"axis[{i}]"
+    t = _table(k, raw, _AXIS_KEYS)
+    d = AxisConfig()
+    amax = _number(f"{k}.amax", t.get("amax", d.amax), positive=True)
+    limits = t.get("soft_limits", list(d.soft_limits))
+    if not isinstance(limits, list) or len(limits) != 2:
+        raise ConfigError(f"{k}.soft_limits must be [min, max], got {limits!r}")
+    lo = _number(f"{k}.soft_limits[0]", limits[0])
+    hi = _number(f"{k}.soft_limits[1]", limits[1])
+    if lo >= hi:
+        raise ConfigError(f"{k}.soft_limits must have min < max, got {limits!r}")
+    counts = _number(f"{k}.counts_per_unit", t.get("counts_per_unit", d.counts_per_unit), positive=True)
+    offset = _number(f"{k}.offset", t.get("offset", d.offset))
+    for bound in (lo, hi):
+        if abs((bound - offset) * counts) > INT32_MAX:
+            raise ConfigError(
+                f"{k}.soft_limits {limits!r} do not fit in int32 counts at "
+                f"counts_per_unit {counts!r}"
+            )
+    writes = []
+    for j, w in enumerate(t.get("sdo_writes", [])):
+        wk = f"{k}.sdo_writes[{j}]"
+        if not isinstance(w, dict) or set(w) - {"index", "subindex", "size", "value"}:
+            raise ConfigError(f"{wk} must be {{index, subindex, size, value}}, got {w!r}")
+        size = _integer(f"{wk}.size", w.get("size", 4), 1, 4)
+        if size == 3:
+            raise ConfigError(f"{wk}.size must be 1, 2 or 4, got 3")
+        writes.append(
+            (
+                _integer(f"{wk}.index", w.get("index"), 0x1000, 0xFFFF),
+                _integer(f"{wk}.subindex", w.get("subindex", 0), 0, 255),
+                size,
+                _integer(f"{wk}.value", w.get("value"), -(2**31), 2**32 - 1),
+            )
+        )
+    return AxisConfig(
+        name=_string(f"{k}.name", t.get("name", "xyzabcuvw"[i] if i < 9 else f"axis{i}")),
+        node_id=_integer(f"{k}.node_id", t.get("node_id", i + 1), 1, 127),
+        unit=_string(f"{k}.unit", t.get("unit", d.unit)),
+        counts_per_unit=counts,
+        invert=_boolean(f"{k}.invert", t.get("invert", d.invert)),
+        offset=offset,
+        vmax=_number(f"{k}.vmax", t.get("vmax", d.vmax), positive=True),
+        amax=amax,
+        dmax=_number(f"{k}.dmax", t.get("dmax", amax), positive=True),
+        jmax=_number(f"{k}.jmax", t.get("jmax", d.jmax), positive=True),
+        soft_limits=(lo, hi),
+        following_error=_number(
+            f"{k}.following_error", t.get("following_error", d.following_error), positive=True
+        ),
+        heartbeat_ms=_integer(f"{k}.heartbeat_ms", t.get("heartbeat_ms", d.heartbeat_ms), 10, 10_000),
+        sdo_writes=tuple(writes),
+    )
+
+
+def _simulator(raw: Any) -> SimulatorConfig:
+    d = SimulatorConfig()
+    numbers = ("kp", "kv", "velocity_bandwidth_hz", "accel_limit", "friction", "quick_stop_decel")
+    t = _table("simulator", raw, {"enabled", "watchdog_periods", *numbers})
+    values: dict[str, Any] = {
+        name: _number(f"simulator.{name}", t.get(name, getattr(d, name)),
+                      positive=name not in ("kv", "friction"), minimum=0.0)
+        for name in numbers
+    }  # fmt: skip
+    return SimulatorConfig(
+        enabled=_boolean("simulator.enabled", t.get("enabled", d.enabled)),
+        watchdog_periods=_integer(
+            "simulator.watchdog_periods", t.get("watchdog_periods", d.watchdog_periods), 2, 1000
+        ),
+        **values,
+    )
+
+
+def parse(raw: dict[str, Any], source: str = "<dict>") -> Config:
+    """Validate a parsed TOML document into a Config."""
+    known = {"bus", "loop", "service", "axis", "simulator"}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise ConfigError(f"unknown section [{unknown[0]}] (known: {', '.join(sorted(known))})")
+    axes_raw = raw.get("axis", [{}])
+    if not isinstance(axes_raw, list) or not axes_raw:
+        raise ConfigError(f"[[axis]] must be one or more tables, got {axes_raw!r}")
+    axes = tuple(_axis(i, a) for i, a in enumerate(axes_raw))
+    for key in ("name", "node_id"):
+        values = [getattr(a, key) for a in axes]
+        dupes = sorted({v for v in values if values.count(v) > 1}, key=str)
+        if dupes:
+            raise ConfigError(f"axis.{key} must be unique, {dupes[0]!r} is used twice")
+    return Config(
+        bus=_bus(raw.get("bus", {})),
+        loop=_loop(raw.get("loop", {})),
+        service=_service(raw.get("service", {})),
+        axes=axes,
+        simulator=_simulator(raw.get("simulator", {})),
+        source=source,
+    )
+
+
+def find(explicit: str | None = None) -> Path | None:
+    """The config file to use, by the documented search order; None for the built-in default."""
+    if explicit:
+        return Path(explicit)
+    env = os.environ.get("MOTION_CONFIG")
+    if env:
+        return Path(env)
+    for candidate in (Path("config.toml"), SYSTEM_CONFIG):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def load(explicit: str | None = None) -> Config:
+    """Find and load the configuration; ConfigError names the file and the problem."""
+    path = find(explicit)
+    if path is None:
+        return Config()
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"cannot read config file {str(path)!r}: {err}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from err
+    try:
+        return parse(raw, str(path))
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None

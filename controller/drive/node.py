@@ -1,0 +1,56 @@
+"""What the master knows of one drive, from its frames: power state, feedback, heartbeat, EMCY."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from controller.drive.cia402 import PowerState, decode_statusword
+from controller.drive.emcy import emcy_text
+
+
+@dataclass
+class Emergency:
+    code: int
+    register: int
+    message: str
+    at_ns: int
+
+
+@dataclass
+class DriveView:
+    node: int
+    statusword: int | None = None
+    state: PowerState = PowerState.UNKNOWN
+    position_counts: int | None = None
+    velocity_counts: int = 0
+    following_error_counts: int = 0
+    nmt_state: int | None = None
+    last_tpdo1_ns: int | None = None
+    last_tpdo2_ns: int | None = None
+    last_heartbeat_ns: int | None = None
+    emergencies: list[Emergency] = field(default_factory=list)
+    booted: bool = False
+
+    def on_frame(self, name: str, sig: dict[str, Any], now_ns: int) -> None:
+        if name == "TPDO1":
+            self.statusword = sig["Statusword"]
+            self.state = decode_statusword(self.statusword)
+            self.position_counts = sig["PositionActual"]
+            self.last_tpdo1_ns = now_ns
+        elif name == "TPDO2":
+            self.velocity_counts = sig["VelocityActual"]
+            self.following_error_counts = sig["FollowingErrorActual"]
+            self.last_tpdo2_ns = now_ns
+        elif name == "Heartbeat":
+            self.nmt_state = sig["NMT_State"]
+            self.last_heartbeat_ns = now_ns
+            if self.nmt_state == 0:
+                self.booted = True
+        elif name == "EMCY":
+            code = sig["ErrorCode"]
+            if code == 0:
+                self.emergencies.clear()  # "error reset or no error"
+            else:
+                self.emergencies.append(Emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns))
+                del self.emergencies[:-16]

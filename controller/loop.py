@@ -1,0 +1,137 @@
+"""The fixed-period scheduler: absolute deadlines, lateness statistics, no catch-up bursts.
+
+Each cycle runs at ``deadline`` (``deadline += period`` on the clock, never sleep(period)).
+A cycle that starts more than a period late is counted as missed and the deadlines skip
+ahead: nothing is made up with a burst of frames. The garbage collector is kept out of the
+cycle (frozen, then collected in slack time), and SCHED_FIFO is used where permitted.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import os
+import sys
+import threading
+from collections.abc import Callable
+
+import numpy as np
+import numpy.ma  # noqa: F401  np.percentile imports it lazily: 40 ms under the GIL mid-run
+
+from controller.clock import Clock
+
+log = logging.getLogger(__name__)
+
+HISTORY = 65_536  # cycles kept for percentiles (a minute at 1 kHz)
+RT_PRIORITY = 50
+
+
+class CycleStats:
+    """Cycles, missed deadlines and lateness/work percentiles over the recent history."""
+
+    def __init__(self) -> None:
+        self.cycles = 0
+        self.missed = 0
+        self._lateness_ns = np.zeros(HISTORY, dtype=np.int64)
+        self._work_ns = np.zeros(HISTORY, dtype=np.int64)
+
+    def record(self, lateness_ns: int, work_ns: int) -> None:
+        i = self.cycles % HISTORY
+        self._lateness_ns[i] = lateness_ns
+        self._work_ns[i] = work_ns
+        self.cycles += 1
+
+    def _recent(self, arr: np.ndarray) -> np.ndarray:
+        return arr[: min(self.cycles, HISTORY)]
+
+    def lateness_us(self) -> dict[str, float]:
+        return _percentiles(self._recent(self._lateness_ns))
+
+    def work_us(self) -> dict[str, float]:
+        return _percentiles(self._recent(self._work_ns))
+
+
+def _percentiles(samples_ns: np.ndarray) -> dict[str, float]:
+    if samples_ns.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    p50, p99 = np.percentile(samples_ns, [50, 99])
+    return {"p50": round(p50 / 1e3, 1), "p99": round(p99 / 1e3, 1),
+            "max": round(float(samples_ns.max()) / 1e3, 1)}  # fmt: skip
+
+
+def enable_realtime(mode: str) -> str:
+    """Apply SCHED_FIFO to the calling thread per ``mode`` ("auto" | "on" | "off").
+
+    Returns what happened, for the log and for `motion check`.
+    """
+    if mode == "off":
+        return "realtime off (config)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+    except (PermissionError, OSError, AttributeError) as err:
+        if mode == "on":
+            raise PermissionError(f"loop.realtime = \"on\" but SCHED_FIFO failed: {err}") from err
+        return f"realtime unavailable ({err.__class__.__name__}); running at normal priority"
+    return f"realtime SCHED_FIFO priority {RT_PRIORITY}"
+
+
+class Loop:
+    """Calls ``cycle(now_ns)`` every ``period_ns`` on ``clock`` until ``stop()``."""
+
+    def __init__(self, period_ns: int, clock: Clock, cycle: Callable[[int], None],
+                 realtime: str = "off") -> None:  # fmt: skip
+        self.period_ns = period_ns
+        self.clock = clock
+        self.cycle = cycle
+        self.realtime = realtime
+        self.realtime_status = "not started"
+        self.stats = CycleStats()
+        self._stop = threading.Event()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def run(self, until: Callable[[], bool] | None = None) -> None:
+        """Run cycles until stop() or ``until()`` is true (checked after each cycle)."""
+        self.realtime_status = enable_realtime(self.realtime)
+        log.info("control loop: period %.3f ms, %s", self.period_ns / 1e6, self.realtime_status)
+        # Other threads of this interpreter (the CLI, a compile-heavy import) may hold the GIL
+        # for a whole switch interval; keep that well below the period.
+        switch_s = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_s, self.period_ns / 1e9 / 8))
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again
+        gc.disable()
+        period = self.period_ns
+        clock = self.clock
+        stats = self.stats
+        deadline = clock.now_ns() + period
+        try:
+            while not self._stop.is_set():
+                clock.sleep_until(deadline)
+                start = clock.now_ns()
+                late = start - deadline
+                if late >= period:
+                    skipped = late // period
+                    stats.missed += skipped
+                    deadline += skipped * period
+                    late -= skipped * period
+                self.cycle(deadline)
+                work = clock.now_ns() - start
+                stats.record(late, work)
+                if until is not None and until():
+                    break
+                deadline += period
+                # Collect young garbage only when the cycle left most of its period free.
+                if stats.cycles % 256 == 0 and clock.now_ns() < deadline - period // 2:
+                    gc.collect(0)
+        finally:
+            sys.setswitchinterval(switch_s)
+            gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()

@@ -1,0 +1,143 @@
+"""Opens the bus (and the embedded simulator), builds the runtime and runs its loop.
+
+Direct-mode CLI commands and the service use this; tests use it with a SimClock.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from types import TracebackType
+
+import can
+
+from controller.axis import Axis, AxisState
+from controller.clock import Clock, MonotonicClock, SimClock
+from controller.config import Config
+from controller.errors import CommunicationError, InputError
+from controller.loop import Loop
+from controller.runtime import Runtime
+from sim.runner import SimRunner
+
+log = logging.getLogger(__name__)
+
+
+def open_bus(cfg: Config) -> can.BusABC:
+    """The configured python-can bus: virtual, socketcan, pcan, ... by config alone."""
+    kwargs: dict = {"interface": cfg.bus.interface, "channel": cfg.bus.channel}
+    if cfg.bus.interface == "virtual":
+        kwargs["receive_own_messages"] = False
+    else:
+        kwargs["bitrate"] = cfg.bus.bitrate
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as err:
+        raise CommunicationError(
+            f"cannot open CAN bus {cfg.bus.interface}:{cfg.bus.channel}: {err}"
+        ) from err
+
+
+class Session:
+    """Bus + embedded simulator + runtime + loop, as one context manager."""
+
+    def __init__(self, cfg: Config, clock: Clock | None = None,
+                 trace: can.Listener | None = None) -> None:  # fmt: skip
+        self.cfg = cfg
+        self.clock = clock or MonotonicClock()
+        self.sim_bus: can.BusABC | None = None
+        self.sim: SimRunner | None = None
+        self.bus = open_bus(cfg)
+        try:
+            if cfg.simulator.enabled:
+                if cfg.bus.interface != "virtual":
+                    raise InputError(
+                        f"simulator.enabled needs bus.interface = \"virtual\" (got "
+                        f"{cfg.bus.interface!r}); on a real bus run `motion sim` separately"
+                    )
+                self.sim_bus = open_bus(cfg)
+                self.sim = SimRunner(self.sim_bus, cfg)
+            self.runtime = Runtime(cfg, self.bus, trace)
+            if self.sim is not None:
+                if isinstance(self.clock, SimClock):
+                    self.clock.peers.append(self.sim.poll)  # also ticks while nobody cycles
+                else:
+                    # The embedded drive answers from the loop's own thread, right after the
+                    # SYNC went out: a thread of its own could be descheduled for whole
+                    # cycles on a busy or virtualized machine, which no real drive would be.
+                    self.runtime.after_send = self.sim.poll
+            # Simulated time never needs (and tests must not get) realtime priority.
+            realtime = "off" if isinstance(self.clock, SimClock) else cfg.loop.realtime
+            self.loop = Loop(cfg.loop.period_ns, self.clock, self.runtime.cycle, realtime)
+        except BaseException:
+            self.close()
+            raise
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+
+    def axis(self, name: str | None = None) -> Axis:
+        if name is None:
+            return next(iter(self.runtime.axes.values()))
+        try:
+            return self.runtime.axes[name]
+        except KeyError:
+            raise InputError(f"no axis named {name!r}") from None
+
+    # -- running the loop ------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Run the loop in a thread (real time)."""
+        self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.loop.run()
+        except BaseException as err:  # reported by the caller, never lost
+            log.exception("control loop died")
+            self.error = err
+
+    def run_until(self, done, timeout_s: float) -> bool:
+        """Run cycles in this thread until ``done()``; False on timeout (loop time)."""
+        end = self.clock.now_ns() + round(timeout_s * 1e9)
+        self.loop.run(until=lambda: done() or self.clock.now_ns() >= end)
+        return bool(done())
+
+    def wait(self, done, timeout_s: float, poll_s: float = 0.01) -> bool:
+        """Wait in the caller's thread while the loop thread runs (real time)."""
+        import time
+
+        end = time.monotonic() + timeout_s
+        while not done():
+            if self.error is not None:
+                raise CommunicationError(f"control loop died: {self.error}")
+            if time.monotonic() > end:
+                return False
+            time.sleep(poll_s)
+        return True
+
+    def ready(self) -> bool:
+        return all(a.state != AxisState.STARTING for a in self.runtime.axes.values())
+
+    def close(self) -> None:
+        """Stop the loop and release the bus; safe to call twice."""
+        if getattr(self, "loop", None) is not None and self._thread is not None:
+            self.loop.stop()
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self.sim is not None:
+            self.sim.stop()
+            self.sim = None
+        for bus in (self.sim_bus, self.bus):
+            if bus is not None:
+                try:
+                    bus.shutdown()
+                except can.CanError:
+                    pass
+        self.sim_bus = None
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:  # fmt: skip
+        self.close()

@@ -1,0 +1,64 @@
+"""Runs virtual drives on one bus: stepped deterministically or in a real-time thread."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import can
+
+from controller.config import Config
+from sim.drive import VirtualDrive
+
+
+class SimRunner:
+    """The virtual drives of every configured axis, sharing ``bus``.
+
+    ``poll(now_ns)`` handles what is waiting and runs the drives' timers (simulated time);
+    ``start()`` does the same from a thread on the monotonic clock (real time).
+    """
+
+    def __init__(self, bus: can.BusABC, cfg: Config) -> None:
+        self.bus = bus
+        self.drives = {
+            axis.name: VirtualDrive(bus, axis.node_id, cfg.simulator,
+                                    tpdo2_every=cfg.loop.tpdo2_every)  # fmt: skip
+            for axis in cfg.axes
+        }
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.clock: Callable[[], int] = time.monotonic_ns
+
+    def poll(self, now_ns: int) -> None:
+        for drive in self.drives.values():
+            drive.tick(now_ns)
+        while (msg := self.bus.recv(0.0)) is not None:
+            for drive in self.drives.values():
+                drive.handle(msg, now_ns)
+        for drive in self.drives.values():
+            drive.tick(now_ns)
+
+    def inject(self, axis: str, fault: str) -> None:
+        self.drives[axis].inject(fault)
+
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="virtual-drive", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            # Block on the bus (wakes the moment a SYNC arrives), but wake for heartbeats too.
+            msg = self.bus.recv(0.005)
+            now = self.clock()
+            for drive in self.drives.values():
+                if msg is not None:
+                    drive.handle(msg, now)
+                drive.tick(now)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
