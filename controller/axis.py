@@ -172,7 +172,9 @@ class Axis:
                 raise StartupError(f"axis {self.name}: {what}: no reply within 1 s")
             yield
 
-    def _sdo_write(self, index: int, sub: int, value: int, size: int) -> Generator[None, None, None]:
+    def _sdo_write(
+        self, index: int, sub: int, value: int, size: int
+    ) -> Generator[None, None, None]:
         t: Transfer = self.sdo.write(self.node, index, sub, value, size, self.now_ns)
         assert t.request is not None
         self.outbox.append(t.request)
@@ -258,8 +260,13 @@ class Axis:
         fe = abs(self.scaling.distance(v.following_error_counts))
         self.max_following_error = max(self.max_following_error, fe)
         if fe > self.cfg.following_error:
-            self._fault(Fault("following_error", f"following error {fe:.6g} {self.cfg.unit} "
-                              f"exceeds the limit {self.cfg.following_error:g} {self.cfg.unit}"))
+            self._fault(
+                Fault(
+                    "following_error",
+                    f"following error {fe:.6g} {self.cfg.unit} "
+                    f"exceeds the limit {self.cfg.following_error:g} {self.cfg.unit}",
+                )
+            )
 
     def _fault(self, fault: Fault) -> None:
         """Stop commanding motion, bring the axis to a controlled stop, report the cause."""
@@ -281,8 +288,10 @@ class Axis:
         if self.state == AxisState.FAULT:
             raise DriveFault(f"axis {self.name} is in fault: {self.faults[-1].message}; "
                              "run `motion reset`")  # fmt: skip
-        if self.state != AxisState.READY and self.state not in (AxisState.MOVING,
-                                                                 AxisState.STOPPING):
+        if self.state != AxisState.READY and self.state not in (
+            AxisState.MOVING,
+            AxisState.STOPPING,
+        ):
             raise DriveFault(f"axis {self.name} is {self.state.value}, not enabled")
 
     def check_target(self, target: float) -> None:
@@ -309,7 +318,9 @@ class Axis:
         """Move at ``velocity`` until stopped, stopping by itself at the soft limit."""
         lim = limits or self.limits
         if abs(velocity) > lim.vmax:
-            raise InputError(f"jog velocity {velocity:g} exceeds vmax {lim.vmax:g} {self.cfg.unit}/s")
+            raise InputError(
+                f"jog velocity {velocity:g} exceeds vmax {lim.vmax:g} {self.cfg.unit}/s"
+            )
         self._check_can_move()
         if velocity == 0.0:
             self.stop()

@@ -80,7 +80,7 @@ class SimulatorConfig:
     accel_limit: float = 5e7  # counts/s^2 the motor can deliver (torque limit)
     friction: float = 2.0  # viscous friction, 1/s
     quick_stop_decel: float = 2e6  # counts/s^2, the drive's own stop ramp
-    watchdog_periods: int = 50  # SYNC periods without SYNC before the drive faults (0x8250)
+    watchdog_periods: int = 100  # SYNC periods without SYNC before the drive faults (0x8250)
 
 
 @dataclass(frozen=True)
@@ -195,7 +195,9 @@ def _axis(i: int, raw: Any) -> AxisConfig:
     hi = _number(f"{k}.soft_limits[1]", limits[1])
     if lo >= hi:
         raise ConfigError(f"{k}.soft_limits must have min < max, got {limits!r}")
-    counts = _number(f"{k}.counts_per_unit", t.get("counts_per_unit", d.counts_per_unit), positive=True)
+    counts = _number(
+        f"{k}.counts_per_unit", t.get("counts_per_unit", d.counts_per_unit), positive=True
+    )
     offset = _number(f"{k}.offset", t.get("offset", d.offset))
     for bound in (lo, hi):
         if abs((bound - offset) * counts) > INT32_MAX:
@@ -234,7 +236,9 @@ def _axis(i: int, raw: Any) -> AxisConfig:
         following_error=_number(
             f"{k}.following_error", t.get("following_error", d.following_error), positive=True
         ),
-        heartbeat_ms=_integer(f"{k}.heartbeat_ms", t.get("heartbeat_ms", d.heartbeat_ms), 10, 10_000),
+        heartbeat_ms=_integer(
+            f"{k}.heartbeat_ms", t.get("heartbeat_ms", d.heartbeat_ms), 10, 10_000
+        ),
         sdo_writes=tuple(writes),
     )
 

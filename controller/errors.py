@@ -1,9 +1,9 @@
 """The controller's exception tree; each class carries the CLI exit code it maps to.
 
-    MotionError
-     +-- InputError          2  invalid input or configuration: nothing was sent to the drive
-     +-- DriveFault          3  the drive or the motion faulted (EMCY, following error, ...)
-     +-- CommunicationError  4  the CAN bus or the drive stopped answering
+MotionError
+ +-- InputError          2  invalid input or configuration: nothing was sent to the drive
+ +-- DriveFault          3  the drive or the motion faulted (EMCY, following error, ...)
+ +-- CommunicationError  4  the CAN bus or the drive stopped answering
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ import threading
 from collections.abc import Callable
 
 import numpy as np
-import numpy.ma  # noqa: F401  np.percentile imports it lazily: 40 ms under the GIL mid-run
+import numpy.ma
 
 from controller.clock import Clock
 
@@ -70,7 +70,7 @@ def enable_realtime(mode: str) -> str:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
     except (PermissionError, OSError, AttributeError) as err:
         if mode == "on":
-            raise PermissionError(f"loop.realtime = \"on\" but SCHED_FIFO failed: {err}") from err
+            raise PermissionError(f'loop.realtime = "on" but SCHED_FIFO failed: {err}') from err
         return f"realtime unavailable ({err.__class__.__name__}); running at normal priority"
     return f"realtime SCHED_FIFO priority {RT_PRIORITY}"
 

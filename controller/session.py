@@ -5,6 +5,7 @@ Direct-mode CLI commands and the service use this; tests use it with a SimClock.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from types import TracebackType
@@ -51,7 +52,7 @@ class Session:
             if cfg.simulator.enabled:
                 if cfg.bus.interface != "virtual":
                     raise InputError(
-                        f"simulator.enabled needs bus.interface = \"virtual\" (got "
+                        f'simulator.enabled needs bus.interface = "virtual" (got '
                         f"{cfg.bus.interface!r}); on a real bus run `motion sim` separately"
                     )
                 self.sim_bus = open_bus(cfg)
@@ -129,10 +130,8 @@ class Session:
             self.sim = None
         for bus in (self.sim_bus, self.bus):
             if bus is not None:
-                try:
+                with contextlib.suppress(can.CanError):
                     bus.shutdown()
-                except can.CanError:
-                    pass
         self.sim_bus = None
 
     def __enter__(self) -> Session:

@@ -24,7 +24,6 @@ from controller.drive.cia402 import (
     STATUS_REMOTE,
     STATUS_TARGET_REACHED,
     TRANSITIONS,
-    Command,
     PowerState,
     command_of,
 )
@@ -128,7 +127,7 @@ class VirtualDrive:
         if decoded is None:
             self.unknown += 1
             return
-        name, node, sig = decoded
+        name, _node, sig = decoded
         if name == "NMT":
             if sig["NMT_Node"] in (0, self.node):
                 self._on_nmt(sig["NMT_Command"], now_ns)
@@ -149,8 +148,10 @@ class VirtualDrive:
             self._booted = True
             self._boot(now_ns)
         hb_ms = self.od[(0x1017, 0)].value
-        if hb_ms and "heartbeat_loss" not in self.faults and (
-            self._last_heartbeat_ns is None or now_ns - self._last_heartbeat_ns >= hb_ms * 1e6
+        if (
+            hb_ms
+            and "heartbeat_loss" not in self.faults
+            and (self._last_heartbeat_ns is None or now_ns - self._last_heartbeat_ns >= hb_ms * 1e6)
         ):
             self._last_heartbeat_ns = now_ns
             self._send("Heartbeat", NMT_State=int(self.nmt))
@@ -297,7 +298,12 @@ class VirtualDrive:
     # -- SDO server ----------------------------------------------------------------------------
 
     def _on_sdo(self, sig: dict[str, int]) -> None:
-        index, sub, cmd, data = sig["SDO_Index"], sig["SDO_Subindex"], sig["SDO_Command"], sig["SDO_Data"]
+        index, sub, cmd, data = (
+            sig["SDO_Index"],
+            sig["SDO_Subindex"],
+            sig["SDO_Command"],
+            sig["SDO_Data"],
+        )
 
         def reply(command: int, value: int = 0) -> None:
             self._send("SDO_Response", SDO_Command=command, SDO_Index=index, SDO_Subindex=sub,
@@ -319,7 +325,9 @@ class VirtualDrive:
         if size != entry.size:
             return reply(sdo.ABORT, 0x06070010)
         value = sdo.from_u32(data, size, entry.signed)
-        if (entry.lo is not None and value < entry.lo) or (entry.hi is not None and value > entry.hi):
+        if (entry.lo is not None and value < entry.lo) or (
+            entry.hi is not None and value > entry.hi
+        ):
             return reply(sdo.ABORT, 0x06090030)
         if index == 0x6060 and self.state == PowerState.OPERATION_ENABLED and value != entry.value:
             return reply(sdo.ABORT, 0x08000022)

@@ -263,7 +263,7 @@ def test_sample_matches_at_and_extends_past_the_ends() -> None:
     assert traj.at(-1.0) == (1.0, 0.2, 0.1, 0.0)
     assert traj.at(traj.duration + 5.0) == (pytest.approx(4.0), 0.0, 0.0, 0.0)
     jog = plan_velocity(State(0.0), 0.5, Limits(1.0, 1.0, 1.0))
-    p, v, a, j = jog.at(jog.duration + 2.0)
+    p, v, a, _j = jog.at(jog.duration + 2.0)
     assert v == 0.5 and a == 0.0 and p == pytest.approx(jog.end[0] + 1.0)
 
 

@@ -80,7 +80,7 @@ def check_profile(
     """Dense checks: limits (speeding up vs slowing down), continuity, end state."""
     rel = 1e-9
     ts = np.linspace(0.0, traj.duration, points)
-    p, v, a, j = traj.sample(ts)
+    _p, v, a, j = traj.sample(ts)
     assert np.all(np.isfinite(traj.sample(ts)))
     assert np.max(np.abs(j)) <= limits.jmax * (1 + rel)
     # A start that will overshoot vmax whatever it does may reach ``vmax_seen`` (its stop speed).

@@ -20,13 +20,26 @@ def _do_check(args: argparse.Namespace) -> int:
     load = bus_load(cfg)
     info = {
         "config": cfg.source,
-        "bus": {"interface": cfg.bus.interface, "channel": cfg.bus.channel,
-                "bitrate": cfg.bus.bitrate},  # fmt: skip
+        "bus": {
+            "interface": cfg.bus.interface,
+            "channel": cfg.bus.channel,
+            "bitrate": cfg.bus.bitrate,
+        },
         "loop": {"period_ms": cfg.loop.period_ms, "realtime": cfg.loop.realtime},
         "simulator": cfg.simulator.enabled,
-        "axes": [{"name": a.name, "node_id": a.node_id, "unit": a.unit, "vmax": a.vmax,
-                  "amax": a.amax, "dmax": a.dmax, "jmax": a.jmax,
-                  "soft_limits": list(a.soft_limits)} for a in cfg.axes],  # fmt: skip
+        "axes": [
+            {
+                "name": a.name,
+                "node_id": a.node_id,
+                "unit": a.unit,
+                "vmax": a.vmax,
+                "amax": a.amax,
+                "dmax": a.dmax,
+                "jmax": a.jmax,
+                "soft_limits": list(a.soft_limits),
+            }
+            for a in cfg.axes
+        ],
         "bus_load_percent": round(load, 1),
     }
     if args.json:
@@ -37,11 +50,15 @@ def _do_check(args: argparse.Namespace) -> int:
           f"loop {cfg.loop.period_ms:g} ms, realtime {cfg.loop.realtime}; "
           f"embedded simulator {'on' if cfg.simulator.enabled else 'off'}")  # fmt: skip
     for a in cfg.axes:
-        print(f"axis {a.name}: node {a.node_id}, {a.counts_per_unit:g} counts/{a.unit}, "
-              f"vmax {a.vmax:g} amax {a.amax:g} dmax {a.dmax:g} jmax {a.jmax:g}, "
-              f"soft limits [{a.soft_limits[0]:g}, {a.soft_limits[1]:g}] {a.unit}")
+        print(
+            f"axis {a.name}: node {a.node_id}, {a.counts_per_unit:g} counts/{a.unit}, "
+            f"vmax {a.vmax:g} amax {a.amax:g} dmax {a.dmax:g} jmax {a.jmax:g}, "
+            f"soft limits [{a.soft_limits[0]:g}, {a.soft_limits[1]:g}] {a.unit}"
+        )
     print(f"bus load: {load:.1f}% of {cfg.bus.bitrate} bit/s (worst case, with bit stuffing)")
     if load > 70:
-        print("warning: bus load above 70%: lengthen loop.period_ms, raise bus.bitrate or "
-              "send TPDO2 less often (loop.tpdo2_every)")
+        print(
+            "warning: bus load above 70%: lengthen loop.period_ms, raise bus.bitrate or "
+            "send TPDO2 less often (loop.tpdo2_every)"
+        )
     return 0

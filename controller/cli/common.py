@@ -50,7 +50,8 @@ def limits_from(args: argparse.Namespace, axis: AxisConfig, *, capped: bool) -> 
             values[name] = axis_value
         elif capped and given > axis_value:
             raise InputError(
-                f"--{name} {given:g} exceeds the axis {axis.name!r} limit {axis_value:g} {axis.unit}"
+                f"--{name} {given:g} exceeds the axis {axis.name!r} limit "
+                f"{axis_value:g} {axis.unit}"
             )
         else:
             values[name] = given

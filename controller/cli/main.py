@@ -19,8 +19,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="motion", description="CAN-bus servo motion controller (CiA 402 CSP)."
     )
-    parser.add_argument("--config", help="config file (default: $MOTION_CONFIG, ./config.toml, "
-                        "/etc/motion/config.toml, built-in)")
+    parser.add_argument(
+        "--config",
+        help="config file (default: $MOTION_CONFIG, ./config.toml, "
+        "/etc/motion/config.toml, built-in)",
+    )
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in SUBCOMMANDS:

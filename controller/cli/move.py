@@ -40,8 +40,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.add_argument("--trace", metavar="FILE",
-                   help="record every frame (.asc, .blf, .log, .csv, ...) via can.Logger")
+    p.add_argument(
+        "--trace",
+        metavar="FILE",
+        help="record every frame (.asc, .blf, .log, .csv, ...) via can.Logger",
+    )
 
 
 def _trace(path: str | None):
@@ -115,10 +118,13 @@ def _finish(session: Session, axis: Axis) -> None:
     session.wait(lambda: axis.view.state.value != "OPERATION_ENABLED", 1.0)
 
 
-def _run_motion(args: argparse.Namespace, start_motion, target_of, planned_of) -> int:
+def _run_motion(args: argparse.Namespace, start_motion, target_of, planned_of,
+                precheck=None) -> int:  # fmt: skip
     cfg = config_mod.load(args.config)
     axis_cfg = cfg.axis(args.axis)
     limits = limits_from(args, axis_cfg, capped=True)
+    if precheck is not None:
+        precheck(axis_cfg, limits)  # bad input is refused before the bus is even opened
     cfg = config_mod.Config(cfg.bus, cfg.loop, cfg.service, (axis_cfg,), cfg.simulator, cfg.source)
     progress = _Progress(not args.json)
     with _trace(args.trace) as trace, Session(cfg, trace=trace) as session:
@@ -171,7 +177,13 @@ def _do_move(args: argparse.Namespace) -> int:
         axis.check_target(target)  # rejected before anything moves
         return plan_move(axis.cmd, target, limits).duration
 
-    return _run_motion(args, lambda ax, t, lim: ax.move(t, lim), target_of, planned_of)
+    def precheck(axis_cfg, limits) -> None:
+        lo, hi = axis_cfg.soft_limits
+        if not args.relative and not lo <= args.target <= hi:
+            raise InputError(f"target {args.target:g} {axis_cfg.unit} is outside the soft "
+                             f"limits [{lo:g}, {hi:g}] of axis {axis_cfg.name}")  # fmt: skip
+
+    return _run_motion(args, lambda ax, t, lim: ax.move(t, lim), target_of, planned_of, precheck)
 
 
 def _do_jog(args: argparse.Namespace) -> int:
@@ -180,5 +192,10 @@ def _do_jog(args: argparse.Namespace) -> int:
             raise InputError(f"jog velocity {args.velocity:g} exceeds vmax {limits.vmax:g}")
         return args.for_s or 0.0
 
+    def precheck(axis_cfg, limits) -> None:
+        if abs(args.velocity) > limits.vmax:
+            raise InputError(f"jog velocity {args.velocity:g} exceeds vmax {limits.vmax:g} "
+                             f"{axis_cfg.unit}/s")  # fmt: skip
+
     return _run_motion(args, lambda ax, t, lim: ax.jog(args.velocity, lim),
-                       lambda ax: ax.cmd.p, planned_of)  # fmt: skip
+                       lambda ax: ax.cmd.p, planned_of, precheck)  # fmt: skip

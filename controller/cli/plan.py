@@ -31,7 +31,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _summary(traj: Trajectory, target: float) -> dict:
     ts = np.linspace(0.0, traj.duration, 2001)
-    p, v, a, _ = traj.sample(ts)
+    _p, v, a, _ = traj.sample(ts)
     return {
         "target": target,
         "duration_s": traj.duration,
@@ -45,17 +45,21 @@ def _summary(traj: Trajectory, target: float) -> dict:
 
 
 def _print_table(summary: dict, unit: str) -> None:
-    print(f"move to {summary['target']:g} {unit}: {summary['duration_s']:.6f} s, "
-          f"peak velocity {summary['peak_velocity']:.6g} {unit}/s, "
-          f"peak acceleration {summary['peak_acceleration']:.6g} {unit}/s^2")
+    print(
+        f"move to {summary['target']:g} {unit}: {summary['duration_s']:.6f} s, "
+        f"peak velocity {summary['peak_velocity']:.6g} {unit}/s, "
+        f"peak acceleration {summary['peak_acceleration']:.6g} {unit}/s^2"
+    )
     print(f"{'#':>2} {'duration s':>12} {'jerk':>12} {'p':>14} {'v':>12} {'a':>12}")
     for i, s in enumerate(summary["segments"]):
-        print(f"{i:>2} {s['duration_s']:>12.6f} {s['jerk']:>12.5g} {s['p']:>14.6f} "
-              f"{s['v']:>12.6g} {s['a']:>12.6g}")
+        print(
+            f"{i:>2} {s['duration_s']:>12.6f} {s['jerk']:>12.5g} {s['p']:>14.6f} "
+            f"{s['v']:>12.6g} {s['a']:>12.6g}"
+        )
 
 
 def write_csv(traj: Trajectory, path: str, step_s: float) -> int:
-    ts = np.arange(0.0, traj.duration + step_s / 2, step_s)
+    ts = np.append(np.arange(0.0, traj.duration, step_s), traj.duration)  # the end included
     samples = traj.sample(ts)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
@@ -72,13 +76,16 @@ def write_plot(traj: Trajectory, path: str, unit: str, title: str) -> None:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise InputError(
-            "--plot needs matplotlib: pip install 'motion-controller[plot]'"
-        ) from None
+        raise InputError("--plot needs matplotlib: pip install 'motion-controller[plot]'") from None
     ts = np.linspace(0.0, traj.duration, 2000)
     samples = traj.sample(ts)
     fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8))
-    labels = [f"position ({unit})", f"velocity ({unit}/s)", f"accel ({unit}/s²)", f"jerk ({unit}/s³)"]
+    labels = [
+        f"position ({unit})",
+        f"velocity ({unit}/s)",
+        f"accel ({unit}/s²)",
+        f"jerk ({unit}/s³)",
+    ]
     for ax, y, label in zip(axes, samples, labels, strict=True):
         ax.plot(ts, y, linewidth=1.5)
         ax.set_ylabel(label)
@@ -101,8 +108,10 @@ def _do_plan(args: argparse.Namespace) -> int:
         rows = write_csv(traj, args.csv, args.step)
         print(f"wrote {rows} samples to {args.csv}", file=sys.stderr)
     if args.plot:
-        title = (f"{args.from_p:g} -> {args.target:g} {axis.unit}  (vmax {limits.vmax:g}, "
-                 f"amax {limits.amax:g}, dmax {limits.decel:g}, jmax {limits.jmax:g})")
+        title = (
+            f"{args.from_p:g} -> {args.target:g} {axis.unit}  (vmax {limits.vmax:g}, "
+            f"amax {limits.amax:g}, dmax {limits.decel:g}, jmax {limits.jmax:g})"
+        )
         write_plot(traj, args.plot, axis.unit, title)
         print(f"wrote plot to {args.plot}", file=sys.stderr)
     if args.json:

@@ -52,5 +52,7 @@ class DriveView:
             if code == 0:
                 self.emergencies.clear()  # "error reset or no error"
             else:
-                self.emergencies.append(Emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns))
+                self.emergencies.append(
+                    Emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns)
+                )
                 del self.emergencies[:-16]

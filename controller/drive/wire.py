@@ -58,7 +58,9 @@ class Wire:
 
     def encode(self, name: str, node: int = 1, **signals: int) -> can.Message:
         message = self.messages[name]
-        data = message.encode(signals, scaling=False, padding=True, strict=False) if signals else b""
+        data = (
+            message.encode(signals, scaling=False, padding=True, strict=False) if signals else b""
+        )
         return can.Message(arbitration_id=self.cob_id(name, node), data=data,
                            is_extended_id=False)  # fmt: skip
 

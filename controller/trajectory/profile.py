@@ -149,13 +149,13 @@ class Trajectory:
         before = idx < 0
         idx = np.clip(idx, 0, None)
         dt = np.where(before, 0.0, ts - t0[idx])
-        j = np.where(before, 0.0, j0[idx])
-        a = a0[idx]
-        v = v0[idx]
-        out[0] = p0[idx] + dt * (v + dt * (a / 2.0 + dt * j / 6.0))
-        out[1] = v + dt * (a + dt * j / 2.0)
-        out[2] = a + dt * j
-        out[3] = j
+        jerk = np.where(before, 0.0, j0[idx])
+        acc = a0[idx]
+        vel = v0[idx]
+        out[0] = p0[idx] + dt * (vel + dt * (acc / 2.0 + dt * jerk / 6.0))
+        out[1] = vel + dt * (acc + dt * jerk / 2.0)
+        out[2] = acc + dt * jerk
+        out[3] = jerk
         return out
 
     def time_at_position(self, p: float) -> float | None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 
@@ -64,7 +65,7 @@ def first_cubic_root(c3: float, c2: float, c1: float, c0: float, t_max: float) -
     points = [0.0, *cuts, t_max]
     scale = abs(c0) + abs(c1) * t_max + abs(c2) * t_max**2 + abs(c3) * t_max**3
     f_lo = c0
-    for lo, hi in zip(points, points[1:], strict=False):
+    for lo, hi in itertools.pairwise(points):
         f_hi = f(hi)
         if abs(f_hi) <= 1e-15 * scale:
             return hi

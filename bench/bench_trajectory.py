@@ -1,0 +1,64 @@
+"""Trajectory speed, side by side with Ruckig's Python binding on the same inputs (one run).
+
+    python bench/bench_trajectory.py [N]
+
+Reports medians and p99 in microseconds, and ratios against Ruckig measured in this run.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from ruckig import InputParameter, Ruckig
+from ruckig import Trajectory as RuckigTrajectory
+
+from controller.trajectory import Limits, State, plan_move
+
+
+def _times(fn, inputs) -> np.ndarray:
+    out = np.empty(len(inputs))
+    for i, x in enumerate(inputs):
+        t0 = time.perf_counter_ns()
+        fn(x)
+        out[i] = (time.perf_counter_ns() - t0) / 1e3
+    return out
+
+
+def main(n: int = 20_000) -> None:
+    rng = np.random.default_rng(0)
+    lim = Limits(vmax=1.0, amax=2.0, jmax=10.0)
+    cases = [(float(rng.uniform(-0.9, 0.9)), float(rng.uniform(-1, 1)), float(rng.normal() * 3))
+             for _ in range(n)]  # fmt: skip
+    otg, inp, out = Ruckig(1), InputParameter(1), RuckigTrajectory(1)
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1.0], [2.0], [10.0]
+    inp.target_velocity, inp.target_acceleration = [0.0], [0.0]
+
+    def ruckig_plan(c) -> None:
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [c[0]], [c[1]]
+        inp.target_position = [c[2]]
+        otg.calculate(inp, out)
+
+    ours = _times(lambda c: plan_move(State(0.0, c[0], c[1]), c[2], lim), cases)
+    theirs = _times(ruckig_plan, cases)
+    traj = plan_move(State(), 3.0, lim)
+    ts = list(rng.uniform(0, traj.duration, n))
+    at_ours = _times(traj.at, ts)
+    at_theirs = _times(out.at_time, ts)
+    grid = np.linspace(0, traj.duration, 10_000)
+    sample = _times(lambda _: traj.sample(grid), range(200))
+    print("| operation | ours median | ours p99 | Ruckig median | Ruckig p99 | ratio (median) |")
+    print("|---|---|---|---|---|---|")
+    for name, a, b in [("plan_move", ours, theirs), ("at(t)", at_ours, at_theirs)]:
+        print(f"| {name} | {np.median(a):.1f} us | {np.percentile(a, 99):.1f} us | "
+              f"{np.median(b):.2f} us | {np.percentile(b, 99):.2f} us | "
+              f"{np.median(a) / np.median(b):.0f}x |")  # fmt: skip
+    print(
+        f"| sample(10,000 points) | {np.median(sample):.0f} us | "
+        f"{np.percentile(sample, 99):.0f} us | | | |"
+    )
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 20_000)

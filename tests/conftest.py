@@ -1,0 +1,27 @@
+"""Shared fixtures: a controller session against the embedded virtual drive on simulated time."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from controller.clock import SimClock
+from controller.config import Config, parse
+from controller.session import Session
+
+_channels = itertools.count()
+
+
+def make_config(**axis: object) -> Config:
+    """The default config on a private virtual channel (tests run in parallel safely)."""
+    return parse({"bus": {"channel": f"test{next(_channels)}"}, "axis": [axis],
+                  "loop": {"realtime": "off"}})  # fmt: skip
+
+
+@pytest.fixture
+def session():
+    clock = SimClock()
+    with Session(make_config(), clock=clock) as s:
+        assert s.run_until(s.ready, 5.0), s.axis().faults
+        yield s

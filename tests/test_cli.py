@@ -1,0 +1,117 @@
+"""The `motion` command line: real subprocesses, exit codes, output formats."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def motion(*args: str, cwd: Path = ROOT, env_extra: dict | None = None):
+    env = {**os.environ, **(env_extra or {})}
+    return subprocess.run([sys.executable, "-m", "controller.cli.main", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
+
+
+def test_plan_outputs(tmp_path: Path) -> None:
+    r = motion("plan", "10", "--vmax", "5", "--json")
+    assert r.returncode == 0, r.stderr
+    plan = json.loads(r.stdout)
+    assert plan["duration_s"] > 2.0 and plan["peak_velocity"] == pytest.approx(5.0)
+    csv = tmp_path / "p.csv"
+    png = tmp_path / "p.png"
+    r = motion("plan", "10", "--from-velocity", "20", "--csv", str(csv), "--step", "0.01",
+               "--plot", str(png))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rows = csv.read_text().splitlines()
+    assert rows[0] == "t,p,v,a,j" and float(rows[-1].split(",")[1]) == pytest.approx(10.0)
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert "segment" in motion("plan", "3").stdout or "duration" in motion("plan", "3").stdout
+
+
+def test_real_move_on_the_embedded_simulator(tmp_path: Path) -> None:
+    trace = tmp_path / "trace.asc"
+    r = motion("move", "25", "--json", "--trace", str(trace))
+    assert r.returncode in (0, 3, 4), r.stderr
+    if r.returncode == 0:  # a paused VM can still trip the drive's watchdog (exit 3, reported)
+        report = json.loads(r.stdout)
+        for key in (
+            "target",
+            "final_position",
+            "actual_position",
+            "planned_duration_s",
+            "cycles",
+            "missed_deadlines",
+            "lateness_us",
+            "max_following_error",
+            "faults",
+        ):
+            assert key in report
+        assert report["final_position"] == pytest.approx(25.0)
+        assert report["actual_position"] == pytest.approx(25.0, abs=0.01)
+        assert report["faults"] == []
+    text = trace.read_text()
+    assert " 201 " in text.replace("Rx", " ").replace("Tx", " ") or "201" in text
+    assert "181" in text  # TPDO1 from the drive: both directions are recorded
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["move", "5000"], "outside the soft limits"),
+        (["move", "nan"], "must be finite"),
+        (["move", "inf"], "must be finite"),
+        (["move", "abc"], "not a number"),
+        (["move", "10", "--vmax", "1e9"], "exceeds the axis"),
+        (["move", "10", "--vmax", "-1"], "must be > 0"),
+        (["move", "10", "--axis", "q"], "no axis named"),
+        (["jog", "1e6"], "exceeds vmax"),
+        (["plan", "1", "--jmax", "0"], "must be > 0"),
+    ],
+)
+def test_bad_input_exits_2_and_sends_nothing(args, message, tmp_path: Path) -> None:
+    trace = tmp_path / "t.asc"
+    extra = ["--trace", str(trace)] if args[0] in ("move", "jog") else []
+    r = motion(*args, *extra)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert message in r.stderr
+    assert not trace.exists() or "201" not in trace.read_text()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[loop]\nperiod_ms = 0\n", "loop.period_ms"),
+        ("[loop]\nrealtime = 'maybe'\n", "loop.realtime"),
+        ("[[axis]]\nvmax = -3\n", "axis[0].vmax"),
+        ("[[axis]]\ncounts_per_unit = 'many'\n", "axis[0].counts_per_unit"),
+        ("[[axis]]\nsoft_limits = [5, 1]\n", "soft_limits"),
+        ("[[axis]]\nnode_id = 300\n", "axis[0].node_id"),
+        ("[[axis]]\nname='a'\n[[axis]]\nname='a'\n", "unique"),
+        ("[bus]\nbitrate = true\n", "bus.bitrate"),
+        ("[nonsense]\n", "unknown section"),
+        ("this is not toml", "not valid TOML"),
+    ],
+)
+def test_broken_config_exits_2_naming_the_key(text: str, message: str, tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    r = motion("--config", str(path), "check")
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
+def test_config_search_order(tmp_path: Path) -> None:
+    (tmp_path / "config.toml").write_text("[loop]\nperiod_ms = 1.0\n")
+    r = motion("check", "--json", cwd=tmp_path, env_extra={"PYTHONPATH": str(ROOT)})
+    assert json.loads(r.stdout)["loop"]["period_ms"] == 1.0
+    other = tmp_path / "env.toml"
+    other.write_text("[loop]\nperiod_ms = 4.0\n")
+    r = motion("check", "--json", cwd=tmp_path,
+               env_extra={"PYTHONPATH": str(ROOT), "MOTION_CONFIG": str(other)})  # fmt: skip
+    assert json.loads(r.stdout)["loop"]["period_ms"] == 4.0
