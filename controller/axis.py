@@ -128,7 +128,7 @@ class Axis:
                 self._task = None
             except StartupError as err:
                 self._task = None
-                self._fault(Fault("startup", str(err), communication="no reply" in str(err)))
+                self.fault(Fault("startup", str(err), communication="no reply" in str(err)))
         if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
             self._supervise(now_ns)
         # Trajectory time advances one period per cycle: after a stall (a late, skipped cycle)
@@ -235,7 +235,7 @@ class Axis:
         hb_ns = self.cfg.heartbeat_ms * 1_000_000
         since = v.last_heartbeat_ns if v.last_heartbeat_ns is not None else self._enabled_ns or 0
         if now_ns - since > 3 * hb_ns:
-            self._fault(Fault("heartbeat_lost", f"heartbeat lost: node {self.node} silent for "
+            self.fault(Fault("heartbeat_lost", f"heartbeat lost: node {self.node} silent for "
                               f"{(now_ns - since) / 1e6:.0f} ms", communication=True))  # fmt: skip
             return
         # Counted in cycles, not time: a stall of this process is not lost feedback.
@@ -243,24 +243,24 @@ class Axis:
             0 if v.last_tpdo1_ns == now_ns else self._cycles_without_feedback + 1
         )
         if self._cycles_without_feedback >= FEEDBACK_CYCLES:
-            self._fault(Fault("feedback_lost", f"feedback lost: no TPDO1 from node {self.node} "
+            self.fault(Fault("feedback_lost", f"feedback lost: no TPDO1 from node {self.node} "
                               f"for {self._cycles_without_feedback} cycles",
                               communication=True))  # fmt: skip
             return
         if len(v.emergencies) > self._seen_emcy:
             e = v.emergencies[-1]
             self._seen_emcy = len(v.emergencies)
-            self._fault(Fault("emcy", f"EMCY 0x{e.code:04X}: {e.message}"))
+            self.fault(Fault("emcy", f"EMCY 0x{e.code:04X}: {e.message}"))
             return
         if v.state != PowerState.OPERATION_ENABLED:
             what = "drive fault" if v.state == PowerState.FAULT else "drive left OPERATION_ENABLED"
-            self._fault(Fault("drive_fault", f"{what} (now {v.state.value}, statusword "
+            self.fault(Fault("drive_fault", f"{what} (now {v.state.value}, statusword "
                               f"0x{v.statusword or 0:04X})"))  # fmt: skip
             return
         fe = abs(self.scaling.distance(v.following_error_counts))
         self.max_following_error = max(self.max_following_error, fe)
         if fe > self.cfg.following_error:
-            self._fault(
+            self.fault(
                 Fault(
                     "following_error",
                     f"following error {fe:.6g} {self.cfg.unit} "
@@ -268,7 +268,7 @@ class Axis:
                 )
             )
 
-    def _fault(self, fault: Fault) -> None:
+    def fault(self, fault: Fault) -> None:
         """Stop commanding motion, bring the axis to a controlled stop, report the cause."""
         log.warning("axis %s: %s", self.name, fault.message)
         self.faults.append(fault)
@@ -304,15 +304,7 @@ class Axis:
     def move(self, target: float, limits: Limits | None = None) -> None:
         self.check_target(target)
         self._check_can_move()
-        lim = limits or self.limits
-
-        def apply() -> None:
-            if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
-                self.traj = plan_move(self.cmd, target, lim)
-                self.traj_start_ns = self.cmd_ns
-                self.state = AxisState.MOVING
-
-        self.commands.put(apply)
+        self._plan_motion(target, limits or self.limits)
 
     def jog(self, velocity: float, limits: Limits | None = None) -> None:
         """Move at ``velocity`` until stopped, stopping by itself at the soft limit."""
@@ -326,11 +318,14 @@ class Axis:
             self.stop()
             return
         edge = self.cfg.soft_limits[1] if velocity > 0 else self.cfg.soft_limits[0]
-        jog_limits = Limits(abs(velocity), lim.amax, lim.jmax, lim.dmax)
+        self._plan_motion(edge, Limits(abs(velocity), lim.amax, lim.jmax, lim.dmax))
+
+    def _plan_motion(self, target: float, limits: Limits) -> None:
+        """Queue a move to ``target``, planned in the cycle from the commanded state."""
 
         def apply() -> None:
             if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
-                self.traj = plan_move(self.cmd, edge, jog_limits)
+                self.traj = plan_move(self.cmd, target, limits)
                 self.traj_start_ns = self.cmd_ns
                 self.state = AxisState.MOVING
 

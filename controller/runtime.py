@@ -57,7 +57,7 @@ class Runtime:
         if self._failing_cycles >= SEND_FAIL_CYCLES:
             for axis in self.axes.values():
                 if axis.state != AxisState.FAULT:
-                    axis._fault(Fault("bus", f"CAN send failing for {self._failing_cycles} "
+                    axis.fault(Fault("bus", f"CAN send failing for {self._failing_cycles} "
                                       "cycles", communication=True))  # fmt: skip
         if self.on_cycle is not None:
             self.on_cycle(now_ns)

@@ -188,9 +188,7 @@ def _do_move(args: argparse.Namespace) -> int:
 
 def _do_jog(args: argparse.Namespace) -> int:
     def planned_of(axis: Axis, target: float, limits) -> float:
-        if abs(args.velocity) > limits.vmax:
-            raise InputError(f"jog velocity {args.velocity:g} exceeds vmax {limits.vmax:g}")
-        return args.for_s or 0.0
+        return args.for_s or 0.0  # velocity already checked by precheck
 
     def precheck(axis_cfg, limits) -> None:
         if abs(args.velocity) > limits.vmax:
