@@ -19,7 +19,7 @@ import can
 
 from controller.config import AxisConfig, LoopConfig
 from controller.drive.cia402 import ENABLE_PATH, Command, PowerState
-from controller.drive.nmt import NmtCommand
+from controller.drive.nmt import NmtCommand, nmt_frame
 from controller.drive.node import DriveView
 from controller.drive.scaling import Scaling
 from controller.drive.sdo import SdoClient, Transfer
@@ -185,8 +185,7 @@ class Axis:
 
     def _bring_up(self) -> Generator[None, None, None]:
         """NMT start, SDO configuration, then enable (DESIGN.md "Wire format")."""
-        self.outbox.append(self.wire.encode("NMT", NMT_Command=int(NmtCommand.START),
-                                            NMT_Node=self.node))  # fmt: skip
+        self.outbox.append(nmt_frame(self.wire, NmtCommand.START, self.node))
         value, index = _interpolation_period(self.loop_cfg.period_ms)
         sc = self.scaling
         lo, hi = sorted(sc.position_counts(x) for x in self.cfg.soft_limits)
@@ -224,7 +223,7 @@ class Axis:
         self._track_actual()
         self._enabled_ns = self.now_ns
         self._cycles_without_feedback = 0
-        self._seen_emcy = len(self.view.emergencies)
+        self._seen_emcy = self.view.emcy_count
         self.state = AxisState.READY
         log.info("axis %s: operation enabled at %.6f %s", self.name, self.cmd.p, self.cfg.unit)
 
@@ -247,9 +246,9 @@ class Axis:
                               f"for {self._cycles_without_feedback} cycles",
                               communication=True))  # fmt: skip
             return
-        if len(v.emergencies) > self._seen_emcy:
-            e = v.emergencies[-1]
-            self._seen_emcy = len(v.emergencies)
+        if v.emcy_count > self._seen_emcy and v.last_emergency is not None:
+            e = v.last_emergency
+            self._seen_emcy = v.emcy_count
             self.fault(Fault("emcy", f"EMCY 0x{e.code:04X}: {e.message}"))
             return
         if v.state != PowerState.OPERATION_ENABLED:
@@ -384,7 +383,7 @@ class Axis:
         if self.view.state == PowerState.FAULT:
             raise StartupError(f"axis {self.name}: drive stays in FAULT after {RESET_TRIES} resets")
         self.faults.clear()
-        self._seen_emcy = len(self.view.emergencies)
+        self._seen_emcy = self.view.emcy_count
         yield from self._enable()
 
     # -- reporting -------------------------------------------------------------------------------

@@ -187,7 +187,16 @@ class VirtualDrive:
         elif command == NmtCommand.PRE_OPERATIONAL:
             self.nmt = NmtState.PRE_OPERATIONAL
         elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
+            # Reset node restores the whole dictionary, reset communication only 0x1000-0x1FFF;
+            # either way the drive reboots with its power stage off (the motor stays put).
+            defaults = _object_dictionary()
+            for key, entry in defaults.items():
+                if command == NmtCommand.RESET_NODE or key[0] < 0x2000:
+                    self.od[key] = entry
             self.state = PowerState.NOT_READY_TO_SWITCH_ON
+            self.controlword = 0
+            self._pending = None
+            self._last_heartbeat_ns = None
             self._boot(now_ns)
 
     # -- CiA 402 -----------------------------------------------------------------------------

@@ -18,6 +18,8 @@ from controller.drive.cia402 import (
     decode_statusword,
 )
 from controller.drive.emcy import emcy_text
+from controller.drive.nmt import NmtCommand, NmtState, nmt_frame
+from controller.drive.node import DriveView
 from controller.drive.scaling import Scaling
 from controller.drive.wire import MalformedFrame, Wire, database
 from controller.errors import InputError
@@ -183,3 +185,89 @@ def test_sdo_success_and_aborts(pair: Pair) -> None:
     late = client.read(1, 0x6041, 0, now_ns=0)
     client.poll(10**9)
     assert late.done and "no reply" in (late.error or "")
+
+
+def _sync(pair: Pair) -> dict[str, dict]:
+    """One SYNC: the drive's answers by message name."""
+    pair.now += 2_000_000
+    return {name: sig for name, _node, sig in pair.exchange(pair.wire.encode("SYNC"))}
+
+
+def _state_after(pair: Pair, controlword: int) -> PowerState:
+    pair.exchange(pair.wire.encode("RPDO2", 1, Controlword=controlword))
+    return decode_statusword(_sync(pair)["TPDO1"]["Statusword"])
+
+
+def test_nmt_start_stop_pre_operational_and_reset(pair: Pair) -> None:
+    pair.master.recv(0)  # boot-up
+    heartbeat = {"NMT_State": None}
+
+    def command(cmd: NmtCommand) -> dict[str, dict]:
+        answers = {n: s for n, _, s in pair.exchange(nmt_frame(pair.wire, cmd, 1))}
+        pair.now += 200_000_000
+        pair.drive.tick(pair.now)
+        for name, _, sig in pair.exchange(pair.wire.encode("SYNC")):
+            answers[name] = sig
+        heartbeat.update(answers.get("Heartbeat", {}))
+        return answers
+
+    t = sdo.SdoClient(pair.wire).write(1, 0x1017, 0, 100, 2, 0)
+    pair.exchange(t.request)
+    assert "TPDO1" not in command(NmtCommand.PRE_OPERATIONAL)  # no PDOs before start
+    assert heartbeat["NMT_State"] == NmtState.PRE_OPERATIONAL
+    assert "TPDO1" in command(NmtCommand.START)
+    assert heartbeat["NMT_State"] == NmtState.OPERATIONAL
+    answers = command(NmtCommand.STOP)
+    assert "TPDO1" not in answers and heartbeat["NMT_State"] == NmtState.STOPPED
+    assert pair.exchange(sdo.SdoClient(pair.wire).read(1, 0x6041, 0, 0).request) == []
+    answers = command(NmtCommand.RESET_NODE)  # boots again, dictionary back to defaults
+    assert answers["Heartbeat"] == {"NMT_State": int(NmtState.BOOT_UP)}
+    assert pair.drive.od[(0x1017, 0)].value == 0
+    with pytest.raises(ValueError, match=r"0\.\.127"):
+        nmt_frame(pair.wire, NmtCommand.START, 128)
+
+
+# CiA 402 power state machine, written out from the standard (not from our shared table):
+# (from state, controlword, to state, transition number).
+SOD, RTSO, SO, OE, QSA = (PowerState.SWITCH_ON_DISABLED, PowerState.READY_TO_SWITCH_ON,
+                          PowerState.SWITCHED_ON, PowerState.OPERATION_ENABLED,
+                          PowerState.QUICK_STOP_ACTIVE)  # fmt: skip
+STANDARD = [
+    (SOD, 0x06, RTSO, 2), (RTSO, 0x07, SO, 3), (SO, 0x0F, OE, 4), (OE, 0x07, SO, 5),
+    (SO, 0x06, RTSO, 6), (RTSO, 0x00, SOD, 7), (RTSO, 0x02, SOD, 7), (OE, 0x06, RTSO, 8),
+    (OE, 0x00, SOD, 9), (SO, 0x00, SOD, 10), (SO, 0x02, SOD, 10), (OE, 0x02, QSA, 11),
+    (QSA, 0x00, SOD, 12), (QSA, 0x0F, OE, 16),
+    (SOD, 0x0F, SOD, None), (SOD, 0x07, SOD, None), (OE, 0x0F, OE, None),  # no transition
+]  # fmt: skip
+PATH = {SOD: [], RTSO: [0x06], SO: [0x06, 0x07], OE: [0x06, 0x07, 0x0F],
+        QSA: [0x06, 0x07, 0x0F, 0x02]}  # fmt: skip
+
+
+@pytest.mark.parametrize(("start", "controlword", "end", "number"), STANDARD)
+def test_every_power_state_transition_over_the_wire(pair, start, controlword, end, number):
+    pair.exchange(pair.wire.encode("NMT", NMT_Command=1, NMT_Node=1))
+    state = decode_statusword(_sync(pair)["TPDO1"]["Statusword"])
+    for word in PATH[start]:
+        state = _state_after(pair, word)
+    assert state == start
+    assert _state_after(pair, controlword) == end, f"transition {number}"
+
+
+def test_fault_reset_needs_a_rising_edge_and_a_cleared_cause(pair: Pair) -> None:
+    pair.exchange(pair.wire.encode("NMT", NMT_Command=1, NMT_Node=1))
+    for word in PATH[OE]:
+        _state_after(pair, word)
+    pair.drive.inject("emcy")
+    emcy = [s for n, _, s in pair.exchange(pair.wire.encode("SYNC")) if n == "EMCY"]
+    assert emcy[0]["ErrorCode"] == 0x4310
+    assert _state_after(pair, 0x80) == PowerState.FAULT  # the cause persists
+    pair.drive.inject("clear")
+    assert _state_after(pair, 0x80) == PowerState.FAULT  # bit 7 held: no edge
+    assert _state_after(pair, 0x00) == PowerState.FAULT
+    assert _state_after(pair, 0x80) == SOD  # transition 15 on the rising edge
+    # The master's view: an error EMCY is counted, the "no error" EMCY clears the active list.
+    view = DriveView(1)
+    view.on_frame("EMCY", {"ErrorCode": 0x4310, "ErrorRegister": 9}, 1)
+    view.on_frame("EMCY", {"ErrorCode": 0, "ErrorRegister": 0}, 2)
+    assert view.emcy_count == 1 and view.emergencies == []
+    assert view.last_emergency is not None and "temperature" in view.last_emergency.message

@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 from enum import IntEnum
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import can
+
+    from controller.drive.wire import Wire
 
 
 class NmtCommand(IntEnum):
@@ -25,3 +31,10 @@ def nmt_state_name(value: int) -> str:
         return NmtState(value).name
     except ValueError:
         return f"UNKNOWN(0x{value:02X})"
+
+
+def nmt_frame(wire: Wire, command: NmtCommand, node: int = 0) -> can.Message:
+    """The NMT frame commanding ``node`` (0: every node on the bus) to start, stop, reset, ..."""
+    if not 0 <= node <= 127:
+        raise ValueError(f"NMT node id must be in 0..127, got {node!r}")
+    return wire.encode("NMT", NMT_Command=int(command), NMT_Node=node)

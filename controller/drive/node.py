@@ -29,7 +29,9 @@ class DriveView:
     last_tpdo1_ns: int | None = None
     last_tpdo2_ns: int | None = None
     last_heartbeat_ns: int | None = None
-    emergencies: list[Emergency] = field(default_factory=list)
+    emergencies: list[Emergency] = field(default_factory=list)  # active ones, newest last
+    emcy_count: int = 0  # every error EMCY ever received: a new one is never missed
+    last_emergency: Emergency | None = None  # kept after an "error reset" EMCY
     booted: bool = False
 
     def on_frame(self, name: str, sig: dict[str, Any], now_ns: int) -> None:
@@ -52,7 +54,7 @@ class DriveView:
             if code == 0:
                 self.emergencies.clear()  # "error reset or no error"
             else:
-                self.emergencies.append(
-                    Emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns)
-                )
+                self.emcy_count += 1
+                self.last_emergency = Emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns)
+                self.emergencies.append(self.last_emergency)
                 del self.emergencies[:-16]

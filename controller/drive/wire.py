@@ -1,11 +1,15 @@
 """Frames on the wire, from the DBC (the single source of truth): encode and decode by name.
 
 Node n uses node 1's frames with the COB-ID offset by n - 1; NMT and SYNC are broadcast.
-Messages are looked up once; the hot path encodes and decodes without scaling or choices.
+Messages are looked up once. On the hot path, a message whose signals are all byte-aligned
+little-endian integers of 8, 16 or 32 bits (every PDO) is packed by a ``struct.Struct``
+compiled from the DBC's own layout at load time; the rest go through cantools.
 """
 
 from __future__ import annotations
 
+import struct
+from dataclasses import dataclass
 from functools import cache
 from importlib import resources
 from pathlib import Path
@@ -35,6 +39,38 @@ class MalformedFrame(ValueError):
     """A frame with a known id but the wrong length or content."""
 
 
+_STRUCT_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
+                 (32, False): "I", (32, True): "i"}  # fmt: skip
+
+
+def compile_layout(message: Message) -> struct.Struct | None:
+    """A struct for ``message`` if its signals tile its bytes as plain integers, else None."""
+    codes, offset = [], 0
+    for sig in sorted(message.signals, key=lambda s: s.start):
+        code = _STRUCT_CODES.get((sig.length, sig.is_signed))
+        if (code is None or sig.byte_order != "little_endian" or sig.start != offset
+                or sig.scale != 1 or sig.offset != 0):  # fmt: skip
+            return None
+        codes.append(code)
+        offset += sig.length
+    if offset != 8 * message.length:
+        return None
+    return struct.Struct("<" + "".join(codes))
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One message for one node, worked out once: what encode and decode need, flat."""
+
+    name: str
+    node: int  # 0 for broadcast frames
+    arbitration_id: int
+    length: int
+    message: Message
+    layout: struct.Struct | None
+    names: tuple[str, ...]  # signal order in the layout
+
+
 class Wire:
     """Encoder/decoder for every frame of the given node ids."""
 
@@ -42,46 +78,67 @@ class Wire:
         db = database()
         self.messages: dict[str, Message] = {name: db.get_message_by_name(name)
                                              for name in (*BROADCAST, *PER_NODE)}  # fmt: skip
-        # arbitration id -> (message name, node id) for every frame we may receive or send
-        self.by_id: dict[int, tuple[str, int]] = {}
+        self._frames: dict[tuple[str, int], _Frame] = {}
+        # arbitration id -> frame, for every frame we may receive or send
+        self._by_id: dict[int, _Frame] = {}
         for name in BROADCAST:
-            self.by_id[self.messages[name].frame_id] = (name, 0)
+            self._add(name, 0)
         for node in node_ids:
             if not 1 <= node <= 127:
                 raise ValueError(f"node id must be in 1..127, got {node!r}")
             for name in PER_NODE:
-                self.by_id[self.cob_id(name, node)] = (name, node)
+                self._add(name, node)
+
+    def _add(self, name: str, node: int) -> None:
+        m = self.messages[name]
+        signals = sorted(m.signals, key=lambda s: s.start)
+        frame = _Frame(name, node, self.cob_id(name, node), m.length, m,
+                       compile_layout(m) if signals else None,
+                       tuple(s.name for s in signals))  # fmt: skip
+        self._frames[(name, node)] = frame
+        self._by_id[frame.arbitration_id] = frame
 
     def cob_id(self, name: str, node: int) -> int:
         base = self.messages[name].frame_id
         return base if name in BROADCAST else base + node - 1
 
     def encode(self, name: str, node: int = 1, **signals: int) -> can.Message:
-        message = self.messages[name]
-        data = (
-            message.encode(signals, scaling=False, padding=True, strict=False) if signals else b""
-        )
-        return can.Message(arbitration_id=self.cob_id(name, node), data=data,
-                           is_extended_id=False)  # fmt: skip
+        """The frame ``name`` for ``node``; signals not given are 0. Out-of-range values raise."""
+        frame = self._frames.get((name, 0 if name in BROADCAST else node))
+        if frame is None:
+            raise ValueError(f"no frame {name!r} for node {node!r} on this wire")
+        if frame.layout is not None:
+            try:
+                data = frame.layout.pack(*[signals.get(n, 0) for n in frame.names])
+            except struct.error as err:
+                raise ValueError(f"{name}: {err} ({signals})") from err
+        elif frame.names:
+            data = frame.message.encode(signals, scaling=False, padding=True, strict=True)
+        else:
+            data = b""
+        return can.Message(arbitration_id=frame.arbitration_id, data=data, is_extended_id=False)
 
     def decode(self, msg: can.Message) -> tuple[str, int, dict[str, Any]] | None:
         """(message name, node id, signals), or None for an id that is not ours.
 
         Raises MalformedFrame for a known id with the wrong length or frame type.
         """
-        if msg.is_extended_id or msg.is_error_frame:
+        frame = self._by_id.get(msg.arbitration_id)
+        if frame is None or msg.is_extended_id or msg.is_error_frame:
             return None
-        entry = self.by_id.get(msg.arbitration_id)
-        if entry is None:
-            return None
-        name, node = entry
-        message = self.messages[name]
-        if msg.is_remote_frame or len(msg.data) != message.length:
+        data = msg.data
+        if len(data) != frame.length or msg.is_remote_frame:
             raise MalformedFrame(
-                f"{name} (0x{msg.arbitration_id:03X}) with {len(msg.data)} bytes, "
-                f"expected {message.length}"
+                f"{frame.name} (0x{msg.arbitration_id:03X}) with {len(data)} bytes, "
+                f"expected {frame.length}"
             )
-        if not message.signals:
-            return name, node, {}
-        signals = message.decode(bytes(msg.data), decode_choices=False, scaling=False)
-        return name, node, dict(signals)  # type: ignore[arg-type]
+        if frame.layout is not None:
+            return (
+                frame.name,
+                frame.node,
+                dict(zip(frame.names, frame.layout.unpack(data), strict=True)),
+            )
+        if not frame.names:
+            return frame.name, frame.node, {}
+        signals = frame.message.decode(bytes(data), decode_choices=False, scaling=False)
+        return frame.name, frame.node, dict(signals)  # type: ignore[arg-type]
