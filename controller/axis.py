@@ -9,6 +9,7 @@ Time names: ``*_ns`` on the loop's clock; ``traj_t`` is trajectory time in secon
 
 from __future__ import annotations
 
+import itertools
 import logging
 import queue
 from collections.abc import Callable, Generator
@@ -32,6 +33,10 @@ log = logging.getLogger(__name__)
 STEP_TIMEOUT_NS = 1_000_000_000  # each start-up step must be confirmed within this
 RESET_TRIES = 5
 FEEDBACK_CYCLES = 3  # cycles without TPDO1 before feedback counts as lost
+
+# Every command that decides the motion (move, jog, stop, disable, a fault) gets a number when
+# it is given; waiters compare it with what the axis applied and finished (see ``outcome``).
+_command_seq = itertools.count(1)
 
 
 class AxisState(Enum):
@@ -89,8 +94,13 @@ class Axis:
         self.cmd = State()  # commanded state at cmd_ns (user units)
         self.cmd_ns = 0
         self.setpoint: tuple[int, int] | None = None  # next RPDO1 (counts, counts/s)
-        self.max_following_error = 0.0
+        self.max_following_error = 0.0  # since the last motion command
         self.moves_done = 0
+        self.fault_count = 0  # faults ever raised: a waiter's fault is never missed
+        self.active_seq = 0  # the motion command in charge now
+        self.finished_seq = 0  # the last motion command that ran to its end
+        self.refused_seq = 0  # the last one that could not apply when its cycle came
+        self.applied_seq = 0  # the highest one whose cycle came (applied or refused)
         self.now_ns = 0
         self._enabled_ns: int | None = None
         self._seen_emcy = 0
@@ -151,6 +161,7 @@ class Axis:
                 if self.state in (AxisState.MOVING, AxisState.STOPPING):
                     self.state = AxisState.READY
                     self.moves_done += 1
+                    self.finished_seq = self.active_seq
         self.cmd_ns = at_ns
         self.setpoint = (self.scaling.position_counts(self.cmd.p),
                          self.scaling.velocity_counts(self.cmd.v))  # fmt: skip
@@ -270,6 +281,8 @@ class Axis:
     def fault(self, fault: Fault) -> None:
         """Stop commanding motion, bring the axis to a controlled stop, report the cause."""
         log.warning("axis %s: %s", self.name, fault.message)
+        self.fault_count += 1
+        self.active_seq = next(_command_seq)  # whatever was commanded is over
         self.faults.append(fault)
         del self.faults[:-16]
         self.state = AxisState.FAULT
@@ -300,12 +313,13 @@ class Axis:
                              f"[{lo:g}, {hi:g}] of axis {self.name}")  # fmt: skip
         self.scaling.position_counts(target)
 
-    def move(self, target: float, limits: Limits | None = None) -> None:
+    def move(self, target: float, limits: Limits | None = None) -> int:
+        """Queue a move to ``target``; returns its command number (see ``outcome``)."""
         self.check_target(target)
         self._check_can_move()
-        self._plan_motion(target, limits or self.limits)
+        return self._plan_motion(target, limits or self.limits)
 
-    def jog(self, velocity: float, limits: Limits | None = None) -> None:
+    def jog(self, velocity: float, limits: Limits | None = None) -> int:
         """Move at ``velocity`` until stopped, stopping by itself at the soft limit."""
         lim = limits or self.limits
         if abs(velocity) > lim.vmax:
@@ -314,43 +328,76 @@ class Axis:
             )
         self._check_can_move()
         if velocity == 0.0:
-            self.stop()
-            return
+            return self.stop()
         edge = self.cfg.soft_limits[1] if velocity > 0 else self.cfg.soft_limits[0]
-        self._plan_motion(edge, Limits(abs(velocity), lim.amax, lim.jmax, lim.dmax))
+        return self._plan_motion(edge, Limits(abs(velocity), lim.amax, lim.jmax, lim.dmax))
 
-    def _plan_motion(self, target: float, limits: Limits) -> None:
+    def _plan_motion(self, target: float, limits: Limits) -> int:
         """Queue a move to ``target``, planned in the cycle from the commanded state."""
+        seq = next(_command_seq)
 
         def apply() -> None:
+            self.applied_seq = max(self.applied_seq, seq)
             if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
                 self.traj = plan_move(self.cmd, target, limits)
                 self.traj_start_ns = self.cmd_ns
                 self.state = AxisState.MOVING
+                self.active_seq = seq
+                self.max_following_error = 0.0
+            else:
+                self.refused_seq = seq
 
         self.commands.put(apply)
+        return seq
 
-    def stop(self, quick: bool = False) -> None:
+    def stop(self, quick: bool = False) -> int:
+        """Queue a jerk-limited stop (``quick``: the drive's quick stop, which disables)."""
+        seq = next(_command_seq)
+
         def apply() -> None:
+            self.applied_seq = max(self.applied_seq, seq)
             if quick and self.view.state == PowerState.OPERATION_ENABLED:
                 self.controlword = int(Command.QUICK_STOP)
                 self.state = AxisState.DISABLED
                 self._enabled_ns = None
+                self.traj = None
+                self.active_seq = self.finished_seq = seq
             elif self.state in (AxisState.MOVING, AxisState.STOPPING, AxisState.READY):
                 self.traj = plan_velocity(self.cmd, 0.0, self.limits)
                 self.traj_start_ns = self.cmd_ns
                 self.state = AxisState.STOPPING
+                self.active_seq = seq
+            else:  # nothing to stop
+                self.active_seq = self.finished_seq = seq
 
         self.commands.put(apply)
+        return seq
 
-    def disable(self) -> None:
+    def disable(self) -> int:
+        seq = next(_command_seq)
+
         def apply() -> None:
+            self.applied_seq = max(self.applied_seq, seq)
             self.controlword = int(Command.SHUTDOWN)
             self.state = AxisState.DISABLED
             self._enabled_ns = None
             self._task = None
+            self.traj = None
+            self.active_seq = self.finished_seq = seq
 
         self.commands.put(apply)
+        return seq
+
+    def outcome(self, seq: int, faults_before: int) -> str | None:
+        """What became of command ``seq``: "done", "superseded", "refused", "fault" or None
+        while it is still running. ``faults_before`` is ``fault_count`` when it was given."""
+        if self.fault_count > faults_before:
+            return "fault"
+        if self.finished_seq == seq:
+            return "done"
+        if self.applied_seq < seq or self.active_seq == seq:
+            return None  # waiting for its cycle, or running
+        return "refused" if self.refused_seq == seq else "superseded"
 
     def enable(self) -> None:
         def apply() -> None:
@@ -400,6 +447,7 @@ class Axis:
     def status(self) -> dict:
         return {
             "name": self.name,
+            "unit": self.cfg.unit,
             "state": self.view.state.value,
             "axis_state": self.state.value,
             "position": self.position,

@@ -11,8 +11,12 @@ from typing import Protocol
 
 # Sleep in the kernel until this close to the deadline, then yield-spin the rest: the kernel
 # wakes late by tens of microseconds, and a spin that yields (sleep(0)) never starves other
-# threads of the interpreter (the embedded simulator, a receive thread).
+# threads of the interpreter (the embedded simulator, a receive thread). The margin adapts to
+# the oversleep this machine actually shows (SCHED_FIFO: ~20 us; normal priority: ~80 us), so
+# the spin burns as little CPU as the precision allows.
 SPIN_NS = 200_000
+SPIN_MIN_NS, SPIN_MAX_NS = 40_000, 500_000
+SPIN_WINDOW = 256  # sleeps per adaptation
 
 
 class Clock(Protocol):
@@ -24,8 +28,11 @@ class Clock(Protocol):
 class MonotonicClock:
     """Real time: ``time.monotonic_ns`` and a sleep that wakes early and finishes precisely."""
 
-    def __init__(self, spin_ns: int = SPIN_NS) -> None:
+    def __init__(self, spin_ns: int = SPIN_NS, adaptive: bool = True) -> None:
         self.spin_ns = spin_ns
+        self.adaptive = adaptive
+        self._worst_oversleep_ns = 0
+        self._sleeps = 0
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
@@ -33,9 +40,20 @@ class MonotonicClock:
     def sleep_until(self, deadline_ns: int) -> None:
         remaining = deadline_ns - time.monotonic_ns()
         if remaining > self.spin_ns:
+            wake_ns = deadline_ns - self.spin_ns
             time.sleep((remaining - self.spin_ns) / 1e9)
+            if self.adaptive:
+                self._adapt(time.monotonic_ns() - wake_ns)
         while time.monotonic_ns() < deadline_ns:
             time.sleep(0)  # releases the GIL
+
+    def _adapt(self, oversleep_ns: int) -> None:
+        """Spin margin = the worst oversleep of the last window, doubled, within bounds."""
+        self._worst_oversleep_ns = max(self._worst_oversleep_ns, oversleep_ns)
+        self._sleeps += 1
+        if self._sleeps >= SPIN_WINDOW:
+            self.spin_ns = min(SPIN_MAX_NS, max(SPIN_MIN_NS, 2 * self._worst_oversleep_ns))
+            self._worst_oversleep_ns = self._sleeps = 0
 
 
 class SimClock:

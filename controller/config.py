@@ -68,6 +68,21 @@ class AxisConfig:
     def limits(self) -> Limits:
         return Limits(self.vmax, self.amax, self.jmax, self.dmax)
 
+    def capped_limits(self, **overrides: float | None) -> Limits:
+        """The axis limits with per-move ``vmax/amax/dmax/jmax`` overrides, which may lower
+        them but never raise them (raises InputError naming the value)."""
+        from controller.errors import InputError  # errors does not import config
+
+        values = {}
+        for name in ("vmax", "amax", "dmax", "jmax"):
+            axis_value = getattr(self, name)
+            given = overrides.get(name)
+            if given is not None and given > axis_value:
+                raise InputError(f"{name} {given:g} exceeds the axis {self.name!r} limit "
+                                 f"{axis_value:g} {self.unit}")  # fmt: skip
+            values[name] = axis_value if given is None else given
+        return Limits(values["vmax"], values["amax"], values["jmax"], values["dmax"])
+
 
 @dataclass(frozen=True)
 class SimulatorConfig:

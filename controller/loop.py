@@ -34,11 +34,13 @@ class CycleStats:
         self.missed = 0
         self._lateness_ns = np.zeros(HISTORY, dtype=np.int64)
         self._work_ns = np.zeros(HISTORY, dtype=np.int64)
+        self._peer_ns = np.zeros(HISTORY, dtype=np.int64)
 
-    def record(self, lateness_ns: int, work_ns: int) -> None:
+    def record(self, lateness_ns: int, work_ns: int, peer_ns: int = 0) -> None:
         i = self.cycles % HISTORY
         self._lateness_ns[i] = lateness_ns
         self._work_ns[i] = work_ns
+        self._peer_ns[i] = peer_ns
         self.cycles += 1
 
     def _recent(self, arr: np.ndarray) -> np.ndarray:
@@ -48,7 +50,12 @@ class CycleStats:
         return _percentiles(self._recent(self._lateness_ns))
 
     def work_us(self) -> dict[str, float]:
+        """The controller's own work per cycle (without an embedded drive's)."""
         return _percentiles(self._recent(self._work_ns))
+
+    def peer_us(self) -> dict[str, float]:
+        """Work per cycle of the embedded virtual drive, run from the cycle (0 without it)."""
+        return _percentiles(self._recent(self._peer_ns))
 
 
 def _percentiles(samples_ns: np.ndarray) -> dict[str, float]:
@@ -76,9 +83,13 @@ def enable_realtime(mode: str) -> str:
 
 
 class Loop:
-    """Calls ``cycle(now_ns)`` every ``period_ns`` on ``clock`` until ``stop()``."""
+    """Calls ``cycle(now_ns)`` every ``period_ns`` on ``clock`` until ``stop()``.
 
-    def __init__(self, period_ns: int, clock: Clock, cycle: Callable[[int], None],
+    ``cycle`` may return the nanoseconds it spent on a peer's behalf (the embedded drive),
+    which are recorded apart from the controller's own work.
+    """
+
+    def __init__(self, period_ns: int, clock: Clock, cycle: Callable[[int], int | None],
                  realtime: str = "off") -> None:  # fmt: skip
         self.period_ns = period_ns
         self.clock = clock
@@ -121,9 +132,9 @@ class Loop:
                     stats.missed += skipped
                     deadline += skipped * period
                     late -= skipped * period
-                self.cycle(deadline)
-                work = clock.now_ns() - start
-                stats.record(late, work)
+                peer = self.cycle(deadline) or 0
+                work = clock.now_ns() - start - peer
+                stats.record(late, work, peer)
                 if until is not None and until():
                     break
                 deadline += period

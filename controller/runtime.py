@@ -42,14 +42,18 @@ class Runtime:
         # Runs between sending and receiving: the embedded drive answers the SYNC here.
         self.after_send: Callable[[int], None] | None = None
 
-    def cycle(self, now_ns: int) -> None:
+    def cycle(self, now_ns: int) -> int:
+        """One cycle; returns the nanoseconds spent in ``after_send`` (the embedded drive)."""
         ok = self._send(self._sync)
         for axis in self.axes.values():
             for msg in axis.frames():
                 ok = self._send(msg) and ok
         self._failing_cycles = 0 if ok else self._failing_cycles + 1
+        peer_ns = 0
         if self.after_send is not None:
+            t0 = time.perf_counter_ns()
             self.after_send(now_ns)
+            peer_ns = time.perf_counter_ns() - t0
         self._drain(now_ns)
         self.sdo.poll(now_ns)
         for axis in self.axes.values():
@@ -61,6 +65,7 @@ class Runtime:
                                       "cycles", communication=True))  # fmt: skip
         if self.on_cycle is not None:
             self.on_cycle(now_ns)
+        return peer_ns
 
     def _send(self, msg: can.Message) -> bool:
         for _ in range(1 + SEND_RETRIES):

@@ -13,6 +13,7 @@ from types import TracebackType
 import can
 
 from controller.axis import Axis, AxisState
+from controller.buslock import BusLock
 from controller.clock import Clock, MonotonicClock, SimClock
 from controller.config import Config
 from controller.errors import CommunicationError, InputError
@@ -42,12 +43,19 @@ class Session:
     """Bus + embedded simulator + runtime + loop, as one context manager."""
 
     def __init__(self, cfg: Config, clock: Clock | None = None,
-                 trace: can.Listener | None = None) -> None:  # fmt: skip
+                 trace: can.Listener | None = None, owner: str = "motion") -> None:  # fmt: skip
         self.cfg = cfg
         self.clock = clock or MonotonicClock()
         self.sim_bus: can.BusABC | None = None
         self.sim: SimRunner | None = None
-        self.bus = open_bus(cfg)
+        self._thread: threading.Thread | None = None
+        # Simulated time drives no real bus (tests): only real-time sessions take the lock.
+        self.lock = None if isinstance(self.clock, SimClock) else BusLock(cfg, owner)
+        try:
+            self.bus = open_bus(cfg)
+        except BaseException:
+            self.close()
+            raise
         try:
             if cfg.simulator.enabled:
                 if cfg.bus.interface != "virtual":
@@ -72,7 +80,6 @@ class Session:
         except BaseException:
             self.close()
             raise
-        self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
 
     def axis(self, name: str | None = None) -> Axis:
@@ -119,6 +126,50 @@ class Session:
     def ready(self) -> bool:
         return all(a.state != AxisState.STARTING for a in self.runtime.axes.values())
 
+    def status(self) -> dict:
+        """Every axis and the loop, as `motion status --json` prints it (DESIGN.md)."""
+        stats = self.loop.stats
+        return {
+            "axes": [a.status() for a in self.runtime.axes.values()],
+            "loop": {
+                "period_ms": self.cfg.loop.period_ms,
+                "cycles": stats.cycles,
+                "missed_deadlines": stats.missed,
+                "lateness_us": stats.lateness_us(),
+                "work_us": stats.work_us(),
+                "realtime": self.loop.realtime_status,
+            },
+            "bus": {
+                "interface": self.cfg.bus.interface,
+                "channel": self.cfg.bus.channel,
+                "malformed_frames": self.runtime.malformed_frames,
+                "foreign_frames": self.runtime.foreign_frames,
+                "send_errors": self.runtime.send_errors,
+            },
+            "simulator": self.sim is not None,
+        }
+
+    def report(self, axis: Axis, target: float, planned_s: float, cycles0: int = 0,
+               missed0: int = 0) -> dict:  # fmt: skip
+        """The report of one move (`motion move --json`, DESIGN.md), counted from cycles0."""
+        stats = self.loop.stats
+        return {
+            "axis": axis.name,
+            "target": target,
+            "final_position": axis.cmd.p,
+            "actual_position": axis.position,
+            "planned_duration_s": planned_s,
+            "cycles": stats.cycles - cycles0,
+            "missed_deadlines": stats.missed - missed0,
+            "lateness_us": stats.lateness_us(),
+            "work_us": stats.work_us(),
+            "embedded_drive_work_us": stats.peer_us(),
+            "max_following_error": axis.max_following_error,
+            "malformed_frames": self.runtime.malformed_frames,
+            "faults": [f.as_dict() for f in axis.faults],
+            "realtime": self.loop.realtime_status,
+        }
+
     def close(self) -> None:
         """Stop the loop and release the bus; safe to call twice."""
         if getattr(self, "loop", None) is not None and self._thread is not None:
@@ -128,11 +179,13 @@ class Session:
         if self.sim is not None:
             self.sim.stop()
             self.sim = None
-        for bus in (self.sim_bus, self.bus):
+        for bus in (self.sim_bus, getattr(self, "bus", None)):
             if bus is not None:
                 with contextlib.suppress(can.CanError):
                     bus.shutdown()
         self.sim_bus = None
+        if self.lock is not None:
+            self.lock.release()
 
     def __enter__(self) -> Session:
         return self

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import math
 
-from controller.config import AxisConfig
-from controller.errors import InputError
+from controller.config import AxisConfig, Config
+from controller.errors import CommunicationError
+from controller.service.client import Client
 from controller.trajectory import Limits
 
 
@@ -38,21 +39,33 @@ def add_limit_options(parser: argparse.ArgumentParser) -> None:
 
 
 def limits_from(args: argparse.Namespace, axis: AxisConfig, *, capped: bool) -> Limits:
-    """The axis limits with any --vmax/--amax/--dmax/--jmax overrides.
+    """The axis limits with any --vmax/--amax/--dmax/--jmax.
 
-    ``capped``: per-move limits may lower the axis limits, never raise them.
+    ``capped``: per-move limits may lower the axis limits, never raise them (offline
+    planning is free to explore higher ones).
     """
-    values = {}
-    for name in ("vmax", "amax", "dmax", "jmax"):
-        axis_value = getattr(axis, name)
-        given = getattr(args, name, None)
-        if given is None:
-            values[name] = axis_value
-        elif capped and given > axis_value:
-            raise InputError(
-                f"--{name} {given:g} exceeds the axis {axis.name!r} limit "
-                f"{axis_value:g} {axis.unit}"
-            )
-        else:
-            values[name] = given
-    return Limits(values["vmax"], values["amax"], values["jmax"], values["dmax"])
+    given = {n: getattr(args, n, None) for n in ("vmax", "amax", "dmax", "jmax")}
+    if capped:
+        return axis.capped_limits(**given)
+
+    def pick(name: str, axis_value: float) -> float:
+        value = given[name]
+        return axis_value if value is None else value
+
+    v = {n: pick(n, getattr(axis, n)) for n in ("vmax", "amax", "dmax", "jmax")}
+    return Limits(v["vmax"], v["amax"], v["jmax"], v["dmax"])
+
+
+def service_client(cfg: Config) -> Client | None:
+    """A connection to motiond if it runs (the CLI is then its client), else None."""
+    return Client.if_running(cfg.service.socket)
+
+
+def require_service(cfg: Config, command: str) -> Client:
+    client = service_client(cfg)
+    if client is None:
+        raise CommunicationError(
+            f"`motion {command}` needs motiond, and none is serving on {cfg.service.socket} "
+            "(start it with `motiond` or `systemctl start motiond`)"
+        )
+    return client

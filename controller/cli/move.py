@@ -1,6 +1,8 @@
-"""`motion move TARGET` and `motion jog V`: direct mode, running their own control loop.
+"""`motion move TARGET` and `motion jog V`: through motiond when it runs, else direct mode.
 
-Ctrl-C during a move or jog is a controlled (jerk-limited) stop, never an abandoned axis.
+Direct mode runs its own control loop on the bus (and refuses while another controller owns
+it). Either way Ctrl-C during a move or jog is a controlled (jerk-limited) stop, never an
+abandoned axis, and the output, `--json` report and exit codes are the same.
 """
 
 from __future__ import annotations
@@ -15,16 +17,24 @@ import can
 
 from controller import config as config_mod
 from controller.axis import Axis, AxisState
-from controller.cli.common import add_limit_options, finite_float, limits_from, positive_float
+from controller.cli.common import (
+    add_limit_options,
+    finite_float,
+    limits_from,
+    positive_float,
+    service_client,
+)
+from controller.config import AxisConfig, Config
 from controller.errors import CommunicationError, DriveFault, InputError
+from controller.service.client import Client
 from controller.session import Session
-from controller.trajectory import plan_move
+from controller.trajectory import Limits, plan_move
 
 START_TIMEOUT_S = 10.0
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("move", help="move an axis to TARGET and wait (direct mode)")
+    p = subparsers.add_parser("move", help="move an axis to TARGET and wait")
     p.add_argument("target", type=finite_float, help="target position (user units)")
     p.add_argument("--relative", action="store_true", help="TARGET is relative to the position")
     add_limit_options(p)
@@ -43,7 +53,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--trace",
         metavar="FILE",
-        help="record every frame (.asc, .blf, .log, .csv, ...) via can.Logger",
+        help="record every frame (.asc, .blf, .log, .csv, ...) via can.Logger (direct mode)",
     )
 
 
@@ -63,14 +73,15 @@ class _Progress:
         self.enabled = enabled and sys.stderr.isatty()
         self._last = 0.0
 
-    def show(self, axis: Axis, fraction: float | None) -> None:
+    def show(self, name: str, unit: str, position: float | None, velocity: float | None,
+             fraction: float | None) -> None:  # fmt: skip
         if not self.enabled or time.monotonic() - self._last < 0.1:
             return
         self._last = time.monotonic()
-        pos = axis.position if axis.position is not None else float("nan")
+        pos = float("nan") if position is None else position
+        vel = float("nan") if velocity is None else velocity
         pct = "" if fraction is None else f" {100 * min(1.0, max(0.0, fraction)):5.1f}%"
-        sys.stderr.write(f"\r{axis.name} {pos:12.4f} {axis.cfg.unit}  "
-                         f"v {axis.cmd.v:10.4f} {axis.cfg.unit}/s{pct}   ")  # fmt: skip
+        sys.stderr.write(f"\r{name} {pos:12.4f} {unit}  v {vel:10.4f} {unit}/s{pct}   ")
         sys.stderr.flush()
 
     def done(self) -> None:
@@ -78,61 +89,136 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def _start(session: Session) -> Axis:
-    session.start()
-    if not session.wait(session.ready, START_TIMEOUT_S):
-        raise CommunicationError("the drive did not come up within "
-                                 f"{START_TIMEOUT_S:.0f} s")  # fmt: skip
-    return session.axis(session.cfg.axes[0].name)
+def _print_report(report: dict, unit: str, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(report, indent=2))
+        return
+    actual = report["actual_position"]
+    print(f"{report['axis']}: at {report['final_position']:.6g} {unit} "
+          f"(drive {'?' if actual is None else format(actual, '.6g')}) in "
+          f"{report['planned_duration_s']:.3f} s, {report['cycles']} cycles, "
+          f"{report['missed_deadlines']} missed, lateness p99 {report['lateness_us']['p99']} us, "
+          f"max following error {report['max_following_error']:.4g} {unit}")  # fmt: skip
 
 
-def _raise_fault(axis: Axis) -> None:
-    if axis.faults:
-        f = axis.faults[-1]
-        err = CommunicationError if f.communication else DriveFault
-        raise err(f"axis {axis.name}: {f.message}")
+def _fault_error(axis_name: str, fault: dict) -> Exception:
+    err = CommunicationError if fault.get("communication") else DriveFault
+    return err(f"axis {axis_name}: {fault['message']}")
 
 
-def _report(session: Session, axis: Axis, target: float, planned_s: float) -> dict:
-    stats = session.loop.stats
-    return {
-        "axis": axis.name,
-        "target": target,
-        "final_position": axis.cmd.p,
-        "actual_position": axis.position,
-        "planned_duration_s": planned_s,
-        "cycles": stats.cycles,
-        "missed_deadlines": stats.missed,
-        "lateness_us": stats.lateness_us(),
-        "work_us": stats.work_us(),
-        "max_following_error": axis.max_following_error,
-        "malformed_frames": session.runtime.malformed_frames,
-        "faults": [f.as_dict() for f in axis.faults],
-        "realtime": session.loop.realtime_status,
-    }
+# -- the two commands --------------------------------------------------------------------------
 
 
-def _finish(session: Session, axis: Axis) -> None:
-    """Leave the drive disabled and quiet, so it does not fault when the SYNCs stop."""
-    axis.disable()
-    session.wait(lambda: axis.view.state.value != "OPERATION_ENABLED", 1.0)
+def _do_move(args: argparse.Namespace) -> int:
+    cfg, axis_cfg, limits = _prepare(args)
+    if not args.relative:
+        lo, hi = axis_cfg.soft_limits
+        if not lo <= args.target <= hi:  # refused before the bus or the service is touched
+            raise InputError(f"target {args.target:g} {axis_cfg.unit} is outside the soft "
+                             f"limits [{lo:g}, {hi:g}] of axis {axis_cfg.name}")  # fmt: skip
+    client = service_client(cfg)
+    if client is not None:
+        with client:
+            given = client.call("move", axis=axis_cfg.name, target=args.target,
+                                relative=args.relative or None,
+                                **_limit_fields(args))  # fmt: skip
+            return _follow_via_service(client, args, axis_cfg, given)
+
+    def start(axis: Axis) -> tuple[float, float]:
+        target = (axis.cmd.p + args.target) if args.relative else args.target
+        axis.check_target(target)  # rejected before anything moves
+        planned = plan_move(axis.cmd, target, limits).duration
+        axis.move(target, limits)
+        return target, planned
+
+    return _run_direct(args, cfg, axis_cfg, start)
 
 
-def _run_motion(args: argparse.Namespace, start_motion, target_of, planned_of,
-                precheck=None) -> int:  # fmt: skip
+def _do_jog(args: argparse.Namespace) -> int:
+    cfg, axis_cfg, limits = _prepare(args)
+    if abs(args.velocity) > limits.vmax:
+        raise InputError(f"jog velocity {args.velocity:g} exceeds vmax {limits.vmax:g} "
+                         f"{axis_cfg.unit}/s")  # fmt: skip
+    client = service_client(cfg)
+    if client is not None:
+        with client:
+            given = client.call("jog", axis=axis_cfg.name, velocity=args.velocity,
+                                **_limit_fields(args))  # fmt: skip
+            return _follow_via_service(client, args, axis_cfg, given)
+
+    def start(axis: Axis) -> tuple[float, float]:
+        axis.jog(args.velocity, limits)
+        return axis.cmd.p, args.for_s or 0.0
+
+    return _run_direct(args, cfg, axis_cfg, start)
+
+
+def _prepare(args: argparse.Namespace) -> tuple[Config, AxisConfig, Limits]:
     cfg = config_mod.load(args.config)
     axis_cfg = cfg.axis(args.axis)
-    limits = limits_from(args, axis_cfg, capped=True)
-    if precheck is not None:
-        precheck(axis_cfg, limits)  # bad input is refused before the bus is even opened
-    cfg = config_mod.Config(cfg.bus, cfg.loop, cfg.service, (axis_cfg,), cfg.simulator, cfg.source)
+    return cfg, axis_cfg, limits_from(args, axis_cfg, capped=True)
+
+
+def _limit_fields(args: argparse.Namespace) -> dict:
+    return {n: getattr(args, n) for n in ("vmax", "amax", "dmax", "jmax")}
+
+
+# -- through the service -----------------------------------------------------------------------
+
+
+def _follow_via_service(client: Client, args: argparse.Namespace, axis_cfg: AxisConfig,
+                        given: dict) -> int:  # fmt: skip
+    """Wait for the command the service took, with progress; Ctrl-C stops the axis."""
+    if args.trace:
+        print("warning: --trace records frames in direct mode only; the service owns the bus",
+              file=sys.stderr)  # fmt: skip
+    progress = _Progress(not args.json)
+    seq, planned = given["seq"], given.get("planned_duration_s")
+    for_s = getattr(args, "for_s", None)
+    t0 = time.monotonic()
+    try:
+        while True:
+            if for_s is not None and time.monotonic() - t0 >= for_s:
+                seq = client.call("stop", axis=axis_cfg.name)["stops"][0]["seq"]
+                for_s = None
+            r = client.call("wait", seq=seq, timeout_s=0.1)
+            if r["done"]:
+                break
+            ax = r["axis"]
+            frac = (time.monotonic() - t0) / planned if planned else None
+            progress.show(ax["name"], axis_cfg.unit, ax["position"], ax["velocity"], frac)
+    except KeyboardInterrupt:
+        stop = client.call("stop", axis=axis_cfg.name)["stops"][0]["seq"]
+        client.call("wait", seq=stop, timeout_s=30.0)
+        progress.done()
+        print("error: interrupted: axis stopped under control", file=sys.stderr)
+        return 130
+    progress.done()
+    report = r["report"]
+    if given.get("target") is not None:
+        report["target"] = given["target"]
+    _print_report(report, axis_cfg.unit, args.json)
+    if r["outcome"] == "fault":
+        raise _fault_error(axis_cfg.name, r.get("fault") or {"message": "fault"})
+    if r["outcome"] in ("superseded", "refused"):
+        raise DriveFault(f"axis {axis_cfg.name}: the {given['kind']} was {r['outcome']} "
+                         "by another command")  # fmt: skip
+    return 0
+
+
+# -- direct mode -------------------------------------------------------------------------------
+
+
+def _run_direct(args: argparse.Namespace, cfg: Config, axis_cfg: AxisConfig, start) -> int:
+    cfg = Config(cfg.bus, cfg.loop, cfg.service, (axis_cfg,), cfg.simulator, cfg.source)
     progress = _Progress(not args.json)
     with _trace(args.trace) as trace, Session(cfg, trace=trace) as session:
-        axis = _start(session)
+        session.start()
+        if not session.wait(session.ready, START_TIMEOUT_S):
+            raise CommunicationError(f"the drive did not come up within {START_TIMEOUT_S:.0f} s")
+        axis = session.axis(axis_cfg.name)
         _raise_fault(axis)
-        target = target_of(axis)
-        planned = planned_of(axis, target, limits)
-        start_motion(axis, target, limits)
+        target, planned = start(axis)
         deadline = None if getattr(args, "for_s", None) is None else time.monotonic() + args.for_s
         t0 = time.monotonic()
         try:
@@ -144,7 +230,7 @@ def _run_motion(args: argparse.Namespace, start_motion, target_of, planned_of,
                     axis.stop()
                     deadline = None
                 frac = (time.monotonic() - t0) / planned if planned else None
-                progress.show(axis, frac)
+                progress.show(axis.name, axis.cfg.unit, axis.position, axis.cmd.v, frac)
                 time.sleep(0.02)
         except KeyboardInterrupt:
             axis.stop()
@@ -155,45 +241,20 @@ def _run_motion(args: argparse.Namespace, start_motion, target_of, planned_of,
             return 130
         progress.done()
         session.wait(lambda: axis.view.following_error_counts == 0 or bool(axis.faults), 0.2)
-        report = _report(session, axis, target, planned)
+        report = session.report(axis, target, planned)
         _finish(session, axis)
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        print(f"{axis.name}: at {report['final_position']:.6g} {axis.cfg.unit} "
-              f"(drive {report['actual_position']:.6g}) in {report['planned_duration_s']:.3f} s, "
-              f"{report['cycles']} cycles, {report['missed_deadlines']} missed, lateness p99 "
-              f"{report['lateness_us']['p99']} us, max following error "
-              f"{report['max_following_error']:.4g} {axis.cfg.unit}")  # fmt: skip
+    _print_report(report, axis.cfg.unit, args.json)
     _raise_fault(axis)
     return 0
 
 
-def _do_move(args: argparse.Namespace) -> int:
-    def target_of(axis: Axis) -> float:
-        return (axis.cmd.p + args.target) if args.relative else args.target
-
-    def planned_of(axis: Axis, target: float, limits) -> float:
-        axis.check_target(target)  # rejected before anything moves
-        return plan_move(axis.cmd, target, limits).duration
-
-    def precheck(axis_cfg, limits) -> None:
-        lo, hi = axis_cfg.soft_limits
-        if not args.relative and not lo <= args.target <= hi:
-            raise InputError(f"target {args.target:g} {axis_cfg.unit} is outside the soft "
-                             f"limits [{lo:g}, {hi:g}] of axis {axis_cfg.name}")  # fmt: skip
-
-    return _run_motion(args, lambda ax, t, lim: ax.move(t, lim), target_of, planned_of, precheck)
+def _raise_fault(axis: Axis) -> None:
+    if axis.faults:
+        f = axis.faults[-1]
+        raise _fault_error(axis.name, {"message": f.message, "communication": f.communication})
 
 
-def _do_jog(args: argparse.Namespace) -> int:
-    def planned_of(axis: Axis, target: float, limits) -> float:
-        return args.for_s or 0.0  # velocity already checked by precheck
-
-    def precheck(axis_cfg, limits) -> None:
-        if abs(args.velocity) > limits.vmax:
-            raise InputError(f"jog velocity {args.velocity:g} exceeds vmax {limits.vmax:g} "
-                             f"{axis_cfg.unit}/s")  # fmt: skip
-
-    return _run_motion(args, lambda ax, t, lim: ax.jog(args.velocity, lim),
-                       lambda ax: ax.cmd.p, planned_of, precheck)  # fmt: skip
+def _finish(session: Session, axis: Axis) -> None:
+    """Leave the drive disabled and quiet, so it does not fault when the SYNCs stop."""
+    axis.disable()
+    session.wait(lambda: axis.view.state.value != "OPERATION_ENABLED", 1.0)

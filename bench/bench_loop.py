@@ -1,0 +1,151 @@
+"""The control loop at 1 kHz with one axis moving, beside a plain ``time.sleep(period)`` loop.
+
+    python bench/bench_loop.py [--seconds 60] [--period-ms 1] [--load]
+
+Both run in this process, one after the other, for the same time. The baseline wakes with
+``time.sleep(period)``; its lateness is each wake's delay past the time it asked for (its
+drift against absolute deadlines is worse still, and reported apart).
+Ours runs the whole controller (SYNC + RPDO1 out, the embedded virtual drive answering,
+supervision, trajectory) on back-and-forth moves. ``--load`` keeps the other core busy with a
+spinning process for the whole run. Reports lateness p50/p99/max, missed deadlines, work per
+cycle, CPU as % of one core, and the ratio of the p99s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import resource
+import sys
+import time
+
+import numpy as np
+
+from controller.clock import MonotonicClock
+from controller.config import parse
+from controller.session import Session
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def plain_sleep_loop(period_s: float, seconds: float) -> dict:
+    period_ns = round(period_s * 1e9)
+    n = round(seconds / period_s)
+    late = np.empty(n, dtype=np.int64)
+    cpu0, t0 = _cpu_s(), time.monotonic()
+    first = time.monotonic_ns()
+    missed = 0
+    for i in range(n):
+        asked = time.monotonic_ns() + period_ns
+        time.sleep(period_s)
+        late[i] = time.monotonic_ns() - asked
+        if late[i] >= period_ns:
+            missed += 1
+    wall = time.monotonic() - t0
+    drift_ms = (time.monotonic_ns() - first - n * period_ns) / 1e6
+    return {"lateness_us": _pct(late), "missed": missed, "cycles": n, "drift_ms": drift_ms,
+            "cpu_pct": 100 * (_cpu_s() - cpu0) / wall}  # fmt: skip
+
+
+def controller_loop(period_ms: float, seconds: float) -> dict:
+    cfg = parse({"bus": {"channel": "bench-loop"}, "loop": {"period_ms": period_ms},
+                 "simulator": {"watchdog_periods": 1000}})  # fmt: skip
+    with Session(cfg, clock=MonotonicClock()) as s:
+        s.start()
+        assert s.wait(s.ready, 10.0), "drive did not come up"
+        axis = s.axis()
+        time.sleep(0.2)
+        stats = s.loop.stats
+        first_cycle, first_missed = stats.cycles, stats.missed
+        cpu0, t0 = _cpu_s(), time.monotonic()
+        target = 50.0
+        moves = 0
+        while time.monotonic() - t0 < seconds:
+            if not axis.moving:
+                axis.move(target)
+                target = -target
+                moves += 1
+            if axis.faults:
+                raise SystemExit(f"axis faulted: {axis.faults[-1].message}")
+            time.sleep(0.01)
+        wall = time.monotonic() - t0
+        cpu = _cpu_s() - cpu0
+        n = stats.cycles - first_cycle
+        kept = min(n, len(stats._lateness_ns))
+
+        def recent(arr: np.ndarray) -> np.ndarray:  # the last ``kept`` cycles of the ring
+            end = stats.cycles % len(arr)
+            return np.roll(arr, -end)[-kept:] if stats.cycles >= len(arr) else arr[:end][-kept:]
+
+        result = {"lateness_us": _pct(recent(stats._lateness_ns)),
+                  "work_us": _pct(recent(stats._work_ns)),
+                  "drive_us": _pct(recent(stats._peer_ns)),
+                  "missed": stats.missed - first_missed, "cycles": n, "moves": moves,
+                  "cpu_pct": 100 * cpu / wall, "realtime": s.loop.realtime_status}  # fmt: skip
+        axis.disable()
+        time.sleep(0.05)
+    return result
+
+
+def _pct(ns: np.ndarray) -> dict:
+    p50, p99 = np.percentile(ns, [50, 99])
+    return {"p50": p50 / 1e3, "p99": p99 / 1e3, "max": float(ns.max()) / 1e3}
+
+
+def _spin(stop_at: float) -> None:
+    os.nice(0)
+    while time.monotonic() < stop_at:
+        pass
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--period-ms", type=float, default=1.0)
+    ap.add_argument("--load", action="store_true", help="keep the other core busy")
+    args = ap.parse_args()
+    load = None
+    if args.load:
+        load = multiprocessing.Process(
+            target=_spin, args=(time.monotonic() + 2 * args.seconds + 30,)
+        )
+        load.start()
+    try:
+        base = plain_sleep_loop(args.period_ms / 1e3, args.seconds)
+        ours = controller_loop(args.period_ms, args.seconds)
+    finally:
+        if load is not None:
+            load.terminate()
+    print(f"{args.seconds:g} s each at {1e3 / args.period_ms:g} Hz"
+          f"{', other core loaded' if args.load else ''}; Python {sys.version.split()[0]}; "
+          f"ours: {ours['realtime']}, {ours['moves']} moves")  # fmt: skip
+    print(
+        "| loop | lateness p50 | p99 | max | missed | work p50 / p99 | embedded drive p99 "
+        "| CPU (process) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for name, r in (("plain time.sleep(period)", base), ("controller (1 axis moving)", ours)):
+        lat = r["lateness_us"]
+        work = f"{r['work_us']['p50']:.0f} / {r['work_us']['p99']:.0f} us" if "work_us" in r else ""
+        drive = f"{r['drive_us']['p99']:.0f} us" if "drive_us" in r else ""
+        cells = [
+            f"{lat['p50']:.1f} us",
+            f"{lat['p99']:.1f} us",
+            f"{lat['max']:.0f} us",
+            f"{r['missed']} of {r['cycles']}",
+            work,
+            drive,
+            f"{r['cpu_pct']:.0f}%",
+        ]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    print(f"plain sleep loop drift against absolute deadlines: {base['drift_ms']:.0f} ms")
+    ratio = ours["lateness_us"]["p99"] / base["lateness_us"]["p99"]
+    print(f"lateness p99 ratio ours / plain sleep: {ratio:.2f} (target <= 0.25)")
+
+
+if __name__ == "__main__":
+    main()

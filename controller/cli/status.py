@@ -1,0 +1,60 @@
+"""`motion status [--json] [--watch]`: the axes and the loop, from motiond."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from controller import config as config_mod
+from controller.cli.common import require_service
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("status", help="show the axes and the loop (from motiond)")
+    p.add_argument("--json", action="store_true", help="print the status as JSON")
+    p.add_argument("--watch", action="store_true", help="live view until Ctrl-C")
+    p.add_argument("--interval", type=float, default=0.2, help="--watch refresh, seconds")
+    p.set_defaults(func=_do_status)
+
+
+def format_status(status: dict) -> str:
+    lines = []
+    for a in status["axes"]:
+        pos = "?" if a["position"] is None else f"{a['position']:.4f}"
+        vel = "?" if a["velocity"] is None else f"{a['velocity']:.4f}"
+        unit = a.get("unit", "")
+        line = (
+            f"{a['name']:<6} {a['state']:<22} {a.get('axis_state', ''):<9} "
+            f"pos {pos:>12} {unit}  v {vel:>10} {unit}/s{'  moving' if a['moving'] else ''}"
+        )
+        lines.append(line)
+        lines += [f"       fault {f['code']}: {f['message']}" for f in a["faults"]]
+    loop = status["loop"]
+    lat = loop["lateness_us"]
+    lines.append(f"loop {loop['period_ms']:g} ms: {loop['cycles']} cycles, "
+                 f"{loop['missed_deadlines']} missed, lateness p50/p99/max "
+                 f"{lat['p50']}/{lat['p99']}/{lat['max']} us")  # fmt: skip
+    return "\n".join(lines)
+
+
+def _do_status(args: argparse.Namespace) -> int:
+    cfg = config_mod.load(args.config)
+    with require_service(cfg, "status") as client:
+        if not args.watch:
+            status = client.call("status")
+            print(json.dumps(status, indent=2) if args.json else format_status(status))
+            return 0
+        tty = sys.stdout.isatty() and not args.json
+        try:
+            for status in client.events(max(0.02, args.interval)):
+                if args.json:
+                    print(json.dumps(status), flush=True)
+                elif tty:
+                    sys.stdout.write("\x1b[H\x1b[J" + format_status(status) + "\n")
+                    sys.stdout.flush()
+                else:
+                    print(format_status(status), flush=True)
+        except KeyboardInterrupt:
+            return 0
+    return 0

@@ -1,0 +1,1 @@
+"""motiond: the service that owns the bus and the loop, and its Unix-socket API."""
