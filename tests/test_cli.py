@@ -38,24 +38,18 @@ def test_plan_outputs(tmp_path: Path) -> None:
 def test_real_move_on_the_embedded_simulator(tmp_path: Path) -> None:
     trace = tmp_path / "trace.asc"
     r = motion("move", "25", "--json", "--trace", str(trace))
-    assert r.returncode in (0, 3, 4), r.stderr
-    if r.returncode == 0:  # a paused VM can still trip the drive's watchdog (exit 3, reported)
-        report = json.loads(r.stdout)
-        for key in (
-            "target",
-            "final_position",
-            "actual_position",
-            "planned_duration_s",
-            "cycles",
-            "missed_deadlines",
-            "lateness_us",
-            "max_following_error",
-            "faults",
-        ):
-            assert key in report
-        assert report["final_position"] == pytest.approx(25.0)
-        assert report["actual_position"] == pytest.approx(25.0, abs=0.01)
-        assert report["faults"] == []
+    if r.returncode == 3 and "0x8250" in r.stderr:
+        # A VM that pauses this process for > 200 ms trips the drive's SYNC watchdog, as it
+        # would on a real drive; that was detected and reported. Once more, on a calm machine.
+        r = motion("move", "25", "--json", "--trace", str(trace))
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    for key in ("target", "final_position", "actual_position", "planned_duration_s", "cycles",
+                "missed_deadlines", "lateness_us", "max_following_error", "faults"):  # fmt: skip
+        assert key in report
+    assert report["final_position"] == pytest.approx(25.0)
+    assert report["actual_position"] == pytest.approx(25.0, abs=0.01)
+    assert report["faults"] == []
     text = trace.read_text()
     assert " 201 " in text.replace("Rx", " ").replace("Tx", " ") or "201" in text
     assert "181" in text  # TPDO1 from the drive: both directions are recorded
@@ -115,3 +109,13 @@ def test_config_search_order(tmp_path: Path) -> None:
     r = motion("check", "--json", cwd=tmp_path,
                env_extra={"PYTHONPATH": str(ROOT), "MOTION_CONFIG": str(other)})  # fmt: skip
     assert json.loads(r.stdout)["loop"]["period_ms"] == 4.0
+
+
+def test_service_commands_without_a_service_exit_4(tmp_path: Path) -> None:
+    config = tmp_path / "config.toml"
+    config.write_text((ROOT / "config.toml").read_text().replace(
+        "/run/motiond/motiond.sock", str(tmp_path / "none.sock")))  # fmt: skip
+    for args in (["status"], ["stop"], ["enable"], ["reset"], ["inject", "emcy"]):
+        r = motion("--config", str(config), *args)
+        assert r.returncode == 4, (args, r.stderr)
+        assert "needs motiond" in r.stderr

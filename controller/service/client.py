@@ -64,8 +64,13 @@ class Client:
         try:
             self.sock.sendall((json.dumps(request) + "\n").encode())
         except OSError as err:
-            raise CommunicationError(f"lost the connection to motiond: {err}") from None
-        reply = self._read()
+            # The service may have refused us and hung up before we spoke: its reply says why.
+            try:
+                reply = self._read()
+            except CommunicationError:
+                raise CommunicationError(f"lost the connection to motiond: {err}") from None
+        else:
+            reply = self._read()
         if reply.get("ok"):
             return reply.get("result")
         error = reply.get("error") or {}

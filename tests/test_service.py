@@ -1,0 +1,376 @@
+"""motiond as systemd runs it: a real subprocess, a test NOTIFY_SOCKET, real Unix-socket clients."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from controller.service import api
+from controller.service.client import Client
+
+ROOT = Path(__file__).resolve().parents[1]
+_channels = itertools.count()
+
+
+class Notifications:
+    """The systemd side of sd_notify: a datagram socket collecting what the service says."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.1)
+        self.messages: list[tuple[float, str]] = []
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            for line in data.decode().splitlines():
+                self.messages.append((time.monotonic(), line))
+
+    def wait_for(self, prefix: str, timeout_s: float = 20.0, after: float = 0.0) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for t, line in list(self.messages):
+                if t >= after and line.startswith(prefix):
+                    return line
+            time.sleep(0.02)
+        raise AssertionError(f"no {prefix!r} from the service; got {self.messages[-5:]}")
+
+    def count(self, prefix: str, since: float) -> int:
+        return sum(1 for t, line in list(self.messages) if t >= since and line.startswith(prefix))
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join()
+        self.sock.close()
+
+
+class Service:
+    """A running motiond with its own bus channel, socket directory and notify socket."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.dir = workdir
+        self.socket = workdir / "motiond.sock"
+        self.channel = f"svc{os.getpid()}-{next(_channels)}"
+        self.config = workdir / "config.toml"
+        self.config.write_text(
+            (ROOT / "config.toml")
+            .read_text()
+            .replace("/run/motiond/motiond.sock", str(self.socket))
+            .replace('channel = "motion0"', f'channel = "{self.channel}"')
+        )
+        self.notify = Notifications(workdir / "notify.sock")
+        env = {**os.environ, "NOTIFY_SOCKET": str(self.notify.path), "WATCHDOG_USEC": "400000"}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "controller.service.main", "--config", str(self.config)],
+            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        self.ready = self.notify.wait_for("READY=1")
+
+    def client(self) -> Client:
+        return Client(str(self.socket))
+
+    def motion(self, *args: str, config: Path | None = None) -> subprocess.CompletedProcess:
+        cmd = [sys.executable, "-m", "controller.cli.main", "--config", str(config or self.config)]
+        return subprocess.run([*cmd, *args], cwd=ROOT, capture_output=True, text=True,
+                              timeout=60)  # fmt: skip
+
+    def stop(self) -> tuple[int, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            _, err = self.proc.communicate(timeout=30)
+        finally:
+            self.notify.close()
+        return self.proc.returncode, err
+
+
+def _workdir() -> Path:
+    # World-traversable, so the unprivileged-user test reaches the socket's own permissions.
+    d = Path(tempfile.mkdtemp(prefix="motiond-test-"))
+    d.chmod(0o755)
+    return d
+
+
+@pytest.fixture(scope="module")
+def service():
+    d = _workdir()
+    svc = Service(d)
+    yield svc
+    svc.stop()
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def raw(svc: Service, payload: bytes, timeout_s: float = 10.0) -> list[dict]:
+    """Send raw bytes on a fresh connection; the reply lines until the service stops talking."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(timeout_s)
+        s.connect(str(svc.socket))
+        s.sendall(payload)
+        s.shutdown(socket.SHUT_WR)
+        data = b""
+        while chunk := s.recv(65536):
+            data += chunk
+    return [json.loads(line) for line in data.splitlines()]
+
+
+# -- systemd -----------------------------------------------------------------------------------
+
+
+def test_ready_status_and_watchdog_from_the_loop(service: Service) -> None:
+    assert service.ready == "READY=1"
+    status = service.notify.wait_for("STATUS=x: ")  # with READY=1, then every second
+    assert "READY at" in status and "loop 2 ms" in status
+    t0 = time.monotonic()
+    time.sleep(1.0)
+    assert service.notify.count("WATCHDOG=1", t0) >= 3  # every WATCHDOG_USEC / 2 = 200 ms
+    # A stalled service stops the pings (systemd would restart it); it pings again after.
+    os.kill(service.proc.pid, signal.SIGSTOP)
+    try:
+        time.sleep(0.1)
+        stalled = time.monotonic()
+        time.sleep(0.6)
+        assert service.notify.count("WATCHDOG=1", stalled) == 0
+    finally:
+        os.kill(service.proc.pid, signal.SIGCONT)
+    resumed = time.monotonic()
+    service.notify.wait_for("WATCHDOG=1", 5.0, after=resumed)
+    # The drive saw no SYNC for 0.7 s: its own watchdog stopped it, and it stays stopped
+    # until reset; nothing moves by itself.
+    with service.client() as c:
+        axis = c.call("status")["axes"][0]
+        assert axis["state"] == "FAULT" and axis["moving"] is False
+        assert any("0x8250" in f["message"] for f in axis["faults"]), axis["faults"]
+        assert c.call("reset")["axes"][0]["state"] == "OPERATION_ENABLED"
+
+
+def test_unit_file_verifies() -> None:
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze is not installed here")
+    unit = (ROOT / "systemd" / "motiond.service").read_text()
+    for key in ("Type=notify", "WatchdogSec=", "RuntimeDirectory=", "User=", "Group=",
+                "Restart=", "LimitRTPRIO=", "NoNewPrivileges=yes", "ProtectSystem="):  # fmt: skip
+        assert key in unit, key
+    motiond = shutil.which("motiond") or str(Path(sys.executable).parent / "motiond")
+    with tempfile.TemporaryDirectory() as d:
+        # verify needs ExecStart to exist: point it at this installation's motiond
+        path = Path(d) / "motiond.service"
+        path.write_text(unit.replace("/opt/motion/.venv/bin/motiond", motiond))
+        r = subprocess.run([tool, "verify", str(path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "motiond.service" not in r.stderr, r.stderr  # no warnings about our unit
+
+
+# -- clients -----------------------------------------------------------------------------------
+
+
+def test_status_matches_the_documented_shape(service: Service) -> None:
+    with service.client() as c:
+        status = c.call("status")
+    (axis,) = status["axes"]
+    assert set(axis) >= {"name", "state", "position", "velocity", "moving", "faults"}
+    assert axis["state"] == "OPERATION_ENABLED" and axis["name"] == "x"
+    assert set(status["loop"]) >= {"period_ms", "cycles", "missed_deadlines", "lateness_us"}
+    assert set(status["loop"]["lateness_us"]) == {"p50", "p99", "max"}
+    r = service.motion("status", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["axes"][0]["name"] == "x"
+    r = service.motion("status")
+    assert r.returncode == 0 and "OPERATION_ENABLED" in r.stdout
+
+
+def test_clients_move_wait_and_supersede(service: Service) -> None:
+    r = service.motion("move", "12.5", "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["final_position"] == pytest.approx(12.5)
+    assert report["actual_position"] == pytest.approx(12.5, abs=0.01)
+    assert report["faults"] == [] and report["cycles"] > 10
+    with service.client() as a, service.client() as b, service.client() as watcher:
+        first = a.call("move", target=200.0)
+        second = b.call("move", target=-50.0)  # given later: it takes over, from where x is
+        waits = [watcher.call("wait", seq=first["seq"], timeout_s=20.0),
+                 b.call("wait", seq=second["seq"], timeout_s=20.0)]  # fmt: skip
+        assert waits[0]["outcome"] == "superseded"
+        assert waits[1]["outcome"] == "done"
+        assert waits[1]["report"]["final_position"] == pytest.approx(-50.0)
+        assert a.call("status")["axes"][0]["position"] == pytest.approx(-50.0, abs=0.01)
+    r = service.motion("move", "5000")  # outside the soft limits: refused, nothing moves
+    assert r.returncode == 2 and "soft limits" in r.stderr
+    r = service.motion("stop")
+    assert r.returncode == 0 and "stopped" in r.stdout
+
+
+def test_fault_then_reset_through_the_service(service: Service) -> None:
+    with service.client() as c:
+        given = c.call("move", target=300.0)
+        c.call("inject", fault="emcy")
+        result = c.call("wait", seq=given["seq"], timeout_s=10.0)
+        assert result["outcome"] == "fault" and "0x4310" in result["fault"]["message"]
+        assert c.call("status")["axes"][0]["state"] == "FAULT"
+        with pytest.raises(Exception, match="stays in FAULT"):
+            c.call("reset")  # the cause persists: the drive refuses
+        c.call("inject", fault="clear")
+        assert c.call("reset")["axes"][0]["state"] == "OPERATION_ENABLED"
+    r = service.motion("move", "0")
+    assert r.returncode == 0, r.stderr
+
+
+def test_direct_mode_refuses_while_the_service_owns_the_bus(service: Service) -> None:
+    other = service.dir / "other.toml"
+    other.write_text(
+        service.config.read_text().replace(
+            str(service.socket), str(service.dir / "nobody-here.sock")
+        )
+    )
+    r = service.motion("move", "3", config=other)
+    assert r.returncode == 4 and "in use by motiond" in r.stderr
+
+
+# -- hostile input -----------------------------------------------------------------------------
+
+BAD_REQUESTS = [
+    (b"not json\n", "bad_request"),
+    (b"[1, 2]\n", "bad_request"),
+    (b'{"op": "move", "target": NaN}\n', "bad_request"),
+    (b'{"op": "move", "target": Infinity}\n', "bad_request"),
+    (b'{"op": "move", "target": 1e999}\n', "bad_request"),
+    (b'{"op": "move", "target": "10"}\n', "bad_request"),
+    (b'{"op": "move", "target": true}\n', "bad_request"),
+    (b'{"op": "move"}\n', "bad_request"),
+    (b'{"op": "move", "target": 1, "targets": {"x": 1}}\n', "bad_request"),
+    (b'{"op": "move", "target": 1, "speed": 3}\n', "bad_request"),
+    (b'{"op": "move", "target": 5000}\n', "invalid_input"),
+    (b'{"op": "move", "target": 5, "vmax": 1e6}\n', "invalid_input"),
+    (b'{"op": "move", "target": 5, "vmax": -1}\n', "bad_request"),
+    (b'{"op": "move", "target": 5, "axis": "q"}\n', "invalid_input"),
+    (b'{"op": "jog", "velocity": 1e9}\n', "invalid_input"),
+    (b'{"op": "launch"}\n', "unknown_op"),
+    (b'{"op": 7}\n', "bad_request"),
+    (b'{"id": [1], "op": "status"}\n', "bad_request"),
+    (b'{"op": "wait", "seq": 999999999}\n', "invalid_input"),
+    (b'{"op": "inject", "fault": "meltdown"}\n', "invalid_input"),
+    (b"\xff\xfe\x00garbage\n", "bad_request"),
+    (b"[" * 100_000 + b"\n", "too_large"),
+]
+
+
+def test_hostile_requests_get_error_replies_and_change_nothing(service: Service) -> None:
+    with service.client() as c:
+        before = c.call("status")["axes"][0]
+    for payload, code in BAD_REQUESTS:
+        replies = raw(service, payload)
+        assert len(replies) == 1, (payload[:40], replies)
+        assert replies[0]["ok"] is False, payload[:40]
+        assert replies[0]["error"]["code"] == code, (payload[:40], replies[0])
+    # Many requests on one connection, ids echoed; a deep JSON bomb within the size limit.
+    lines = b"".join(b'{"id": %d, "op": "nope"}\n' % i for i in range(50))
+    replies = raw(service, lines + b"[" * 30_000 + b"\n")
+    assert [r["id"] for r in replies[:50]] == list(range(50))
+    assert replies[-1]["error"]["code"] == "bad_request"
+    # A client that never finishes its line holds only its own connection.
+    slow = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    slow.connect(str(service.socket))
+    slow.sendall(b'{"op": "move", "target": 3')
+    with service.client() as c:
+        after = c.call("status")["axes"][0]
+    slow.close()
+    assert after["axis_state"] == before["axis_state"] == "READY"
+    assert after["commanded_position"] == before["commanded_position"]
+    assert service.proc.poll() is None
+
+
+def test_an_unprivileged_user_is_refused(service: Service) -> None:
+    if os.geteuid() != 0:
+        pytest.skip("needs root to fork a process as nobody")
+    assert service.socket.stat().st_mode & 0o777 == 0o660
+
+    def as_nobody(path: str) -> str:
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: become nobody, try the service, report what happened
+            try:
+                os.setgroups([])
+                os.setgid(65534)
+                os.setuid(65534)
+                try:
+                    with Client(path, timeout_s=5.0) as c:
+                        c.call("move", target=1.0)
+                        result = "accepted"
+                except Exception as err:
+                    result = f"{type(err).__name__}: {err}"
+                os.write(write, result.encode())
+            finally:
+                os._exit(0)
+        os.close(write)
+        os.waitpid(pid, 0)
+        with os.fdopen(read) as f:
+            return f.read()
+
+    # The socket's mode keeps nobody out; were it opened to all, SO_PEERCRED still would.
+    assert "PermissionError" in as_nobody(str(service.socket))
+    os.chmod(service.socket, 0o666)
+    try:
+        assert "not in any allowed group" in as_nobody(str(service.socket))
+    finally:
+        os.chmod(service.socket, 0o660)
+    with service.client() as c:
+        assert c.call("status")["axes"][0]["moving"] is False  # nothing moved
+
+
+def test_api_parse_table() -> None:
+    assert api.parse_request({"id": "a", "op": "move", "target": 3}).fields == {"target": 3.0}
+    assert api.parse_request({"op": "wait", "seq": 7}).fields == {"seq": 7}
+    for obj, text in [({"op": "move", "target": 2**2000}, "finite"),
+                      ({"op": "jog"}, "needs field 'velocity'"),
+                      ({"op": "stop", "quick": 1}, "true or false"),
+                      ({"op": "move", "target": 1, "axis": "x" * 100}, "1..64")]:  # fmt: skip
+        with pytest.raises(api.ApiError, match=text):
+            api.parse_request(obj)
+    assert json.loads(api.reply_ok(1, {"p": float("nan")}))["result"] == {"p": None}
+
+
+# -- shutdown ----------------------------------------------------------------------------------
+
+
+def test_sigterm_stops_the_moving_axis_and_exits_0() -> None:
+    d = _workdir()
+    svc = Service(d)
+    try:
+        with svc.client() as c:
+            c.call("move", target=900.0)  # 9 s at 100 mm/s: still moving when SIGTERM comes
+            time.sleep(0.5)
+            assert c.call("status")["axes"][0]["moving"] is True
+        code, err = svc.stop()
+        assert code == 0, err
+        assert "DISABLED" in err.splitlines()[-1]  # stopped, then disabled
+        assert not svc.socket.exists()
+        stopped_at = float(err.splitlines()[-1].split(" at ")[1].split()[0])
+        assert 40.0 < stopped_at < 150.0  # a jerk-limited stop from 100 mm/s, not the target
+        assert any(line.startswith("STOPPING=1") for _, line in svc.notify.messages)
+    finally:
+        if svc.proc.poll() is None:
+            svc.proc.kill()
+        shutil.rmtree(d, ignore_errors=True)
