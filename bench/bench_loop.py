@@ -75,15 +75,9 @@ def controller_loop(period_ms: float, seconds: float) -> dict:
         wall = time.monotonic() - t0
         cpu = _cpu_s() - cpu0
         n = stats.cycles - first_cycle
-        kept = min(n, len(stats._lateness_ns))
-
-        def recent(arr: np.ndarray) -> np.ndarray:  # the last ``kept`` cycles of the ring
-            end = stats.cycles % len(arr)
-            return np.roll(arr, -end)[-kept:] if stats.cycles >= len(arr) else arr[:end][-kept:]
-
-        result = {"lateness_us": _pct(recent(stats._lateness_ns)),
-                  "work_us": _pct(recent(stats._work_ns)),
-                  "drive_us": _pct(recent(stats._peer_ns)),
+        window = stats.since(first_cycle)
+        result = {"lateness_us": window["lateness_us"], "work_us": window["work_us"],
+                  "drive_us": window["peer_us"],
                   "missed": stats.missed - first_missed, "cycles": n, "moves": moves,
                   "cpu_pct": 100 * cpu / wall, "realtime": s.loop.realtime_status}  # fmt: skip
         axis.disable()
@@ -93,7 +87,8 @@ def controller_loop(period_ms: float, seconds: float) -> dict:
 
 def _pct(ns: np.ndarray) -> dict:
     p50, p99 = np.percentile(ns, [50, 99])
-    return {"p50": p50 / 1e3, "p99": p99 / 1e3, "max": float(ns.max()) / 1e3}
+    return {"p50": round(p50 / 1e3, 1), "p99": round(p99 / 1e3, 1),
+            "max": round(float(ns.max()) / 1e3, 1)}  # fmt: skip
 
 
 def _spin(stop_at: float) -> None:

@@ -13,9 +13,10 @@ from typing import Protocol
 # wakes late by tens of microseconds, and a spin that yields (sleep(0)) never starves other
 # threads of the interpreter (the embedded simulator, a receive thread). The margin adapts to
 # the oversleep this machine actually shows (SCHED_FIFO: ~20 us; normal priority: ~80 us), so
-# the spin burns as little CPU as the precision allows.
+# the spin burns as little CPU as the precision allows; below 80 us the lateness p99 grew
+# (GIL hand-over after the wake-up) for little CPU saved (bench/bench_loop.py).
 SPIN_NS = 200_000
-SPIN_MIN_NS, SPIN_MAX_NS = 40_000, 500_000
+SPIN_MIN_NS, SPIN_MAX_NS = 80_000, 500_000
 SPIN_WINDOW = 256  # sleeps per adaptation
 
 

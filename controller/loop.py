@@ -46,6 +46,15 @@ class CycleStats:
     def _recent(self, arr: np.ndarray) -> np.ndarray:
         return arr[: min(self.cycles, HISTORY)]
 
+    def since(self, first_cycle: int) -> dict[str, dict[str, float]]:
+        """Lateness, work and peer percentiles of the cycles from ``first_cycle`` on (as far
+        as the history reaches): the figures of one phase of a run."""
+        n = min(self.cycles - first_cycle, HISTORY, self.cycles)
+        idx = np.arange(self.cycles - n, self.cycles) % HISTORY
+        return {"lateness_us": _percentiles(self._lateness_ns[idx]),
+                "work_us": _percentiles(self._work_ns[idx]),
+                "peer_us": _percentiles(self._peer_ns[idx])}  # fmt: skip
+
     def lateness_us(self) -> dict[str, float]:
         return _percentiles(self._recent(self._lateness_ns))
 
