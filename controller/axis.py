@@ -58,6 +58,19 @@ class Fault:
         return {"code": self.code, "message": self.message}
 
 
+def command_outcome(seq: int, faults_before: int, progress: dict[str, int]) -> str | None:
+    """What became of command ``seq``: "done", "superseded", "refused", "fault", or None while
+    it waits for its cycle or runs. ``faults_before``: the axis's fault_count when it was given;
+    ``progress``: ``Axis.progress()`` now."""
+    if progress["fault_count"] > faults_before:
+        return "fault"
+    if progress["finished_seq"] == seq:
+        return "done"
+    if progress["applied_seq"] < seq or progress["active_seq"] == seq:
+        return None
+    return "refused" if progress["refused_seq"] == seq else "superseded"
+
+
 class StartupError(Exception):
     pass
 
@@ -389,15 +402,14 @@ class Axis:
         return seq
 
     def outcome(self, seq: int, faults_before: int) -> str | None:
-        """What became of command ``seq``: "done", "superseded", "refused", "fault" or None
-        while it is still running. ``faults_before`` is ``fault_count`` when it was given."""
-        if self.fault_count > faults_before:
-            return "fault"
-        if self.finished_seq == seq:
-            return "done"
-        if self.applied_seq < seq or self.active_seq == seq:
-            return None  # waiting for its cycle, or running
-        return "refused" if self.refused_seq == seq else "superseded"
+        """What became of command ``seq`` (see ``command_outcome``)."""
+        return command_outcome(seq, faults_before, self.progress())
+
+    def progress(self) -> dict[str, int]:
+        """The command numbers ``command_outcome`` needs (also sent across processes)."""
+        return {"fault_count": self.fault_count, "finished_seq": self.finished_seq,
+                "applied_seq": self.applied_seq, "active_seq": self.active_seq,
+                "refused_seq": self.refused_seq}  # fmt: skip
 
     def enable(self) -> None:
         def apply() -> None:

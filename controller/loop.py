@@ -23,7 +23,10 @@ from controller.clock import Clock
 log = logging.getLogger(__name__)
 
 HISTORY = 65_536  # cycles kept for percentiles (a minute at 1 kHz)
+REFRESH_CYCLES = 256  # reported percentiles are at most this many cycles old
+RECENT_CYCLES = 4096  # "recent" figures: the last few seconds
 RT_PRIORITY = 50
+SWITCH_DIVISOR = 40  # GIL switch interval = period / this
 
 
 class CycleStats:
@@ -35,6 +38,7 @@ class CycleStats:
         self._lateness_ns = np.zeros(HISTORY, dtype=np.int64)
         self._work_ns = np.zeros(HISTORY, dtype=np.int64)
         self._peer_ns = np.zeros(HISTORY, dtype=np.int64)
+        self._cache: dict[str, tuple[tuple[str, int], dict[str, float]]] = {}
 
     def record(self, lateness_ns: int, work_ns: int, peer_ns: int = 0) -> None:
         i = self.cycles % HISTORY
@@ -55,16 +59,35 @@ class CycleStats:
                 "work_us": _percentiles(self._work_ns[idx]),
                 "peer_us": _percentiles(self._peer_ns[idx])}  # fmt: skip
 
+    def _cached(self, name: str, arr: np.ndarray) -> dict[str, float]:
+        # Percentiles of the whole history cost about a millisecond, holding the GIL the loop
+        # needs: computed at most once per REFRESH_CYCLES, however often status is asked for.
+        key = (name, self.cycles // REFRESH_CYCLES)
+        hit = self._cache.get(name)
+        if hit is None or hit[0] != key:
+            hit = (key, _percentiles(self._recent(arr)))
+            self._cache[name] = hit
+        return hit[1]
+
     def lateness_us(self) -> dict[str, float]:
-        return _percentiles(self._recent(self._lateness_ns))
+        return self._cached("lateness", self._lateness_ns)
+
+    def recent_lateness_us(self) -> dict[str, float]:
+        """Lateness over the last RECENT_CYCLES cycles only (what the loop does now)."""
+        key = ("recent", self.cycles // REFRESH_CYCLES)
+        hit = self._cache.get("recent")
+        if hit is None or hit[0] != key:
+            hit = (key, self.since(self.cycles - RECENT_CYCLES)["lateness_us"])
+            self._cache["recent"] = hit
+        return hit[1]
 
     def work_us(self) -> dict[str, float]:
         """The controller's own work per cycle (without an embedded drive's)."""
-        return _percentiles(self._recent(self._work_ns))
+        return self._cached("work", self._work_ns)
 
     def peer_us(self) -> dict[str, float]:
         """Work per cycle of the embedded virtual drive, run from the cycle (0 without it)."""
-        return _percentiles(self._recent(self._peer_ns))
+        return self._cached("peer", self._peer_ns)
 
 
 def _percentiles(samples_ns: np.ndarray) -> dict[str, float]:
@@ -75,7 +98,7 @@ def _percentiles(samples_ns: np.ndarray) -> dict[str, float]:
             "max": round(float(samples_ns.max()) / 1e3, 1)}  # fmt: skip
 
 
-def enable_realtime(mode: str) -> str:
+def enable_realtime(mode: str, priority: int = RT_PRIORITY) -> str:
     """Apply SCHED_FIFO to the calling thread per ``mode`` ("auto" | "on" | "off").
 
     Returns what happened, for the log and for `motion check`.
@@ -83,12 +106,12 @@ def enable_realtime(mode: str) -> str:
     if mode == "off":
         return "realtime off (config)"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError) as err:
         if mode == "on":
             raise PermissionError(f'loop.realtime = "on" but SCHED_FIFO failed: {err}') from err
         return f"realtime unavailable ({err.__class__.__name__}); running at normal priority"
-    return f"realtime SCHED_FIFO priority {RT_PRIORITY}"
+    return f"realtime SCHED_FIFO priority {priority}"
 
 
 class Loop:
@@ -122,7 +145,7 @@ class Loop:
         # Other threads of this interpreter (the CLI, a compile-heavy import) may hold the GIL
         # for a whole switch interval; keep that well below the period.
         switch_s = sys.getswitchinterval()
-        sys.setswitchinterval(min(switch_s, self.period_ns / 1e9 / 8))
+        sys.setswitchinterval(min(switch_s, self.period_ns / 1e9 / SWITCH_DIVISOR))
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()  # what exists now is never scanned again

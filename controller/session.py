@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import threading
 from types import TracebackType
 
@@ -136,8 +137,10 @@ class Session:
                 "cycles": stats.cycles,
                 "missed_deadlines": stats.missed,
                 "lateness_us": stats.lateness_us(),
+                "recent_lateness_us": stats.recent_lateness_us(),  # the last ~4096 cycles
                 "work_us": stats.work_us(),
                 "realtime": self.loop.realtime_status,
+                "pid": os.getpid(),  # the control loop's process (motiond runs it apart)
             },
             "bus": {
                 "interface": self.cfg.bus.interface,

@@ -145,17 +145,21 @@ def test_ready_status_and_watchdog_from_the_loop(service: Service) -> None:
     t0 = time.monotonic()
     time.sleep(1.0)
     assert service.notify.count("WATCHDOG=1", t0) >= 3  # every WATCHDOG_USEC / 2 = 200 ms
-    # A stalled service stops the pings (systemd would restart it); it pings again after.
-    os.kill(service.proc.pid, signal.SIGSTOP)
-    try:
-        time.sleep(0.1)
-        stalled = time.monotonic()
-        time.sleep(0.6)
-        assert service.notify.count("WATCHDOG=1", stalled) == 0
-    finally:
-        os.kill(service.proc.pid, signal.SIGCONT)
-    resumed = time.monotonic()
-    service.notify.wait_for("WATCHDOG=1", 5.0, after=resumed)
+    # A stalled process, the server's or the control loop's, stops the pings (systemd would
+    # restart the service); they come again once it runs.
+    with service.client() as c:
+        loop_pid = c.call("status")["loop"]["pid"]
+    assert loop_pid != service.proc.pid  # the loop runs in a process of its own
+    for pid in (service.proc.pid, loop_pid):
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(0.1)
+            stalled = time.monotonic()
+            time.sleep(0.6)
+            assert service.notify.count("WATCHDOG=1", stalled) == 0, pid
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        service.notify.wait_for("WATCHDOG=1", 5.0, after=time.monotonic())
     # The drive saw no SYNC for 0.7 s: its own watchdog stopped it, and it stays stopped
     # until reset; nothing moves by itself.
     with service.client() as c:

@@ -14,4 +14,4 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_serve(args: argparse.Namespace) -> int:
-    return service_main.serve(args.config, args.socket, args.log_level)
+    return service_main.serve(args.config, args.socket, args.log_level, args.trace)

@@ -217,9 +217,22 @@ def event(name: str, result: Any) -> bytes:
     return _line({"event": name, "result": result})
 
 
+def reply_ok_encoded(rid: str | int | None, result_json: bytes) -> bytes:
+    """``reply_ok`` around a result already encoded by ``encode`` (shared by many replies)."""
+    head = b'{"id": ' + json.dumps(rid).encode() + b', "ok": true, "result": '
+    return head + result_json + b"}\n"
+
+
+def encode(value: Any) -> bytes:
+    """Strict JSON: NaN and infinity (a position before any feedback) become null."""
+    try:
+        return json.dumps(value, allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(_finite(value), allow_nan=False).encode()
+
+
 def _line(obj: dict) -> bytes:
-    # allow_nan=False: a NaN in a status (no feedback yet) must not produce invalid JSON.
-    return (json.dumps(_finite(obj), allow_nan=False) + "\n").encode()
+    return encode(obj) + b"\n"
 
 
 def _finite(value: Any) -> Any:

@@ -1,9 +1,11 @@
 """`motiond` (also `motion serve`): own the bus and the loop, serve the socket API, talk to systemd.
 
-Start-up: take the bus lock, open the bus, bring the drives up (NMT, SDO, enable, holding
-where they stand), listen on the socket, then READY=1. The watchdog is fed from the control
-loop, and only while the event loop that serves clients is alive too. SIGTERM or SIGINT:
-moving axes stop under control, drives are disabled, exit 0.
+Two processes: the control loop (bus lock, bus, drives, loop: worker.py) and this one, which
+serves the clients and speaks to systemd. Start-up: the loop process brings the drives up
+(NMT, SDO, enable, holding where they stand), then the socket listens, then READY=1. The
+watchdog is fed by the loop's progress. SIGTERM or SIGINT: moving axes stop under control,
+drives are disabled, exit 0. If the loop process dies, the service exits non-zero
+(systemd restarts it) and the drives' own watchdogs stop the axes.
 """
 
 from __future__ import annotations
@@ -17,102 +19,94 @@ import time
 from collections.abc import Sequence
 
 from controller import config as config_mod
-from controller.axis import AxisState
 from controller.config import Config, ConfigError
 from controller.errors import CommunicationError, MotionError
+from controller.service.link import LoopLink
 from controller.service.server import Server
 from controller.service.systemd import Notifier
-from controller.session import Session
 
 log = logging.getLogger("motiond")
 
-START_TIMEOUT_S = 15.0
-STOP_TIMEOUT_S = 10.0
+START_TIMEOUT_S = 20.0  # the loop process's own start-up timeout comes first
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--socket", help="socket path (default: service.socket of the config)")
+    parser.add_argument(
+        "--trace",
+        metavar="FILE",
+        help="record every frame on the bus via can.Logger (.asc, .blf, .log, ...)",
+    )
     parser.add_argument("--log-level", default="INFO",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])  # fmt: skip
 
 
-def status_line(session: Session, server: Server | None = None) -> str:
+def status_line(status: dict, clients: int | None = None) -> str:
     """One line a person can read in `systemctl status motiond`."""
     parts = []
-    for a in session.runtime.axes.values():
-        pos = "?" if a.position is None else f"{a.position:.4f}"
-        what = a.faults[-1].message if a.state == AxisState.FAULT and a.faults else a.state.value
-        parts.append(f"{a.name}: {what} at {pos} {a.cfg.unit}")
-    stats = session.loop.stats
-    loop = (f"loop {session.cfg.loop.period_ms:g} ms, {stats.cycles} cycles, "
-            f"{stats.missed} missed, lateness p99 {stats.lateness_us()['p99']} us")  # fmt: skip
-    clients = f"; {server.clients} clients" if server is not None else ""
-    return "; ".join(parts) + f"; {loop}{clients}"
+    for a in status["axes"]:
+        pos = "?" if a["position"] is None else f"{a['position']:.4f}"
+        faults = a["faults"]
+        what = faults[-1]["message"] if a["axis_state"] == "FAULT" and faults else a["axis_state"]
+        parts.append(f"{a['name']}: {what} at {pos} {a['unit']}")
+    loop = status["loop"]
+    text = (
+        f"loop {loop['period_ms']:g} ms, {loop['cycles']} cycles, "
+        f"{loop['missed_deadlines']} missed, lateness p99 {loop['lateness_us']['p99']} us"
+    )
+    clients_text = "" if clients is None else f"; {clients} clients"
+    return "; ".join(parts) + f"; {text}{clients_text}"  # fmt: skip
 
 
-def run(cfg: Config, socket_path: str, notifier: Notifier | None = None) -> int:
+def run(cfg: Config, socket_path: str, notifier: Notifier | None = None,
+        log_level: str = "INFO", trace_path: str | None = None) -> int:  # fmt: skip
     notifier = notifier or Notifier()
-    with Session(cfg, owner="motiond") as session:
-        server_box: list[Server] = []
-
-        def on_cycle(now_ns: int) -> None:
-            # Feed the watchdog only while the client side is alive as well: a wedged event
-            # loop must get the service restarted just like a stalled control loop.
-            if server_box and now_ns - server_box[0].alive_ns > 2_000_000_000:
-                return
-            notifier.watchdog(now_ns)
-
-        session.runtime.on_cycle = on_cycle
-        notifier.status("starting: bringing up the drives")
-        session.start()
-        if not session.wait(session.ready, START_TIMEOUT_S):
-            raise CommunicationError(f"the drives did not come up within {START_TIMEOUT_S:g} s")
-        axes = list(session.runtime.axes.values())
-        if all(a.faults and a.faults[-1].communication for a in axes):
-            raise CommunicationError("no drive answers: " + "; ".join(
-                f"{a.name}: {a.faults[-1].message}" for a in axes))  # fmt: skip
-        return asyncio.run(_serve(session, socket_path, notifier, server_box))
+    notifier.status("starting: bringing up the drives")
+    return asyncio.run(_serve(cfg, socket_path, notifier, log_level, trace_path))
 
 
-async def _serve(session: Session, socket_path: str, notifier: Notifier,
-                 server_box: list[Server]) -> int:  # fmt: skip
-    server = Server(session, socket_path, notifier)
-    server_box.append(server)
+async def _serve(cfg: Config, socket_path: str, notifier: Notifier, log_level: str,
+                 trace_path: str | None) -> int:  # fmt: skip
+    link = LoopLink(cfg, log_level, trace_path)
+    last_cycles = [-1]
+
+    def on_snapshot(snapshot: dict) -> None:
+        # The watchdog is fed by the control loop's progress: a snapshot whose cycle count
+        # moved on. A stalled loop, a stuck loop process or a wedged event loop here all
+        # stop the pings, and systemd restarts the service.
+        if snapshot["cycles"] != last_cycles[0]:
+            last_cycles[0] = snapshot["cycles"]
+            notifier.watchdog(time.monotonic_ns())
+
+    link.on_snapshot = on_snapshot
+    link.attach()
+    server = Server(cfg, link, socket_path)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, server.stop)
-    await server.start()
-    notifier.ready(status_line(session, server))
-    log.info("ready: %s", status_line(session, server))
     try:
-        await server.serve_until_stopped(lambda: notifier.status(status_line(session, server)))
+        await link.wait_ready(START_TIMEOUT_S)
+        await link.next_snapshot()
+        axes = link.snapshot["axes"] if link.snapshot else {}
+        if axes and all(a["fault"] and a["fault"]["communication"] for a in axes.values()):
+            raise CommunicationError("no drive answers: " + "; ".join(
+                f"{n}: {a['fault']['message']}" for n, a in axes.items()))  # fmt: skip
+        await server.start()
+        status = link.snapshot["status"] if link.snapshot else None
+        notifier.ready(status_line(status, 0) if status else "ready")
+        log.info("ready on %s", socket_path)
+        await server.serve_until_stopped(
+            lambda: notifier.status(status_line(link.snapshot["status"], server.clients))
+            if link.snapshot else None
+        )  # fmt: skip
     finally:
         notifier.stopping("stopping: bringing the axes to a controlled stop")
         await server.close()
-        await _stop_axes(session)
-        log.info("stopped: %s", status_line(session))
+        result = await link.shutdown()
+        if result is not None:
+            log.info("stopped: %s", ", ".join(f"{n} {a['state']} at {a['position']:.4f}"
+                                              for n, a in result["axes"].items()))  # fmt: skip
     return 0
-
-
-async def _stop_axes(session: Session) -> None:
-    """Jerk-limited stop of whatever moves, then disable every drive (so none faults when
-    the SYNCs stop)."""
-    axes = list(session.runtime.axes.values())
-    for axis in axes:
-        if axis.moving and axis.state != AxisState.FAULT:
-            axis.stop()
-    end = time.monotonic() + STOP_TIMEOUT_S
-    while any(a.moving for a in axes) and time.monotonic() < end and session.error is None:
-        await asyncio.sleep(0.01)
-    for axis in axes:
-        axis.disable()
-    end = time.monotonic() + 1.0
-    while (
-        time.monotonic() < end
-        and session.error is None
-        and any(a.view.state.value == "OPERATION_ENABLED" for a in axes)
-    ):
-        await asyncio.sleep(0.01)
 
 
 def main(argv: Sequence[str] | None = None, config_path: str | None = None) -> int:
@@ -120,15 +114,18 @@ def main(argv: Sequence[str] | None = None, config_path: str | None = None) -> i
     parser.add_argument("--config", help="config file (search order as for `motion`)")
     add_arguments(parser)
     args = parser.parse_args(argv)
-    return serve(args.config or config_path, args.socket, args.log_level)
+    return serve(args.config or config_path, args.socket, args.log_level, args.trace)
 
 
-def serve(config_path: str | None, socket_path: str | None, log_level: str = "INFO") -> int:
+def serve(config_path: str | None, socket_path: str | None, log_level: str = "INFO",
+          trace_path: str | None = None) -> int:  # fmt: skip
     logging.basicConfig(level=log_level, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")  # fmt: skip
     try:
         cfg = config_mod.load(config_path)
-        return run(cfg, socket_path or cfg.service.socket)
+        return run(
+            cfg, socket_path or cfg.service.socket, log_level=log_level, trace_path=trace_path
+        )
     except ConfigError as err:
         log.error("%s", err)
         return 2

@@ -1,8 +1,8 @@
-"""What each service request does to the running controller (the socket is server.py's job).
+"""What each service request does, in the server's process, through the link to the loop.
 
-Requests run in the service's event-loop thread; they only queue commands to the axes (which
-apply them inside the control cycle) and read their state, so the loop is never blocked.
-Waiting is asynchronous: any number of clients may wait at once.
+Commands go to the control-loop process (which applies them inside the cycle); status and
+waiting are served from its snapshots, so any number of clients may ask and wait at once
+without costing the loop anything.
 """
 
 from __future__ import annotations
@@ -10,87 +10,70 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
-from controller.axis import Axis, AxisState
-from controller.drive.cia402 import PowerState
+from controller.axis import command_outcome
 from controller.errors import CommunicationError, DriveFault, InputError
-from controller.service.api import ApiError, Request
-from controller.session import Session
-from controller.trajectory import plan_move
-from sim.drive import FAULTS
+from controller.service.api import Request
+from controller.service.link import LoopLink
 
-POLL_S = 0.005  # how often waiters look at the axes
 STATE_TIMEOUT_S = 10.0  # enable / reset / disable must be confirmed within this
 STOP_TIMEOUT_S = 30.0
 MAX_WAIT_S = 3600.0
-KEPT_MOVES = 1024  # commands remembered for `wait`
-
-
-@dataclass(frozen=True)
-class Command:
-    """A motion command given through the service, remembered so a client can wait for it."""
-
-    axis: str
-    seq: int
-    kind: str  # move, jog, stop
-    target: float | None
-    planned_duration_s: float | None
-    faults_before: int
-    cycles0: int
-    missed0: int
-    given_s: float
+KEPT_COMMANDS = 1024  # remembered for `wait`
+LIMITS = ("vmax", "amax", "dmax", "jmax")
 
 
 class Operations:
-    def __init__(self, session: Session) -> None:
-        self.session = session
-        self.commands: OrderedDict[int, Command] = OrderedDict()
+    def __init__(self, link: LoopLink) -> None:
+        self.link = link
+        self.commands: OrderedDict[int, dict] = OrderedDict()
 
     async def run(self, req: Request) -> Any:
-        handler = getattr(self, f"op_{req.op}", None)
-        if handler is None:  # subscribe is the server's (it streams)
-            raise ApiError("unknown_op", f"op {req.op!r} is not handled here")
-        return await handler(req)
+        return await getattr(self, f"op_{req.op}")(req)
 
     # -- helpers ---------------------------------------------------------------------------------
 
-    def _axis(self, req: Request) -> Axis:
-        return self.session.axis(req.get("axis"))
+    def _snapshot(self) -> dict:
+        self.link.check()
+        assert self.link.snapshot is not None
+        return self.link.snapshot
 
-    def _axes(self, req: Request) -> list[Axis]:
-        """The named axis, or every axis when the request names none."""
+    def _axis_name(self, name: str | None) -> str:
+        axes = self._snapshot()["status"]["axes"]
+        if name is None:
+            return axes[0]["name"]
+        if not any(a["name"] == name for a in axes):
+            known = ", ".join(a["name"] for a in axes)
+            raise InputError(f"no axis named {name!r} (configured: {known})")
+        return name
+
+    def _names(self, req: Request) -> list[str]:
         if req.get("axis") is not None:
-            return [self._axis(req)]
-        return list(self.session.runtime.axes.values())
+            return [self._axis_name(req.get("axis"))]
+        return [a["name"] for a in self._snapshot()["status"]["axes"]]
 
-    def _remember(self, axis: Axis, seq: int, kind: str, target: float | None,
-                  planned_s: float | None, faults_before: int) -> Command:  # fmt: skip
-        stats = self.session.loop.stats
-        cmd = Command(axis.name, seq, kind, target, planned_s, faults_before, stats.cycles,
-                      stats.missed, time.monotonic())  # fmt: skip
-        self.commands[seq] = cmd
-        while len(self.commands) > KEPT_MOVES:
+    def _remember(self, given: dict) -> dict:
+        self.commands[given["seq"]] = given
+        while len(self.commands) > KEPT_COMMANDS:
             self.commands.popitem(last=False)
-        return cmd
+        return {k: given[k] for k in ("axis", "seq", "kind", "target", "planned_duration_s")}
 
-    def _given(self, cmd: Command) -> dict:
-        return {"axis": cmd.axis, "seq": cmd.seq, "kind": cmd.kind, "target": cmd.target,
-                "planned_duration_s": cmd.planned_duration_s}  # fmt: skip
-
-    @staticmethod
-    async def _until(done, timeout_s: float) -> bool:
+    async def _until(self, done: Callable[[dict], bool], timeout_s: float) -> bool:
+        """Wait (snapshot by snapshot) until ``done(snapshot)``; False on timeout."""
         end = time.monotonic() + timeout_s
-        while not done():
+        while not done(self._snapshot()):
             if time.monotonic() >= end:
                 return False
-            await asyncio.sleep(POLL_S)
+            await asyncio.wait_for(self.link.next_snapshot(), max(0.001, end - time.monotonic())
+                                   + 1.0)  # fmt: skip
         return True
 
-    def _check_alive(self) -> None:
-        if self.session.error is not None:
-            raise CommunicationError(f"control loop died: {self.session.error}")
+    async def _fresh(self) -> None:
+        """Let a snapshot taken after the last call arrive (it shows what the call did)."""
+        await self.link.next_snapshot()
+        await self.link.next_snapshot()
 
     # -- motion ----------------------------------------------------------------------------------
 
@@ -100,37 +83,26 @@ class Operations:
             if len(targets) != 1:
                 raise InputError("coordinated moves of several axes are not available yet; "
                                  "move one axis at a time")  # fmt: skip
-            ((name, target),) = targets.items()
-            axis = self.session.axis(name)
+            ((axis, target),) = targets.items()
         else:
-            axis, target = self._axis(req), req.get("target")
-        limits = axis.cfg.capped_limits(**{n: req.get(n) for n in ("vmax", "amax", "dmax",
-                                                                     "jmax")})  # fmt: skip
-        if req.get("relative", False):
-            target = axis.cmd.p + target
-        axis.check_target(target)  # before anything is queued: a refused move changes nothing
-        planned_s = plan_move(axis.cmd, target, limits).duration
-        faults_before = axis.fault_count
-        seq = axis.move(target, limits)
-        return self._given(self._remember(axis, seq, "move", target, planned_s, faults_before))
+            axis, target = req.get("axis"), req.get("target")
+        given = await self.link.call("move", axis=self._axis_name(axis), target=target,
+                                     relative=req.get("relative", False),
+                                     limits={n: req.get(n) for n in LIMITS})  # fmt: skip
+        return self._remember(given)
 
     async def op_jog(self, req: Request) -> dict:
-        axis = self._axis(req)
-        limits = axis.cfg.capped_limits(**{n: req.get(n) for n in ("vmax", "amax", "dmax",
-                                                                     "jmax")})  # fmt: skip
-        faults_before = axis.fault_count
-        seq = axis.jog(req.get("velocity"), limits)
-        return self._given(self._remember(axis, seq, "jog", None, None, faults_before))
+        given = await self.link.call("jog", axis=self._axis_name(req.get("axis")),
+                                     velocity=req.get("velocity"),
+                                     limits={n: req.get(n) for n in LIMITS})  # fmt: skip
+        return self._remember(given)
 
     async def op_stop(self, req: Request, quick: bool | None = None) -> dict:
         quick = req.get("quick", False) if quick is None else quick
-        given = []
-        for axis in self._axes(req):
-            faults_before = axis.fault_count
-            seq = axis.stop(quick=quick)
-            given.append(self._given(self._remember(axis, seq, "stop", None, None,
-                                                    faults_before)))  # fmt: skip
-        return {"stops": given}
+        axis = req.get("axis")
+        given = await self.link.call("stop", axis=None if axis is None else self._axis_name(axis),
+                                     quick=quick)  # fmt: skip
+        return {"stops": [self._remember(g) for g in given]}
 
     async def op_quickstop(self, req: Request) -> dict:
         return await self.op_stop(req, quick=True)
@@ -140,91 +112,82 @@ class Operations:
         timeout_s = min(req.get("timeout_s", MAX_WAIT_S), MAX_WAIT_S)
         seq = req.get("seq")
         if seq is None:
-            axes = self._axes(req)
-            done = await self._until(lambda: not any(a.moving for a in axes), timeout_s)
-            self._check_alive()
-            return {"done": done, "status": self.session.status()}
+            names = self._names(req)
+            done = await self._until(lambda s: not any(s["axes"][n]["moving"] for n in names),
+                                     timeout_s)  # fmt: skip
+            return {"done": done, "status": self._snapshot()["status"]}
         cmd = self.commands.get(seq)
         if cmd is None:
             raise InputError(f"no command {seq} to wait for (unknown or too old)")
-        axis = self.session.axis(cmd.axis)
-        done = await self._until(lambda: axis.outcome(cmd.seq, cmd.faults_before) is not None
-                                 or self.session.error is not None, timeout_s)  # fmt: skip
-        self._check_alive()
-        outcome = axis.outcome(cmd.seq, cmd.faults_before)
-        result: dict[str, Any] = {"done": done, "outcome": outcome, "axis": axis.status()}
+        name = cmd["axis"]
+
+        def outcome(s: dict) -> str | None:
+            return command_outcome(seq, cmd["faults_before"], s["axes"][name])
+
+        done = await self._until(lambda s: outcome(s) is not None, timeout_s)
+        snap = self._snapshot()
+        result: dict[str, Any] = {"done": done, "outcome": outcome(snap),
+                                  "axis": _axis_status(snap, name)}  # fmt: skip
         if done:
             # Let the drive settle on the last setpoint (as direct mode does) before reporting.
-            await self._until(lambda: axis.view.following_error_counts == 0, 0.2)
-            result["report"] = self.session.report(axis, cmd.target if cmd.target is not None
-                                                   else axis.cmd.p,
-                                                   cmd.planned_duration_s or 0.0, cmd.cycles0,
-                                                   cmd.missed0)  # fmt: skip
-            if outcome == "fault" and axis.faults:
-                f = axis.faults[-1]
-                result["fault"] = {**f.as_dict(), "communication": f.communication}
+            await self._until(lambda s: s["axes"][name]["settled"], 0.2)
+            result["report"] = await self.link.call(
+                "report", axis=name, target=cmd["target"], planned_s=cmd["planned_duration_s"],
+                cycles0=cmd["cycles0"], missed0=cmd["missed0"])  # fmt: skip
+            fault = self._snapshot()["axes"][name]["fault"]
+            if result["outcome"] == "fault" and fault is not None:
+                result["fault"] = fault
         return result
 
     # -- power -----------------------------------------------------------------------------------
 
     async def op_enable(self, req: Request) -> dict:
-        axes = self._axes(req)
-        for axis in axes:
-            if axis.state == AxisState.FAULT:
-                raise DriveFault(f"axis {axis.name} is in fault: {axis.faults[-1].message}; "
-                                 "run `motion reset`")  # fmt: skip
-            axis.enable()
-        await self._settle(axes, "enable")
-        return self.session.status()
+        names = self._names(req)
+        await self.link.call("enable", axis=req.get("axis") and names[0])
+        await self._settle(names, "enable")
+        return self._snapshot()["status"]
 
     async def op_disable(self, req: Request) -> dict:
-        axes = self._axes(req)
-        moving = [a for a in axes if a.moving and a.state != AxisState.FAULT]
-        for axis in moving:  # a moving axis is stopped under control first, never dropped
-            axis.stop()
-        await self._until(lambda: not any(a.moving for a in moving), STOP_TIMEOUT_S)
-        for axis in axes:
-            axis.disable()
-        await self._until(lambda: all(a.view.state != PowerState.OPERATION_ENABLED
-                                      for a in axes), STATE_TIMEOUT_S)  # fmt: skip
-        self._check_alive()
-        return self.session.status()
+        names = self._names(req)
+        axis = req.get("axis") and names[0]
+        moving = await self.link.call("stop_for_disable", axis=axis)
+        # A moving axis is stopped under control first, never dropped.
+        await self._until(lambda s: not any(s["axes"][n]["moving"] for n in moving),
+                          STOP_TIMEOUT_S)  # fmt: skip
+        await self.link.call("disable", axis=axis)
+        await self._until(lambda s: all(s["axes"][n]["power_state"] != "OPERATION_ENABLED"
+                                        for n in names), STATE_TIMEOUT_S)  # fmt: skip
+        return self._snapshot()["status"]
 
     async def op_reset(self, req: Request) -> dict:
-        axes = self._axes(req)
-        for axis in axes:
-            axis.reset()
-        await asyncio.sleep(3 * self.session.cfg.loop.period_ms / 1e3)  # the reset's cycle
-        await self._settle(axes, "reset")
-        return self.session.status()
+        names = self._names(req)
+        await self.link.call("reset", axis=req.get("axis") and names[0])
+        await self._settle(names, "reset")
+        return self._snapshot()["status"]
 
-    async def _settle(self, axes: list[Axis], what: str) -> None:
+    async def _settle(self, names: list[str], what: str) -> None:
         """Wait for the axes to come up (READY) after enable/reset; raise why not."""
-        await asyncio.sleep(2 * self.session.cfg.loop.period_ms / 1e3)
-        await self._until(lambda: all(a.state != AxisState.STARTING for a in axes),
+        await self._fresh()
+        await self._until(lambda s: all(s["axes"][n]["state"] != "STARTING" for n in names),
                           STATE_TIMEOUT_S)  # fmt: skip
-        self._check_alive()
-        for axis in axes:
-            if axis.state == AxisState.FAULT:
-                f = axis.faults[-1]
-                err = CommunicationError if f.communication else DriveFault
-                raise err(f"{what} axis {axis.name}: {f.message}")
-            if axis.state not in (AxisState.READY, AxisState.MOVING):
-                raise DriveFault(f"{what} axis {axis.name}: still {axis.state.value}")
+        snap = self._snapshot()
+        for n in names:
+            a = snap["axes"][n]
+            if a["state"] == "FAULT" and a["fault"] is not None:
+                err = CommunicationError if a["fault"]["communication"] else DriveFault
+                raise err(f"{what} axis {n}: {a['fault']['message']}")
+            if a["state"] not in ("READY", "MOVING"):
+                raise DriveFault(f"{what} axis {n}: still {a['state']}")
 
     # -- status and rehearsal --------------------------------------------------------------------
 
     async def op_status(self, req: Request) -> dict:
-        return self.session.status()
+        return self._snapshot()["status"]
 
     async def op_inject(self, req: Request) -> dict:
-        sim = self.session.sim
-        if sim is None:
-            raise InputError("inject needs the embedded simulator (simulator.enabled = true); "
-                             "a real drive cannot be told to fail")  # fmt: skip
-        fault = req.get("fault")
-        if fault not in FAULTS:
-            raise InputError(f"unknown fault {fault!r} (known: {', '.join(FAULTS)})")
-        axis = self._axis(req)
-        sim.inject(axis.name, fault)
-        return {"axis": axis.name, "injected": fault}
+        return await self.link.call("inject", axis=self._axis_name(req.get("axis")),
+                                    fault=req.get("fault"))  # fmt: skip
+
+
+def _axis_status(snapshot: dict, name: str) -> dict:
+    return next(a for a in snapshot["status"]["axes"] if a["name"] == name)

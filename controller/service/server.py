@@ -20,11 +20,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from controller.config import Config
 from controller.errors import CommunicationError
 from controller.service import api
+from controller.service.link import LoopLink
 from controller.service.operations import Operations
-from controller.service.systemd import Notifier
-from controller.session import Session
 
 log = logging.getLogger(__name__)
 
@@ -62,17 +62,18 @@ def peer_refusal(uid: int, gid: int, allowed_groups: tuple[str, ...]) -> str | N
 
 
 class Server:
-    def __init__(self, session: Session, socket_path: str, notifier: Notifier) -> None:
-        self.session = session
+    def __init__(self, cfg: Config, link: LoopLink, socket_path: str) -> None:
+        self.cfg = cfg
+        self.link = link
         self.path = Path(socket_path)
-        self.notifier = notifier
-        self.ops = Operations(session)
+        self.ops = Operations(link)
         self.clients = 0
         self.requests = 0
         self.errors = 0
         self._server: asyncio.AbstractServer | None = None
         self._stopping = asyncio.Event()
-        self.alive_ns = time.monotonic_ns()  # the event loop's heartbeat, for the watchdog
+        self._encoded = b""
+        self._encoded_for: dict | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------
 
@@ -107,7 +108,7 @@ class Server:
         """Root-run service: let the first allowed group that exists use the socket."""
         if os.geteuid() != 0:
             return  # under systemd the unit's Group= owns it already
-        for name in self.session.cfg.service.allowed_groups:
+        for name in self.cfg.service.allowed_groups:
             try:
                 os.chown(self.path, -1, grp.getgrnam(name).gr_gid)
                 return
@@ -120,7 +121,8 @@ class Server:
     async def serve_until_stopped(self, on_tick: Callable[[], None]) -> None:
         last_status = 0.0
         while not self._stopping.is_set():
-            self.alive_ns = time.monotonic_ns()
+            if self.link.error is not None:
+                raise self.link.error  # the loop process is gone: systemd restarts us
             if time.monotonic() - last_status >= STATUS_EVERY_S:
                 last_status = time.monotonic()
                 on_tick()
@@ -164,7 +166,7 @@ class Server:
             _pid, uid, gid = peer_credentials(sock)
         except OSError as err:
             return f"cannot read the peer's credentials: {err}"
-        return peer_refusal(uid, gid, self.session.cfg.service.allowed_groups)
+        return peer_refusal(uid, gid, self.cfg.service.allowed_groups)
 
     async def _serve_lines(self, reader: asyncio.StreamReader,
                            writer: asyncio.StreamWriter) -> None:  # fmt: skip
@@ -201,6 +203,8 @@ class Server:
             if req.op == "subscribe":
                 interval_s = max(0.02, req.get("interval_s", 0.1))
                 return api.reply_ok(rid, {"interval_s": interval_s}), interval_s
+            if req.op == "status":  # the hot request: one encoding per snapshot, for all
+                return api.reply_ok_encoded(rid, self._status_json()), None
             result = await self.ops.run(req)
             return api.reply_ok(rid, result), None
         except Exception as err:  # every failure is an error reply, never a crash
@@ -213,12 +217,28 @@ class Server:
                 message = str(err)
             return api.reply_error(rid, code, message), None
 
+    def _status_json(self) -> bytes:
+        self.link.check()
+        snapshot = self.link.snapshot
+        assert snapshot is not None
+        if self._encoded_for is not snapshot:
+            self._encoded = api.encode(snapshot["status"])
+            self._encoded_for = snapshot
+        return self._encoded
+
     async def _stream_status(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
                              interval_s: float) -> None:  # fmt: skip
         closed = asyncio.ensure_future(_until_closed(reader))
         try:
             while not closed.done() and not self._stopping.is_set():
-                await self._write(writer, api.event("status", self.session.status()))
+                snapshot = self.link.snapshot
+                if snapshot is None or not self.link.alive():
+                    await self._write(
+                        writer,
+                        api.reply_error(None, "communication", "the control loop is not answering"),
+                    )
+                    return
+                await self._write(writer, api.event("status", snapshot["status"]))
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(asyncio.shield(closed), interval_s)
         finally:

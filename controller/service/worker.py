@@ -1,0 +1,260 @@
+"""The control-loop process of motiond: the bus, the drives and the loop, away from the clients.
+
+CPython runs one thread at a time per interpreter (the GIL). Were the socket server in the
+loop's process, fifty clients asking for status would hold the interpreter for whole cycles
+and the loop would miss its deadlines; so the service runs the loop here, in a process of its
+own, and the server in the parent. They speak over a pipe:
+
+ parent -> worker   ("call", id, name, kwargs)          a command (move, stop, ...)
+ worker -> parent   ("reply", id, ok, result | [code, message])
+                    ("snapshot", {...})                 every SNAPSHOT_S: status + progress
+                    ("ready", None)                     the drives answered
+                    ("fatal", [code, message])          the worker cannot go on
+
+Status requests are served in the parent from the latest snapshot, so their cost never
+reaches the loop. SIGINT/SIGTERM are the parent's to handle: it asks for an orderly
+``shutdown``. If the parent disappears (the pipe closes), the worker stops the axes and
+disables the drives on its own.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import signal
+import time
+from multiprocessing.connection import Connection
+from typing import Any
+
+import can
+
+from controller.axis import Axis, AxisState
+from controller.config import Config
+from controller.drive.cia402 import PowerState
+from controller.errors import DriveFault, InputError, MotionError
+from controller.loop import RT_PRIORITY, enable_realtime
+from controller.service.api import error_code_of
+from controller.session import Session
+from controller.trajectory import PlanningError, plan_move
+from sim.drive import FAULTS
+
+log = logging.getLogger("motiond.loop")
+
+SNAPSHOT_S = 0.01
+START_TIMEOUT_S = 15.0
+STOP_TIMEOUT_S = 10.0
+
+
+class Worker:
+    def __init__(self, session: Session, conn: Connection) -> None:
+        self.session = session
+        self.conn = conn
+        self.running = True
+
+    # -- the pipe --------------------------------------------------------------------------------
+
+    def serve(self) -> None:
+        # Every thread that takes this interpreter's GIL must run at realtime priority too,
+        # or a busy machine preempts it while it holds the GIL and the loop waits behind it
+        # (priority inversion). This one's work is bounded: snapshots and commands.
+        if self.session.cfg.loop.realtime != "off":
+            log.info("pipe thread: %s", enable_realtime("auto", RT_PRIORITY - 1))
+        next_snapshot = 0.0
+        ready = False
+        start_end = time.monotonic() + START_TIMEOUT_S
+        while self.running:
+            if self.session.error is not None:
+                self._send("fatal", ["communication", f"control loop died: {self.session.error}"])
+                break
+            if not ready:
+                if self.session.ready():
+                    ready = True
+                    self._send("ready", None)
+                elif time.monotonic() > start_end:
+                    self._send("fatal", ["communication", "the drives did not come up within "
+                                         f"{START_TIMEOUT_S:g} s"])  # fmt: skip
+                    break
+            now = time.monotonic()
+            if now >= next_snapshot:
+                next_snapshot = now + SNAPSHOT_S
+                self._send("snapshot", self.snapshot())
+            try:
+                if self.conn.poll(max(0.0, next_snapshot - time.monotonic())):
+                    self._handle(self.conn.recv())
+            except (EOFError, OSError):
+                log.warning("the service went away: stopping the axes")
+                self.do_shutdown()
+                break
+
+    def _send(self, kind: str, payload: Any) -> None:
+        try:
+            self.conn.send((kind, payload))
+        except (OSError, ValueError):
+            self.running = False
+
+    def _handle(self, msg: Any) -> None:
+        kind, rid, name, kwargs = msg
+        handler = getattr(self, f"do_{name}", None)
+        try:
+            if kind != "call" or handler is None:
+                raise InputError(f"unknown worker call {name!r}")
+            result = handler(**kwargs)
+        except (MotionError, PlanningError, ValueError, KeyError) as err:
+            code = "invalid_input" if isinstance(err, PlanningError | ValueError) else None
+            self._send("reply", (rid, False, [code or error_code_of(err), str(err)]))
+            return
+        except Exception as err:  # reported to the client, logged, never fatal to the loop
+            log.exception("worker call %s failed", name)
+            self._send("reply", (rid, False, ["internal", f"{type(err).__name__}: {err}"]))
+            return
+        self._send("reply", (rid, True, result))
+
+    def snapshot(self) -> dict:
+        s = self.session
+        axes = {}
+        for a in s.runtime.axes.values():
+            fault = a.faults[-1] if a.faults else None
+            axes[a.name] = {
+                **a.progress(),
+                "state": a.state.value,
+                "power_state": a.view.state.value,
+                "moving": a.moving,
+                "settled": a.view.following_error_counts == 0,
+                "fault": None if fault is None else {**fault.as_dict(),
+                                                     "communication": fault.communication},
+            }  # fmt: skip
+        stats = s.loop.stats
+        return {"t_ns": time.monotonic_ns(), "cycles": stats.cycles, "missed": stats.missed,
+                "status": s.status(), "axes": axes}  # fmt: skip
+
+    # -- calls -----------------------------------------------------------------------------------
+
+    def _axis(self, axis: str | None) -> Axis:
+        return self.session.axis(axis)
+
+    def _axes(self, axis: str | None) -> list[Axis]:
+        return [self._axis(axis)] if axis is not None else list(self.session.runtime.axes.values())
+
+    def _given(self, a: Axis, seq: int, kind: str, target: float | None,
+               planned_s: float | None, faults_before: int) -> dict:  # fmt: skip
+        stats = self.session.loop.stats
+        return {"axis": a.name, "seq": seq, "kind": kind, "target": target,
+                "planned_duration_s": planned_s, "faults_before": faults_before,
+                "cycles0": stats.cycles, "missed0": stats.missed}  # fmt: skip
+
+    def do_move(self, axis: str | None, target: float, relative: bool = False,
+                limits: dict | None = None) -> dict:  # fmt: skip
+        a = self._axis(axis)
+        lim = a.cfg.capped_limits(**(limits or {}))
+        if relative:
+            target = a.cmd.p + target
+        a.check_target(target)  # before anything is queued: a refused move changes nothing
+        planned_s = plan_move(a.cmd, target, lim).duration
+        faults_before = a.fault_count
+        return self._given(a, a.move(target, lim), "move", target, planned_s, faults_before)
+
+    def do_jog(self, axis: str | None, velocity: float, limits: dict | None = None) -> dict:
+        a = self._axis(axis)
+        lim = a.cfg.capped_limits(**(limits or {}))
+        faults_before = a.fault_count
+        return self._given(a, a.jog(velocity, lim), "jog", None, None, faults_before)
+
+    def do_stop(self, axis: str | None, quick: bool = False) -> list[dict]:
+        given = []
+        for a in self._axes(axis):
+            faults_before = a.fault_count
+            given.append(self._given(a, a.stop(quick=quick), "stop", None, None, faults_before))
+        return given
+
+    def do_enable(self, axis: str | None) -> None:
+        axes = self._axes(axis)
+        for a in axes:
+            if a.state == AxisState.FAULT:
+                raise DriveFault(f"axis {a.name} is in fault: {a.faults[-1].message}; "
+                                 "run `motion reset`")  # fmt: skip
+        for a in axes:
+            a.enable()
+
+    def do_stop_for_disable(self, axis: str | None) -> list[str]:
+        """Stop the moving axes under control (disable follows once they stand)."""
+        moving = [a for a in self._axes(axis) if a.moving and a.state != AxisState.FAULT]
+        for a in moving:
+            a.stop()
+        return [a.name for a in moving]
+
+    def do_disable(self, axis: str | None) -> None:
+        for a in self._axes(axis):
+            a.disable()
+
+    def do_reset(self, axis: str | None) -> None:
+        for a in self._axes(axis):
+            a.reset()
+
+    def do_inject(self, axis: str | None, fault: str) -> dict:
+        sim = self.session.sim
+        if sim is None:
+            raise InputError("inject needs the embedded simulator (simulator.enabled = true); "
+                             "a real drive cannot be told to fail")  # fmt: skip
+        if fault not in FAULTS:
+            raise InputError(f"unknown fault {fault!r} (known: {', '.join(FAULTS)})")
+        a = self._axis(axis)
+        sim.inject(a.name, fault)
+        return {"axis": a.name, "injected": fault}
+
+    def do_report(self, axis: str, target: float | None, planned_s: float | None,
+                  cycles0: int, missed0: int) -> dict:  # fmt: skip
+        a = self._axis(axis)
+        return self.session.report(a, a.cmd.p if target is None else target, planned_s or 0.0,
+                                   cycles0, missed0)  # fmt: skip
+
+    def do_shutdown(self) -> dict:
+        """Jerk-limited stop of whatever moves, then disable every drive (so none faults
+        when the SYNCs stop); the worker exits after replying."""
+        axes = list(self.session.runtime.axes.values())
+        for a in axes:
+            if a.moving and a.state != AxisState.FAULT:
+                a.stop()
+        end = time.monotonic() + STOP_TIMEOUT_S
+        while any(a.moving for a in axes) and time.monotonic() < end and not self.session.error:
+            time.sleep(0.01)
+        for a in axes:
+            a.disable()
+        end = time.monotonic() + 1.0
+        while (
+            time.monotonic() < end
+            and not self.session.error
+            and any(a.view.state == PowerState.OPERATION_ENABLED for a in axes)
+        ):
+            time.sleep(0.01)
+        self.running = False
+        return {"axes": {a.name: {"state": a.state.value, "position": a.cmd.p} for a in axes}}
+
+
+def worker_main(cfg: Config, conn: Connection, log_level: str = "INFO",
+                trace_path: str | None = None) -> None:  # fmt: skip
+    """Entry point of the loop process (started by the service with multiprocessing)."""
+    # The parent turns SIGINT/SIGTERM into an orderly shutdown; a signal to the whole
+    # process group (Ctrl-C, systemd) must not cut the loop short here.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    logging.basicConfig(level=log_level, format="%(levelname)s %(name)s: %(message)s")
+    trace = None
+    try:
+        trace = can.Logger(trace_path) if trace_path else None
+        with Session(cfg, owner="motiond", trace=trace) as session:
+            session.start()
+            Worker(session, conn).serve()
+    except MotionError as err:
+        _send_fatal(conn, error_code_of(err), str(err))
+    except Exception as err:
+        log.exception("control-loop process failed")
+        _send_fatal(conn, "internal", f"{type(err).__name__}: {err}")
+    finally:
+        if trace is not None:
+            trace.stop()
+        conn.close()
+
+
+def _send_fatal(conn: Connection, code: str, message: str) -> None:
+    with contextlib.suppress(OSError, ValueError):  # the parent may be gone already
+        conn.send(("fatal", [code, message]))
