@@ -46,9 +46,11 @@ def bench_codec(n: int) -> str:
     tpdo1 = wire.encode("TPDO1", 1, Statusword=0x0237, PositionActual=123_456)
     tpdo2 = wire.encode("TPDO2", 1, VelocityActual=-5000, FollowingErrorActual=12)
 
+    rpdo1 = wire.encoder("RPDO1", 1)  # as the axis does it every cycle
+
     def ours(i: int) -> None:
         wire.encode("SYNC")
-        wire.encode("RPDO1", 1, TargetPosition=i, VelocityOffset=-i)
+        rpdo1(i, -i)
         wire.decode(tpdo1)
         wire.decode(tpdo2)
 

@@ -39,6 +39,13 @@ FEEDBACK_CYCLES = 3  # cycles without TPDO1 before feedback counts as lost
 _command_seq = itertools.count(1)
 
 
+QueuedCommand = Callable[[], None]  # applied inside the cycle
+
+
+def new_command_seq() -> int:
+    return next(_command_seq)
+
+
 class AxisState(Enum):
     STARTING = "STARTING"  # NMT, SDO configuration, enabling
     READY = "READY"  # enabled, holding position
@@ -71,6 +78,18 @@ def command_outcome(seq: int, faults_before: int, progress: dict[str, int]) -> s
     return "refused" if progress["refused_seq"] == seq else "superseded"
 
 
+def group_outcome(outcomes: list[str | None]) -> str | None:
+    """The outcome of a coordinated move from its axes' outcomes: a fault anywhere is the
+    move's fault; it is done when every axis is."""
+    if "fault" in outcomes:
+        return "fault"
+    if any(o is None for o in outcomes):
+        return None
+    if all(o == "done" for o in outcomes):
+        return "done"
+    return "refused" if "refused" in outcomes else "superseded"
+
+
 class StartupError(Exception):
     pass
 
@@ -85,7 +104,8 @@ def _interpolation_period(period_ms: float) -> tuple[int, int]:
 
 
 class Axis:
-    def __init__(self, cfg: AxisConfig, loop_cfg: LoopConfig, wire: Wire, sdo: SdoClient) -> None:
+    def __init__(self, cfg: AxisConfig, loop_cfg: LoopConfig, wire: Wire, sdo: SdoClient,
+                 commands: queue.SimpleQueue[QueuedCommand] | None = None) -> None:  # fmt: skip
         self.cfg = cfg
         self.name = cfg.name
         self.node = cfg.node_id
@@ -96,9 +116,13 @@ class Axis:
         self.scaling = Scaling(cfg.counts_per_unit, cfg.invert, cfg.offset)
         self.limits = cfg.limits
         self.view = DriveView(cfg.node_id)
+        self._encode_rpdo1 = wire.encoder("RPDO1", self.node)
         self.state = AxisState.STARTING
         self.faults: list[Fault] = []
-        self.commands: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        # Commands from other threads, applied inside the cycle. The runtime shares one queue
+        # among its axes (and drains it), so commands to several axes keep their order.
+        self._owns_commands = commands is None
+        self.commands: queue.SimpleQueue[QueuedCommand] = commands or queue.SimpleQueue()
         self.outbox: list[can.Message] = []
         self.controlword = 0
         self._sent_controlword: int | None = None
@@ -126,8 +150,7 @@ class Axis:
         """This cycle's frames after SYNC: RPDO1, RPDO2 on a controlword change, then others."""
         out = []
         if self.setpoint is not None:
-            out.append(self.wire.encode("RPDO1", self.node, TargetPosition=self.setpoint[0],
-                                        VelocityOffset=self.setpoint[1]))  # fmt: skip
+            out.append(self._encode_rpdo1(*self.setpoint))  # TargetPosition, VelocityOffset
         if self.controlword != self._sent_controlword and self.view.nmt_state is not None:
             out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
             self._sent_controlword = self.controlword
@@ -139,7 +162,7 @@ class Axis:
 
     def update(self, now_ns: int) -> None:
         self.now_ns = now_ns
-        while True:
+        while self._owns_commands:
             try:
                 self.commands.get_nowait()()
             except queue.Empty:
@@ -309,7 +332,7 @@ class Axis:
 
     # -- commands (thread-safe: validated here, applied inside the cycle) ------------------------
 
-    def _check_can_move(self) -> None:
+    def check_can_move(self) -> None:
         if self.state == AxisState.FAULT:
             raise DriveFault(f"axis {self.name} is in fault: {self.faults[-1].message}; "
                              "run `motion reset`")  # fmt: skip
@@ -329,7 +352,7 @@ class Axis:
     def move(self, target: float, limits: Limits | None = None) -> int:
         """Queue a move to ``target``; returns its command number (see ``outcome``)."""
         self.check_target(target)
-        self._check_can_move()
+        self.check_can_move()
         return self._plan_motion(target, limits or self.limits)
 
     def jog(self, velocity: float, limits: Limits | None = None) -> int:
@@ -339,7 +362,7 @@ class Axis:
             raise InputError(
                 f"jog velocity {velocity:g} exceeds vmax {lim.vmax:g} {self.cfg.unit}/s"
             )
-        self._check_can_move()
+        self.check_can_move()
         if velocity == 0.0:
             return self.stop()
         edge = self.cfg.soft_limits[1] if velocity > 0 else self.cfg.soft_limits[0]
@@ -347,20 +370,38 @@ class Axis:
 
     def _plan_motion(self, target: float, limits: Limits) -> int:
         """Queue a move to ``target``, planned in the cycle from the commanded state."""
-        seq = next(_command_seq)
+        seq = new_command_seq()
 
         def apply() -> None:
-            self.applied_seq = max(self.applied_seq, seq)
-            if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
-                self.traj = plan_move(self.cmd, target, limits)
-                self.traj_start_ns = self.cmd_ns
-                self.state = AxisState.MOVING
-                self.active_seq = seq
-                self.max_following_error = 0.0
-            else:
-                self.refused_seq = seq
+            if self.can_start(seq):
+                self.start_trajectory(plan_move(self.cmd, target, limits), seq)
 
         self.commands.put(apply)
+        return seq
+
+    # Inside the cycle only (a command's apply, or the runtime for coordinated moves):
+
+    def can_start(self, seq: int) -> bool:
+        """Whether motion command ``seq`` may start now; marks it refused if not."""
+        self.applied_seq = max(self.applied_seq, seq)
+        if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
+            return True
+        self.refused_seq = seq
+        return False
+
+    def start_trajectory(self, traj: Trajectory, seq: int) -> None:
+        """Follow ``traj`` from the next setpoint on (it starts at the commanded state)."""
+        self.traj = traj
+        self.traj_start_ns = self.cmd_ns
+        self.state = AxisState.MOVING
+        self.active_seq = seq
+        self.max_following_error = 0.0
+
+    def stop_now(self) -> int:
+        """A jerk-limited stop, inside the cycle (e.g. another axis of the move faulted)."""
+        seq = next(_command_seq)
+        self.applied_seq = max(self.applied_seq, seq)
+        self._apply_stop(seq, quick=False)
         return seq
 
     def stop(self, quick: bool = False) -> int:
@@ -369,22 +410,25 @@ class Axis:
 
         def apply() -> None:
             self.applied_seq = max(self.applied_seq, seq)
-            if quick and self.view.state == PowerState.OPERATION_ENABLED:
-                self.controlword = int(Command.QUICK_STOP)
-                self.state = AxisState.DISABLED
-                self._enabled_ns = None
-                self.traj = None
-                self.active_seq = self.finished_seq = seq
-            elif self.state in (AxisState.MOVING, AxisState.STOPPING, AxisState.READY):
-                self.traj = plan_velocity(self.cmd, 0.0, self.limits)
-                self.traj_start_ns = self.cmd_ns
-                self.state = AxisState.STOPPING
-                self.active_seq = seq
-            else:  # nothing to stop
-                self.active_seq = self.finished_seq = seq
+            self._apply_stop(seq, quick)
 
         self.commands.put(apply)
         return seq
+
+    def _apply_stop(self, seq: int, quick: bool) -> None:
+        if quick and self.view.state == PowerState.OPERATION_ENABLED:
+            self.controlword = int(Command.QUICK_STOP)
+            self.state = AxisState.DISABLED
+            self._enabled_ns = None
+            self.traj = None
+            self.active_seq = self.finished_seq = seq
+        elif self.state in (AxisState.MOVING, AxisState.STOPPING, AxisState.READY):
+            self.traj = plan_velocity(self.cmd, 0.0, self.limits)
+            self.traj_start_ns = self.cmd_ns
+            self.state = AxisState.STOPPING
+            self.active_seq = seq
+        else:  # nothing to stop
+            self.active_seq = self.finished_seq = seq
 
     def disable(self) -> int:
         seq = next(_command_seq)

@@ -1,22 +1,72 @@
-"""Worst-case CAN bus load of one control cycle, with bit stuffing."""
+"""Worst-case CAN bus load of the control cycle, with bit stuffing, and what to do about it.
+
+Per cycle: one SYNC for all drives; per axis RPDO1 (setpoint), TPDO1 (status, position) and
+TPDO2 (velocity, following error) every ``loop.tpdo2_every`` cycles; each drive's heartbeat
+at its rate. RPDO2 (only on a controlword change), EMCY and SDO (start-up) are not periodic
+and are left out. Above 100% the cycle cannot fit on the wire: start-up refuses, naming what
+to change. python-can's ``virtual`` bus has no bandwidth, so there it only warns.
+"""
 
 from __future__ import annotations
 
+import logging
+from dataclasses import dataclass
+
 from controller.config import Config
+from controller.errors import InputError
+
+log = logging.getLogger(__name__)
+
+WARN_PERCENT = 70.0
+LIMIT_PERCENT = 100.0
 
 
 def frame_bits(data_bytes: int) -> int:
-    """Worst-case bits of a standard (11-bit id) data frame, stuff bits included.
+    """Worst-case bits of a standard (11-bit id) data frame on the wire, stuff bits included.
 
-    44 fixed bits + 8 per data byte; of those, the 34 + 8n bits from SOF to CRC are subject
-    to stuffing, worst case one stuff bit per 4 bits after the first; 3 bits interframe space.
+    44 fixed bits + 8 per data byte; of those, the 34 + 8n bits from SOF to the end of the CRC
+    are stuffed, worst case one stuff bit per 4 bits after the first; plus 3 bits of
+    interframe space. 8 bytes: 135 bits.
     """
     stuffed = 34 + 8 * data_bytes
     return 44 + 8 * data_bytes + (stuffed - 1) // 4 + 3
 
 
-def bus_load(cfg: Config) -> float:
-    """Percent of the bitrate used each cycle: SYNC, RPDO1, TPDO1, TPDO2 (at its rate)."""
-    per_axis = frame_bits(8) + frame_bits(6) + frame_bits(8) / cfg.loop.tpdo2_every
-    bits = frame_bits(0) + per_axis * len(cfg.axes)
-    return 100.0 * bits / (cfg.bus.bitrate * cfg.loop.period_ms / 1000.0)
+@dataclass(frozen=True)
+class BusLoad:
+    bits_per_cycle: float
+    percent: float
+    frames: tuple[tuple[str, float, int], ...]  # (frame, per cycle, bits each)
+
+    @property
+    def verdict(self) -> str | None:
+        """None when comfortable; else a sentence naming what to change."""
+        if self.percent <= WARN_PERCENT:
+            return None
+        level = "exceeds the bus" if self.percent > LIMIT_PERCENT else "is above 70%"
+        return (f"bus load {self.percent:.0f}% {level}: lengthen loop.period_ms, raise "
+                "bus.bitrate, send TPDO2 less often (loop.tpdo2_every) or put fewer axes "
+                "on this bus")  # fmt: skip
+
+
+def bus_load(cfg: Config) -> BusLoad:
+    n_axes = len(cfg.axes)
+    frames = [("SYNC", 1.0, frame_bits(0)), ("RPDO1", float(n_axes), frame_bits(8)),
+              ("TPDO1", float(n_axes), frame_bits(6)),
+              ("TPDO2", n_axes / cfg.loop.tpdo2_every, frame_bits(8)),
+              ("Heartbeat", sum(cfg.loop.period_ms / a.heartbeat_ms for a in cfg.axes),
+               frame_bits(1))]  # fmt: skip
+    bits = sum(count * each for _, count, each in frames)
+    percent = 100.0 * bits / (cfg.bus.bitrate * cfg.loop.period_ms / 1000.0)
+    return BusLoad(bits, percent, tuple(frames))
+
+
+def check_bus_load(cfg: Config) -> BusLoad:
+    """Refuse (InputError) a configuration whose cycle does not fit on a real bus."""
+    load = bus_load(cfg)
+    if load.verdict is not None:
+        if load.percent > LIMIT_PERCENT and cfg.bus.interface != "virtual":
+            raise InputError(load.verdict)
+        log.warning("%s%s", load.verdict, " (virtual bus: no bandwidth limit, going on)"
+                    if load.percent > LIMIT_PERCENT else "")  # fmt: skip
+    return load

@@ -8,20 +8,33 @@ each axis supervises and evaluates its trajectory for the next cycle.
 from __future__ import annotations
 
 import logging
+import queue
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 import can
 
-from controller.axis import Axis, AxisState, Fault
+from controller.axis import Axis, AxisState, Fault, group_outcome, new_command_seq
 from controller.config import Config
 from controller.drive.sdo import SdoClient
 from controller.drive.wire import MalformedFrame, Wire
+from controller.errors import InputError
+from controller.trajectory import Limits, plan_sync
 
 log = logging.getLogger(__name__)
 
 SEND_RETRIES = 1  # per frame, within the cycle
 SEND_FAIL_CYCLES = 3  # consecutive failing cycles before the bus is declared lost
+
+
+@dataclass
+class MoveGroup:
+    """The axes of one coordinated move: they start together, arrive together, and if one
+    faults the others stop under control."""
+
+    seq: int
+    faults_before: dict[str, int]
 
 
 class Runtime:
@@ -31,7 +44,12 @@ class Runtime:
         self.trace = trace
         self.wire = Wire([a.node_id for a in cfg.axes])
         self.sdo = SdoClient(self.wire)
-        self.axes = {a.name: Axis(a, cfg.loop, self.wire, self.sdo) for a in cfg.axes}
+        # One command queue for every axis, drained at one point of the cycle: commands to
+        # several axes apply in the order given, a coordinated move in a single cycle.
+        self.commands: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self.axes = {a.name: Axis(a, cfg.loop, self.wire, self.sdo, self.commands)
+                     for a in cfg.axes}  # fmt: skip
+        self.groups: list[MoveGroup] = []
         self._by_node = {a.node: a for a in self.axes.values()}
         self._sync = self.wire.encode("SYNC")
         self.malformed_frames = 0
@@ -57,7 +75,16 @@ class Runtime:
         self._drain(now_ns)
         self.sdo.poll(now_ns)
         for axis in self.axes.values():
+            axis.now_ns = now_ns
+        while True:
+            try:
+                self.commands.get_nowait()()
+            except queue.Empty:
+                break
+        for axis in self.axes.values():
             axis.update(now_ns)
+        if self.groups:
+            self._supervise_groups()
         if self._failing_cycles >= SEND_FAIL_CYCLES:
             for axis in self.axes.values():
                 if axis.state != AxisState.FAULT:
@@ -66,6 +93,54 @@ class Runtime:
         if self.on_cycle is not None:
             self.on_cycle(now_ns)
         return peer_ns
+
+    # -- coordinated moves ------------------------------------------------------------------
+
+    def move_sync(self, targets: Mapping[str, float], limits: Mapping[str, Limits]) -> MoveGroup:
+        """Queue a move of several axes planned with plan_sync: all start in the same cycle
+        and arrive together. Checked here (soft limits, enabled), planned in the cycle from
+        each axis's commanded state."""
+        members = []
+        for name, target in targets.items():
+            axis = self.axes.get(name)
+            if axis is None:
+                raise InputError(f"no axis named {name!r} (configured: {', '.join(self.axes)})")
+            axis.check_target(target)
+            axis.check_can_move()
+            members.append(axis)
+        group = MoveGroup(new_command_seq(), {a.name: a.fault_count for a in members})
+
+        def apply() -> None:
+            if not all([a.can_start(group.seq) for a in members]):
+                for a in members:  # all or none: a coordinated move never starts in part
+                    a.refused_seq = group.seq
+                return
+            trajs = plan_sync([a.cmd for a in members], [targets[a.name] for a in members],
+                              [limits[a.name] for a in members])  # fmt: skip
+            for a, traj in zip(members, trajs, strict=True):
+                a.start_trajectory(traj, group.seq)
+            self.groups.append(group)
+
+        self.commands.put(apply)
+        return group
+
+    def group_outcome(self, group: MoveGroup) -> str | None:
+        return group_outcome(
+            [self.axes[n].outcome(group.seq, fb) for n, fb in group.faults_before.items()]
+        )
+
+    def _supervise_groups(self) -> None:
+        for group in list(self.groups):
+            outcomes = {n: self.axes[n].outcome(group.seq, fb)
+                        for n, fb in group.faults_before.items()}  # fmt: skip
+            if "fault" in outcomes.values():
+                for name, outcome in outcomes.items():
+                    if outcome is None:
+                        log.warning("axis %s: stopping, another axis of its move faulted", name)
+                        self.axes[name].stop_now()
+                self.groups.remove(group)
+            elif all(o is not None for o in outcomes.values()):
+                self.groups.remove(group)
 
     def _send(self, msg: can.Message) -> bool:
         for _ in range(1 + SEND_RETRIES):

@@ -14,6 +14,7 @@ from types import TracebackType
 import can
 
 from controller.axis import Axis, AxisState
+from controller.busload import check_bus_load
 from controller.buslock import BusLock
 from controller.clock import Clock, MonotonicClock, SimClock
 from controller.config import Config
@@ -50,6 +51,7 @@ class Session:
         self.sim_bus: can.BusABC | None = None
         self.sim: SimRunner | None = None
         self._thread: threading.Thread | None = None
+        self.bus_load = check_bus_load(cfg)  # a cycle that cannot fit on the wire: refused
         # Simulated time drives no real bus (tests): only real-time sessions take the lock.
         self.lock = None if isinstance(self.clock, SimClock) else BusLock(cfg, owner)
         try:
@@ -196,3 +198,16 @@ class Session:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:  # fmt: skip
         self.close()
+
+
+def merge_reports(reports: list[dict]) -> dict:
+    """One report for a coordinated move: per-axis values become maps by axis name; what the
+    loop measured is the same for all."""
+    per_axis = ("target", "final_position", "actual_position", "max_following_error")
+    merged = dict(reports[0])
+    merged.pop("axis", None)
+    merged["axes"] = [r["axis"] for r in reports]
+    for key in per_axis:
+        merged[key] = {r["axis"]: r[key] for r in reports}
+    merged["faults"] = [{**f, "axis": r["axis"]} for r in reports for f in r["faults"]]
+    return merged

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from controller import config as config_mod
-from controller.busload import bus_load
+from controller.busload import LIMIT_PERCENT, bus_load
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -40,11 +40,14 @@ def _do_check(args: argparse.Namespace) -> int:
             }
             for a in cfg.axes
         ],
-        "bus_load_percent": round(load, 1),
+        "bus_load_percent": round(load.percent, 1),
+        "bus_load_frames": [{"frame": f, "per_cycle": n, "bits": b} for f, n, b in load.frames],
+        "bus_load_verdict": load.verdict,
     }
+    refused = load.percent > LIMIT_PERCENT and cfg.bus.interface != "virtual"
     if args.json:
         print(json.dumps(info, indent=2))
-        return 0
+        return 2 if refused else 0
     print(f"config: {cfg.source} (valid)")
     print(f"bus: {cfg.bus.interface}:{cfg.bus.channel} at {cfg.bus.bitrate} bit/s; "
           f"loop {cfg.loop.period_ms:g} ms, realtime {cfg.loop.realtime}; "
@@ -55,10 +58,14 @@ def _do_check(args: argparse.Namespace) -> int:
             f"vmax {a.vmax:g} amax {a.amax:g} dmax {a.dmax:g} jmax {a.jmax:g}, "
             f"soft limits [{a.soft_limits[0]:g}, {a.soft_limits[1]:g}] {a.unit}"
         )
-    print(f"bus load: {load:.1f}% of {cfg.bus.bitrate} bit/s (worst case, with bit stuffing)")
-    if load > 70:
+    print(f"bus load: {load.percent:.1f}% of {cfg.bus.bitrate} bit/s at {cfg.loop.period_ms:g} ms "
+          f"({load.bits_per_cycle:.0f} bits per cycle, worst case with bit stuffing: "
+          + ", ".join(f"{n:g} x {f} {b}" for f, n, b in load.frames) + ")")  # fmt: skip
+    if load.verdict is not None:
+        where = ("; refused on a real bus" if cfg.bus.interface != "virtual"
+                 else "; the virtual bus has no bandwidth limit, so it runs anyway")  # fmt: skip
         print(
-            "warning: bus load above 70%: lengthen loop.period_ms, raise bus.bitrate or "
-            "send TPDO2 less often (loop.tpdo2_every)"
+            f"{'error' if refused else 'warning'}: {load.verdict}"
+            f"{where if load.percent > LIMIT_PERCENT else ''}"
         )
-    return 0
+    return 2 if refused else 0

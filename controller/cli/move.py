@@ -27,15 +27,17 @@ from controller.cli.common import (
 from controller.config import AxisConfig, Config
 from controller.errors import CommunicationError, DriveFault, InputError
 from controller.service.client import Client
-from controller.session import Session
+from controller.session import Session, merge_reports
 from controller.trajectory import Limits, plan_move
 
 START_TIMEOUT_S = 10.0
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("move", help="move an axis to TARGET and wait")
-    p.add_argument("target", type=finite_float, help="target position (user units)")
+    p = subparsers.add_parser("move", help="move an axis to TARGET (or axes: x=10 y=-5) and wait")
+    p.add_argument("target", nargs="+", metavar="TARGET",
+                   help="target position (user units), or AXIS=TARGET for each axis of a "
+                        "coordinated move (all start and arrive together)")  # fmt: skip
     p.add_argument("--relative", action="store_true", help="TARGET is relative to the position")
     add_limit_options(p)
     _common(p)
@@ -93,6 +95,14 @@ def _print_report(report: dict, unit: str, as_json: bool) -> None:
     if as_json:
         print(json.dumps(report, indent=2))
         return
+    if "axes" in report:  # a coordinated move: one line per axis
+        for name in report["axes"]:
+            _print_report({**report, "axis": name,
+                           **{k: report[k][name] for k in ("target", "final_position",
+                                                           "actual_position",
+                                                           "max_following_error")}},
+                          unit, False)  # fmt: skip
+        return
     actual = report["actual_position"]
     print(f"{report['axis']}: at {report['final_position']:.6g} {unit} "
           f"(drive {'?' if actual is None else format(actual, '.6g')}) in "
@@ -109,13 +119,49 @@ def _fault_error(axis_name: str, fault: dict) -> Exception:
 # -- the two commands --------------------------------------------------------------------------
 
 
+def parse_targets(words: list[str]) -> float | dict[str, float]:
+    """``["12.5"]`` -> 12.5; ``["x=10", "y=-5"]`` -> {"x": 10.0, "y": -5.0}."""
+    if len(words) == 1 and "=" not in words[0]:
+        return _number("TARGET", words[0])
+    targets: dict[str, float] = {}
+    for word in words:
+        name, sep, value = word.partition("=")
+        if not sep or not name:
+            raise InputError(
+                f"expected AXIS=TARGET, got {word!r} (one plain TARGET moves one axis)"
+            )
+        if name in targets:
+            raise InputError(f"axis {name!r} given twice")
+        targets[name] = _number(f"target of {name}", value)
+    return targets
+
+
+def _number(what: str, text: str) -> float:
+    try:
+        return finite_float(text)
+    except argparse.ArgumentTypeError as err:
+        raise InputError(f"{what}: {err}") from None
+
+
+def _check_soft_limits(axis_cfg: AxisConfig, target: float) -> None:
+    lo, hi = axis_cfg.soft_limits
+    if not lo <= target <= hi:  # refused before the bus or the service is touched
+        raise InputError(f"target {target:g} {axis_cfg.unit} is outside the soft "
+                         f"limits [{lo:g}, {hi:g}] of axis {axis_cfg.name}")  # fmt: skip
+
+
 def _do_move(args: argparse.Namespace) -> int:
+    parsed = parse_targets(args.target)
+    if isinstance(parsed, dict):
+        if args.axis is not None:
+            raise InputError("--axis and AXIS=TARGET do not go together")
+        if len(parsed) > 1:
+            return _do_move_sync(args, parsed)
+        ((args.axis, parsed),) = parsed.items()
+    args.target = parsed
     cfg, axis_cfg, limits = _prepare(args)
     if not args.relative:
-        lo, hi = axis_cfg.soft_limits
-        if not lo <= args.target <= hi:  # refused before the bus or the service is touched
-            raise InputError(f"target {args.target:g} {axis_cfg.unit} is outside the soft "
-                             f"limits [{lo:g}, {hi:g}] of axis {axis_cfg.name}")  # fmt: skip
+        _check_soft_limits(axis_cfg, args.target)
     client = service_client(cfg)
     if client is not None:
         with client:
@@ -132,6 +178,22 @@ def _do_move(args: argparse.Namespace) -> int:
         return target, planned
 
     return _run_direct(args, cfg, axis_cfg, start)
+
+
+def _do_move_sync(args: argparse.Namespace, targets: dict[str, float]) -> int:
+    cfg = config_mod.load(args.config)
+    axes = {name: cfg.axis(name) for name in targets}
+    limits = {name: limits_from(args, a, capped=True) for name, a in axes.items()}
+    if not args.relative:
+        for name, a in axes.items():
+            _check_soft_limits(a, targets[name])
+    client = service_client(cfg)
+    if client is not None:
+        with client:
+            given = client.call("move", targets=targets, relative=args.relative or None,
+                                **_limit_fields(args))  # fmt: skip
+            return _follow_group_via_service(client, args, axes, given)
+    return _run_direct_sync(args, cfg, targets, limits)
 
 
 def _do_jog(args: argparse.Namespace) -> int:
@@ -258,3 +320,86 @@ def _finish(session: Session, axis: Axis) -> None:
     """Leave the drive disabled and quiet, so it does not fault when the SYNCs stop."""
     axis.disable()
     session.wait(lambda: axis.view.state.value != "OPERATION_ENABLED", 1.0)
+
+
+# -- coordinated moves -------------------------------------------------------------------------
+
+
+def _follow_group_via_service(client: Client, args: argparse.Namespace,
+                              axes: dict[str, AxisConfig], given: dict) -> int:  # fmt: skip
+    progress = _Progress(not args.json)
+    seq, planned = given["seq"], given.get("planned_duration_s")
+    t0 = time.monotonic()
+    try:
+        while True:
+            r = client.call("wait", seq=seq, timeout_s=0.1)
+            if r["done"]:
+                break
+            ax = r["axes"][0]
+            frac = (time.monotonic() - t0) / planned if planned else None
+            progress.show(ax["name"], ax.get("unit", ""), ax["position"], ax["velocity"], frac)
+    except KeyboardInterrupt:
+        for s in client.call("stop")["stops"]:
+            client.call("wait", seq=s["seq"], timeout_s=30.0)
+        progress.done()
+        print("error: interrupted: axes stopped under control", file=sys.stderr)
+        return 130
+    progress.done()
+    unit = next(iter(axes.values())).unit
+    _print_report(r["report"], unit, args.json)
+    if r["outcome"] == "fault":
+        f = r.get("fault") or {"message": "fault"}
+        raise _fault_error(f.get("axis", "?"), f)
+    if r["outcome"] in ("superseded", "refused"):
+        raise DriveFault(f"the coordinated move was {r['outcome']} by another command")
+    return 0
+
+
+def _run_direct_sync(args: argparse.Namespace, cfg: Config, targets: dict[str, float],
+                     limits: dict[str, Limits]) -> int:  # fmt: skip
+    progress = _Progress(not args.json)
+    with _trace(args.trace) as trace, Session(cfg, trace=trace) as session:
+        session.start()
+        if not session.wait(session.ready, START_TIMEOUT_S):
+            raise CommunicationError(f"the drives did not come up within {START_TIMEOUT_S:.0f} s")
+        axes = [session.axis(n) for n in targets]
+        for a in axes:
+            _raise_fault(a)
+        if args.relative:
+            targets = {a.name: a.cmd.p + targets[a.name] for a in axes}
+        planned = max(plan_move(a.cmd, targets[a.name], limits[a.name]).duration for a in axes)
+        group = session.runtime.move_sync(targets, limits)
+        t0 = time.monotonic()
+        try:
+            while session.runtime.group_outcome(group) is None:
+                if session.error is not None:
+                    raise CommunicationError(f"control loop died: {session.error}")
+                a = axes[0]
+                progress.show(
+                    a.name,
+                    a.cfg.unit,
+                    a.position,
+                    a.cmd.v,
+                    (time.monotonic() - t0) / planned if planned else None,
+                )
+                time.sleep(0.02)
+        except KeyboardInterrupt:
+            for a in session.runtime.axes.values():
+                a.stop()
+            session.wait(lambda: not any(a.moving for a in axes), 30.0)
+            progress.done()
+            print("error: interrupted: axes stopped under control", file=sys.stderr)
+            for a in session.runtime.axes.values():
+                _finish(session, a)
+            return 130
+        progress.done()
+        session.wait(lambda: all(a.view.following_error_counts == 0 for a in axes), 0.2)
+        report = merge_reports([session.report(a, targets[a.name], planned) for a in axes])
+        for a in session.runtime.axes.values():
+            _finish(session, a)
+    _print_report(report, axes[0].cfg.unit, args.json)
+    for a in axes:
+        _raise_fault(a)
+    if session.runtime.group_outcome(group) != "done":
+        raise DriveFault(f"the coordinated move ended: {session.runtime.group_outcome(group)}")
+    return 0

@@ -9,6 +9,7 @@ compiled from the DBC's own layout at load time; the rest go through cantools.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -117,6 +118,21 @@ class Wire:
         else:
             data = b""
         return can.Message(arbitration_id=frame.arbitration_id, data=data, is_extended_id=False)
+
+    def encoder(self, name: str, node: int = 1) -> Callable[..., can.Message]:
+        """A fast encoder of frame ``name`` taking its signal values in layout order
+        (for the frames sent every cycle; ``encode`` is the general one)."""
+        frame = self._frames[(name, 0 if name in BROADCAST else node)]
+        layout, arbitration_id = frame.layout, frame.arbitration_id
+        if layout is None:
+            raise ValueError(f"{name} has no fixed integer layout")
+        pack = layout.pack
+
+        def encode(*values: int) -> can.Message:
+            return can.Message(arbitration_id=arbitration_id, data=pack(*values),
+                               is_extended_id=False)  # fmt: skip
+
+        return encode
 
     def decode(self, msg: can.Message) -> tuple[str, int, dict[str, Any]] | None:
         """(message name, node id, signals), or None for an id that is not ours.

@@ -13,10 +13,11 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
-from controller.axis import command_outcome
+from controller.axis import command_outcome, group_outcome
 from controller.errors import CommunicationError, DriveFault, InputError
 from controller.service.api import Request
 from controller.service.link import LoopLink
+from controller.session import merge_reports
 
 STATE_TIMEOUT_S = 10.0  # enable / reset / disable must be confirmed within this
 STOP_TIMEOUT_S = 30.0
@@ -58,7 +59,8 @@ class Operations:
         self.commands[given["seq"]] = given
         while len(self.commands) > KEPT_COMMANDS:
             self.commands.popitem(last=False)
-        return {k: given[k] for k in ("axis", "seq", "kind", "target", "planned_duration_s")}
+        keys = ("axis", "axes", "seq", "kind", "target", "targets", "planned_duration_s")
+        return {k: given[k] for k in keys if k in given}
 
     async def _until(self, done: Callable[[dict], bool], timeout_s: float) -> bool:
         """Wait (snapshot by snapshot) until ``done(snapshot)``; False on timeout."""
@@ -79,16 +81,21 @@ class Operations:
 
     async def op_move(self, req: Request) -> dict:
         targets = req.get("targets")
+        limits = {n: req.get(n) for n in LIMITS}
+        if targets is not None and len(targets) > 1:
+            names = [self._axis_name(n) for n in targets]
+            given = await self.link.call("move_sync", targets=dict(zip(names, targets.values(),
+                                                                        strict=True)),
+                                         relative=req.get("relative", False),
+                                         limits=limits)  # fmt: skip
+            return self._remember(given)
         if targets is not None:
-            if len(targets) != 1:
-                raise InputError("coordinated moves of several axes are not available yet; "
-                                 "move one axis at a time")  # fmt: skip
             ((axis, target),) = targets.items()
         else:
             axis, target = req.get("axis"), req.get("target")
         given = await self.link.call("move", axis=self._axis_name(axis), target=target,
                                      relative=req.get("relative", False),
-                                     limits={n: req.get(n) for n in LIMITS})  # fmt: skip
+                                     limits=limits)  # fmt: skip
         return self._remember(given)
 
     async def op_jog(self, req: Request) -> dict:
@@ -119,6 +126,8 @@ class Operations:
         cmd = self.commands.get(seq)
         if cmd is None:
             raise InputError(f"no command {seq} to wait for (unknown or too old)")
+        if "axes" in cmd:
+            return await self._wait_group(cmd, timeout_s)
         name = cmd["axis"]
 
         def outcome(s: dict) -> str | None:
@@ -137,6 +146,32 @@ class Operations:
             fault = self._snapshot()["axes"][name]["fault"]
             if result["outcome"] == "fault" and fault is not None:
                 result["fault"] = fault
+        return result
+
+    async def _wait_group(self, cmd: dict, timeout_s: float) -> dict:
+        names, seq = cmd["axes"], cmd["seq"]
+
+        def outcome(s: dict) -> str | None:
+            return group_outcome([command_outcome(seq, cmd["faults_before"][n], s["axes"][n])
+                                  for n in names])  # fmt: skip
+
+        done = await self._until(lambda s: outcome(s) is not None, timeout_s)
+        snap = self._snapshot()
+        result: dict[str, Any] = {"done": done, "outcome": outcome(snap),
+                                  "axes": [_axis_status(snap, n) for n in names]}  # fmt: skip
+        if done:
+            await self._until(lambda s: all(s["axes"][n]["settled"] for n in names), 0.2)
+            reports = [await self.link.call("report", axis=n, target=cmd["targets"][n],
+                                            planned_s=cmd["planned_duration_s"],
+                                            cycles0=cmd["cycles0"], missed0=cmd["missed0"])
+                       for n in names]  # fmt: skip
+            result["report"] = merge_reports(reports)
+            faults = [self._snapshot()["axes"][n]["fault"] for n in names]
+            faulted = [f for f, n in zip(faults, names, strict=True) if f is not None
+                       and command_outcome(seq, cmd["faults_before"][n], snap["axes"][n])
+                       == "fault"]  # fmt: skip
+            if result["outcome"] == "fault" and faulted:
+                result["fault"] = faulted[0]
         return result
 
     # -- power -----------------------------------------------------------------------------------

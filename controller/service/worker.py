@@ -153,6 +153,21 @@ class Worker:
         faults_before = a.fault_count
         return self._given(a, a.move(target, lim), "move", target, planned_s, faults_before)
 
+    def do_move_sync(self, targets: dict[str, float], relative: bool = False,
+                     limits: dict | None = None) -> dict:  # fmt: skip
+        """A coordinated move of several axes (plan_sync): they start and arrive together."""
+        runtime = self.session.runtime
+        axes = [self._axis(name) for name in targets]
+        if relative:
+            targets = {a.name: a.cmd.p + targets[a.name] for a in axes}
+        lims = {a.name: a.cfg.capped_limits(**(limits or {})) for a in axes}
+        planned_s = max(plan_move(a.cmd, targets[a.name], lims[a.name]).duration for a in axes)
+        group = runtime.move_sync(targets, lims)
+        stats = self.session.loop.stats
+        return {"axes": list(targets), "seq": group.seq, "kind": "move", "targets": targets,
+                "planned_duration_s": planned_s, "faults_before": group.faults_before,
+                "cycles0": stats.cycles, "missed0": stats.missed}  # fmt: skip
+
     def do_jog(self, axis: str | None, velocity: float, limits: dict | None = None) -> dict:
         a = self._axis(axis)
         lim = a.cfg.capped_limits(**(limits or {}))
