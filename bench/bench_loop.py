@@ -51,13 +51,16 @@ def plain_sleep_loop(period_s: float, seconds: float) -> dict:
             "cpu_pct": 100 * (_cpu_s() - cpu0) / wall}  # fmt: skip
 
 
-def controller_loop(period_ms: float, seconds: float) -> dict:
-    cfg = parse({"bus": {"channel": "bench-loop"}, "loop": {"period_ms": period_ms},
-                 "simulator": {"watchdog_periods": 1000}})  # fmt: skip
+def controller_loop(period_ms: float, seconds: float, n_axes: int = 1) -> dict:
+    """The controller moving ``n_axes`` axes (coordinated back-and-forth moves)."""
+    axes = [{"name": f"a{i}", "node_id": i + 1} for i in range(n_axes)]
+    cfg = parse({"bus": {"channel": f"bench-loop-{n_axes}"}, "loop": {"period_ms": period_ms},
+                 "axis": axes, "simulator": {"watchdog_periods": 1000}})  # fmt: skip
     with Session(cfg, clock=MonotonicClock()) as s:
         s.start()
-        assert s.wait(s.ready, 10.0), "drive did not come up"
-        axis = s.axis()
+        assert s.wait(s.ready, 10.0), "drives did not come up"
+        runtime = s.runtime
+        limits = {n: a.limits for n, a in runtime.axes.items()}
         time.sleep(0.2)
         stats = s.loop.stats
         first_cycle, first_missed = stats.cycles, stats.missed
@@ -65,12 +68,16 @@ def controller_loop(period_ms: float, seconds: float) -> dict:
         target = 50.0
         moves = 0
         while time.monotonic() - t0 < seconds:
-            if not axis.moving:
-                axis.move(target)
+            if not any(a.moving for a in runtime.axes.values()):
+                if n_axes == 1:
+                    runtime.axes["a0"].move(target)
+                else:
+                    runtime.move_sync({n: target for n in runtime.axes}, limits)
                 target = -target
                 moves += 1
-            if axis.faults:
-                raise SystemExit(f"axis faulted: {axis.faults[-1].message}")
+            for a in runtime.axes.values():
+                if a.faults:
+                    raise SystemExit(f"axis {a.name} faulted: {a.faults[-1].message}")
             time.sleep(0.01)
         wall = time.monotonic() - t0
         cpu = _cpu_s() - cpu0
@@ -80,7 +87,8 @@ def controller_loop(period_ms: float, seconds: float) -> dict:
                   "drive_us": window["peer_us"],
                   "missed": stats.missed - first_missed, "cycles": n, "moves": moves,
                   "cpu_pct": 100 * cpu / wall, "realtime": s.loop.realtime_status}  # fmt: skip
-        axis.disable()
+        for a in runtime.axes.values():
+            a.disable()
         time.sleep(0.05)
     return result
 
@@ -89,6 +97,23 @@ def _pct(ns: np.ndarray) -> dict:
     p50, p99 = np.percentile(ns, [50, 99])
     return {"p50": round(p50 / 1e3, 1), "p99": round(p99 / 1e3, 1),
             "max": round(float(ns.max()) / 1e3, 1)}  # fmt: skip
+
+
+def axes_table(period_ms: float, seconds: float, counts: list[int]) -> None:
+    rows = [(n, controller_loop(period_ms, seconds, n)) for n in counts]
+    base_work = rows[0][1]["work_us"]["p50"]
+    print(f"{seconds:g} s each at {1e3 / period_ms:g} Hz; {rows[0][1]['realtime']}")
+    print(
+        "| axes | lateness p50 | p99 | max | missed | work p50 / p99 | work p50 / 1-axis "
+        "| embedded drives p99 | CPU |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for n, r in rows:
+        lat, work = r["lateness_us"], r["work_us"]
+        print(f"| {n} | {lat['p50']:.1f} us | {lat['p99']:.1f} us | {lat['max']:.0f} us | "
+              f"{r['missed']} of {r['cycles']} | {work['p50']:.0f} / {work['p99']:.0f} us | "
+              f"{work['p50'] / base_work:.1f}x | {r['drive_us']['p99']:.0f} us | "
+              f"{r['cpu_pct']:.0f}% |")  # fmt: skip
 
 
 def _spin(stop_at: float) -> None:
@@ -102,7 +127,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--period-ms", type=float, default=1.0)
     ap.add_argument("--load", action="store_true", help="keep the other core busy")
+    ap.add_argument("--axes", help="e.g. 1,2,4,8: the controller alone with that many axes, "
+                    "one after the other (no plain-sleep baseline)")  # fmt: skip
     args = ap.parse_args()
+    if args.axes:
+        axes_table(args.period_ms, args.seconds, [int(n) for n in args.axes.split(",")])
+        return
     load = None
     if args.load:
         load = multiprocessing.Process(

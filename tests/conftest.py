@@ -15,8 +15,16 @@ _channels = itertools.count()
 
 def make_config(**axis: object) -> Config:
     """The default config on a private virtual channel (tests run in parallel safely)."""
-    return parse({"bus": {"channel": f"test{next(_channels)}"}, "axis": [axis],
-                  "loop": {"realtime": "off"}})  # fmt: skip
+    return make_multi_config(axis)
+
+
+def make_multi_config(*axes: dict, **sections: dict) -> Config:
+    """The default config with these [[axis]] tables, on a private virtual channel."""
+    raw: dict = {"bus": {"channel": f"test{next(_channels)}"}, "axis": list(axes),
+                 "loop": {"realtime": "off"}}  # fmt: skip
+    for name, table in sections.items():
+        raw[name] = {**raw.get(name, {}), **table}
+    return parse(raw)
 
 
 @pytest.fixture

@@ -69,14 +69,13 @@ class Notifications:
 class Service:
     """A running motiond with its own bus channel, socket directory and notify socket."""
 
-    def __init__(self, workdir: Path) -> None:
+    def __init__(self, workdir: Path, config_text: str | None = None) -> None:
         self.dir = workdir
         self.socket = workdir / "motiond.sock"
         self.channel = f"svc{os.getpid()}-{next(_channels)}"
         self.config = workdir / "config.toml"
         self.config.write_text(
-            (ROOT / "config.toml")
-            .read_text()
+            (config_text or (ROOT / "config.toml").read_text())
             .replace("/run/motiond/motiond.sock", str(self.socket))
             .replace('channel = "motion0"', f'channel = "{self.channel}"')
         )
@@ -106,7 +105,7 @@ class Service:
         return self.proc.returncode, err
 
 
-def _workdir() -> Path:
+def workdir() -> Path:
     # World-traversable, so the unprivileged-user test reaches the socket's own permissions.
     d = Path(tempfile.mkdtemp(prefix="motiond-test-"))
     d.chmod(0o755)
@@ -115,7 +114,7 @@ def _workdir() -> Path:
 
 @pytest.fixture(scope="module")
 def service():
-    d = _workdir()
+    d = workdir()
     svc = Service(d)
     yield svc
     svc.stop()
@@ -360,7 +359,7 @@ def test_api_parse_table() -> None:
 
 
 def test_sigterm_stops_the_moving_axis_and_exits_0() -> None:
-    d = _workdir()
+    d = workdir()
     svc = Service(d)
     try:
         with svc.client() as c:

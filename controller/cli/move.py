@@ -371,7 +371,7 @@ def _run_direct_sync(args: argparse.Namespace, cfg: Config, targets: dict[str, f
         group = session.runtime.move_sync(targets, limits)
         t0 = time.monotonic()
         try:
-            while session.runtime.group_outcome(group) is None:
+            while session.runtime.group_outcome(group) is None or any(a.moving for a in axes):
                 if session.error is not None:
                     raise CommunicationError(f"control loop died: {session.error}")
                 a = axes[0]
@@ -395,11 +395,12 @@ def _run_direct_sync(args: argparse.Namespace, cfg: Config, targets: dict[str, f
         progress.done()
         session.wait(lambda: all(a.view.following_error_counts == 0 for a in axes), 0.2)
         report = merge_reports([session.report(a, targets[a.name], planned) for a in axes])
+        outcome = session.runtime.group_outcome(group)  # before disabling supersedes it
         for a in session.runtime.axes.values():
             _finish(session, a)
     _print_report(report, axes[0].cfg.unit, args.json)
     for a in axes:
         _raise_fault(a)
-    if session.runtime.group_outcome(group) != "done":
-        raise DriveFault(f"the coordinated move ended: {session.runtime.group_outcome(group)}")
+    if outcome != "done":
+        raise DriveFault(f"the coordinated move ended: {outcome}")
     return 0

@@ -155,7 +155,11 @@ class Operations:
             return group_outcome([command_outcome(seq, cmd["faults_before"][n], s["axes"][n])
                                   for n in names])  # fmt: skip
 
-        done = await self._until(lambda s: outcome(s) is not None, timeout_s)
+        # Done once decided and every axis stands (after a fault the others are still
+        # stopping under control).
+        done = await self._until(lambda s: outcome(s) is not None
+                                 and not any(s["axes"][n]["moving"] for n in names),
+                                 timeout_s)  # fmt: skip
         snap = self._snapshot()
         result: dict[str, Any] = {"done": done, "outcome": outcome(snap),
                                   "axes": [_axis_status(snap, n) for n in names]}  # fmt: skip
