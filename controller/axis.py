@@ -20,7 +20,7 @@ import can
 
 from controller.config import AxisConfig, LoopConfig
 from controller.drive.cia402 import ENABLE_PATH, Command, PowerState
-from controller.drive.nmt import NmtCommand, nmt_frame
+from controller.drive.nmt import NmtCommand, nmt_frame, nmt_state_name
 from controller.drive.node import DriveView
 from controller.drive.scaling import Scaling
 from controller.drive.sdo import SdoClient, Transfer
@@ -501,6 +501,7 @@ class Axis:
         return self.traj is not None
 
     def status(self) -> dict:
+        nmt, heard_ns = self.view.nmt_state, self.view.last_heartbeat_ns
         return {
             "name": self.name,
             "unit": self.cfg.unit,
@@ -511,4 +512,8 @@ class Axis:
             "velocity": self.scaling.velocity(self.view.velocity_counts),
             "moving": self.moving,
             "faults": [f.as_dict() for f in self.faults],
+            "nmt_state": None if nmt is None else nmt_state_name(nmt),
+            "heartbeat_age_ms": None
+            if heard_ns is None
+            else round((self.now_ns - heard_ns) / 1e6, 1),
         }

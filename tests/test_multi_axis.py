@@ -178,7 +178,11 @@ def test_coordinated_move_through_the_service(tmp_path: Path) -> None:
         assert r.returncode == 0, r.stderr
         report = json.loads(r.stdout)
         assert report["final_position"] == {"x": 20.0, "y": -10.0}
+        r = svc.motion("move", "7", "--axis", "y")  # one axis moves, the other holds
+        assert r.returncode == 0, r.stderr
         with svc.client() as c:
+            positions = {a["name"]: a["position"] for a in c.call("status")["axes"]}
+            assert positions == pytest.approx({"x": 20.0, "y": 7.0}, abs=0.01)
             given = c.call("move", targets={"x": 300.0, "y": 200.0})
             c.call("inject", axis="x", fault="emcy")
             result = c.call("wait", seq=given["seq"], timeout_s=20.0)

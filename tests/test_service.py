@@ -202,6 +202,17 @@ def test_status_matches_the_documented_shape(service: Service) -> None:
     assert json.loads(r.stdout)["axes"][0]["name"] == "x"
     r = service.motion("status")
     assert r.returncode == 0 and "OPERATION_ENABLED" in r.stdout
+    # --watch: a live stream of snapshots (here as JSON lines) until interrupted
+    cmd = [sys.executable, "-m", "controller.cli.main", "--config", str(service.config),
+           "status", "--watch", "--json", "--interval", "0.05"]  # fmt: skip
+    watch = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        lines = [json.loads(watch.stdout.readline()) for _ in range(5)]  # type: ignore[union-attr]
+    finally:
+        watch.send_signal(signal.SIGINT)
+        assert watch.wait(timeout=10) == 0
+    cycles = [line["loop"]["cycles"] for line in lines]
+    assert cycles == sorted(cycles) and cycles[-1] > cycles[0]  # live, not one snapshot
 
 
 def test_clients_move_wait_and_supersede(service: Service) -> None:
