@@ -323,9 +323,11 @@ class Axis:
         del self.faults[:-16]
         self.state = AxisState.FAULT
         if fault.communication:
-            # The drive may not hear us: have it stop on its own ramp.
+            # The drive may not hear us: have it stop on its own ramp, and send it nothing
+            # that still says "move" (no velocity feed-forward; the position holds).
             self.controlword = int(Command.QUICK_STOP)
             self.traj = None
+            self.cmd = State(self.cmd.p)
         elif self.view.state == PowerState.OPERATION_ENABLED:
             self.traj = plan_velocity(self.cmd, 0.0, self.limits)  # jerk-limited stop
             self.traj_start_ns = self.cmd_ns

@@ -102,6 +102,7 @@ class VirtualDrive:
         self._velocity_ff = 0.0
         self._pending: tuple[int, int] | None = None  # RPDO1 received since the last SYNC
         self._last_sync_ns: int | None = None
+        self._physics_ns: int | None = None  # the motor's physics ran up to here
         self._last_heartbeat_ns: int | None = None
         self._fe_since_ns: int | None = None
         self._booted = False
@@ -161,10 +162,22 @@ class VirtualDrive:
             and now_ns - self._last_sync_ns > self.cfg.watchdog_periods * self.period_s * 1e9
         ):
             self._fault(0x8250, "no SYNC: setpoint watchdog")
+        self._coast(now_ns)
+
+    def _coast(self, now_ns: int) -> None:
+        """Without SYNCs the motor still moves: run its physics on the drive's own clock,
+        holding the last setpoint, or braking once the drive has faulted."""
+        period_ns = round(self.period_s * 1e9)
+        if self._physics_ns is None or now_ns - self._physics_ns < 2 * period_ns:
+            return
+        steps = min((now_ns - self._physics_ns) // period_ns - 1, 10_000)
+        for _ in range(steps):
+            self._step_physics(self.period_s, setpoint=False)
+        self._physics_ns += steps * period_ns
 
     def _send(self, name: str, **signals: int) -> None:
         try:
-            self.bus.send(self.wire.encode(name, self.node, **signals))
+            self.bus.send(self.wire.encode(name, self.node, **signals), timeout=0)
         except can.CanError as err:
             log.warning("virtual drive %d: send failed: %s", self.node, err)
 
@@ -253,29 +266,10 @@ class VirtualDrive:
             return
         self.syncs += 1
         self._last_sync_ns = now_ns
-        dt = self.period_s
-        csp = self.od[(0x6060, 0)].value == 8
-        if self.state == PowerState.OPERATION_ENABLED and csp:
-            if self._pending is not None:
-                target, velocity = self._pending
-                lo, hi = self.od[(0x607D, 1)].value, self.od[(0x607D, 2)].value
-                self._prev_target = self._target
-                self._target = float(min(max(target, lo), hi))
-                self._velocity_ff = float(velocity)
-                self._pending = None
-            else:  # no new setpoint: hold the last one (real drives extrapolate or hold)
-                self._prev_target = self._target
-                self._velocity_ff = 0.0
-            self.servo.follow(self._prev_target, self._target, self._velocity_ff, dt)
+        self._physics_ns = now_ns
+        self._step_physics(self.period_s, setpoint=True)
+        if self.state == PowerState.OPERATION_ENABLED and self.od[(0x6060, 0)].value == 8:
             self._check_following_error(now_ns)
-        elif self.state in (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT):
-            self.servo.brake(self.cfg.quick_stop_decel, dt)
-            self._target = self._prev_target = self.servo.position
-        elif self.state == PowerState.OPERATION_ENABLED:
-            self.servo.hold(self._target, dt)
-        else:  # power stage off: the motor coasts to a stop on friction
-            self.servo.brake(self.cfg.quick_stop_decel / 10.0, dt)
-            self._target = self._prev_target = self.servo.position
         self.od[(0x6064, 0)].value = self.position_counts
         self.od[(0x606C, 0)].value = round(self.servo.velocity)
         self.od[(0x6041, 0)].value = self.statusword()
@@ -289,6 +283,30 @@ class VirtualDrive:
                 VelocityActual=_clamp32(round(self.servo.velocity)),
                 FollowingErrorActual=_clamp32(round(self._target - self.servo.position)),
             )
+
+    def _step_physics(self, dt: float, setpoint: bool) -> None:
+        """One period of the motor; ``setpoint``: a SYNC latched the pending RPDO1."""
+        csp = self.od[(0x6060, 0)].value == 8
+        if self.state == PowerState.OPERATION_ENABLED and csp:
+            if setpoint and self._pending is not None:
+                target, velocity = self._pending
+                lo, hi = self.od[(0x607D, 1)].value, self.od[(0x607D, 2)].value
+                self._prev_target = self._target
+                self._target = float(min(max(target, lo), hi))
+                self._velocity_ff = float(velocity)
+                self._pending = None
+            else:  # no new setpoint: hold the last one (real drives extrapolate or hold)
+                self._prev_target = self._target
+                self._velocity_ff = 0.0
+            self.servo.follow(self._prev_target, self._target, self._velocity_ff, dt)
+        elif self.state in (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT):
+            self.servo.brake(self.cfg.quick_stop_decel, dt)
+            self._target = self._prev_target = self.servo.position
+        elif self.state == PowerState.OPERATION_ENABLED:
+            self.servo.hold(self._target, dt)
+        else:  # power stage off: the motor coasts to a stop on friction
+            self.servo.brake(self.cfg.quick_stop_decel / 10.0, dt)
+            self._target = self._prev_target = self.servo.position
 
     @property
     def position_counts(self) -> int:
