@@ -15,6 +15,7 @@ import threading
 import time
 from pathlib import Path
 
+import can
 import pytest
 
 from controller.service import api
@@ -30,6 +31,7 @@ class Notifications:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        path.unlink(missing_ok=True)
         self.sock.bind(str(path))
         self.sock.settimeout(0.1)
         self.messages: list[tuple[float, str]] = []
@@ -69,7 +71,8 @@ class Notifications:
 class Service:
     """A running motiond with its own bus channel, socket directory and notify socket."""
 
-    def __init__(self, workdir: Path, config_text: str | None = None) -> None:
+    def __init__(self, workdir: Path, config_text: str | None = None,
+                 trace: Path | None = None) -> None:  # fmt: skip
         self.dir = workdir
         self.socket = workdir / "motiond.sock"
         self.channel = f"svc{os.getpid()}-{next(_channels)}"
@@ -81,8 +84,10 @@ class Service:
         )
         self.notify = Notifications(workdir / "notify.sock")
         env = {**os.environ, "NOTIFY_SOCKET": str(self.notify.path), "WATCHDOG_USEC": "400000"}
+        extra = ["--trace", str(trace)] if trace else []
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "controller.service.main", "--config", str(self.config)],
+            [sys.executable, "-m", "controller.service.main", "--config", str(self.config),
+             *extra],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         self.ready = self.notify.wait_for("READY=1")
@@ -250,6 +255,67 @@ def test_fault_then_reset_through_the_service(service: Service) -> None:
         assert c.call("reset")["axes"][0]["state"] == "OPERATION_ENABLED"
     r = service.motion("move", "0")
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize(
+    ("fault", "exit_code", "reason"),
+    [("heartbeat_loss", 4, "heartbeat lost"), ("feedback_loss", 4, "feedback lost"),
+     ("stall", 3, "following error"), ("emcy", 3, "0x4310")],
+)  # fmt: skip
+def test_a_waiting_move_exits_with_the_fault_and_reset_recovers(
+    service: Service, fault: str, exit_code: int, reason: str
+):
+    cmd = [sys.executable, "-m", "controller.cli.main", "--config", str(service.config),
+           "move", "800"]  # fmt: skip
+    mover = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)  # fmt: skip
+    with service.client() as c:
+        assert c.call("wait", timeout_s=0.0001)["status"]["axes"][0] is not None
+        end = time.monotonic() + 20
+        while not c.call("status")["axes"][0]["moving"]:
+            assert time.monotonic() < end, "the move did not start"
+            time.sleep(0.05)
+        c.call("inject", fault=fault)
+        _, err = mover.communicate(timeout=30)
+        assert mover.returncode == exit_code, err
+        assert reason in err
+        c.call("inject", fault="clear")
+        time.sleep(0.3)
+    r = service.motion("reset")
+    assert r.returncode == 0, r.stderr
+    r = service.motion("move", "0")
+    assert r.returncode == 0, r.stderr
+
+
+def test_after_a_restart_nothing_moves_until_commanded(tmp_path: Path) -> None:
+    d = workdir()
+    first = Service(d)
+    try:
+        with first.client() as c:
+            c.call("move", target=600.0)
+            time.sleep(0.5)
+        loop_pid = first.motion("status", "--json")
+        pids = [first.proc.pid, json.loads(loop_pid.stdout)["loop"]["pid"]]
+        for pid in pids:  # as systemd does to a service whose watchdog ran out
+            os.kill(pid, signal.SIGKILL)
+        first.proc.wait(timeout=10)
+        first.notify.close()
+        trace = tmp_path / "restart.log"
+        second = Service(d, trace=trace)
+        try:
+            time.sleep(1.0)
+            with second.client() as c:
+                axis = c.call("status")["axes"][0]
+            assert axis["axis_state"] == "READY" and axis["moving"] is False
+        finally:
+            code, err = second.stop()
+        assert code == 0, err
+        setpoints = [m for m in can.LogReader(str(trace)) if m.arbitration_id == 0x201]
+        assert len(setpoints) > 300  # a second and more of cycles, every one of them held
+        assert {bytes(m.data) for m in setpoints} == {bytes(setpoints[0].data)}
+        assert int.from_bytes(setpoints[0].data[4:], "little", signed=True) == 0
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def test_direct_mode_refuses_while_the_service_owns_the_bus(service: Service) -> None:
