@@ -34,17 +34,23 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def status_client(path: str, seconds: float, rate_hz: float, out: mp.Queue) -> None:
-    rtts = []
-    with Client(path) as c:
-        end = time.monotonic() + seconds
-        next_t = time.monotonic()
-        while time.monotonic() < end:
-            t0 = time.perf_counter_ns()
+    rtts, dropped = [], 0
+    c = Client(path)
+    end = time.monotonic() + seconds
+    next_t = time.monotonic()
+    while time.monotonic() < end:
+        t0 = time.perf_counter_ns()
+        try:
             c.call("status")
             rtts.append(time.perf_counter_ns() - t0)
-            next_t += 1.0 / rate_hz
-            time.sleep(max(0.0, next_t - time.monotonic()))
-    out.put(rtts)
+        except Exception:  # no reply (or a broken connection): counted, then reconnect
+            dropped += 1
+            c.close()
+            c = Client(path)
+        next_t += 1.0 / rate_hz
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    c.close()
+    out.put((rtts, dropped))
 
 
 def command_client(path: str, moves: int, out: mp.Queue) -> None:
@@ -132,11 +138,13 @@ def main() -> None:
                 mover.join()
                 time.sleep(max(0.0, args.seconds - 1.5 - (time.monotonic() - t_phase)))
                 loop = probe.call("status")["loop"]  # while the pollers still poll
-                rtts = [r for _ in procs for r in q.get(timeout=300)]
+                results = [q.get(timeout=300) for _ in procs]
+                rtts = [r for rs, _ in results for r in rs]
+                dropped = sum(d for _, d in results)
                 for p in procs:
                     p.join()
                 rows.append([name, sends, rtts, loop["recent_lateness_us"]["p99"],
-                             loop["missed_deadlines"] - missed0])  # fmt: skip
+                             loop["missed_deadlines"] - missed0, dropped])  # fmt: skip
                 time.sleep(0.5)
             status = probe.call("status")
     finally:

@@ -130,6 +130,7 @@ class Loop:
         self.realtime_status = "not started"
         self.stats = CycleStats()
         self._stop = threading.Event()
+        self._collected = False
 
     def stop(self) -> None:
         self._stop.set()
@@ -147,7 +148,9 @@ class Loop:
         switch_s = sys.getswitchinterval()
         sys.setswitchinterval(min(switch_s, self.period_ns / 1e9 / SWITCH_DIVISOR))
         gc_was_enabled = gc.isenabled()
-        gc.collect()
+        if not self._collected:  # a full collection once (tests call run() cycle by cycle)
+            gc.collect()
+            self._collected = True
         gc.freeze()  # what exists now is never scanned again
         gc.disable()
         period = self.period_ns

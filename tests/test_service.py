@@ -17,6 +17,8 @@ from pathlib import Path
 
 import can
 import pytest
+from hypothesis import HealthCheck, given, seed, settings
+from hypothesis import strategies as st
 
 from controller.service import api
 from controller.service.client import Client
@@ -454,3 +456,119 @@ def test_sigterm_stops_the_moving_axis_and_exits_0() -> None:
         if svc.proc.poll() is None:
             svc.proc.kill()
         shutil.rmtree(d, ignore_errors=True)
+
+
+# -- the API, fuzzed ---------------------------------------------------------------------------
+
+API_FUZZ_EXAMPLES = 1500  # bench/fuzz_api.py runs 10,000
+MOTION_OPS = {"move", "jog", "stop", "quickstop", "enable", "disable", "reset", "inject"}
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.text(max_size=20)
+    | st.floats(allow_nan=False, allow_infinity=False),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner,
+                                                                 max_size=4),
+    max_leaves=12,
+)  # fmt: skip
+_field = st.sampled_from(
+    [
+        "id",
+        "op",
+        "axis",
+        "target",
+        "targets",
+        "relative",
+        "vmax",
+        "velocity",
+        "quick",
+        "seq",
+        "timeout_s",
+        "fault",
+        "interval_s",
+        "x",
+    ]
+)
+_op = st.sampled_from(sorted(api.OPS)) | st.text(max_size=12)
+_request = st.fixed_dictionaries({"op": _op}, optional={"id": _json}).flatmap(
+    lambda base: st.dictionaries(_field, _json, max_size=4).map(lambda extra: {**base, **extra})
+)  # fmt: skip
+_valid_lines = st.sampled_from(
+    [
+        b'{"id": 1, "op": "move", "target": 12.5}',
+        b'{"op": "jog", "velocity": -3, "axis": "x"}',
+        b'{"op": "wait", "seq": 3, "timeout_s": 0.01}',
+    ]
+)
+
+
+@st.composite
+def hostile_lines(draw) -> bytes:
+    kind = draw(st.sampled_from(["json", "raw", "truncated", "mutated", "constant"]))
+    if kind == "json":
+        return json.dumps(draw(_request)).encode()
+    if kind == "raw":
+        return draw(st.binary(max_size=300))
+    line = draw(_valid_lines)
+    if kind == "truncated":
+        return line[: draw(st.integers(0, len(line) - 1))]
+    if kind == "constant":
+        return line.replace(b"12.5", draw(st.sampled_from([b"NaN", b"Infinity", b"-Infinity",
+                                                           b"1e400", b"9" * 5000])))  # fmt: skip
+    data = bytearray(line)
+    for _ in range(draw(st.integers(1, 4))):
+        data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+    return bytes(data)
+
+
+def _legitimate(line: bytes) -> bool:
+    """A line that is a valid motion command (or a subscription) is not hostile: skipped."""
+    try:
+        req = api.parse_request(api.decode_line(line))
+    except api.ApiError:
+        return False
+    return req.op in MOTION_OPS or req.op == "subscribe"
+
+
+def fuzz_api(service: Service, examples: int, seed_value: int = 20261213) -> dict[str, int]:
+    """Send ``examples`` hostile lines on one connection; every one must get an error reply
+    (or, for a valid read-only request, a result); nothing may move. Returns the counts."""
+    with service.client() as c:
+        before = c.call("status")["axes"][0]
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(10.0)
+    sock.connect(str(service.socket))
+    replies = sock.makefile("rb")
+    counts = {"sent": 0, "errors": 0}
+
+    @seed(seed_value)
+    @settings(max_examples=examples, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))  # fmt: skip
+    @given(hostile_lines())
+    def one(line: bytes) -> None:
+        line = line.replace(b"\n", b" ").replace(b"\r", b" ")
+        if not line.strip() or _legitimate(line):
+            return
+        sock.sendall(line + b"\n")
+        reply = json.loads(replies.readline())
+        counts["sent"] += 1
+        if reply["ok"]:  # only a valid read-only request may succeed
+            assert api.parse_request(api.decode_line(line)).op in ("status", "wait"), line
+        else:
+            counts["errors"] += 1
+            assert reply["error"]["code"] in api.EXIT_CODES and reply["error"]["message"]
+
+    try:
+        one()
+    finally:
+        sock.close()
+    assert service.proc.poll() is None  # the service lives on
+    with service.client() as c:
+        after = c.call("status")["axes"][0]
+    assert after["axis_state"] == before["axis_state"] and after["moving"] is False
+    assert after["commanded_position"] == before["commanded_position"]  # nothing moved
+    return counts
+
+
+def test_api_fuzz_every_request_answered_nothing_moves(service: Service) -> None:
+    counts = fuzz_api(service, API_FUZZ_EXAMPLES)
+    assert counts["sent"] > API_FUZZ_EXAMPLES // 2 and counts["errors"] > counts["sent"] // 2
