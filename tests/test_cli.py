@@ -66,12 +66,22 @@ def test_real_move_on_the_embedded_simulator(tmp_path: Path) -> None:
         (["move", "10", "--vmax", "-1"], "must be > 0"),
         (["move", "10", "--axis", "q"], "no axis named"),
         (["jog", "1e6"], "exceeds vmax"),
+        (["jog", "nan"], "must be finite"),
+        (["jog", "5", "--for", "-1"], "must be > 0"),
+        (["move", "10", "--jmax", "nan"], "must be finite"),
+        (["move", "10", "--amax", "1e400"], "must be finite"),
+        (["move", "5000", "--relative"], "cannot be reached"),
+        (["move", "x=1", "x=2"], "twice"),
+        (["move", "x=", "y=1"], "not a number"),
+        (["move", "=1", "y=1"], "expected AXIS=TARGET"),
+        (["move", "x=1", "--axis", "x"], "do not go together"),
+        (["move", "10", "--trace", "/nonexistent/dir/t.asc"], "--trace"),
         (["plan", "1", "--jmax", "0"], "must be > 0"),
     ],
 )
 def test_bad_input_exits_2_and_sends_nothing(args, message, tmp_path: Path) -> None:
     trace = tmp_path / "t.asc"
-    extra = ["--trace", str(trace)] if args[0] in ("move", "jog") else []
+    extra = ["--trace", str(trace)] if args[0] in ("move", "jog") and "--trace" not in args else []
     r = motion(*args, *extra)
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert message in r.stderr
@@ -91,6 +101,24 @@ def test_bad_input_exits_2_and_sends_nothing(args, message, tmp_path: Path) -> N
         ("[bus]\nbitrate = true\n", "bus.bitrate"),
         ("[nonsense]\n", "unknown section"),
         ("this is not toml", "not valid TOML"),
+        ('[bus]\ninterface = ""\n', "bus.interface"),
+        ("[loop]\ntpdo2_every = 0\n", "loop.tpdo2_every"),
+        ("[loop]\nperiod_ms = nan\n", "loop.period_ms must be finite"),
+        ('[[axis]]\nunit = ""\n', "axis[0].unit"),
+        ('[[axis]]\ninvert = "yes"\n', "axis[0].invert"),
+        ("[[axis]]\noffset = nan\n", "axis[0].offset must be finite"),
+        ("[[axis]]\nheartbeat_ms = 0\n", "axis[0].heartbeat_ms"),
+        ("[[axis]]\nfollowing_error = -1\n", "axis[0].following_error"),
+        ("[[axis]]\njmax = inf\n", "axis[0].jmax must be finite"),
+        ("[[axis]]\ndmax = 0\n", "axis[0].dmax"),
+        ("[[axis]]\nspeed = 3\n", "unknown key axis[0].speed"),
+        ("[[axis]]\nsdo_writes = [[1, 2]]\n", "axis[0].sdo_writes[0]"),
+        ('[[axis]]\nnode_id = 1\n[[axis]]\nname = "y"\nnode_id = 1\n', "node_id must be unique"),
+        ("[simulator]\nkp = -1\n", "simulator.kp"),
+        ("[simulator]\nenabled = 1\n", "simulator.enabled"),
+        ('[service]\nallowed_groups = "motion"\n', "service.allowed_groups"),
+        ("[service]\nsocket = 3\n", "service.socket"),
+        ("axis = 3\n", "[[axis]]"),
     ],
 )
 def test_broken_config_exits_2_naming_the_key(text: str, message: str, tmp_path: Path) -> None:

@@ -162,6 +162,11 @@ def _do_move(args: argparse.Namespace) -> int:
     cfg, axis_cfg, limits = _prepare(args)
     if not args.relative:
         _check_soft_limits(axis_cfg, args.target)
+    elif abs(args.target) > axis_cfg.soft_limits[1] - axis_cfg.soft_limits[0]:
+        raise InputError(
+            f"relative move {args.target:g} {axis_cfg.unit} cannot be reached from anywhere "
+            f"within the soft limits of axis {axis_cfg.name}"
+        )
     client = service_client(cfg)
     if client is not None:
         with client:
