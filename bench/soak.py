@@ -102,9 +102,9 @@ def soak_sim(minutes: float, rng: random.Random) -> dict:
                 ax.jog(rng.uniform(-lim.vmax, lim.vmax))
             else:
                 fault = rng.choice(FAULTS)
-                if ax.state == AxisState.READY:
-                    ax.move(rng.uniform(lo / 2, hi / 2))
-                    s.run_until(lambda: False, 0.3)
+                # In the middle of a long move (a stall at rest has no following error).
+                ax.move(lo / 2 if ax.cmd.p > 0 else hi / 2)
+                s.run_until(lambda: False, 0.3)
                 before = ax.fault_count
                 s.sim.inject("x", fault)  # type: ignore[union-attr]
                 stats["injected"] += 1
@@ -163,9 +163,10 @@ def soak_real(minutes: float, rng: random.Random) -> dict:
                 elif action == "jog":
                     c.call("jog", velocity=rng.uniform(-100, 100))
                 else:
-                    if axis["axis_state"] == "READY":
-                        c.call("move", target=rng.uniform(-500, 500))
-                        time.sleep(0.3)
+                    # In the middle of a long move (a stall at rest has no following error).
+                    far = -500.0 if (axis["commanded_position"] or 0.0) > 0 else 500.0
+                    c.call("move", target=far)
+                    time.sleep(0.3)
                     faults_before = len(c.call("status")["axes"][0]["faults"])
                     c.call("inject", fault=rng.choice(FAULTS))
                     stats["injected"] += 1

@@ -280,7 +280,7 @@ class Axis:
         v = self.view
         hb_ns = self.cfg.heartbeat_ms * 1_000_000
         since = v.last_heartbeat_ns if v.last_heartbeat_ns is not None else self._enabled_ns or 0
-        if now_ns - since > 3 * hb_ns:
+        if now_ns - since >= 3 * hb_ns:  # two beats missed and the third is due
             self.fault(Fault("heartbeat_lost", f"heartbeat lost: node {self.node} silent for "
                               f"{(now_ns - since) / 1e6:.0f} ms", communication=True))  # fmt: skip
             return

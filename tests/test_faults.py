@@ -105,7 +105,7 @@ def test_heartbeat_stops(run: Run) -> None:
         run.ax.faults[0].code == "heartbeat_lost" and "heartbeat lost" in run.ax.faults[0].message
     )
     assert c.last_heartbeat_ns is not None
-    assert c.t_ns - c.last_heartbeat_ns <= 3 * HEARTBEAT_NS + PERIOD_NS  # 3 heartbeat periods
+    assert c.t_ns - c.last_heartbeat_ns <= 3 * HEARTBEAT_NS  # 3 heartbeat periods
     run.run(0.5)
     _no_motion_setpoints(run, run.after(c.t_ns))
     assert run.ax.view.state == PowerState.QUICK_STOP_ACTIVE  # the drive stops on its ramp
