@@ -271,3 +271,15 @@ def test_fault_reset_needs_a_rising_edge_and_a_cleared_cause(pair: Pair) -> None
     view.on_frame("EMCY", {"ErrorCode": 0, "ErrorRegister": 0}, 2)
     assert view.emcy_count == 1 and view.emergencies == []
     assert view.last_emergency is not None and "temperature" in view.last_emergency.message
+
+
+def test_frames_copy_like_can_messages() -> None:
+    import copy
+
+    msg = Wire([1]).encode("RPDO1", 1, TargetPosition=-7, VelocityOffset=9)
+    msg.timestamp, msg.channel = 12.5, "motion0"
+    dup = copy.deepcopy(msg)
+    assert isinstance(dup, can.Message) and dup.equals(msg, timestamp_delta=0.0)
+    assert dup.channel == msg.channel and dup.is_rx == msg.is_rx
+    dup.data[0] ^= 0xFF
+    assert dup.data != msg.data  # a copy, not a view

@@ -59,6 +59,22 @@ def compile_layout(message: Message) -> struct.Struct | None:
     return struct.Struct("<" + "".join(codes))
 
 
+class Frame(can.Message):
+    """A can.Message that copies fast. python-can's virtual bus deep-copies every frame for
+    every receiver, and the generic deepcopy of the data bytearray is most of a send's cost
+    (18 us a frame here; 7.5 us with this). Every backend takes it as the can.Message it is."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> Frame:
+        return Frame(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                     is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                     is_error_frame=self.is_error_frame, channel=self.channel, dlc=self.dlc,
+                     data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                     bitrate_switch=self.bitrate_switch,
+                     error_state_indicator=self.error_state_indicator)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class _Frame:
     """One message for one node, worked out once: what encode and decode need, flat."""
@@ -117,7 +133,7 @@ class Wire:
             data = frame.message.encode(signals, scaling=False, padding=True, strict=True)
         else:
             data = b""
-        return can.Message(arbitration_id=frame.arbitration_id, data=data, is_extended_id=False)
+        return Frame(arbitration_id=frame.arbitration_id, data=data, is_extended_id=False)
 
     def encoder(self, name: str, node: int = 1) -> Callable[..., can.Message]:
         """A fast encoder of frame ``name`` taking its signal values in layout order
@@ -129,8 +145,7 @@ class Wire:
         pack = layout.pack
 
         def encode(*values: int) -> can.Message:
-            return can.Message(arbitration_id=arbitration_id, data=pack(*values),
-                               is_extended_id=False)  # fmt: skip
+            return Frame(arbitration_id=arbitration_id, data=pack(*values), is_extended_id=False)
 
         return encode
 
