@@ -153,17 +153,14 @@ def main() -> None:
     times, data = _setpoints(trace)
     print(f"period {args.period_ms:g} ms, {args.moves} moves per phase, Python "
           f"{sys.version.split()[0]}, loop: {status['loop']['realtime']}")  # fmt: skip
-    print(
-        "| phase (1 client moving) | move -> first new setpoint | status round trip "
-        "| loop lateness p99 | missed |"
-    )
-    print("|---|---|---|---|---|")
+    print("| phase (1 client moving) | move -> first new setpoint | status round trip "
+          "| replies | dropped | loop lateness p99 | missed |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     base = rows[0][3]
-    for name, sends, rtts, p99, missed in rows:
+    for name, sends, rtts, p99, missed, dropped in rows:
         growth = f" ({100 * (p99 / base - 1):+.0f} %)" if base else ""
         print(f"| {name} | {_us(_latency_s(sends, times, data), 1e6)} | {_us(rtts, 1e-3)} | "
-              f"{p99:.1f} us{growth} | {missed} |")  # fmt: skip
-
+              f"{len(rtts)} | {dropped} | {p99:.1f} us{growth} | {missed} |")  # fmt: skip
 
 if __name__ == "__main__":
     main()

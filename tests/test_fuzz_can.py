@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import can
 import numpy as np
+from hypothesis import given, seed, settings
+from hypothesis import strategies as st
 
 from controller.clock import SimClock
-from controller.drive.wire import BROADCAST, PER_NODE, Wire, database
+from controller.drive.wire import BROADCAST, PER_NODE, MalformedFrame, Wire, database
 from controller.session import Session
+from sim.drive import VirtualDrive
 from tests.conftest import make_config
 
 SEED = 20261213
@@ -83,3 +86,35 @@ def test_random_frames_during_a_move() -> None:
         assert drive.malformed + drive.unknown >= FRAMES  # the drive ignored them as well
     finally:
         s1.close()
+
+
+@seed(SEED)
+@settings(max_examples=3000, deadline=None, database=None)
+@given(arbitration_id=st.integers(0, 2**29 - 1), extended=st.booleans(), remote=st.booleans(),
+       error=st.booleans(), data=st.binary(max_size=8))  # fmt: skip
+def test_any_frame_is_decoded_refused_or_ignored(arbitration_id, extended, remote, error, data):
+    """Whatever arrives, each receiver either takes it, counts it as malformed, or ignores it
+    as foreign: no other outcome, never an exception out of it."""
+    if not extended:
+        arbitration_id &= 0x7FF
+    msg = can.Message(arbitration_id=arbitration_id, is_extended_id=extended,
+                      is_remote_frame=remote, is_error_frame=error,
+                      data=b"" if remote else data, dlc=len(data))  # fmt: skip
+    wire = Wire([1])
+    try:
+        decoded = wire.decode(msg)
+    except MalformedFrame:
+        decoded = "malformed"
+    if decoded not in (None, "malformed"):
+        name, node, signals = decoded  # type: ignore[misc]
+        assert wire.cob_id(name, node or 1) == arbitration_id and not extended
+        assert set(signals) == {s.name for s in database().get_message_by_name(name).signals}
+    bus = can.Bus(interface="virtual", channel=f"fuzz-one-{arbitration_id}")
+    try:
+        drive = VirtualDrive(bus, 1)
+        counted = drive.malformed + drive.unknown
+        drive.handle(msg, 0)
+        if decoded in (None, "malformed"):
+            assert drive.malformed + drive.unknown == counted + 1
+    finally:
+        bus.shutdown()
