@@ -162,5 +162,6 @@ def main() -> None:
         print(f"| {name} | {_us(_latency_s(sends, times, data), 1e6)} | {_us(rtts, 1e-3)} | "
               f"{len(rtts)} | {dropped} | {p99:.1f} us{growth} | {missed} |")  # fmt: skip
 
+
 if __name__ == "__main__":
     main()
