@@ -150,7 +150,7 @@ class Server:
                 return
             await self._serve_lines(reader, writer)
         except (TimeoutError, ConnectionError, asyncio.IncompleteReadError):
-            pass  # the client went away or stalled: drop it, nothing else changes
+            log.debug("client dropped")  # it went away or stalled: nothing else changes
         except Exception:
             log.exception("client handler failed")
         finally:
