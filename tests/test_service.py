@@ -329,6 +329,13 @@ def test_direct_mode_refuses_while_the_service_owns_the_bus(service: Service) ->
     )
     r = service.motion("move", "3", config=other)
     assert r.returncode == 4 and "in use by motiond" in r.stderr
+    # A second service on the same socket (another bus) refuses before touching any drive.
+    second = service.dir / "second.toml"
+    second.write_text(service.config.read_text().replace(service.channel, "elsewhere"))
+    r = subprocess.run([sys.executable, "-m", "controller.service.main", "--config", str(second)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 4 and "already serving" in r.stderr
+    assert "operation enabled" not in r.stderr
 
 
 # -- hostile input -----------------------------------------------------------------------------

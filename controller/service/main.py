@@ -17,12 +17,13 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from controller import config as config_mod
 from controller.config import Config, ConfigError
 from controller.errors import CommunicationError, MotionError
 from controller.service.link import LoopLink
-from controller.service.server import Server
+from controller.service.server import Server, claim_socket_path
 from controller.service.systemd import Notifier
 
 log = logging.getLogger("motiond")
@@ -67,6 +68,7 @@ def run(cfg: Config, socket_path: str, notifier: Notifier | None = None,
 
 async def _serve(cfg: Config, socket_path: str, notifier: Notifier, log_level: str,
                  trace_path: str | None) -> int:  # fmt: skip
+    claim_socket_path(Path(socket_path))  # before the drives are touched
     link = LoopLink(cfg, log_level, trace_path)
     last_cycles = [-1]
 

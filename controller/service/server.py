@@ -61,6 +61,22 @@ def peer_refusal(uid: int, gid: int, allowed_groups: tuple[str, ...]) -> str | N
             f"({', '.join(allowed_groups) or 'none configured'})")  # fmt: skip
 
 
+def claim_socket_path(path: Path) -> None:
+    """Make ``path`` ours: refuse if a live service answers there, remove a stale socket."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.exists() and not path.is_symlink():
+        return
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.connect(str(path))
+    except OSError:
+        path.unlink()  # left over from a service that died: ours now
+        return
+    finally:
+        probe.close()
+    raise CommunicationError(f"another motiond is already serving on {path}")
+
+
 class Server:
     def __init__(self, cfg: Config, link: LoopLink, socket_path: str) -> None:
         self.cfg = cfg
@@ -78,7 +94,7 @@ class Server:
     # -- lifecycle -------------------------------------------------------------------------------
 
     async def start(self) -> None:
-        self._claim_path()
+        claim_socket_path(self.path)
         old_umask = os.umask(0o117)  # the socket is born 0660, never briefly wider
         try:
             self._server = await asyncio.start_unix_server(
@@ -89,20 +105,6 @@ class Server:
         os.chmod(self.path, SOCKET_MODE)
         self._give_to_group()
         log.info("serving on %s", self.path)
-
-    def _claim_path(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        if not self.path.exists() and not self.path.is_symlink():
-            return
-        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
-            probe.connect(str(self.path))
-        except OSError:
-            self.path.unlink()  # left over from a service that died: ours now
-            return
-        finally:
-            probe.close()
-        raise CommunicationError(f"another motiond is already serving on {self.path}")
 
     def _give_to_group(self) -> None:
         """Root-run service: let the first allowed group that exists use the socket."""
