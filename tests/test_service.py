@@ -242,6 +242,12 @@ def test_clients_move_wait_and_supersede(service: Service) -> None:
     assert r.returncode == 2 and "soft limits" in r.stderr
     r = service.motion("stop")
     assert r.returncode == 0 and "stopped" in r.stdout
+    with service.client() as c:
+        start = c.call("status")["axes"][0]["commanded_position"]
+    r = service.motion("jog", "20", "--for", "0.3", "--json")
+    assert r.returncode == 0, r.stderr
+    moved = json.loads(r.stdout)["final_position"] - start
+    assert 20 * 0.3 * 0.5 < moved < 20 * 0.3 + 1.0  # ramps up, jogs, stops under control
 
 
 def test_fault_then_reset_through_the_service(service: Service) -> None:
