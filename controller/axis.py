@@ -105,7 +105,7 @@ def _interpolation_period(period_ms: float) -> tuple[int, int]:
 
 class Axis:
     def __init__(self, cfg: AxisConfig, loop_cfg: LoopConfig, wire: Wire, sdo: SdoClient,
-                 commands: queue.SimpleQueue[QueuedCommand] | None = None) -> None:  # fmt: skip
+                 commands: queue.SimpleQueue[QueuedCommand]) -> None:  # fmt: skip
         self.cfg = cfg
         self.name = cfg.name
         self.node = cfg.node_id
@@ -120,9 +120,8 @@ class Axis:
         self.state = AxisState.STARTING
         self.faults: list[Fault] = []
         # Commands from other threads, applied inside the cycle. The runtime shares one queue
-        # among its axes (and drains it), so commands to several axes keep their order.
-        self._owns_commands = commands is None
-        self.commands: queue.SimpleQueue[QueuedCommand] = commands or queue.SimpleQueue()
+        # among its axes and drains it, so commands to several axes keep their order.
+        self.commands = commands
         self.outbox: list[can.Message] = []
         self.controlword = 0
         self._sent_controlword: int | None = None
@@ -162,11 +161,6 @@ class Axis:
 
     def update(self, now_ns: int) -> None:
         self.now_ns = now_ns
-        while self._owns_commands:
-            try:
-                self.commands.get_nowait()()
-            except queue.Empty:
-                break
         if self._task is not None:
             try:
                 next(self._task)
@@ -318,7 +312,7 @@ class Axis:
         """Stop commanding motion, bring the axis to a controlled stop, report the cause."""
         log.warning("axis %s: %s", self.name, fault.message)
         self.fault_count += 1
-        self.active_seq = next(_command_seq)  # whatever was commanded is over
+        self.active_seq = new_command_seq()  # whatever was commanded is over
         self.faults.append(fault)
         del self.faults[:-16]
         self.state = AxisState.FAULT
@@ -401,23 +395,22 @@ class Axis:
 
     def stop_now(self) -> int:
         """A jerk-limited stop, inside the cycle (e.g. another axis of the move faulted)."""
-        seq = next(_command_seq)
-        self.applied_seq = max(self.applied_seq, seq)
+        seq = new_command_seq()
         self._apply_stop(seq, quick=False)
         return seq
 
     def stop(self, quick: bool = False) -> int:
         """Queue a jerk-limited stop (``quick``: the drive's quick stop, which disables)."""
-        seq = next(_command_seq)
+        seq = new_command_seq()
 
         def apply() -> None:
-            self.applied_seq = max(self.applied_seq, seq)
             self._apply_stop(seq, quick)
 
         self.commands.put(apply)
         return seq
 
     def _apply_stop(self, seq: int, quick: bool) -> None:
+        self.applied_seq = max(self.applied_seq, seq)
         if quick and self.view.state == PowerState.OPERATION_ENABLED:
             self.controlword = int(Command.QUICK_STOP)
             self.state = AxisState.DISABLED
@@ -433,7 +426,7 @@ class Axis:
             self.active_seq = self.finished_seq = seq
 
     def disable(self) -> int:
-        seq = next(_command_seq)
+        seq = new_command_seq()
 
         def apply() -> None:
             self.applied_seq = max(self.applied_seq, seq)
@@ -474,6 +467,10 @@ class Axis:
         self.commands.put(apply)
 
     def _reset(self) -> Generator[None, None, None]:
+        # A fault's jerk-limited stop runs to its end first: re-enabling takes over the
+        # actual position, which mid-stop would cut the stop short.
+        while self.traj is not None and self.view.state == PowerState.OPERATION_ENABLED:
+            yield
         self.state = AxisState.STARTING
         self._enabled_ns = None
         for _ in range(RESET_TRIES):

@@ -29,9 +29,8 @@ class Clock(Protocol):
 class MonotonicClock:
     """Real time: ``time.monotonic_ns`` and a sleep that wakes early and finishes precisely."""
 
-    def __init__(self, spin_ns: int = SPIN_NS, adaptive: bool = True) -> None:
-        self.spin_ns = spin_ns
-        self.adaptive = adaptive
+    def __init__(self, spin_ns: int = SPIN_NS) -> None:
+        self.spin_ns = spin_ns  # the first margin; it adapts from there
         self._worst_oversleep_ns = 0
         self._sleeps = 0
 
@@ -43,8 +42,7 @@ class MonotonicClock:
         if remaining > self.spin_ns:
             wake_ns = deadline_ns - self.spin_ns
             time.sleep((remaining - self.spin_ns) / 1e9)
-            if self.adaptive:
-                self._adapt(time.monotonic_ns() - wake_ns)
+            self._adapt(time.monotonic_ns() - wake_ns)
         while time.monotonic_ns() < deadline_ns:
             time.sleep(0)  # releases the GIL
 

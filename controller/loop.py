@@ -59,35 +59,32 @@ class CycleStats:
                 "work_us": _percentiles(self._work_ns[idx]),
                 "peer_us": _percentiles(self._peer_ns[idx])}  # fmt: skip
 
-    def _cached(self, name: str, arr: np.ndarray) -> dict[str, float]:
+    def _cached(self, name: str, compute: Callable[[], dict[str, float]]) -> dict[str, float]:
         # Percentiles of the whole history cost about a millisecond, holding the GIL the loop
         # needs: computed at most once per REFRESH_CYCLES, however often status is asked for.
         key = (name, self.cycles // REFRESH_CYCLES)
         hit = self._cache.get(name)
         if hit is None or hit[0] != key:
-            hit = (key, _percentiles(self._recent(arr)))
+            hit = (key, compute())
             self._cache[name] = hit
         return hit[1]
 
     def lateness_us(self) -> dict[str, float]:
-        return self._cached("lateness", self._lateness_ns)
+        return self._cached("lateness", lambda: _percentiles(self._recent(self._lateness_ns)))
 
     def recent_lateness_us(self) -> dict[str, float]:
         """Lateness over the last RECENT_CYCLES cycles only (what the loop does now)."""
-        key = ("recent", self.cycles // REFRESH_CYCLES)
-        hit = self._cache.get("recent")
-        if hit is None or hit[0] != key:
-            hit = (key, self.since(self.cycles - RECENT_CYCLES)["lateness_us"])
-            self._cache["recent"] = hit
-        return hit[1]
+        return self._cached(
+            "recent", lambda: self.since(self.cycles - RECENT_CYCLES)["lateness_us"]
+        )
 
     def work_us(self) -> dict[str, float]:
         """The controller's own work per cycle (without an embedded drive's)."""
-        return self._cached("work", self._work_ns)
+        return self._cached("work", lambda: _percentiles(self._recent(self._work_ns)))
 
     def peer_us(self) -> dict[str, float]:
         """Work per cycle of the embedded virtual drive, run from the cycle (0 without it)."""
-        return self._cached("peer", self._peer_ns)
+        return self._cached("peer", lambda: _percentiles(self._recent(self._peer_ns)))
 
 
 def _percentiles(samples_ns: np.ndarray) -> dict[str, float]:

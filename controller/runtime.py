@@ -15,7 +15,14 @@ from dataclasses import dataclass
 
 import can
 
-from controller.axis import Axis, AxisState, Fault, group_outcome, new_command_seq
+from controller.axis import (
+    Axis,
+    AxisState,
+    Fault,
+    QueuedCommand,
+    group_outcome,
+    new_command_seq,
+)
 from controller.config import Config
 from controller.drive.sdo import SdoClient
 from controller.drive.wire import MalformedFrame, Wire
@@ -46,7 +53,7 @@ class Runtime:
         self.sdo = SdoClient(self.wire)
         # One command queue for every axis, drained at one point of the cycle: commands to
         # several axes apply in the order given, a coordinated move in a single cycle.
-        self.commands: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self.commands: queue.SimpleQueue[QueuedCommand] = queue.SimpleQueue()
         self.axes = {a.name: Axis(a, cfg.loop, self.wire, self.sdo, self.commands)
                      for a in cfg.axes}  # fmt: skip
         self.groups: list[MoveGroup] = []
@@ -74,13 +81,8 @@ class Runtime:
             peer_ns = time.perf_counter_ns() - t0
         self._drain(now_ns)
         self.sdo.poll(now_ns)
-        for axis in self.axes.values():
-            axis.now_ns = now_ns
-        while True:
-            try:
-                self.commands.get_nowait()()
-            except queue.Empty:
-                break
+        while not self.commands.empty():
+            self.commands.get_nowait()()
         for axis in self.axes.values():
             axis.update(now_ns)
         if self.groups:

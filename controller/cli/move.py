@@ -25,6 +25,7 @@ from controller.cli.common import (
     service_client,
 )
 from controller.config import AxisConfig, Config
+from controller.drive.cia402 import PowerState
 from controller.errors import CommunicationError, DriveFault, InputError
 from controller.service.client import Client
 from controller.session import Session, merge_reports
@@ -173,7 +174,7 @@ def _do_move(args: argparse.Namespace) -> int:
             given = client.call("move", axis=axis_cfg.name, target=args.target,
                                 relative=args.relative or None,
                                 **_limit_fields(args))  # fmt: skip
-            return _follow_via_service(client, args, axis_cfg, given)
+            return _follow_via_service(client, args, axis_cfg.unit, given)
 
     def start(axis: Axis) -> tuple[float, float]:
         target = (axis.cmd.p + args.target) if args.relative else args.target
@@ -197,7 +198,7 @@ def _do_move_sync(args: argparse.Namespace, targets: dict[str, float]) -> int:
         with client:
             given = client.call("move", targets=targets, relative=args.relative or None,
                                 **_limit_fields(args))  # fmt: skip
-            return _follow_group_via_service(client, args, axes, given)
+            return _follow_via_service(client, args, next(iter(axes.values())).unit, given)
     return _run_direct_sync(args, cfg, targets, limits)
 
 
@@ -211,7 +212,7 @@ def _do_jog(args: argparse.Namespace) -> int:
         with client:
             given = client.call("jog", axis=axis_cfg.name, velocity=args.velocity,
                                 **_limit_fields(args))  # fmt: skip
-            return _follow_via_service(client, args, axis_cfg, given)
+            return _follow_via_service(client, args, axis_cfg.unit, given)
 
     def start(axis: Axis) -> tuple[float, float]:
         axis.jog(args.velocity, limits)
@@ -233,43 +234,46 @@ def _limit_fields(args: argparse.Namespace) -> dict:
 # -- through the service -----------------------------------------------------------------------
 
 
-def _follow_via_service(client: Client, args: argparse.Namespace, axis_cfg: AxisConfig,
+def _follow_via_service(client: Client, args: argparse.Namespace, unit: str,
                         given: dict) -> int:  # fmt: skip
-    """Wait for the command the service took, with progress; Ctrl-C stops the axis."""
+    """Wait for the command the service took (one axis, or a coordinated move), with
+    progress; Ctrl-C stops the axes of it under control."""
     if args.trace:
         print("warning: --trace records frames in direct mode only; the service owns the bus",
               file=sys.stderr)  # fmt: skip
     progress = _Progress(not args.json)
+    axis = given.get("axis")  # None for a coordinated move: a stop then stops every axis
     seq, planned = given["seq"], given.get("planned_duration_s")
     for_s = getattr(args, "for_s", None)
     t0 = time.monotonic()
     try:
         while True:
             if for_s is not None and time.monotonic() - t0 >= for_s:
-                seq = client.call("stop", axis=axis_cfg.name)["stops"][0]["seq"]
+                seq = client.call("stop", axis=axis)["stops"][0]["seq"]
                 for_s = None
             r = client.call("wait", seq=seq, timeout_s=0.1)
             if r["done"]:
                 break
-            ax = r["axis"]
+            ax = r["axis"] if "axis" in r else r["axes"][0]
             frac = (time.monotonic() - t0) / planned if planned else None
-            progress.show(ax["name"], axis_cfg.unit, ax["position"], ax["velocity"], frac)
+            progress.show(ax["name"], unit, ax["position"], ax["velocity"], frac)
     except KeyboardInterrupt:
-        stop = client.call("stop", axis=axis_cfg.name)["stops"][0]["seq"]
-        client.call("wait", seq=stop, timeout_s=30.0)
+        for stop in client.call("stop", axis=axis)["stops"]:
+            client.call("wait", seq=stop["seq"], timeout_s=30.0)
         progress.done()
-        print("error: interrupted: axis stopped under control", file=sys.stderr)
+        print("error: interrupted: stopped under control", file=sys.stderr)
         return 130
     progress.done()
     report = r["report"]
-    if given.get("target") is not None:
+    if axis is not None and given.get("target") is not None:
         report["target"] = given["target"]
-    _print_report(report, axis_cfg.unit, args.json)
+    _print_report(report, unit, args.json)
     if r["outcome"] == "fault":
-        raise _fault_error(axis_cfg.name, r.get("fault") or {"message": "fault"})
+        fault = r.get("fault") or {"message": "fault"}
+        raise _fault_error(fault.get("axis", axis or "?"), fault)
     if r["outcome"] in ("superseded", "refused"):
-        raise DriveFault(f"axis {axis_cfg.name}: the {given['kind']} was {r['outcome']} "
-                         "by another command")  # fmt: skip
+        what = f"axis {axis}: the {given['kind']}" if axis else "the coordinated move"
+        raise DriveFault(f"{what} was {r['outcome']} by another command")
     return 0
 
 
@@ -280,11 +284,7 @@ def _run_direct(args: argparse.Namespace, cfg: Config, axis_cfg: AxisConfig, sta
     cfg = Config(cfg.bus, cfg.loop, cfg.service, (axis_cfg,), cfg.simulator, cfg.source)
     progress = _Progress(not args.json)
     with _trace(args.trace) as trace, Session(cfg, trace=trace) as session:
-        session.start()
-        if not session.wait(session.ready, START_TIMEOUT_S):
-            raise CommunicationError(f"the drive did not come up within {START_TIMEOUT_S:.0f} s")
-        axis = session.axis(axis_cfg.name)
-        _raise_fault(axis)
+        (axis,) = _bring_up(session, [axis_cfg.name])
         target, planned = start(axis)
         deadline = None if getattr(args, "for_s", None) is None else time.monotonic() + args.for_s
         t0 = time.monotonic()
@@ -300,16 +300,11 @@ def _run_direct(args: argparse.Namespace, cfg: Config, axis_cfg: AxisConfig, sta
                 progress.show(axis.name, axis.cfg.unit, axis.position, axis.cmd.v, frac)
                 time.sleep(0.02)
         except KeyboardInterrupt:
-            axis.stop()
-            session.wait(lambda: axis.state != AxisState.STOPPING or bool(axis.faults), 30.0)
-            progress.done()
-            print("error: interrupted: axis stopped under control", file=sys.stderr)
-            _finish(session, axis)
-            return 130
+            return _interrupted(session, [axis], progress)
         progress.done()
         session.wait(lambda: axis.view.following_error_counts == 0 or bool(axis.faults), 0.2)
         report = session.report(axis, target, planned)
-        _finish(session, axis)
+        _finish(session, [axis])
     _print_report(report, axis.cfg.unit, args.json)
     _raise_fault(axis)
     return 0
@@ -321,55 +316,43 @@ def _raise_fault(axis: Axis) -> None:
         raise _fault_error(axis.name, {"message": f.message, "communication": f.communication})
 
 
-def _finish(session: Session, axis: Axis) -> None:
-    """Leave the drive disabled and quiet, so it does not fault when the SYNCs stop."""
-    axis.disable()
-    session.wait(lambda: axis.view.state.value != "OPERATION_ENABLED", 1.0)
+def _bring_up(session: Session, names: list[str]) -> list[Axis]:
+    """Start the loop, wait for the drives to come up; a drive already in fault stops here."""
+    session.start()
+    if not session.wait(session.ready, START_TIMEOUT_S):
+        raise CommunicationError(f"the drives did not come up within {START_TIMEOUT_S:.0f} s")
+    axes = [session.axis(n) for n in names]
+    for a in axes:
+        _raise_fault(a)
+    return axes
+
+
+def _interrupted(session: Session, axes: list[Axis], progress: _Progress) -> int:
+    """Ctrl-C: a controlled stop of the axes, never an abandoned axis; exit 130."""
+    for a in axes:
+        a.stop()
+    session.wait(lambda: not any(a.moving for a in axes) or any(a.faults for a in axes), 30.0)
+    progress.done()
+    print("error: interrupted: stopped under control", file=sys.stderr)
+    _finish(session, axes)
+    return 130
+
+
+def _finish(session: Session, axes: list[Axis]) -> None:
+    """Leave the drives disabled and quiet, so they do not fault when the SYNCs stop."""
+    for a in axes:
+        a.disable()
+    session.wait(lambda: all(a.view.state != PowerState.OPERATION_ENABLED for a in axes), 1.0)
 
 
 # -- coordinated moves -------------------------------------------------------------------------
-
-
-def _follow_group_via_service(client: Client, args: argparse.Namespace,
-                              axes: dict[str, AxisConfig], given: dict) -> int:  # fmt: skip
-    progress = _Progress(not args.json)
-    seq, planned = given["seq"], given.get("planned_duration_s")
-    t0 = time.monotonic()
-    try:
-        while True:
-            r = client.call("wait", seq=seq, timeout_s=0.1)
-            if r["done"]:
-                break
-            ax = r["axes"][0]
-            frac = (time.monotonic() - t0) / planned if planned else None
-            progress.show(ax["name"], ax.get("unit", ""), ax["position"], ax["velocity"], frac)
-    except KeyboardInterrupt:
-        for s in client.call("stop")["stops"]:
-            client.call("wait", seq=s["seq"], timeout_s=30.0)
-        progress.done()
-        print("error: interrupted: axes stopped under control", file=sys.stderr)
-        return 130
-    progress.done()
-    unit = next(iter(axes.values())).unit
-    _print_report(r["report"], unit, args.json)
-    if r["outcome"] == "fault":
-        f = r.get("fault") or {"message": "fault"}
-        raise _fault_error(f.get("axis", "?"), f)
-    if r["outcome"] in ("superseded", "refused"):
-        raise DriveFault(f"the coordinated move was {r['outcome']} by another command")
-    return 0
 
 
 def _run_direct_sync(args: argparse.Namespace, cfg: Config, targets: dict[str, float],
                      limits: dict[str, Limits]) -> int:  # fmt: skip
     progress = _Progress(not args.json)
     with _trace(args.trace) as trace, Session(cfg, trace=trace) as session:
-        session.start()
-        if not session.wait(session.ready, START_TIMEOUT_S):
-            raise CommunicationError(f"the drives did not come up within {START_TIMEOUT_S:.0f} s")
-        axes = [session.axis(n) for n in targets]
-        for a in axes:
-            _raise_fault(a)
+        axes = _bring_up(session, list(targets))
         if args.relative:
             targets = {a.name: a.cmd.p + targets[a.name] for a in axes}
         planned = max(plan_move(a.cmd, targets[a.name], limits[a.name]).duration for a in axes)
@@ -389,20 +372,12 @@ def _run_direct_sync(args: argparse.Namespace, cfg: Config, targets: dict[str, f
                 )
                 time.sleep(0.02)
         except KeyboardInterrupt:
-            for a in session.runtime.axes.values():
-                a.stop()
-            session.wait(lambda: not any(a.moving for a in axes), 30.0)
-            progress.done()
-            print("error: interrupted: axes stopped under control", file=sys.stderr)
-            for a in session.runtime.axes.values():
-                _finish(session, a)
-            return 130
+            return _interrupted(session, axes, progress)
         progress.done()
         session.wait(lambda: all(a.view.following_error_counts == 0 for a in axes), 0.2)
         report = merge_reports([session.report(a, targets[a.name], planned) for a in axes])
         outcome = session.runtime.group_outcome(group)  # before disabling supersedes it
-        for a in session.runtime.axes.values():
-            _finish(session, a)
+        _finish(session, axes)
     _print_report(report, axes[0].cfg.unit, args.json)
     for a in axes:
         _raise_fault(a)

@@ -126,55 +126,47 @@ class Operations:
         cmd = self.commands.get(seq)
         if cmd is None:
             raise InputError(f"no command {seq} to wait for (unknown or too old)")
-        if "axes" in cmd:
-            return await self._wait_group(cmd, timeout_s)
-        name = cmd["axis"]
+        return await self._wait_command(cmd, timeout_s)
 
-        def outcome(s: dict) -> str | None:
-            return command_outcome(seq, cmd["faults_before"], s["axes"][name])
+    async def _wait_command(self, cmd: dict, timeout_s: float) -> dict:
+        """Wait for one command: a single-axis one, or a coordinated move of several axes."""
+        seq, single = cmd["seq"], "axes" not in cmd
+        names = [cmd["axis"]] if single else cmd["axes"]
+        faults_before = {names[0]: cmd["faults_before"]} if single else cmd["faults_before"]
+        targets = {names[0]: cmd["target"]} if single else cmd["targets"]
 
-        done = await self._until(lambda s: outcome(s) is not None, timeout_s)
+        def outcomes(s: dict) -> dict[str, str | None]:
+            return {n: command_outcome(seq, faults_before[n], s["axes"][n]) for n in names}
+
+        def decided(s: dict) -> bool:
+            outcome = group_outcome(list(outcomes(s).values()))
+            # After a fault, every axis is still stopping under control: wait until they stand.
+            return outcome is not None and (
+                outcome != "fault" or not any(s["axes"][n]["moving"] for n in names)
+            )
+
+        done = await self._until(decided, timeout_s)
         snap = self._snapshot()
-        result: dict[str, Any] = {"done": done, "outcome": outcome(snap),
-                                  "axis": _axis_status(snap, name)}  # fmt: skip
-        if done:
-            # Let the drive settle on the last setpoint (as direct mode does) before reporting.
-            await self._until(lambda s: s["axes"][name]["settled"], 0.2)
-            result["report"] = await self.link.call(
-                "report", axis=name, target=cmd["target"], planned_s=cmd["planned_duration_s"],
-                cycles0=cmd["cycles0"], missed0=cmd["missed0"])  # fmt: skip
-            fault = self._snapshot()["axes"][name]["fault"]
-            if result["outcome"] == "fault" and fault is not None:
-                result["fault"] = fault
-        return result
-
-    async def _wait_group(self, cmd: dict, timeout_s: float) -> dict:
-        names, seq = cmd["axes"], cmd["seq"]
-
-        def outcome(s: dict) -> str | None:
-            return group_outcome([command_outcome(seq, cmd["faults_before"][n], s["axes"][n])
-                                  for n in names])  # fmt: skip
-
-        # Done once decided and every axis stands (after a fault the others are still
-        # stopping under control).
-        done = await self._until(lambda s: outcome(s) is not None
-                                 and not any(s["axes"][n]["moving"] for n in names),
-                                 timeout_s)  # fmt: skip
-        snap = self._snapshot()
-        result: dict[str, Any] = {"done": done, "outcome": outcome(snap),
-                                  "axes": [_axis_status(snap, n) for n in names]}  # fmt: skip
-        if done:
-            await self._until(lambda s: all(s["axes"][n]["settled"] for n in names), 0.2)
-            reports = [await self.link.call("report", axis=n, target=cmd["targets"][n],
-                                            planned_s=cmd["planned_duration_s"],
-                                            cycles0=cmd["cycles0"], missed0=cmd["missed0"])
-                       for n in names]  # fmt: skip
-            result["report"] = merge_reports(reports)
-            faults = [self._snapshot()["axes"][n]["fault"] for n in names]
-            faulted = [f for f, n in zip(faults, names, strict=True) if f is not None
-                       and command_outcome(seq, cmd["faults_before"][n], snap["axes"][n])
-                       == "fault"]  # fmt: skip
-            if result["outcome"] == "fault" and faulted:
+        outcome = group_outcome(list(outcomes(snap).values()))
+        result: dict[str, Any] = {"done": done, "outcome": outcome}
+        if single:
+            result["axis"] = _axis_status(snap, names[0])
+        else:
+            result["axes"] = [_axis_status(snap, n) for n in names]
+        if not done:
+            return result
+        # Let the drives settle on the last setpoint (as direct mode does) before reporting.
+        await self._until(lambda s: all(s["axes"][n]["settled"] for n in names), 0.2)
+        reports = [await self.link.call("report", axis=n, target=targets[n],
+                                        planned_s=cmd["planned_duration_s"],
+                                        cycles0=cmd["cycles0"], missed0=cmd["missed0"])
+                   for n in names]  # fmt: skip
+        result["report"] = reports[0] if single else merge_reports(reports)
+        if outcome == "fault":
+            snap = self._snapshot()
+            faulted = [{**snap["axes"][n]["fault"], "axis": n} for n, o in outcomes(snap).items()
+                       if o == "fault" and snap["axes"][n]["fault"] is not None]  # fmt: skip
+            if faulted:
                 result["fault"] = faulted[0]
         return result
 
