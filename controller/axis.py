@@ -137,6 +137,7 @@ class Axis:
         self.finished_seq = 0  # the last motion command that ran to its end
         self.refused_seq = 0  # the last one that could not apply when its cycle came
         self.applied_seq = 0  # the highest one whose cycle came (applied or refused)
+        self._publish()
         self.now_ns = 0
         self._enabled_ns: int | None = None
         self._seen_emcy = 0
@@ -192,6 +193,7 @@ class Axis:
                     self.state = AxisState.READY
                     self.moves_done += 1
                     self.finished_seq = self.active_seq
+                    self._publish()
         self.cmd_ns = at_ns
         self.setpoint = (self.scaling.position_counts(self.cmd.p),
                          self.scaling.velocity_counts(self.cmd.v))  # fmt: skip
@@ -313,6 +315,7 @@ class Axis:
         log.warning("axis %s: %s", self.name, fault.message)
         self.fault_count += 1
         self.active_seq = new_command_seq()  # whatever was commanded is over
+        self._publish()
         self.faults.append(fault)
         del self.faults[:-16]
         self.state = AxisState.FAULT
@@ -369,21 +372,25 @@ class Axis:
         seq = new_command_seq()
 
         def apply() -> None:
-            if self.can_start(seq):
+            if self.can_start():
                 self.start_trajectory(plan_move(self.cmd, target, limits), seq)
+            else:
+                self.refuse(seq)
 
         self.commands.put(apply)
         return seq
 
-    # Inside the cycle only (a command's apply, or the runtime for coordinated moves):
+    # Inside the cycle only (a command's apply, or the runtime for coordinated moves); each
+    # change of the command numbers ends with _publish(), for the threads that read them.
 
-    def can_start(self, seq: int) -> bool:
-        """Whether motion command ``seq`` may start now; marks it refused if not."""
-        self.applied_seq = max(self.applied_seq, seq)
-        if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
-            return True
+    def can_start(self) -> bool:
+        """Whether a motion command may start now."""
+        return self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING)
+
+    def refuse(self, seq: int) -> None:
         self.refused_seq = seq
-        return False
+        self.applied_seq = max(self.applied_seq, seq)
+        self._publish()
 
     def start_trajectory(self, traj: Trajectory, seq: int) -> None:
         """Follow ``traj`` from the next setpoint on (it starts at the commanded state)."""
@@ -392,6 +399,8 @@ class Axis:
         self.state = AxisState.MOVING
         self.active_seq = seq
         self.max_following_error = 0.0
+        self.applied_seq = max(self.applied_seq, seq)
+        self._publish()
 
     def stop_now(self) -> int:
         """A jerk-limited stop, inside the cycle (e.g. another axis of the move faulted)."""
@@ -410,7 +419,6 @@ class Axis:
         return seq
 
     def _apply_stop(self, seq: int, quick: bool) -> None:
-        self.applied_seq = max(self.applied_seq, seq)
         if quick and self.view.state == PowerState.OPERATION_ENABLED:
             self.controlword = int(Command.QUICK_STOP)
             self.state = AxisState.DISABLED
@@ -424,18 +432,21 @@ class Axis:
             self.active_seq = seq
         else:  # nothing to stop
             self.active_seq = self.finished_seq = seq
+        self.applied_seq = max(self.applied_seq, seq)
+        self._publish()
 
     def disable(self) -> int:
         seq = new_command_seq()
 
         def apply() -> None:
-            self.applied_seq = max(self.applied_seq, seq)
             self.controlword = int(Command.SHUTDOWN)
             self.state = AxisState.DISABLED
             self._enabled_ns = None
             self._task = None
             self.traj = None
             self.active_seq = self.finished_seq = seq
+            self.applied_seq = max(self.applied_seq, seq)
+            self._publish()
 
         self.commands.put(apply)
         return seq
@@ -445,10 +456,15 @@ class Axis:
         return command_outcome(seq, faults_before, self.progress())
 
     def progress(self) -> dict[str, int]:
-        """The command numbers ``command_outcome`` needs (also sent across processes)."""
-        return {"fault_count": self.fault_count, "finished_seq": self.finished_seq,
-                "applied_seq": self.applied_seq, "active_seq": self.active_seq,
-                "refused_seq": self.refused_seq}  # fmt: skip
+        """The command numbers ``command_outcome`` needs (also sent across processes), as one
+        consistent set: other threads read them while the cycle changes them."""
+        return self._progress
+
+    def _publish(self) -> None:
+        """Called after every change of the command numbers: replaced in one assignment."""
+        self._progress = {"fault_count": self.fault_count, "finished_seq": self.finished_seq,
+                          "applied_seq": self.applied_seq, "active_seq": self.active_seq,
+                          "refused_seq": self.refused_seq}  # fmt: skip
 
     def enable(self) -> None:
         def apply() -> None:

@@ -113,9 +113,9 @@ class Runtime:
         group = MoveGroup(new_command_seq(), {a.name: a.fault_count for a in members})
 
         def apply() -> None:
-            if not all([a.can_start(group.seq) for a in members]):
+            if not all(a.can_start() for a in members):
                 for a in members:  # all or none: a coordinated move never starts in part
-                    a.refused_seq = group.seq
+                    a.refuse(group.seq)
                 return
             trajs = plan_sync([a.cmd for a in members], [targets[a.name] for a in members],
                               [limits[a.name] for a in members])  # fmt: skip

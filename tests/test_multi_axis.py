@@ -186,7 +186,7 @@ def test_coordinated_move_through_the_service(tmp_path: Path) -> None:
             given = c.call("move", targets={"x": 300.0, "y": 200.0})
             c.call("inject", axis="x", fault="emcy")
             result = c.call("wait", seq=given["seq"], timeout_s=20.0)
-            assert result["outcome"] == "fault" and "0x4310" in result["fault"]["message"]
+            assert result["outcome"] == "fault" and "0x4310" in result["fault"]["message"], result
             states = {a["name"]: a["axis_state"] for a in c.call("status")["axes"]}
             assert states == {"x": "FAULT", "y": "READY"}  # y stopped under control
             with pytest.raises(Exception, match="soft limits"):
