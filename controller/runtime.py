@@ -24,6 +24,7 @@ from controller.axis import (
     new_command_seq,
 )
 from controller.config import Config
+from controller.drive.node import TPDO1_SIGNALS, TPDO2_SIGNALS
 from controller.drive.sdo import SdoClient
 from controller.drive.wire import MalformedFrame, Wire
 from controller.errors import InputError
@@ -58,6 +59,14 @@ class Runtime:
                      for a in cfg.axes}  # fmt: skip
         self.groups: list[MoveGroup] = []
         self._by_node = {a.node: a for a in self.axes.values()}
+        # The feedback PDOs, every cycle from every axis, go straight into the drive's view
+        # (the general decode builds a dict per frame): id -> (length, unpack, apply).
+        self._feedback: dict[int, tuple[int, Callable, Callable]] = {}
+        for a in self.axes.values():
+            for name, names, apply in (("TPDO1", TPDO1_SIGNALS, a.view.on_tpdo1),
+                                       ("TPDO2", TPDO2_SIGNALS, a.view.on_tpdo2)):  # fmt: skip
+                length, unpack = self.wire.unpacker(name, a.node, names)
+                self._feedback[self.wire.cob_id(name, a.node)] = (length, unpack, apply)
         self._sync = self.wire.encode("SYNC")
         self.malformed_frames = 0
         self.foreign_frames = 0
@@ -159,16 +168,22 @@ class Runtime:
         return False
 
     def _drain(self, now_ns: int) -> None:
+        recv, trace, feedback = self.bus.recv, self.trace, self._feedback
         while True:
             try:
-                msg = self.bus.recv(0.0)
+                msg = recv(0.0)
             except can.CanError as err:
                 log.debug("receive failed: %s", err)
                 return
             if msg is None:
                 return
-            if self.trace is not None:
-                self.trace.on_message_received(msg)
+            if trace is not None:
+                trace.on_message_received(msg)
+            fast = feedback.get(msg.arbitration_id)
+            if (fast is not None and len(msg.data) == fast[0] and not msg.is_extended_id
+                    and not msg.is_remote_frame and not msg.is_error_frame):  # fmt: skip
+                fast[2](*fast[1](msg.data), now_ns)
+                continue
             try:
                 decoded = self.wire.decode(msg)
             except MalformedFrame:

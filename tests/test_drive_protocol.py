@@ -283,3 +283,17 @@ def test_frames_copy_like_can_messages() -> None:
     assert dup.channel == msg.channel and dup.is_rx == msg.is_rx
     dup.data[0] ^= 0xFF
     assert dup.data != msg.data  # a copy, not a view
+
+
+def test_fast_frames_have_every_field_of_a_can_message() -> None:
+    import copy
+
+    from controller.drive.wire import Frame
+
+    slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
+    built = Frame.standard(0x201, b"\x01\x02\x03")
+    plain = can.Message(arbitration_id=0x201, data=b"\x01\x02\x03", is_extended_id=False)
+    assert {s: getattr(built, s) for s in slots} == {s: getattr(plain, s) for s in slots}
+    built.is_rx, built.channel, built.timestamp = False, 3, 1.5
+    dup = copy.deepcopy(built)
+    assert {s: getattr(dup, s) for s in slots} == {s: getattr(built, s) for s in slots}

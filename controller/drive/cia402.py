@@ -7,6 +7,7 @@ transitions they cause are one explicit table, so master and drive cannot disagr
 from __future__ import annotations
 
 from enum import Enum, IntEnum
+from functools import lru_cache
 
 
 class PowerState(Enum):
@@ -49,6 +50,7 @@ STATUS_TARGET_REACHED = 0x0400
 STATUS_FOLLOWING_ERROR = 0x2000
 
 
+@lru_cache(maxsize=256)  # decoded every cycle; a drive shows a handful of words
 def decode_statusword(statusword: int) -> PowerState:
     for mask, value, state in STATUS_PATTERNS:
         if statusword & mask == value:

@@ -8,6 +8,9 @@ from typing import Any
 from controller.drive.cia402 import PowerState, decode_statusword
 from controller.drive.emcy import emcy_text
 
+TPDO1_SIGNALS = ("Statusword", "PositionActual")
+TPDO2_SIGNALS = ("VelocityActual", "FollowingErrorActual")
+
 
 @dataclass
 class Emergency:
@@ -34,16 +37,24 @@ class DriveView:
     last_emergency: Emergency | None = None  # kept after an "error reset" EMCY
     booted: bool = False
 
+    # The feedback PDOs arrive every cycle: the runtime unpacks them straight into these
+    # (signals in DBC layout order, TPDO1_SIGNALS / TPDO2_SIGNALS).
+    def on_tpdo1(self, statusword: int, position_counts: int, now_ns: int) -> None:
+        self.statusword = statusword
+        self.state = decode_statusword(statusword)
+        self.position_counts = position_counts
+        self.last_tpdo1_ns = now_ns
+
+    def on_tpdo2(self, velocity_counts: int, following_error_counts: int, now_ns: int) -> None:
+        self.velocity_counts = velocity_counts
+        self.following_error_counts = following_error_counts
+        self.last_tpdo2_ns = now_ns
+
     def on_frame(self, name: str, sig: dict[str, Any], now_ns: int) -> None:
         if name == "TPDO1":
-            self.statusword = sig["Statusword"]
-            self.state = decode_statusword(self.statusword)
-            self.position_counts = sig["PositionActual"]
-            self.last_tpdo1_ns = now_ns
+            self.on_tpdo1(sig["Statusword"], sig["PositionActual"], now_ns)
         elif name == "TPDO2":
-            self.velocity_counts = sig["VelocityActual"]
-            self.following_error_counts = sig["FollowingErrorActual"]
-            self.last_tpdo2_ns = now_ns
+            self.on_tpdo2(sig["VelocityActual"], sig["FollowingErrorActual"], now_ns)
         elif name == "Heartbeat":
             self.nmt_state = sig["NMT_State"]
             self.last_heartbeat_ns = now_ns

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from controller.errors import InputError
 
@@ -19,22 +18,24 @@ class Scaling:
     invert: bool = False
     offset: float = 0.0
 
-    @property
-    def _k(self) -> float:
-        return -self.counts_per_unit if self.invert else self.counts_per_unit
+    _k: float = field(init=False, repr=False, compare=False)  # counts per unit, with sign
+
+    def __post_init__(self) -> None:
+        k = -self.counts_per_unit if self.invert else self.counts_per_unit
+        object.__setattr__(self, "_k", k)
 
     def position_counts(self, position: float) -> int:
         """A user position as int32 counts; InputError if it cannot be represented."""
-        counts = (position - self.offset) * self._k
-        if not math.isfinite(counts) or not INT32_MIN <= round(counts) <= INT32_MAX:
+        counts = _int32((position - self.offset) * self._k)
+        if counts is None:
             raise InputError(f"position {position!r} is outside the drive's int32 count range")
-        return round(counts)
+        return counts
 
     def velocity_counts(self, velocity: float) -> int:
-        counts = velocity * self._k
-        if not math.isfinite(counts) or not INT32_MIN <= round(counts) <= INT32_MAX:
+        counts = _int32(velocity * self._k)
+        if counts is None:
             raise InputError(f"velocity {velocity!r} is outside the drive's int32 count range")
-        return round(counts)
+        return counts
 
     def position(self, counts: int) -> float:
         return self.offset + counts / self._k
@@ -45,3 +46,12 @@ class Scaling:
     def distance(self, counts: int) -> float:
         """A count difference (e.g. following error) as a user-unit magnitude with sign."""
         return counts / self._k
+
+
+def _int32(counts: float) -> int | None:
+    """``counts`` rounded, or None if it is not finite or does not fit an int32."""
+    try:
+        rounded = round(counts)
+    except (ValueError, OverflowError):  # NaN, infinity
+        return None
+    return rounded if INT32_MIN <= rounded <= INT32_MAX else None

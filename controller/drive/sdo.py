@@ -134,6 +134,8 @@ class SdoClient:
         del self.pending[node]
 
     def poll(self, now_ns: int) -> None:
+        if not self.pending:  # every cycle, nearly always idle
+            return
         for node, t in list(self.pending.items()):
             if now_ns >= t.deadline_ns:
                 t.error = f"{t.describe()}: no reply within {self.timeout_ns / 1e6:.0f} ms"

@@ -60,19 +60,43 @@ def compile_layout(message: Message) -> struct.Struct | None:
 
 
 class Frame(can.Message):
-    """A can.Message that copies fast. python-can's virtual bus deep-copies every frame for
-    every receiver, and the generic deepcopy of the data bytearray is most of a send's cost
-    (18 us a frame here; 7.5 us with this). Every backend takes it as the can.Message it is."""
+    """A can.Message that is built and copied fast. python-can's virtual bus deep-copies every
+    frame for every receiver, and the generic deepcopy of the data bytearray was most of a
+    send's cost (18 us a frame here; 7.5 us with a copy through __init__, less without it).
+    Every backend takes it as the can.Message it is."""
 
     __slots__ = ()
 
+    @classmethod
+    def standard(cls, arbitration_id: int, data: bytes) -> Frame:
+        """A data frame with an 11-bit id, as can.Message(arbitration_id=..., data=...,
+        is_extended_id=False) builds it, without the keyword handling (hot path)."""
+        frame = cls.__new__(cls)
+        frame.timestamp = 0.0
+        frame.arbitration_id = arbitration_id
+        frame.is_extended_id = frame.is_remote_frame = frame.is_error_frame = False
+        frame.channel = None
+        frame.data = bytearray(data)
+        frame.dlc = len(data)
+        frame.is_fd = frame.bitrate_switch = frame.error_state_indicator = False
+        frame.is_rx = True
+        return frame
+
     def __deepcopy__(self, memo: dict[int, Any] | None) -> Frame:
-        return Frame(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
-                     is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
-                     is_error_frame=self.is_error_frame, channel=self.channel, dlc=self.dlc,
-                     data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
-                     bitrate_switch=self.bitrate_switch,
-                     error_state_indicator=self.error_state_indicator)  # fmt: skip
+        frame = Frame.__new__(Frame)
+        frame.timestamp = self.timestamp
+        frame.arbitration_id = self.arbitration_id
+        frame.is_extended_id = self.is_extended_id
+        frame.is_remote_frame = self.is_remote_frame
+        frame.is_error_frame = self.is_error_frame
+        frame.channel = self.channel
+        frame.dlc = self.dlc
+        frame.data = bytearray(self.data)
+        frame.is_fd = self.is_fd
+        frame.is_rx = self.is_rx
+        frame.bitrate_switch = self.bitrate_switch
+        frame.error_state_indicator = self.error_state_indicator
+        return frame
 
 
 @dataclass(frozen=True)
@@ -133,7 +157,7 @@ class Wire:
             data = frame.message.encode(signals, scaling=False, padding=True, strict=True)
         else:
             data = b""
-        return Frame(arbitration_id=frame.arbitration_id, data=data, is_extended_id=False)
+        return Frame.standard(frame.arbitration_id, data)
 
     def encoder(self, name: str, node: int = 1) -> Callable[..., can.Message]:
         """A fast encoder of frame ``name`` taking its signal values in layout order
@@ -145,9 +169,18 @@ class Wire:
         pack = layout.pack
 
         def encode(*values: int) -> can.Message:
-            return Frame(arbitration_id=arbitration_id, data=pack(*values), is_extended_id=False)
+            return Frame.standard(arbitration_id, pack(*values))
 
         return encode
+
+    def unpacker(self, name: str, node: int, names: tuple[str, ...]) -> tuple[int, Callable]:
+        """(length, unpack) for frame ``name``: ``unpack(data)`` gives the values of ``names``
+        in that order (for the frames received every cycle; ``decode`` is the general one).
+        Raises ValueError if the DBC lays the frame out otherwise."""
+        frame = self._frames[(name, 0 if name in BROADCAST else node)]
+        if frame.layout is None or frame.names != names:
+            raise ValueError(f"{name}: the DBC lays out {frame.names}, expected {names}")
+        return frame.length, frame.layout.unpack
 
     def decode(self, msg: can.Message) -> tuple[str, int, dict[str, Any]] | None:
         """(message name, node id, signals), or None for an id that is not ours.

@@ -16,7 +16,10 @@ def check_number(name: str, value: object, *, positive: bool = False) -> float:
 
     Booleans are refused: ``True`` is an int to Python but never a meant speed.
     """
-    if isinstance(value, bool) or not isinstance(value, Real):
+    if type(value) is float:  # the common case, without the slow check against numbers.Real
+        if math.isfinite(value) and (value > 0.0 or not positive):
+            return value
+    elif isinstance(value, bool) or not isinstance(value, Real):
         raise PlanningError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
     number = float(value)
     if not math.isfinite(number):
@@ -66,5 +69,11 @@ class State:
     a: float = 0.0
 
     def __post_init__(self) -> None:
+        # Built every cycle: three finite floats pass at once (a sum of finite floats can only
+        # overflow to infinity, and then the values are checked one by one).
+        if type(self.p) is type(self.v) is type(self.a) is float and math.isfinite(
+            self.p + self.v + self.a
+        ):
+            return
         for name in ("p", "v", "a"):
             object.__setattr__(self, name, check_number(f"State.{name}", getattr(self, name)))
