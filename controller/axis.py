@@ -55,6 +55,14 @@ class AxisState(Enum):
     DISABLED = "DISABLED"
 
 
+# Enabled and supervised. Module constants: tested every cycle, and an Enum member's
+# attribute lookup costs more than the identity tests of a tuple.
+ENABLED_STATES = (AxisState.READY, AxisState.MOVING, AxisState.STOPPING)
+_NOT_COMMANDING = (AxisState.STARTING, AxisState.DISABLED)
+_FAULT = AxisState.FAULT
+_OPERATION_ENABLED = PowerState.OPERATION_ENABLED
+
+
 @dataclass(frozen=True)
 class Fault:
     code: str  # heartbeat_lost, feedback_lost, following_error, drive_fault, emcy, bus, startup
@@ -111,6 +119,7 @@ class Axis:
         self.node = cfg.node_id
         self.loop_cfg = loop_cfg
         self.period_ns = loop_cfg.period_ns
+        self._heartbeat_timeout_ns = 3 * cfg.heartbeat_ms * 1_000_000  # 2 missed, 3rd due
         self.wire = wire
         self.sdo = sdo
         self.scaling = Scaling(cfg.counts_per_unit, cfg.invert, cfg.offset)
@@ -170,7 +179,7 @@ class Axis:
             except StartupError as err:
                 self._task = None
                 self.fault(Fault("startup", str(err), communication="no reply" in str(err)))
-        if self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING):
+        if self.state in ENABLED_STATES:
             self._supervise(now_ns)
         # Trajectory time advances one period per cycle: after a stall (a late, skipped cycle)
         # the profile resumes where it was instead of jumping the setpoint ahead.
@@ -178,10 +187,10 @@ class Axis:
 
     def _next_setpoint(self, at_ns: int) -> None:
         """Evaluate the trajectory for the next setpoint, one period after the last one."""
-        if self.state == AxisState.FAULT and self.view.state != PowerState.OPERATION_ENABLED:
+        if self.state is _FAULT and self.view.state is not _OPERATION_ENABLED:
             self._track_actual()
             return
-        if self.state in (AxisState.STARTING, AxisState.DISABLED) or self._enabled_ns is None:
+        if self.state in _NOT_COMMANDING or self._enabled_ns is None:
             self._track_actual()
             return
         if self.traj is not None:
@@ -274,9 +283,8 @@ class Axis:
 
     def _supervise(self, now_ns: int) -> None:
         v = self.view
-        hb_ns = self.cfg.heartbeat_ms * 1_000_000
         since = v.last_heartbeat_ns if v.last_heartbeat_ns is not None else self._enabled_ns or 0
-        if now_ns - since >= 3 * hb_ns:  # two beats missed and the third is due
+        if now_ns - since >= self._heartbeat_timeout_ns:
             self.fault(Fault("heartbeat_lost", f"heartbeat lost: node {self.node} silent for "
                               f"{(now_ns - since) / 1e6:.0f} ms", communication=True))  # fmt: skip
             return
@@ -294,7 +302,7 @@ class Axis:
             self._seen_emcy = v.emcy_count
             self.fault(Fault("emcy", f"EMCY 0x{e.code:04X}: {e.message}"))
             return
-        if v.state != PowerState.OPERATION_ENABLED:
+        if v.state is not _OPERATION_ENABLED:
             what = "drive fault" if v.state == PowerState.FAULT else "drive left OPERATION_ENABLED"
             self.fault(Fault("drive_fault", f"{what} (now {v.state.value}, statusword "
                               f"0x{v.statusword or 0:04X})"))  # fmt: skip
@@ -335,10 +343,7 @@ class Axis:
         if self.state == AxisState.FAULT:
             raise DriveFault(f"axis {self.name} is in fault: {self.faults[-1].message}; "
                              "run `motion reset`")  # fmt: skip
-        if self.state != AxisState.READY and self.state not in (
-            AxisState.MOVING,
-            AxisState.STOPPING,
-        ):
+        if self.state not in ENABLED_STATES:
             raise DriveFault(f"axis {self.name} is {self.state.value}, not enabled")
 
     def check_target(self, target: float) -> None:
@@ -385,7 +390,7 @@ class Axis:
 
     def can_start(self) -> bool:
         """Whether a motion command may start now."""
-        return self.state in (AxisState.READY, AxisState.MOVING, AxisState.STOPPING)
+        return self.state in ENABLED_STATES
 
     def refuse(self, seq: int) -> None:
         self.refused_seq = seq
@@ -425,7 +430,7 @@ class Axis:
             self._enabled_ns = None
             self.traj = None
             self.active_seq = self.finished_seq = seq
-        elif self.state in (AxisState.MOVING, AxisState.STOPPING, AxisState.READY):
+        elif self.state in ENABLED_STATES:
             self.traj = plan_velocity(self.cmd, 0.0, self.limits)
             self.traj_start_ns = self.cmd_ns
             self.state = AxisState.STOPPING
