@@ -2,9 +2,12 @@
 
     python bench/bench_loop.py [--seconds 60] [--period-ms 1] [--load]
 
-Both run in this process, one after the other, for the same time. The baseline wakes with
+All run in this process, one after the other, for the same time. The baseline wakes with
 ``time.sleep(period)``; its lateness is each wake's delay past the time it asked for (its
-drift against absolute deadlines is worse still, and reported apart).
+drift against absolute deadlines is worse still, and reported apart). A second baseline is
+the bus alone: the same loop and clock, each cycle only python-can's `virtual` sends and
+receives of the controller's frames (SYNC and RPDO1 out, TPDO1 and TPDO2 back, drained until
+empty), so the work it shows is the bus's share of ours.
 Ours runs the whole controller (SYNC + RPDO1 out, the embedded virtual drive answering,
 supervision, trajectory) on back-and-forth moves. ``--load`` keeps the other core busy with a
 spinning process for the whole run. Reports lateness p50/p99/max, missed deadlines, work per
@@ -18,13 +21,16 @@ import multiprocessing
 import os
 import resource
 import sys
+import threading
 import time
 
 import numpy as np
 
 from controller.clock import MonotonicClock
 from controller.config import parse
-from controller.session import Session
+from controller.drive.wire import Wire
+from controller.loop import Loop
+from controller.session import Session, open_bus
 
 
 def _cpu_s() -> float:
@@ -48,6 +54,43 @@ def plain_sleep_loop(period_s: float, seconds: float) -> dict:
     wall = time.monotonic() - t0
     drift_ms = (time.monotonic_ns() - first - n * period_ns) / 1e6
     return {"lateness_us": _pct(late), "missed": missed, "cycles": n, "drift_ms": drift_ms,
+            "cpu_pct": 100 * (_cpu_s() - cpu0) / wall}  # fmt: skip
+
+
+def bus_only_loop(period_ms: float, seconds: float) -> dict:
+    """The loop with nothing in its cycle but the controller's frames on the virtual bus."""
+    cfg = parse({"bus": {"channel": "bench-bus-only"}, "loop": {"period_ms": period_ms}})
+    wire = Wire([1])
+    sync, rpdo1 = wire.encode("SYNC"), wire.encoder("RPDO1", 1)
+    tpdo1, tpdo2 = wire.encoder("TPDO1", 1), wire.encoder("TPDO2", 1)
+    ours, drive = open_bus(cfg), open_bus(cfg)
+
+    def cycle(now_ns: int) -> int:
+        ours.send(sync, timeout=0)
+        ours.send(rpdo1(now_ns % 1000, 7), timeout=0)
+        t0 = time.perf_counter_ns()  # the drive's part, kept out of the work as for ours
+        while drive.recv(0.0) is not None:
+            pass
+        drive.send(tpdo1(0x1237, 5), timeout=0)
+        drive.send(tpdo2(7, 0), timeout=0)
+        peer_ns = time.perf_counter_ns() - t0
+        while ours.recv(0.0) is not None:
+            pass
+        return peer_ns
+
+    loop = Loop(cfg.loop.period_ns, MonotonicClock(), cycle, cfg.loop.realtime)
+    thread = threading.Thread(target=loop.run, name="bus-only-loop")
+    cpu0, t0 = _cpu_s(), time.monotonic()
+    thread.start()
+    time.sleep(seconds)
+    loop.stop()
+    thread.join()
+    wall = time.monotonic() - t0
+    for bus in (ours, drive):
+        bus.shutdown()
+    window = loop.stats.since(0)
+    return {"lateness_us": window["lateness_us"], "work_us": window["work_us"],
+            "missed": loop.stats.missed, "cycles": loop.stats.cycles,
             "cpu_pct": 100 * (_cpu_s() - cpu0) / wall}  # fmt: skip
 
 
@@ -141,6 +184,7 @@ def main() -> None:
         load.start()
     try:
         base = plain_sleep_loop(args.period_ms / 1e3, args.seconds)
+        bus_only = bus_only_loop(args.period_ms, args.seconds)
         ours = controller_loop(args.period_ms, args.seconds)
     finally:
         if load is not None:
@@ -153,7 +197,9 @@ def main() -> None:
         "| CPU (process) |"
     )
     print("|---|---|---|---|---|---|---|---|")
-    for name, r in (("plain time.sleep(period)", base), ("controller (1 axis moving)", ours)):
+    rows = (("plain time.sleep(period)", base), ("the bus alone (virtual, same frames)", bus_only),
+            ("controller (1 axis moving)", ours))  # fmt: skip
+    for name, r in rows:
         lat = r["lateness_us"]
         work = f"{r['work_us']['p50']:.0f} / {r['work_us']['p99']:.0f} us" if "work_us" in r else ""
         drive = f"{r['drive_us']['p99']:.0f} us" if "drive_us" in r else ""
@@ -170,6 +216,12 @@ def main() -> None:
     print(f"plain sleep loop drift against absolute deadlines: {base['drift_ms']:.0f} ms")
     ratio = ours["lateness_us"]["p99"] / base["lateness_us"]["p99"]
     print(f"lateness p99 ratio ours / plain sleep: {ratio:.2f} (target <= 0.25)")
+    ow, bw = ours["work_us"], bus_only["work_us"]
+    print(
+        f"work: the bus alone is {bw['p50'] / ow['p50']:.0%} of ours at p50, "
+        f"{bw['p99'] / ow['p99']:.0%} at p99; the rest, the controller's own computation, "
+        f"is {ow['p50'] - bw['p50']:.0f} us at p50"
+    )
 
 
 if __name__ == "__main__":
