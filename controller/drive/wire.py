@@ -61,9 +61,8 @@ def compile_layout(message: Message) -> struct.Struct | None:
 
 class Frame(can.Message):
     """A can.Message that is built and copied fast. python-can's virtual bus deep-copies every
-    frame for every receiver, and the generic deepcopy of the data bytearray was most of a
-    send's cost (18 us a frame here; 7.5 us with a copy through __init__, less without it).
-    Every backend takes it as the can.Message it is."""
+    frame for every receiver, and the generic deepcopy was most of a send's cost (12.6 us a
+    frame here; 2.7 us this way). Every backend takes it as the can.Message it is."""
 
     __slots__ = ()
 
