@@ -128,6 +128,18 @@ class Loop:
         self.stats = CycleStats()
         self._stop = threading.Event()
         self._collected = False
+        self._slack = threading.Event()
+        self._slack_wanted = False
+
+    def wait_for_slack(self, timeout_s: float) -> bool:
+        """Block until the cycle now running (or the next) has finished its work.
+
+        Another thread of this interpreter that starts its work here (a snapshot, a command)
+        runs while the loop sleeps, instead of holding the interpreter when the loop wakes.
+        False if no cycle finished within ``timeout_s`` (the loop is not running)."""
+        self._slack.clear()
+        self._slack_wanted = True
+        return self._slack.wait(timeout_s)
 
     def stop(self) -> None:
         self._stop.set()
@@ -167,6 +179,9 @@ class Loop:
                 peer = self.cycle(deadline) or 0
                 work = clock.now_ns() - start - peer
                 stats.record(late, work, peer)
+                if self._slack_wanted:  # one attribute test a cycle; the event only when asked
+                    self._slack_wanted = False
+                    self._slack.set()
                 if until is not None and until():
                     break
                 deadline += period

@@ -41,6 +41,9 @@ from sim.drive import FAULTS
 log = logging.getLogger("motiond.loop")
 
 SNAPSHOT_S = 0.01
+# This thread works right after a cycle, in the loop's slack (Loop.wait_for_slack); without a
+# running loop it goes on after this long.
+SLACK_WAIT_S = 0.005
 START_TIMEOUT_S = 15.0
 STOP_TIMEOUT_S = 10.0
 
@@ -77,10 +80,13 @@ class Worker:
             now = time.monotonic()
             if now >= next_snapshot:
                 next_snapshot = now + SNAPSHOT_S
+                self.session.loop.wait_for_slack(SLACK_WAIT_S)
                 self._send("snapshot", self.snapshot())
             try:
                 if self.conn.poll(max(0.0, next_snapshot - time.monotonic())):
-                    self._handle(self.conn.recv())
+                    msg = self.conn.recv()
+                    self.session.loop.wait_for_slack(SLACK_WAIT_S)
+                    self._handle(msg)
             except (EOFError, OSError):
                 log.warning("the service went away: stopping the axes")
                 self.do_shutdown()
