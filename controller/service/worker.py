@@ -41,8 +41,9 @@ from sim.drive import FAULTS
 log = logging.getLogger("motiond.loop")
 
 SNAPSHOT_S = 0.01
-# This thread works right after a cycle, in the loop's slack (Loop.wait_for_slack); without a
-# running loop it goes on after this long.
+# Snapshots are built right after a cycle, in the loop's slack (Loop.wait_for_slack), so this
+# thread does not hold the interpreter when the loop wakes; without a running loop it goes on
+# after this long. Commands are handled at once: they are rare, and a client waits for them.
 SLACK_WAIT_S = 0.005
 START_TIMEOUT_S = 15.0
 STOP_TIMEOUT_S = 10.0
@@ -84,9 +85,7 @@ class Worker:
                 self._send("snapshot", self.snapshot())
             try:
                 if self.conn.poll(max(0.0, next_snapshot - time.monotonic())):
-                    msg = self.conn.recv()
-                    self.session.loop.wait_for_slack(SLACK_WAIT_S)
-                    self._handle(msg)
+                    self._handle(self.conn.recv())  # at once: a command is rare, and waits
             except (EOFError, OSError):
                 log.warning("the service went away: stopping the axes")
                 self.do_shutdown()
