@@ -106,19 +106,40 @@ class VirtualDrive:
         self._last_heartbeat_ns: int | None = None
         self._fe_since_ns: int | None = None
         self._booted = False
+        self._period_s: float | None = None  # see period_s
+        self._encode_tpdo1 = self.wire.encoder("TPDO1", node_id)  # Statusword, PositionActual
+        self._encode_tpdo2 = self.wire.encoder("TPDO2", node_id)  # VelocityActual, FollowingError
+        # The frames of every cycle, straight to their handlers: id -> (length, handler).
+        length, self._unpack_rpdo1 = self.wire.unpacker(
+            "RPDO1", node_id, ("TargetPosition", "VelocityOffset")
+        )
+        self._cyclic = {
+            self.wire.cob_id("SYNC", 0): (0, lambda _data, now_ns: self._on_sync(now_ns)),
+            self.wire.cob_id("RPDO1", node_id): (length, self._on_rpdo1),
+        }
 
     # -- time and frames ---------------------------------------------------------------------
 
     @property
     def period_s(self) -> float:
-        us = self.od[(0x1006, 0)].value
-        if us:
-            return us / 1e6
-        value, index = self.od[(0x60C2, 1)].value, self.od[(0x60C2, 2)].value
-        return value * 10.0**index if value else 0.002
+        """The SYNC period the master configured (0x1006, else 0x60C2), worked out once per
+        change of the dictionary: it is needed several times a cycle."""
+        if self._period_s is None:
+            us = self.od[(0x1006, 0)].value
+            if us:
+                self._period_s = us / 1e6
+            else:
+                value, index = self.od[(0x60C2, 1)].value, self.od[(0x60C2, 2)].value
+                self._period_s = value * 10.0**index if value else 0.002
+        return self._period_s
 
     def handle(self, msg: can.Message, now_ns: int) -> None:
         """React to one received frame; malformed or foreign frames are counted, never fatal."""
+        fast = self._cyclic.get(msg.arbitration_id)
+        if (fast is not None and len(msg.data) == fast[0] and not msg.is_extended_id
+                and not msg.is_remote_frame and not msg.is_error_frame):  # fmt: skip
+            fast[1](msg.data, now_ns)
+            return
         try:
             decoded = self.wire.decode(msg)
         except MalformedFrame as err:
@@ -128,20 +149,20 @@ class VirtualDrive:
         if decoded is None:
             self.unknown += 1
             return
-        name, _node, sig = decoded
+        name, _node, sig = decoded  # SYNC and RPDO1, well formed, took the fast path above
         if name == "NMT":
             if sig["NMT_Node"] in (0, self.node):
                 self._on_nmt(sig["NMT_Command"], now_ns)
-        elif name == "SYNC":
-            self._on_sync(now_ns)
         elif self.nmt == NmtState.STOPPED:
             return  # a stopped node only listens to NMT
-        elif name == "RPDO1" and self.nmt == NmtState.OPERATIONAL:
-            self._pending = (sig["TargetPosition"], sig["VelocityOffset"])
         elif name == "RPDO2" and self.nmt == NmtState.OPERATIONAL:
             self._on_controlword(sig["Controlword"], now_ns)
         elif name == "SDO_Request":
             self._on_sdo(sig)
+
+    def _on_rpdo1(self, data: bytes | bytearray, now_ns: int) -> None:
+        if self.nmt == NmtState.OPERATIONAL:  # latched by the next SYNC
+            self._pending = self._unpack_rpdo1(data)
 
     def tick(self, now_ns: int) -> None:
         """Time-driven duties: boot-up, heartbeat, SYNC watchdog."""
@@ -176,8 +197,11 @@ class VirtualDrive:
         self._physics_ns += steps * period_ns
 
     def _send(self, name: str, **signals: int) -> None:
+        self._send_frame(self.wire.encode(name, self.node, **signals))
+
+    def _send_frame(self, frame: can.Message) -> None:
         try:
-            self.bus.send(self.wire.encode(name, self.node, **signals), timeout=0)
+            self.bus.send(frame, timeout=0)
         except can.CanError as err:
             log.warning("virtual drive %d: send failed: %s", self.node, err)
 
@@ -206,6 +230,7 @@ class VirtualDrive:
             for key, entry in defaults.items():
                 if command == NmtCommand.RESET_NODE or key[0] < 0x2000:
                     self.od[key] = entry
+            self._period_s = None
             self.state = PowerState.NOT_READY_TO_SWITCH_ON
             self.controlword = 0
             self._pending = None
@@ -270,19 +295,18 @@ class VirtualDrive:
         self._step_physics(self.period_s, setpoint=True)
         if self.state == PowerState.OPERATION_ENABLED and self.od[(0x6060, 0)].value == 8:
             self._check_following_error(now_ns)
-        self.od[(0x6064, 0)].value = self.position_counts
+        position, statusword = self.position_counts, self.statusword()
+        self.od[(0x6064, 0)].value = position
         self.od[(0x606C, 0)].value = round(self.servo.velocity)
-        self.od[(0x6041, 0)].value = self.statusword()
+        self.od[(0x6041, 0)].value = statusword
         self.od[(0x6061, 0)].value = self.od[(0x6060, 0)].value
         if "feedback_loss" in self.faults:
             return
-        self._send("TPDO1", Statusword=self.statusword(), PositionActual=self.position_counts)
+        self._send_frame(self._encode_tpdo1(statusword, position))
         if self.syncs % self.tpdo2_every == 0:
-            self._send(
-                "TPDO2",
-                VelocityActual=_clamp32(round(self.servo.velocity)),
-                FollowingErrorActual=_clamp32(round(self._target - self.servo.position)),
-            )
+            velocity = _clamp32(round(self.servo.velocity))
+            following_error = _clamp32(round(self._target - self.servo.position))
+            self._send_frame(self._encode_tpdo2(velocity, following_error))
 
     def _step_physics(self, dt: float, setpoint: bool) -> None:
         """One period of the motor; ``setpoint``: a SYNC latched the pending RPDO1."""
@@ -359,6 +383,7 @@ class VirtualDrive:
         if index == 0x6060 and self.state == PowerState.OPERATION_ENABLED and value != entry.value:
             return reply(sdo.ABORT, 0x08000022)
         entry.value = value
+        self._period_s = None
         if index == 0x6040:
             self._on_controlword(value, self._last_sync_ns or 0)
         return reply(sdo.DOWNLOAD_OK)
