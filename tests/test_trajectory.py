@@ -9,8 +9,16 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from controller.trajectory import Limits, PlanningError, State, plan_move, plan_sync, plan_velocity
-from controller.trajectory.shapes import stop_velocity
+from controller.trajectory import (
+    Limits,
+    PlanningError,
+    State,
+    plan_move,
+    plan_sync,
+    plan_velocity,
+    shapes,
+)
+from controller.trajectory.shapes import duration, stop_velocity, transition
 from tests.trajectory_oracle import Oracle, check_profile
 
 CASES_PER_FAMILY = 25_000  # four families below: 100,000 oracle comparisons in all
@@ -168,12 +176,11 @@ def test_outside_start_brakes_without_reversing(v_frac: float, a_frac: float, di
 
 
 def test_replanning_from_sampled_states_gives_the_remaining_time() -> None:
-    """Symmetric limits: with dmax != amax a transition through v = 0 uses min(amax, dmax)
-    (see shapes.py), so a perturbed state at the very end of a move can need a slower reversal.
-    """
+    """The principle of optimality: from any state on a least-time plan, the least time left is
+    the plan's remaining time. Half the cases have dmax != amax (reversals under both limits)."""
     rng = np.random.default_rng(3)
-    for _ in range(400):
-        lim = _random_limits(rng)
+    for i in range(800):
+        lim = _random_limits(rng, asymmetric=i % 2 == 1)
         start = _inside_start(rng, lim)
         target = start.p + _distance(rng)
         traj = plan_move(start, target, lim)
@@ -186,6 +193,52 @@ def test_replanning_from_sampled_states_gives_the_remaining_time() -> None:
                 rest = plan_move(state, target, lim).duration
                 bound = 4 * (6 * dp / lim.jmax) ** (1 / 3) + 1e-6 * traj.duration
                 assert abs(rest - (traj.duration - t)) <= bound
+
+
+def _single_limit_duration(v0: float, a0: float, vt: float, jmax: float, amax: float,
+                           dmax: float) -> float:  # fmt: skip
+    """The earlier transition: one limit, min(amax, dmax), for all of a pass through v = 0."""
+    v_stop = stop_velocity(v0, a0, jmax)
+    s = 1.0 if vt >= v_stop else -1.0
+    alim = shapes.peak_limit(v0, a0, vt, s, amax, dmax, v_stop)
+    return duration(shapes._single_limit(v0, a0, vt, s, jmax, alim))
+
+
+def test_transition_through_zero_uses_each_limit_where_it_applies() -> None:
+    # By hand: from -1 to +1 at rest, jmax 1, dmax 0.5 (slowing), amax 1 (speeding up): rise
+    # to 0.5 (0.5 s), hold to v = 0 (1.75 s), rise to 1 (0.5 s), hold (0.125 s), fall (1 s).
+    assert duration(transition(-1.0, 0.0, 1.0, 1.0, 1.0, 0.5)) == pytest.approx(3.875)
+    assert _single_limit_duration(-1.0, 0.0, 1.0, 1.0, 1.0, 0.5) == pytest.approx(4.5)
+    rng = np.random.default_rng(17)
+    faster = 0
+    for _ in range(20_000):
+        amax, dmax, jmax = 10.0 ** rng.uniform(-1, 1, 3)
+        v0, vt = rng.uniform(-3, 3, 2)
+        a0 = rng.uniform(-1, 1) * (amax if v0 * rng.uniform(-1, 1) > 0 else dmax)
+        if abs(a0) > (amax if v0 * a0 > 0 else dmax):
+            continue
+        if v0 * a0 < 0 and a0 * a0 - 2 * jmax * abs(v0) > amax * amax:
+            continue  # it will pass v = 0 pushing harder than amax, whatever it does
+        pieces = transition(v0, a0, vt, jmax, amax, dmax)
+        # Ends at (vt, 0); jerk, and the acceleration limit that applies, held all the way.
+        v, a = v0, a0
+        for t, j in pieces:
+            assert t >= 0.0 and abs(j) <= jmax
+            for x in np.linspace(0.0, t, 9):
+                vx, ax = v + x * (a + x * j / 2), a + x * j
+                limit = amax if vx * ax > 0.0 else dmax
+                assert abs(ax) <= limit * (1 + 1e-9) + 1e-12, (v0, a0, vt, jmax, amax, dmax)
+            v, a = v + t * (a + t * j / 2), a + t * j
+        assert v == pytest.approx(vt, abs=1e-9 * max(1.0, abs(vt))) and abs(a) <= 1e-9
+        old = _single_limit_duration(v0, a0, vt, jmax, amax, dmax)
+        assert duration(pieces) <= old * (1 + 1e-12) + 1e-15
+        faster += duration(pieces) < old * (1 - 1e-9)
+        # Run backwards in time, speeding up and slowing down swap: from rest to rest, the same
+        # least time with amax and dmax swapped. dmax < amax and amax < dmax are solved apart,
+        # so each checks the other.
+        forth = duration(transition(v0, 0.0, vt, jmax, amax, dmax))
+        assert forth == pytest.approx(duration(transition(vt, 0.0, v0, jmax, dmax, amax)))
+    assert faster > 5_000  # the passes through v = 0 with amax != dmax
 
 
 def _jerk_signs(traj) -> str:

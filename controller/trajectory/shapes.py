@@ -6,8 +6,8 @@ ideal S-curve, 5.5 with a linear, constant-acceleration period). In the frame of
 jerk +J, 0, -J. A start acceleration above the limit is first brought down at full jerk.
 
 Which acceleration limit applies: ``amax`` while the transition speeds the axis up, ``dmax``
-while it slows it down. A transition that passes through v = 0 does both; it uses the smaller
-of the two, which keeps both limits at the cost of a little time in that rare case.
+while it slows it down. A transition that passes through v = 0 does both: it slows down
+under ``dmax`` and, from v = 0 on, speeds up under ``amax`` (``_through_zero``).
 
 All functions here are pure float math in whatever consistent units the caller uses.
 """
@@ -24,12 +24,18 @@ def stop_velocity(v0: float, a0: float, jmax: float) -> float:
     return v0 + a0 * abs(a0) / (2.0 * jmax)
 
 
+def _push_from(v0: float, a0: float, s: float, v_stop: float) -> float:
+    """Where the push in direction ``s`` begins, in its frame: at v0, or where an opposing
+    acceleration has been brought to 0."""
+    return s * (v_stop if s * a0 < 0.0 else v0)
+
+
 def peak_limit(
     v0: float, a0: float, v_target: float, s: float, amax: float, dmax: float, v_stop: float
 ) -> float:
     """The acceleration limit for pushing in direction ``s`` from (v0, a0) toward v_target."""
     # Velocities where the push at the limit can begin and where it ends, in the frame of s.
-    u_from = s * (v_stop if s * a0 < 0.0 else v0)
+    u_from = _push_from(v0, a0, s, v_stop)
     u_to = s * v_target
     if u_from >= 0.0:
         return amax  # speeding up all the way
@@ -44,9 +50,18 @@ def transition(
     """The least-time pieces from (v0, a0) to (v_target, 0)."""
     v_stop = stop_velocity(v0, a0, jmax)
     s = 1.0 if v_target >= v_stop else -1.0
+    if amax != dmax and _push_from(v0, a0, s, v_stop) < 0.0 < s * v_target:
+        return _through_zero(v0, a0, v_target, s, jmax, amax, dmax)
+    return _single_limit(v0, a0, v_target, s, jmax, peak_limit(v0, a0, v_target, s, amax,
+                                                                 dmax, v_stop))  # fmt: skip
+
+
+def _single_limit(
+    v0: float, a0: float, v_target: float, s: float, jmax: float, alim: float
+) -> Pieces:
+    """The least-time transition in direction ``s`` under one acceleration limit ``alim``."""
     a0s = s * a0
     dv = s * (v_target - v0)
-    alim = peak_limit(v0, a0, v_target, s, amax, dmax, v_stop)
     j = s * jmax
     if a0s > alim:
         # Already accelerating harder than allowed: down to the limit first, at full jerk.
@@ -59,6 +74,71 @@ def transition(
         return [(max(0.0, (peak - a0s) / jmax), j), (peak / jmax, -j)]
     hold = (dv - (2.0 * alim * alim - a0s * a0s) / (2.0 * jmax)) / alim
     return [((alim - a0s) / jmax, j), (max(0.0, hold), 0.0), (alim / jmax, -j)]
+
+
+def _through_zero(
+    v0: float, a0: float, v_target: float, s: float, jmax: float, amax: float, dmax: float
+) -> Pieces:
+    """A transition that slows down (under dmax), passes v = 0 and speeds up (under amax).
+
+    In the frame of ``s`` (u = s v from below 0 to above it, alpha = s a pushing): the
+    acceleration rises at full jerk, the limit that binds before v = 0 is dmax, after it
+    amax. With a single limit (min of the two) the profile is feasible but slow; the fastest
+    one follows the envelope of both:
+
+    - dmax < amax: rise to dmax, hold it until v = 0, then speed up under amax from (0, dmax);
+    - amax < dmax: rise (to dmax at most), come down to exactly amax at v = 0, then speed up
+      under amax from (0, amax).
+
+    Where the envelope does not bind (the rise crosses v = 0 below the lower limit, or the
+    end is too near v = 0 to hold the limit there), one limit serves, as in ``_single_limit``.
+    """
+    u0, a0s, u_end = s * v0, s * a0, s * v_target
+    j = s * jmax
+    low, high = min(amax, dmax), max(amax, dmax)
+    if a0s > dmax:  # braking harder than allowed: the single-limit path brings it down first
+        return _single_limit(v0, a0, v_target, s, jmax, low)
+    if dmax < amax:
+        u_at_dmax = u0 + (dmax * dmax - a0s * a0s) / (2.0 * jmax)  # where the rise meets dmax
+        unbounded = _single_limit(v0, a0, v_target, s, jmax, amax)
+        if u_at_dmax >= 0.0 or _peak(unbounded, a0s, s) <= dmax:
+            return unbounded  # dmax never binds before v = 0
+        if u_end < dmax * dmax / (2.0 * jmax):
+            return _single_limit(v0, a0, v_target, s, jmax, dmax)  # must ease off before 0
+        head = [((dmax - a0s) / jmax, j), (-u_at_dmax / dmax, 0.0)]
+        return head + _single_limit(0.0, s * dmax, v_target, s, jmax, amax)
+    # amax < dmax: at v = 0 the push must be down to amax.
+    bounded = _single_limit(v0, a0, v_target, s, jmax, dmax)
+    if _peak(bounded, a0s, s) <= amax or (
+        u_end <= amax * amax / (2.0 * jmax) and _falls_before_zero(bounded, u0, a0s, s)
+    ):
+        return bounded  # never above amax, or below it from before v = 0 on
+    gain = -u0  # speed to gain before v = 0, arriving with alpha = amax
+    peak_sq = jmax * gain + 0.5 * (a0s * a0s + amax * amax)
+    if peak_sq < max(a0s, amax) ** 2 or u_end < amax * amax / (2.0 * jmax):
+        return _single_limit(v0, a0, v_target, s, jmax, low)
+    peak = min(math.sqrt(peak_sq), high)
+    hold = (gain - (2.0 * peak * peak - a0s * a0s - amax * amax) / (2.0 * jmax)) / peak
+    head = [((peak - a0s) / jmax, j), (max(0.0, hold), 0.0), ((peak - amax) / jmax, -j)]
+    return head + _single_limit(0.0, s * amax, v_target, s, jmax, amax)
+
+
+def _peak(pieces: Pieces, a0s: float, s: float) -> float:
+    """The highest push (acceleration in the frame of s) along ``pieces``."""
+    alpha, top = a0s, a0s
+    for t, j in pieces:
+        alpha += t * s * j
+        top = max(top, alpha)
+    return top
+
+
+def _falls_before_zero(pieces: Pieces, u0: float, a0s: float, s: float) -> bool:
+    """Whether the last piece of ``pieces`` (the fall to alpha = 0) starts before u = 0."""
+    u, alpha = u0, a0s
+    for t, j in pieces[:-1]:
+        u += t * (alpha + 0.5 * t * s * j)
+        alpha += t * s * j
+    return u <= 0.0
 
 
 def integrate(pieces: Pieces, p: float, v: float, a: float) -> tuple[float, float, float]:
