@@ -175,6 +175,43 @@ def test_outside_start_brakes_without_reversing(v_frac: float, a_frac: float, di
         assert np.all(np.abs(v[peak + inside[0] :]) <= lim.vmax * (1 + 1e-6))
 
 
+@pytest.mark.parametrize(
+    ("limits", "start", "target"),
+    [  # found by a 20,000-move campaign: the push right after the brake was dropped
+        ((0.010545594597267166, 0.5189835846753451, 0.03319096903805938, 0.10475799214356442),
+         (3.0, -0.008609116633936662, 0.08437737775124828), 3.3339586927593854),
+        ((0.03308020310150464, 5.958083099919831, 0.04963248157428443, 0.19885982333941804),
+         (3.0, 0.022651974442866818, -0.17030795147062364), 1.7459082434764848),
+        ((0.7126874015601703, 39.55311391210969, 0.07271495594145083, 0.930250896792766),
+         (3.0, -0.5878626535784002, 0.4500470823413554), 8.862650760015438),
+    ],
+)  # fmt: skip
+def test_a_start_that_must_brake_then_move_a_little_ends_on_target(limits, start, target):
+    """A start that will pass vmax brakes to where releasing ends at vmax; when what is left
+    is too short for a cruise, the release itself is the push (it used to be dropped, and the
+    move ended short of the target)."""
+    lim, state = Limits(*limits), State(*start)
+    traj = plan_move(state, target, lim)
+    check_profile(traj, lim, target=target, vmax_seen=abs(stop_velocity(state.v, state.a,
+                                                                         lim.jmax)))  # fmt: skip
+
+
+def test_moves_from_random_states_keep_the_limits_and_end_on_target() -> None:
+    """A seeded campaign beside the hypothesis test: asymmetric limits, starts inside and
+    outside them (stop speeds up to 100 vmax), distances over six decades."""
+    rng = np.random.default_rng(7)
+    for _ in range(3_000):
+        vmax, amax, jmax, dmax = 10.0 ** rng.uniform(-2, 2, 4)
+        lim = Limits(vmax, amax, jmax, dmax)
+        state = State(3.0, rng.uniform(-1, 1) * vmax, rng.uniform(-1, 1) * min(amax, dmax))
+        v_stop = abs(stop_velocity(state.v, state.a, jmax))
+        if v_stop > 100 * vmax:
+            continue
+        target = 3.0 + float(rng.normal() * 10.0 ** rng.uniform(-3, 3))
+        check_profile(plan_move(state, target, lim), lim, target=target, vmax_seen=v_stop,
+                      points=401)  # fmt: skip
+
+
 def test_replanning_from_sampled_states_gives_the_remaining_time() -> None:
     """The principle of optimality: from any state on a least-time plan, the least time left is
     the plan's remaining time. Half the cases have dmax != amax (reversals under both limits)."""

@@ -141,8 +141,12 @@ class _MoveSolver:
         cruise = self.cruise_move(sign * self.vmax)
         if cruise is not None:
             return cruise
-        # Push at full jerk (then at the limit) for tau, up to where the stop would pass vmax.
-        push = transition(self.v, self.a, sign * self.vmax, 1.0, 1.0, self.dmax)[:-1]
+        # Push at full jerk (then at the limit) for tau, up to where the stop would pass vmax:
+        # the transition to vmax without its last piece, the one that takes the push back.
+        # (Right after a brake, the transition can be a lone release toward vmax: all push.)
+        push = transition(self.v, self.a, sign * self.vmax, 1.0, 1.0, self.dmax)
+        if push and push[-1][1] * sign < 0.0:
+            push = push[:-1]
         tau = _illinois(lambda t: self.pushed(push, t)[0] - self.d, 0.0, duration(push))
         return [*self.brake, *self.pushed(push, tau)[1]]
 
