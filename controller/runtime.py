@@ -26,7 +26,7 @@ from controller.axis import (
 from controller.config import Config
 from controller.drive.node import TPDO1_SIGNALS, TPDO2_SIGNALS
 from controller.drive.sdo import SdoClient
-from controller.drive.wire import MalformedFrame, Wire
+from controller.drive.wire import MalformedFrame, Wire, is_data_frame
 from controller.errors import InputError
 from controller.trajectory import Limits, plan_sync
 
@@ -180,8 +180,7 @@ class Runtime:
             if trace is not None:
                 trace.on_message_received(msg)
             fast = feedback.get(msg.arbitration_id)
-            if (fast is not None and len(msg.data) == fast[0] and not msg.is_extended_id
-                    and not msg.is_remote_frame and not msg.is_error_frame):  # fmt: skip
+            if fast is not None and is_data_frame(msg, fast[0]):
                 fast[2](*fast[1](msg.data), now_ns)
                 continue
             try:

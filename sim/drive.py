@@ -28,7 +28,7 @@ from controller.drive.cia402 import (
     command_of,
 )
 from controller.drive.nmt import NmtCommand, NmtState
-from controller.drive.wire import MalformedFrame, Wire
+from controller.drive.wire import MalformedFrame, Wire, is_data_frame
 from sim.servo import Servo
 
 log = logging.getLogger(__name__)
@@ -136,8 +136,7 @@ class VirtualDrive:
     def handle(self, msg: can.Message, now_ns: int) -> None:
         """React to one received frame; malformed or foreign frames are counted, never fatal."""
         fast = self._cyclic.get(msg.arbitration_id)
-        if (fast is not None and len(msg.data) == fast[0] and not msg.is_extended_id
-                and not msg.is_remote_frame and not msg.is_error_frame):  # fmt: skip
+        if fast is not None and is_data_frame(msg, fast[0]):
             fast[1](msg.data, now_ns)
             return
         try:
