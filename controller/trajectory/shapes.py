@@ -41,7 +41,7 @@ def peak_limit(
         return amax  # speeding up all the way
     if u_to <= 0.0:
         return dmax  # slowing down all the way
-    return min(amax, dmax)  # through v = 0: both apply
+    return min(amax, dmax)  # through v = 0 (with amax != dmax, _through_zero takes it)
 
 
 def transition(
@@ -52,8 +52,8 @@ def transition(
     s = 1.0 if v_target >= v_stop else -1.0
     if amax != dmax and _push_from(v0, a0, s, v_stop) < 0.0 < s * v_target:
         return _through_zero(v0, a0, v_target, s, jmax, amax, dmax)
-    return _single_limit(v0, a0, v_target, s, jmax, peak_limit(v0, a0, v_target, s, amax,
-                                                                 dmax, v_stop))  # fmt: skip
+    alim = peak_limit(v0, a0, v_target, s, amax, dmax, v_stop)
+    return _single_limit(v0, a0, v_target, s, jmax, alim)
 
 
 def _single_limit(
