@@ -159,7 +159,7 @@ class Axis:
         """This cycle's frames after SYNC: RPDO1, RPDO2 on a controlword change, then others."""
         out = []
         if self.setpoint is not None:
-            out.append(self._encode_rpdo1(*self.setpoint))  # TargetPosition, VelocityOffset
+            out.append(self._encode_rpdo1(*self.setpoint))  # wire.CYCLIC_SIGNALS order
         if self.controlword != self._sent_controlword and self.view.nmt_state is not None:
             out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
             self._sent_controlword = self.controlword

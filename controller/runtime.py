@@ -24,7 +24,6 @@ from controller.axis import (
     new_command_seq,
 )
 from controller.config import Config
-from controller.drive.node import TPDO1_SIGNALS, TPDO2_SIGNALS
 from controller.drive.sdo import SdoClient
 from controller.drive.wire import MalformedFrame, Wire, is_data_frame
 from controller.errors import InputError
@@ -63,9 +62,8 @@ class Runtime:
         # (the general decode builds a dict per frame): id -> (length, unpack, apply).
         self._feedback: dict[int, tuple[int, Callable, Callable]] = {}
         for a in self.axes.values():
-            for name, names, apply in (("TPDO1", TPDO1_SIGNALS, a.view.on_tpdo1),
-                                       ("TPDO2", TPDO2_SIGNALS, a.view.on_tpdo2)):  # fmt: skip
-                length, unpack = self.wire.unpacker(name, a.node, names)
+            for name, apply in (("TPDO1", a.view.on_tpdo1), ("TPDO2", a.view.on_tpdo2)):
+                length, unpack = self.wire.unpacker(name, a.node)
                 self._feedback[self.wire.cob_id(name, a.node)] = (length, unpack, apply)
         self._sync = self.wire.encode("SYNC")
         self.malformed_frames = 0

@@ -107,12 +107,11 @@ class VirtualDrive:
         self._fe_since_ns: int | None = None
         self._booted = False
         self._period_s: float | None = None  # see period_s
-        self._encode_tpdo1 = self.wire.encoder("TPDO1", node_id)  # Statusword, PositionActual
-        self._encode_tpdo2 = self.wire.encoder("TPDO2", node_id)  # VelocityActual, FollowingError
-        # The frames of every cycle, straight to their handlers: id -> (length, handler).
-        length, self._unpack_rpdo1 = self.wire.unpacker(
-            "RPDO1", node_id, ("TargetPosition", "VelocityOffset")
-        )
+        # The frames of every cycle, signals by position (wire.CYCLIC_SIGNALS); received ones
+        # go straight to their handlers: id -> (length, handler).
+        self._encode_tpdo1 = self.wire.encoder("TPDO1", node_id)
+        self._encode_tpdo2 = self.wire.encoder("TPDO2", node_id)
+        length, self._unpack_rpdo1 = self.wire.unpacker("RPDO1", node_id)
         self._cyclic = {
             self.wire.cob_id("SYNC", 0): (0, lambda _data, now_ns: self._on_sync(now_ns)),
             self.wire.cob_id("RPDO1", node_id): (length, self._on_rpdo1),

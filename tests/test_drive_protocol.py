@@ -297,3 +297,18 @@ def test_fast_frames_have_every_field_of_a_can_message() -> None:
     built.is_rx, built.channel, built.timestamp = False, 3, 1.5
     dup = copy.deepcopy(built)
     assert {s: getattr(dup, s) for s in slots} == {s: getattr(built, s) for s in slots}
+
+
+def test_the_fast_paths_agree_with_the_general_codec() -> None:
+    from controller.drive.wire import CYCLIC_SIGNALS
+
+    wire = Wire([3])
+    for name, names in CYCLIC_SIGNALS.items():
+        values = (0x1237, -5) if name == "TPDO1" else (-7, 123_456)
+        fast = wire.encoder(name, 3)(*values)
+        general = wire.encode(name, 3, **dict(zip(names, values, strict=True)))
+        assert fast.arbitration_id == general.arbitration_id and fast.data == general.data
+        length, unpack = wire.unpacker(name, 3)
+        decoded = wire.decode(general)
+        assert decoded is not None and length == len(general.data)
+        assert unpack(general.data) == tuple(decoded[2][n] for n in names) == values

@@ -8,9 +8,6 @@ from typing import Any
 from controller.drive.cia402 import PowerState, decode_statusword
 from controller.drive.emcy import emcy_text
 
-TPDO1_SIGNALS = ("Statusword", "PositionActual")
-TPDO2_SIGNALS = ("VelocityActual", "FollowingErrorActual")
-
 
 @dataclass
 class Emergency:
@@ -38,7 +35,7 @@ class DriveView:
     booted: bool = False
 
     # The feedback PDOs arrive every cycle: the runtime unpacks them straight into these
-    # (signals in DBC layout order, TPDO1_SIGNALS / TPDO2_SIGNALS).
+    # (signals in the order of wire.CYCLIC_SIGNALS).
     def on_tpdo1(self, statusword: int, position_counts: int, now_ns: int) -> None:
         self.statusword = statusword
         self.state = decode_statusword(statusword)

@@ -22,6 +22,13 @@ from cantools.database.can import Database, Message
 
 BROADCAST = ("NMT", "SYNC")
 PER_NODE = ("EMCY", "TPDO1", "TPDO2", "RPDO1", "RPDO2", "SDO_Request", "SDO_Response", "Heartbeat")
+# The frames of every cycle pass their signals by position, in this order: checked against the
+# DBC's layout when their fast encoder or unpacker is made.
+CYCLIC_SIGNALS = {
+    "RPDO1": ("TargetPosition", "VelocityOffset"),
+    "TPDO1": ("Statusword", "PositionActual"),
+    "TPDO2": ("VelocityActual", "FollowingErrorActual"),
+}
 
 
 def dbc_path() -> Path:
@@ -167,26 +174,30 @@ class Wire:
 
     def encoder(self, name: str, node: int = 1) -> Callable[..., can.Message]:
         """A fast encoder of frame ``name`` taking its signal values in layout order
-        (for the frames sent every cycle; ``encode`` is the general one)."""
-        frame = self._frames[(name, 0 if name in BROADCAST else node)]
-        layout, arbitration_id = frame.layout, frame.arbitration_id
-        if layout is None:
-            raise ValueError(f"{name} has no fixed integer layout")
-        pack = layout.pack
+        (CYCLIC_SIGNALS; for the frames sent every cycle, ``encode`` is the general one)."""
+        frame, layout = self._fixed_layout(name, node)
+        pack, arbitration_id = layout.pack, frame.arbitration_id
 
         def encode(*values: int) -> can.Message:
             return Frame.standard(arbitration_id, pack(*values))
 
         return encode
 
-    def unpacker(self, name: str, node: int, names: tuple[str, ...]) -> tuple[int, Callable]:
-        """(length, unpack) for frame ``name``: ``unpack(data)`` gives the values of ``names``
-        in that order (for the frames received every cycle; ``decode`` is the general one).
-        Raises ValueError if the DBC lays the frame out otherwise."""
+    def unpacker(self, name: str, node: int = 1) -> tuple[int, Callable]:
+        """(length, unpack) for frame ``name``: ``unpack(data)`` gives its signal values in
+        layout order (CYCLIC_SIGNALS; for the frames received every cycle, ``decode`` is the
+        general one)."""
+        frame, layout = self._fixed_layout(name, node)
+        return frame.length, layout.unpack
+
+    def _fixed_layout(self, name: str, node: int) -> tuple[_Frame, struct.Struct]:
         frame = self._frames[(name, 0 if name in BROADCAST else node)]
-        if frame.layout is None or frame.names != names:
-            raise ValueError(f"{name}: the DBC lays out {frame.names}, expected {names}")
-        return frame.length, frame.layout.unpack
+        if frame.layout is None:
+            raise ValueError(f"{name} has no fixed integer layout")
+        expected = CYCLIC_SIGNALS.get(name)
+        if expected is not None and frame.names != expected:
+            raise ValueError(f"{name}: the DBC lays out {frame.names}, expected {expected}")
+        return frame, frame.layout
 
     def decode(self, msg: can.Message) -> tuple[str, int, dict[str, Any]] | None:
         """(message name, node id, signals), or None for an id that is not ours.
