@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 
+import can
 import numpy as np
 
 from controller.clock import MonotonicClock
@@ -94,12 +95,51 @@ def bus_only_loop(period_ms: float, seconds: float) -> dict:
             "cpu_pct": 100 * (_cpu_s() - cpu0) / wall}  # fmt: skip
 
 
-def controller_loop(period_ms: float, seconds: float, n_axes: int = 1) -> dict:
-    """The controller moving ``n_axes`` axes (coordinated back-and-forth moves)."""
+class BusTimer:
+    """Times the controller's calls into python-can, per cycle, to take them out of its work
+    (a third run: the wrapping itself costs about a microsecond a cycle)."""
+
+    def __init__(self, session: Session) -> None:
+        self.bus_ns = 0
+        self.own_ns: list[int] = []
+        self.io_ns: list[int] = []
+        bus, loop = session.bus, session.loop
+        send, recv, cycle = bus.send, bus.recv, loop.cycle
+
+        def timed_send(msg: can.Message, timeout: float | None = None) -> None:
+            t0 = time.perf_counter_ns()
+            try:
+                send(msg, timeout)
+            finally:
+                self.bus_ns += time.perf_counter_ns() - t0
+
+        def timed_recv(timeout: float | None = None) -> can.Message | None:
+            t0 = time.perf_counter_ns()
+            try:
+                return recv(timeout)
+            finally:
+                self.bus_ns += time.perf_counter_ns() - t0
+
+        def timed_cycle(now_ns: int) -> int:
+            self.bus_ns = 0
+            t0 = time.perf_counter_ns()
+            peer_ns = cycle(now_ns) or 0
+            self.own_ns.append(time.perf_counter_ns() - t0 - peer_ns - self.bus_ns)
+            self.io_ns.append(self.bus_ns)
+            return peer_ns
+
+        bus.send, bus.recv, loop.cycle = timed_send, timed_recv, timed_cycle  # type: ignore[method-assign]
+
+
+def controller_loop(period_ms: float, seconds: float, n_axes: int = 1,
+                    split_bus: bool = False) -> dict:  # fmt: skip
+    """The controller moving ``n_axes`` axes (coordinated back-and-forth moves); with
+    ``split_bus``, its work split into python-can's calls and the rest."""
     axes = [{"name": f"a{i}", "node_id": i + 1} for i in range(n_axes)]
     cfg = parse({"bus": {"channel": f"bench-loop-{n_axes}"}, "loop": {"period_ms": period_ms},
                  "axis": axes, "simulator": {"watchdog_periods": 1000}})  # fmt: skip
     with Session(cfg, clock=MonotonicClock()) as s:
+        timer = BusTimer(s) if split_bus else None
         s.start()
         assert s.wait(s.ready, 10.0), "drives did not come up"
         runtime = s.runtime
@@ -130,6 +170,10 @@ def controller_loop(period_ms: float, seconds: float, n_axes: int = 1) -> dict:
                   "drive_us": window["peer_us"],
                   "missed": stats.missed - first_missed, "cycles": n, "moves": moves,
                   "cpu_pct": 100 * cpu / wall, "realtime": s.loop.realtime_status}  # fmt: skip
+        if timer is not None:
+            k = min(n, len(timer.own_ns))
+            result["own_us"] = _pct(np.array(timer.own_ns[-k:]))
+            result["bus_calls_us"] = _pct(np.array(timer.io_ns[-k:]))
         for a in runtime.axes.values():
             a.disable()
         time.sleep(0.05)
@@ -186,6 +230,7 @@ def main() -> None:
         base = plain_sleep_loop(args.period_ms / 1e3, args.seconds)
         bus_only = bus_only_loop(args.period_ms, args.seconds)
         ours = controller_loop(args.period_ms, args.seconds)
+        split = controller_loop(args.period_ms, args.seconds / 3, split_bus=True)
     finally:
         if load is not None:
             load.terminate()
@@ -216,6 +261,10 @@ def main() -> None:
     print(f"plain sleep loop drift against absolute deadlines: {base['drift_ms']:.0f} ms")
     ratio = ours["lateness_us"]["p99"] / base["lateness_us"]["p99"]
     print(f"lateness p99 ratio ours / plain sleep: {ratio:.2f} (target <= 0.25)")
+    own, calls = split["own_us"], split["bus_calls_us"]
+    print(f"work split ({args.seconds / 3:g} s more, python-can's calls timed): the calls "
+          f"p50 {calls['p50']:.0f} / p99 {calls['p99']:.0f} us, the controller's own "
+          f"computation p50 {own['p50']:.0f} / p99 {own['p99']:.0f} us")  # fmt: skip
     ow, bw = ours["work_us"], bus_only["work_us"]
     print(
         f"work: the bus alone is {bw['p50'] / ow['p50']:.0%} of ours at p50, "
