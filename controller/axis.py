@@ -136,7 +136,7 @@ class Axis:
         self._sent_controlword: int | None = None
         self.traj: Trajectory | None = None
         self.traj_start_ns = 0
-        self.cmd = State()  # commanded state at cmd_ns (user units)
+        self._cmd = (0.0, 0.0, 0.0)  # commanded (p, v, a) at cmd_ns, user units: see cmd
         self.cmd_ns = 0
         self.setpoint: tuple[int, int] | None = None  # next RPDO1 (counts, counts/s)
         self.max_following_error = 0.0  # since the last motion command
@@ -152,6 +152,14 @@ class Axis:
         self._seen_emcy = 0
         self._cycles_without_feedback = 0
         self._task: Generator[None, None, None] | None = self._bring_up()
+
+    @property
+    def cmd(self) -> State:
+        """The commanded state at cmd_ns (user units). Kept as a tuple, replaced whole each
+        cycle (a reader in another thread sees one cycle's values), and made a State only
+        when read: it is written every cycle and read by commands and status."""
+        p, v, a = self._cmd
+        return State(p, v, a)
 
     # -- frames out ----------------------------------------------------------------------------
 
@@ -193,10 +201,12 @@ class Axis:
         if self.state in _NOT_COMMANDING or self._enabled_ns is None:
             self._track_actual()
             return
-        if self.traj is not None:
-            p, v, a, _ = self.traj.at((at_ns - self.traj_start_ns) / 1e9)
-            self.cmd = State(p, v, a)
-            if at_ns - self.traj_start_ns >= self.traj.duration * 1e9:
+        traj = self.traj
+        if traj is not None:
+            traj_t = (at_ns - self.traj_start_ns) / 1e9
+            p, v, a, _ = traj.at(traj_t)
+            self._cmd = (p, v, a)
+            if traj_t >= traj.duration:
                 self.traj = None
                 if self.state in (AxisState.MOVING, AxisState.STOPPING):
                     self.state = AxisState.READY
@@ -204,13 +214,13 @@ class Axis:
                     self.finished_seq = self.active_seq
                     self._publish()
         self.cmd_ns = at_ns
-        self.setpoint = (self.scaling.position_counts(self.cmd.p),
-                         self.scaling.velocity_counts(self.cmd.v))  # fmt: skip
+        p, v, _ = self._cmd
+        self.setpoint = (self.scaling.position_counts(p), self.scaling.velocity_counts(v))
 
     def _track_actual(self) -> None:
         """Not commanding motion: the setpoint follows the drive, so enabling never jumps."""
         if self.view.position_counts is not None:
-            self.cmd = State(self.scaling.position(self.view.position_counts))
+            self._cmd = (self.scaling.position(self.view.position_counts), 0.0, 0.0)
             self.cmd_ns = self.now_ns + self.period_ns
             self.setpoint = (self.view.position_counts, 0)
             self.traj = None
@@ -332,7 +342,7 @@ class Axis:
             # that still says "move" (no velocity feed-forward; the position holds).
             self.controlword = int(Command.QUICK_STOP)
             self.traj = None
-            self.cmd = State(self.cmd.p)
+            self._cmd = (self._cmd[0], 0.0, 0.0)
         elif self.view.state == PowerState.OPERATION_ENABLED:
             self.traj = plan_velocity(self.cmd, 0.0, self.limits)  # jerk-limited stop
             self.traj_start_ns = self.cmd_ns
