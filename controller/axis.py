@@ -171,8 +171,9 @@ class Axis:
         if self.controlword != self._sent_controlword and self.view.nmt_state is not None:
             out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
             self._sent_controlword = self.controlword
-        out += self.outbox
-        self.outbox = []
+        if self.outbox:  # start-up SDO and NMT frames; empty in normal cycles
+            out += self.outbox
+            self.outbox = []
         return out
 
     # -- the cycle -------------------------------------------------------------------------------
