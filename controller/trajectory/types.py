@@ -69,11 +69,5 @@ class State:
     a: float = 0.0
 
     def __post_init__(self) -> None:
-        # Built every cycle: three finite floats pass at once (a sum of finite floats can only
-        # overflow to infinity, and then the values are checked one by one).
-        if type(self.p) is type(self.v) is type(self.a) is float and math.isfinite(
-            self.p + self.v + self.a
-        ):
-            return
         for name in ("p", "v", "a"):
             object.__setattr__(self, name, check_number(f"State.{name}", getattr(self, name)))
