@@ -85,7 +85,7 @@ class Worker:
                 self._send("snapshot", self.snapshot())
             try:
                 if self.conn.poll(max(0.0, next_snapshot - time.monotonic())):
-                    self._handle(self.conn.recv())  # at once: a command is rare, and waits
+                    self._handle(self.conn.recv())
             except (EOFError, OSError):
                 log.warning("the service went away: stopping the axes")
                 self.do_shutdown()
