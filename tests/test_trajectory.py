@@ -18,6 +18,7 @@ from controller.trajectory import (
     plan_velocity,
     shapes,
 )
+from controller.trajectory.planner import MAX_DURATION_S
 from controller.trajectory.shapes import duration, stop_velocity, transition
 from tests.trajectory_oracle import Oracle, check_profile
 
@@ -60,19 +61,28 @@ def test_matches_ruckig_from_states_inside_the_limits() -> None:
 def test_never_slower_than_ruckig_from_states_outside_the_limits() -> None:
     rng = np.random.default_rng(7)
     oracle = Oracle()
-    unsolved = 0
+    unsolved = refused = 0
     for _ in range(CASES_PER_FAMILY):
         lim = _random_limits(rng)
         # Up to 3x over the velocity limit and 2x over the acceleration limit.
         start = State(0.0, rng.uniform(-3, 3) * lim.vmax, rng.uniform(-2, 2) * lim.amax)
         target = _distance(rng)
-        ours = plan_move(start, target, lim).duration
         theirs = oracle.move([(start.p, start.v, start.a)], [target], [lim])
+        try:
+            ours = plan_move(start, target, lim).duration
+        except PlanningError as err:
+            # Braking from 2 amax at a jerk of 0.03 can take years: refused, as any plan
+            # beyond MAX_DURATION_S is; Ruckig's is as long (or it finds none).
+            assert "more than" in str(err)
+            assert math.isnan(theirs) or theirs > MAX_DURATION_S * (1 - 1e-6)
+            refused += 1
+            continue
         if math.isnan(theirs):
             unsolved += 1  # Ruckig has no answer for some extreme starts; we always do
             continue
         assert ours <= theirs * (1 + 1e-6), (start, target, lim)
     assert unsolved < CASES_PER_FAMILY // 10  # measured: about 4% at these extremes
+    assert refused < CASES_PER_FAMILY // 100
 
 
 def test_asymmetric_limits_match_ruckig_per_direction_limits() -> None:
@@ -143,11 +153,11 @@ def test_every_profile_keeps_the_limits_and_ends_exactly(
 ) -> None:
     lim = Limits(vmax, amax, jmax, dmax)
     start = State(3.0, v_frac * vmax, a_frac * min(amax, dmax))
-    traj = plan_move(start, 3.0 + distance, lim)
     v_stop = abs(stop_velocity(start.v, start.a, jmax))
     # Starts that overshoot vmax by more than 100x (profiles of ~1e9 s) lose the 1e-9 end
     # exactness to rounding: a known limitation, noted for the next session.
     assume(v_stop <= 100 * vmax)
+    traj = plan_move(start, 3.0 + distance, lim)
     check_profile(traj, lim, target=3.0 + distance, vmax_seen=v_stop)
 
 
@@ -322,7 +332,7 @@ def test_seed_equations() -> None:
     assert traj.end[0] == pytest.approx(dv * dv / 2 / (dv / traj.duration))
 
 
-@pytest.mark.parametrize("distance", [1e-12, 1e-6, 1.0, 1e7])
+@pytest.mark.parametrize("distance", [1e-12, 1e-6, 1.0, 1e6])  # 1e7 s: past MAX_DURATION_S
 def test_extreme_distances(distance: float) -> None:
     lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
     traj = plan_move(State(1.0), 1.0 + distance, lim)
@@ -411,3 +421,85 @@ BAD = [
 def test_bad_input_names_the_value(call, name: str) -> None:
     with pytest.raises(PlanningError, match=name):
         call()
+
+
+# -- hostile limits: refused, or planned within them -------------------------------------------
+
+any_limit = st.floats(1e-300, 1e300).map(lambda x: x) | st.sampled_from([5e-324, 1e-300, 1e300])
+log_magnitude = st.floats(-300.0, 300.0).map(lambda e: 10.0**e)
+
+
+@settings(max_examples=1500, deadline=None, derandomize=True)
+@given(
+    vmax=log_magnitude | any_limit,
+    amax=log_magnitude | any_limit,
+    jmax=log_magnitude | any_limit,
+    dmax=log_magnitude | any_limit,
+    v_frac=st.floats(-1, 1),
+    a_frac=st.floats(-1, 1),
+    distance=st.floats(-30.0, 15.0),
+    sign=st.sampled_from([-1.0, 1.0]),
+    absolute=st.booleans(),
+)
+def test_hostile_limits_are_refused_or_planned_within_them(
+    vmax, amax, jmax, dmax, v_frac, a_frac, distance, sign, absolute
+) -> None:
+    """Limits from 1e-300 to 1e300 in every ratio: either a PlanningError naming the value,
+    or a finite plan within the limits that ends on the target. Never another exception."""
+    try:
+        lim = Limits(vmax, amax, jmax, dmax)
+    except PlanningError as err:
+        assert "Limits" in str(err)
+        return
+    start = State(3.0, v_frac * vmax, a_frac * min(amax, dmax))
+    v_stop = abs(stop_velocity(start.v, start.a, jmax))
+    p_unit = amax * (amax / jmax) ** 2
+    # A distance in the planner's own units (1e-30 .. 1e15 of amax^3/jmax^2), or any number.
+    target = 3.0 + sign * (10.0**distance * p_unit if not absolute else 10.0 ** (20 * distance))
+    # The end is checked to 1e-9 for moves inside the limits of at least 1e-25 of the unit
+    # (below that they are rounding noise, planned as a stop).
+    exact_end = not absolute and v_stop <= vmax and distance > -25.0
+    plans = ((lambda: plan_move(start, target, lim), target if exact_end else None),
+             (lambda: plan_velocity(start, 0.0, lim), None))  # fmt: skip
+    for plan, end in plans:
+        try:
+            traj = plan()
+        except PlanningError as err:
+            assert str(err)
+            continue
+        assert 0.0 <= traj.duration <= 1e7
+        check_profile(traj, lim, target=end, vmax_seen=v_stop, points=201)
+
+
+@pytest.mark.parametrize(
+    ("limits", "name"),
+    [
+        ((1.0, 5e-324, 1.0), "amax"),  # ZeroDivisionError once
+        ((1.0, 1.0, 1e308), "jmax"),  # ZeroDivisionError once
+        ((5e-324, 1.0, 1.0), "vmax"),  # an infinite duration once
+        ((100.0, 1000.0, 10000.0, 1e-12), "dmax"),  # a zero-length move with a 10 mm step
+        ((100.0, 1000.0, 1e-300), "jmax"),
+        ((1e-300, 1000.0, 10000.0), "vmax"),
+        ((1.0, 1e12, 1.0), "vmax"),  # amax "none": outside the ratios this planner represents
+    ],
+)
+def test_limits_the_planner_cannot_represent_are_refused_naming_the_value(limits, name) -> None:
+    with pytest.raises(PlanningError, match=name):
+        Limits(*limits)
+
+
+def test_a_plan_longer_than_the_bound_is_refused() -> None:
+    slow = Limits(1e-6, 1e-6, 1e-6)  # in proportion, but a 1 km move would take 1e9 s
+    with pytest.raises(PlanningError, match="more than"):
+        plan_move(State(), 1000.0, slow)
+    assert plan_move(State(), 1.0, slow).duration < 1e7
+
+
+def test_high_vmax_against_amax_squared_over_jmax_ends_on_target() -> None:
+    """The root search's tolerance follows the distance, not the bracket's far end (it ended
+    a 1.0 move at 0.9998 with Limits(1e6, 1, 1), and at 0.0 with Limits(1e8, 1, 1))."""
+    for vmax in (1e4, 1e6, 1e8):
+        lim = Limits(vmax, 1.0, 1.0)
+        traj = plan_move(State(), 1.0, lim)
+        assert traj.duration == pytest.approx(2.0 ** (5 / 3), rel=1e-9)  # Ruckig: 3.1748
+        check_profile(traj, lim, target=1.0)

@@ -35,7 +35,14 @@ from controller.trajectory.types import Limits, PlanningError, State, check_numb
 
 # Segments shorter than this (normalized time) are rounding noise, not motion.
 _MIN_PIECE = 1e-13
+# The end is exact to this, relative to the positions (DESIGN.md; see _illinois).
+_END_TOL = 1e-10
 _ROOT_ITERATIONS = 200
+# The longest plan accepted (about 116 days): beyond it the limits, not the distance, are
+# what is wrong (vmax 1e-300 mm/s would plan a move of 1e301 s).
+MAX_DURATION_S = 1e7
+# A start state this many times beyond the limits is not a state the axis can be in.
+_MAX_START_RATIO = 1e9
 
 
 class _Normalized:
@@ -84,10 +91,14 @@ def _check_limits(limits: object) -> Limits:
 class _MoveSolver:
     """The least-time move over distance ``d`` from (v0, a0), in normalized units."""
 
-    __slots__ = ("a", "brake", "d", "dmax", "v", "vmax")
+    __slots__ = ("a", "brake", "d", "dmax", "p_scale", "v", "vmax")
 
-    def __init__(self, v0: float, a0: float, d: float, vmax: float, dmax: float) -> None:
+    def __init__(self, v0: float, a0: float, d: float, vmax: float, dmax: float,
+                 p_scale: float = 0.0) -> None:  # fmt: skip
+        """``p_scale``: the size of the start and target positions (the end's precision is
+        relative to them)."""
         self.vmax, self.dmax = vmax, dmax
+        self.p_scale = p_scale
         self.brake = self._brake(v0, a0)
         p, self.v, self.a = integrate(self.brake, 0.0, v0, a0)
         self.d = d - p
@@ -147,19 +158,26 @@ class _MoveSolver:
         push = transition(self.v, self.a, sign * self.vmax, 1.0, 1.0, self.dmax)
         if push and push[-1][1] * sign < 0.0:
             push = push[:-1]
-        tau = _illinois(lambda t: self.pushed(push, t)[0] - self.d, 0.0, duration(push))
+        tau = _illinois(
+            lambda t: self.pushed(push, t)[0] - self.d,
+            0.0,
+            duration(push),
+            max(abs(self.d), self.p_scale),
+        )
         return [*self.brake, *self.pushed(push, tau)[1]]
 
 
-def _illinois(f: Callable[[float], float], lo: float, hi: float) -> float:
+def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float) -> float:
     """A root of ``f`` on [lo, hi]: regula falsi with the Illinois fix, safeguarded by bisection.
 
     The distance can be flat over part of the bracket (pushing along the stop's own first arc
     changes nothing), where regula falsi alone crawls; a bisection step follows any step that
-    failed to halve the bracket.
+    failed to halve the bracket. The tolerance follows the scale of the problem, but never
+    exceeds _END_TOL of the positions ``p_scale``: with vmax high against amax**2/jmax f(hi)
+    is huge, and a tolerance taken from it alone ended short moves short.
     """
     f_lo, f_hi = f(lo), f(hi)
-    tol = 1e-15 * max(abs(f_lo), abs(f_hi))  # relative to the problem's own scale
+    tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), _END_TOL * max(p_scale, abs(f_lo)))
     if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
         return lo if abs(f_lo) <= abs(f_hi) else hi
     side = 0
@@ -190,9 +208,32 @@ def _illinois(f: Callable[[float], float], lo: float, hi: float) -> float:
 
 
 def _solver(start: State, target: float, limits: Limits) -> tuple[_Normalized, _MoveSolver]:
-    n = _Normalized(limits)
+    n = _normalized(start, limits)
     d = (target - start.p) / n.p
-    return n, _MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax)
+    if not math.isfinite(d):
+        raise PlanningError(f"target {target!r} is too far from {start.p!r} for these limits")
+    p_scale = max(abs(start.p), abs(target)) / n.p
+    return n, _MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax, p_scale)
+
+
+def _normalized(start: State, limits: Limits) -> _Normalized:
+    """The planner's units for ``limits``; refuses a start state far beyond them."""
+    n = _Normalized(limits)
+    if abs(start.v) > _MAX_START_RATIO * max(limits.vmax, n.v):
+        raise PlanningError(f"start velocity {start.v!r} is far beyond vmax {limits.vmax!r}")
+    if abs(start.a) > _MAX_START_RATIO * max(limits.amax, limits.decel):
+        raise PlanningError(f"start acceleration {start.a!r} is far beyond amax {limits.amax!r}")
+    return n
+
+
+def _bounded(traj: Trajectory) -> Trajectory:
+    """``traj`` if its duration is one a machine can run (see MAX_DURATION_S)."""
+    if not traj.duration <= MAX_DURATION_S:  # also NaN
+        raise PlanningError(
+            f"the plan would take {traj.duration:.3g} s, more than {MAX_DURATION_S:g} s: "
+            "the limits are too low for this move"
+        )
+    return traj
 
 
 def plan_move(start: State, target: float, limits: Limits) -> Trajectory:
@@ -209,8 +250,10 @@ def plan_move(start: State, target: float, limits: Limits) -> Trajectory:
         return Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0, a_scale=limits.amax)
     n, solver = _solver(start, target, limits)
     pieces = n.to_user(solver.solve())
-    return Trajectory(
-        (start.p, start.v, start.a), pieces, end_p=target, end_v=0.0, a_scale=limits.amax
+    return _bounded(
+        Trajectory(
+            (start.p, start.v, start.a), pieces, end_p=target, end_v=0.0, a_scale=limits.amax
+        )
     )
 
 
@@ -226,10 +269,12 @@ def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
     limits = _check_limits(limits)
     if abs(velocity) > limits.vmax:
         raise PlanningError(f"velocity {velocity!r} exceeds vmax {limits.vmax!r}")
-    n = _Normalized(limits)
+    n = _normalized(start, limits)
     pieces = transition(start.v / n.v, start.a / n.a, velocity / n.v, 1.0, 1.0, n.dmax)
-    return Trajectory(
-        (start.p, start.v, start.a), n.to_user(pieces), end_v=velocity, a_scale=limits.amax
+    return _bounded(
+        Trajectory(
+            (start.p, start.v, start.a), n.to_user(pieces), end_v=velocity, a_scale=limits.amax
+        )
     )
 
 
@@ -261,7 +306,9 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float) -> T
     if best is None or duration(best) - want > 1e-9 * want:
         best = solver.solve()
         best.append((want - duration(best), 0.0))
-    return Trajectory(origin, n.to_user(best), end_p=target, end_v=0.0, a_scale=limits.amax)
+    return _bounded(
+        Trajectory(origin, n.to_user(best), end_p=target, end_v=0.0, a_scale=limits.amax)
+    )
 
 
 def plan_sync(

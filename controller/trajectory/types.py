@@ -11,6 +11,14 @@ class PlanningError(ValueError):
     """A trajectory cannot be planned from these inputs; the message names the bad value."""
 
 
+# The limit ratios the planner represents exactly (README "Trajectories"; the property tests
+# in tests/test_trajectory.py run them to their edges). The planner works in units where
+# amax = jmax = 1; in those units vmax is vmax * jmax / amax**2 and dmax is dmax / amax.
+LIMIT_RANGE = (1e-100, 1e100)  # each limit alone: its cube stays a normal float
+VMAX_RATIO_RANGE = (1e-12, 1e12)  # vmax * jmax / amax**2
+DMAX_RATIO_RANGE = (1e-6, 1e6)  # dmax / amax
+
+
 def check_number(name: str, value: object, *, positive: bool = False) -> float:
     """Return ``value`` as a float, or raise PlanningError naming ``name``.
 
@@ -52,6 +60,36 @@ class Limits:
             )
         dmax = self.amax if self.dmax is None else self.dmax
         object.__setattr__(self, "dmax", check_number("Limits.dmax", dmax, positive=True))
+        self._check_as_a_set()
+
+    def _check_as_a_set(self) -> None:
+        """Refuse limits whose ratios the planner cannot represent (PlanningError naming them):
+        each limit may be fine alone and the set still mean a zero-length or endless plan."""
+        vmax, amax, jmax, dmax = self.vmax, self.amax, self.jmax, self.decel
+        lo, hi = LIMIT_RANGE
+        for name, value in (("vmax", vmax), ("amax", amax), ("jmax", jmax), ("dmax", dmax)):
+            if not lo <= value <= hi:
+                raise PlanningError(f"Limits.{name} {value!r} is outside {lo:g}..{hi:g}")
+        t_unit = amax / jmax  # the time to reach amax at full jerk
+        p_unit = amax * t_unit * t_unit  # the distance covered meanwhile, roughly
+        if not (math.isfinite(p_unit) and p_unit > 0.0 and t_unit > 0.0):
+            raise PlanningError(
+                f"Limits amax {amax!r} and jmax {jmax!r} are too far apart to plan with "
+                f"(amax/jmax = {t_unit:.3g} s)"
+            )
+        lo, hi = DMAX_RATIO_RANGE
+        if not lo <= dmax / amax <= hi:
+            raise PlanningError(
+                f"Limits.dmax {dmax!r} is {dmax / amax:.3g} times amax {amax!r}; the planner "
+                f"takes dmax/amax within {lo:g}..{hi:g}"
+            )
+        lo, hi = VMAX_RATIO_RANGE
+        ratio = (vmax / amax) * (jmax / amax)  # in this order: no overflow on the way
+        if not lo <= ratio <= hi:
+            raise PlanningError(
+                f"Limits.vmax {vmax!r} is out of proportion to amax {amax!r} and jmax "
+                f"{jmax!r}: vmax*jmax/amax^2 = {ratio:.3g}, the planner takes {lo:g}..{hi:g}"
+            )
 
     @property
     def decel(self) -> float:
