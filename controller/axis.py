@@ -2,7 +2,11 @@
 
 Called once per cycle by the runtime (``update``), after the received frames were applied to
 ``view``. Commands from other threads are queued and applied inside the cycle, so planning
-always starts from the commanded state of the last setpoint: no discontinuity, ever.
+always starts from the commanded state of the last setpoint: no discontinuity, ever. Every
+setpoint passes the ``SetpointGuard`` before it is encoded.
+
+Sequences that span cycles (bring-up, enabling, a fault's stop, disabling, a reset) are
+generators in ``_task``, stepped once per cycle; at most one runs at a time.
 
 Time names: ``*_ns`` on the loop's clock; ``traj_t`` is trajectory time in seconds.
 """
@@ -13,12 +17,11 @@ import itertools
 import logging
 import queue
 from collections.abc import Callable, Generator
-from dataclasses import dataclass
 from enum import Enum
 
 import can
 
-from controller.config import AxisConfig, LoopConfig
+from controller.config import AxisConfig, LoopConfig, interpolation_period
 from controller.drive.cia402 import ENABLE_PATH, Command, PowerState
 from controller.drive.nmt import NmtCommand, nmt_frame, nmt_state_name
 from controller.drive.node import DriveView
@@ -26,13 +29,18 @@ from controller.drive.scaling import Scaling
 from controller.drive.sdo import SdoClient, Transfer
 from controller.drive.wire import Wire
 from controller.errors import DriveFault, InputError
-from controller.trajectory import Limits, State, Trajectory, plan_move, plan_velocity
+from controller.faults import Fault, FaultKind
+from controller.guard import SetpointGuard
+from controller.trajectory import Limits, PlanningError, State, Trajectory, plan_move, plan_velocity
 
 log = logging.getLogger(__name__)
 
 STEP_TIMEOUT_NS = 1_000_000_000  # each start-up step must be confirmed within this
 RESET_TRIES = 5
 FEEDBACK_CYCLES = 3  # cycles without TPDO1 before feedback counts as lost
+QUICK_STOP_TIMEOUT_NS = 5_000_000_000  # the drive's own ramp must reach standstill within this
+STANDSTILL_CYCLES = 10  # consecutive cycles that show standstill before switching off
+STANDSTILL_FRACTION = 0.01  # of vmax: what counts as standing still
 
 # Every command that decides the motion (move, jog, stop, disable, a fault) gets a number when
 # it is given; waiters compare it with what the axis applied and finished (see ``outcome``).
@@ -47,33 +55,37 @@ def new_command_seq() -> int:
 
 
 class AxisState(Enum):
-    STARTING = "STARTING"  # NMT, SDO configuration, enabling
+    STARTING = "STARTING"  # bring-up: SDO configuration, NMT start, enabling
     READY = "READY"  # enabled, holding position
     MOVING = "MOVING"
-    STOPPING = "STOPPING"
-    FAULT = "FAULT"
-    DISABLED = "DISABLED"
+    STOPPING = "STOPPING"  # a jerk-limited stop
+    QUICK_STOP = "QUICK_STOP"  # the drive's own quick-stop ramp
+    DISABLING = "DISABLING"  # switching the drive off, until its statusword confirms it
+    DISABLED = "DISABLED"  # the drive has no torque (confirmed); position known
+    FAULT = "FAULT"  # a fault was raised; its reaction stops and switches the drive off
 
 
-# Enabled and supervised. Module constants: tested every cycle, and an Enum member's
+# Enabled and commanding. Module constants: tested every cycle, and an Enum member's
 # attribute lookup costs more than the identity tests of a tuple.
 ENABLED_STATES = (AxisState.READY, AxisState.MOVING, AxisState.STOPPING)
-_NOT_COMMANDING = (AxisState.STARTING, AxisState.DISABLED)
 _FAULT = AxisState.FAULT
 _OPERATION_ENABLED = PowerState.OPERATION_ENABLED
+_ENABLE_OPERATION = int(Command.ENABLE_OPERATION)
+# Drive states in which the motor may have torque: only these need switching off.
+POWERED = (
+    PowerState.OPERATION_ENABLED,
+    PowerState.QUICK_STOP_ACTIVE,
+    PowerState.FAULT_REACTION_ACTIVE,
+)
+
+# Controlwords that leave a drive without torque.
+_SWITCHED_OFF = (int(Command.SHUTDOWN), int(Command.DISABLE_VOLTAGE), int(Command.QUICK_STOP))
+
+# Fault reactions, in escalating order.
+_NO_REACTION, _CONTROLLED_STOP, _QUICK_STOP = 0, 1, 2
 
 
-@dataclass(frozen=True)
-class Fault:
-    code: str  # heartbeat_lost, feedback_lost, following_error, drive_fault, emcy, bus, startup
-    message: str
-    communication: bool = False  # exit code 4 rather than 3
-
-    def as_dict(self) -> dict[str, str]:
-        return {"code": self.code, "message": self.message}
-
-
-def command_outcome(seq: int, faults_before: int, progress: dict[str, int]) -> str | None:
+def command_outcome(seq: int, faults_before: int, progress: dict) -> str | None:
     """What became of command ``seq``: "done", "superseded", "refused", "fault", or None while
     it waits for its cycle or runs. ``faults_before``: the axis's fault_count when it was given;
     ``progress``: ``Axis.progress()`` now."""
@@ -99,21 +111,25 @@ def group_outcome(outcomes: list[str | None]) -> str | None:
 
 
 class StartupError(Exception):
-    pass
+    """A bring-up step failed; ``kind`` says whether the drive answered at all."""
 
-
-def _interpolation_period(period_ms: float) -> tuple[int, int]:
-    """0x60C2 (value, index): the period as value * 10^index seconds, value in 1..255."""
-    for index in (-3, -4, -5):
-        value = period_ms * 10 ** (-3 - index)
-        if abs(value - round(value)) < 1e-9 and 1 <= round(value) <= 255:
-            return round(value), index
-    raise InputError(f"loop.period_ms {period_ms!r} cannot be written to 0x60C2")
+    def __init__(self, kind: FaultKind, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 class Axis:
-    def __init__(self, cfg: AxisConfig, loop_cfg: LoopConfig, wire: Wire, sdo: SdoClient,
-                 commands: queue.SimpleQueue[QueuedCommand]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cfg: AxisConfig,
+        loop_cfg: LoopConfig,
+        wire: Wire,
+        sdo: SdoClient,
+        commands: queue.SimpleQueue[QueuedCommand],
+        enable: bool = True,
+    ) -> None:
+        """``enable``: bring the drive up to OPERATION_ENABLED by itself; else stop once its
+        position is read (DISABLED, nothing written) until ``enable()``."""
         self.cfg = cfg
         self.name = cfg.name
         self.node = cfg.node_id
@@ -124,6 +140,11 @@ class Axis:
         self.sdo = sdo
         self.scaling = Scaling(cfg.counts_per_unit, cfg.invert, cfg.offset)
         self.limits = cfg.limits
+        self.guard = SetpointGuard(self.limits, cfg.soft_limits, loop_cfg.period_ms / 1e3,
+                                   cfg.counts_per_unit, cfg.unit)  # fmt: skip
+        self._standstill_counts = max(
+            1, round(STANDSTILL_FRACTION * cfg.vmax * cfg.counts_per_unit * self.period_ns / 1e9)
+        )
         self.view = DriveView(cfg.node_id)
         self._encode_rpdo1 = wire.encoder("RPDO1", self.node)
         self.state = AxisState.STARTING
@@ -145,12 +166,21 @@ class Axis:
         self.active_seq = 0  # the motion command in charge now
         self.finished_seq = 0  # the last motion command that ran to its end
         self.refused_seq = 0  # the last one that could not apply when its cycle came
+        self.refused_why = ""  # and why
         self.applied_seq = 0  # the highest one whose cycle came (applied or refused)
         self._publish()
         self.now_ns = 0
-        self._enabled_ns: int | None = None
+        self._go = enable  # bring-up may go past reading the position
+        self._configured = False  # SDO configuration written and NMT started
+        self._enabled_ns: int | None = None  # when OPERATION_ENABLED was reached (commanding)
+        self._watching = False  # heartbeat and feedback supervised (from NMT start on)
+        self._watch_since_ns = 0
+        self._heartbeat_lost = False
+        self._feedback_lost = False
         self._seen_emcy = 0
         self._cycles_without_feedback = 0
+        self._reaction = _NO_REACTION
+        self._ramping = False  # the drive brakes on its own quick-stop ramp
         self._task: Generator[None, None, None] | None = self._bring_up()
 
     @property
@@ -168,7 +198,7 @@ class Axis:
         out = []
         if self.setpoint is not None:
             out.append(self._encode_rpdo1(*self.setpoint))  # wire.CYCLIC_SIGNALS order
-        if self.controlword != self._sent_controlword and self.view.nmt_state is not None:
+        if self.controlword != self._sent_controlword and self._configured:
             out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
             self._sent_controlword = self.controlword
         if self.outbox:  # start-up SDO and NMT frames; empty in normal cycles
@@ -181,31 +211,45 @@ class Axis:
     def update(self, now_ns: int) -> None:
         self.now_ns = now_ns
         if self._task is not None:
-            try:
-                next(self._task)
-            except StopIteration:
-                self._task = None
-            except StartupError as err:
-                self._task = None
-                self.fault(Fault("startup", str(err), communication="no reply" in str(err)))
-        if self.state in ENABLED_STATES:
+            self._step_task()
+        if self._watching:
             self._supervise(now_ns)
         # Trajectory time advances one period per cycle: after a stall (a late, skipped cycle)
         # the profile resumes where it was instead of jumping the setpoint ahead.
         self._next_setpoint(self.cmd_ns + self.period_ns)
 
+    def _step_task(self) -> None:
+        task = self._task
+        assert task is not None
+        try:
+            next(task)
+        except StopIteration:
+            if self._task is task:
+                self._task = None
+        except StartupError as err:
+            if self._task is task:
+                self._task = None
+            self.fault(Fault(err.kind, str(err)))
+
+    def _start_task(self, task: Generator[None, None, None]) -> None:
+        """Make ``task`` the axis's sequence, ending the one before (and its SDO transfer)."""
+        self.sdo.cancel(self.node)
+        self._task = task
+
     def _next_setpoint(self, at_ns: int) -> None:
         """Evaluate the trajectory for the next setpoint, one period after the last one."""
-        if self.state is _FAULT and self.view.state is not _OPERATION_ENABLED:
-            self._track_actual()
-            return
-        if self.state in _NOT_COMMANDING or self._enabled_ns is None:
-            self._track_actual()
+        if (self.controlword != _ENABLE_OPERATION or self.view.state is not _OPERATION_ENABLED
+                or self._enabled_ns is None):  # fmt: skip
+            self._track_actual()  # not commanding: the drive does not follow setpoints now
             return
         traj = self.traj
         if traj is not None:
             traj_t = (at_ns - self.traj_start_ns) / 1e9
             p, v, a, _ = traj.at(traj_t)
+            why = self.guard.check(p, v, a)
+            if why is not None:
+                self._refuse_setpoint(why, at_ns)
+                return
             self._cmd = (p, v, a)
             if traj_t >= traj.duration:
                 self.traj = None
@@ -218,13 +262,24 @@ class Axis:
         p, v, _ = self._cmd
         self.setpoint = (self.scaling.position_counts(p), self.scaling.velocity_counts(v))
 
+    def _refuse_setpoint(self, why: str, at_ns: int) -> None:
+        """A setpoint the guard refused never goes out: the axis faults and stops from the
+        last good setpoint (this cycle's setpoint is the stop's first, if the guard takes
+        it; else the drive's quick stop, holding the last good one)."""
+        self.fault(Fault(FaultKind.SETPOINT_REFUSED, f"setpoint refused: {why}"))
+        self._next_setpoint(at_ns)  # the stop's first setpoint, or a hold while it quick-stops
+
     def _track_actual(self) -> None:
         """Not commanding motion: the setpoint follows the drive, so enabling never jumps."""
-        if self.view.position_counts is not None:
-            self._cmd = (self.scaling.position(self.view.position_counts), 0.0, 0.0)
+        counts = self.view.position_counts
+        if counts is not None:
+            p = self.scaling.position(counts)
+            self._cmd = (p, 0.0, 0.0)
+            self.guard.reset(p)
             self.cmd_ns = self.now_ns + self.period_ns
-            self.setpoint = (self.view.position_counts, 0)
             self.traj = None
+            if self._configured:
+                self.setpoint = (counts, 0)
 
     # -- bring-up --------------------------------------------------------------------------------
 
@@ -232,136 +287,252 @@ class Axis:
         deadline = self.now_ns + STEP_TIMEOUT_NS
         while not done():
             if self.now_ns > deadline:
-                raise StartupError(f"axis {self.name}: {what}: no reply within 1 s")
+                raise StartupError(
+                    FaultKind.STARTUP_NO_REPLY, f"{what}: no reply within 1 s from node {self.node}"
+                )
             yield
 
-    def _sdo_write(
-        self, index: int, sub: int, value: int, size: int
-    ) -> Generator[None, None, None]:
-        t: Transfer = self.sdo.write(self.node, index, sub, value, size, self.now_ns)
-        assert t.request is not None
-        self.outbox.append(t.request)
-        while not t.done:
+    def _sdo(self, transfer: Transfer) -> Generator[None, None, int]:
+        assert transfer.request is not None
+        self.outbox.append(transfer.request)
+        while not transfer.done:
             yield
-        if t.error:
-            raise StartupError(f"axis {self.name}: {t.error}")
+        if transfer.error:
+            kind = FaultKind.STARTUP_NO_REPLY if transfer.timed_out else FaultKind.STARTUP
+            raise StartupError(kind, transfer.error)
+        assert transfer.result is not None
+        return transfer.result
 
     def _bring_up(self) -> Generator[None, None, None]:
-        """NMT start, SDO configuration, then enable (DESIGN.md "Wire format")."""
+        """Read where the motor is (touching nothing); then, once allowed, the SDO
+        configuration, NMT start and the enable sequence (DESIGN.md "Wire format")."""
+        counts = yield from self._sdo(self.sdo.read(self.node, 0x6064, 0, self.now_ns, True))
+        if self.view.position_counts is None:
+            self.view.position_counts = counts
+        if not self._go:
+            self.state = AxisState.DISABLED
+            log.info("axis %s: node %d at %.6f %s, not enabled", self.name, self.node,
+                     self.scaling.position(counts), self.cfg.unit)  # fmt: skip
+            while not self._go:
+                yield
+        self.state = AxisState.STARTING
+        for index, sub, value, size in self._configuration():
+            yield from self._sdo(self.sdo.write(self.node, index, sub, value, size, self.now_ns))
         self.outbox.append(nmt_frame(self.wire, NmtCommand.START, self.node))
-        value, index = _interpolation_period(self.loop_cfg.period_ms)
-        sc = self.scaling
-        lo, hi = sorted(sc.position_counts(x) for x in self.cfg.soft_limits)
+        self._configured = True
+        yield from self._wait(lambda: self.view.last_tpdo1_ns is not None, "first TPDO1")
+        self._watching = True
+        self._watch_since_ns = self.now_ns
+        self._cycles_without_feedback = 0
+        yield from self._enable()
+
+    def _configuration(self) -> list[tuple[int, int, int, int]]:
+        """The SDO writes of bring-up: (index, subindex, value, size in bytes)."""
+        value, index = interpolation_period(self.loop_cfg.period_ms)
+        lo, hi = sorted(self.scaling.position_counts(x) for x in self.cfg.soft_limits)
         fe_window = max(1, round(self.cfg.following_error * self.cfg.counts_per_unit * 2))
-        writes = [
+        return [
             (0x6060, 0, 8, 1),  # modes of operation: cyclic synchronous position
             (0x60C2, 2, index, 1),
             (0x60C2, 1, value, 1),
             (0x1006, 0, round(self.loop_cfg.period_ms * 1000), 4),
             (0x1017, 0, self.cfg.heartbeat_ms, 2),
+            (0x1801, 2, self.loop_cfg.tpdo2_every, 1),  # TPDO2: synchronous, every N SYNCs
             (0x6065, 0, fe_window, 4),  # the drive's own window: twice ours, a backstop
             (0x607D, 1, lo, 4),
             (0x607D, 2, hi, 4),
             *((i, s, v, n) for i, s, n, v in self.cfg.sdo_writes),
         ]
-        for idx, sub, val, size in writes:
-            yield from self._sdo_write(idx, sub, val, size)
-        yield from self._enable()
 
     def _enable(self) -> Generator[None, None, None]:
-        yield from self._wait(lambda: self.view.position_counts is not None, "first TPDO1")
         self._track_actual()  # the setpoint starts where the motor is
         deadline = self.now_ns + 3 * STEP_TIMEOUT_NS
         while self.view.state != PowerState.OPERATION_ENABLED:
             if self.view.state == PowerState.FAULT:
-                raise StartupError(f"axis {self.name}: drive in FAULT; run `motion reset`")
+                raise StartupError(FaultKind.STARTUP, f"drive node {self.node} is in FAULT; "
+                                   "run `motion reset`")  # fmt: skip
             command = ENABLE_PATH.get(self.view.state)
             if command is not None:
                 self.controlword = int(command)
             if self.now_ns > deadline:
-                raise StartupError(f"axis {self.name}: drive stuck in {self.view.state.value}: "
-                                   "no reply within 3 s")  # fmt: skip
+                raise StartupError(FaultKind.STARTUP_NO_REPLY, f"drive node {self.node} stuck "
+                                   f"in {self.view.state.value}: no reply within 3 s")  # fmt: skip
             self._track_actual()
             yield
         self._track_actual()
         self._enabled_ns = self.now_ns
-        self._cycles_without_feedback = 0
         self._seen_emcy = self.view.emcy_count
         self.state = AxisState.READY
         log.info("axis %s: operation enabled at %.6f %s", self.name, self.cmd.p, self.cfg.unit)
 
+    # -- switching off ---------------------------------------------------------------------------
+
+    def _quick_stop(self) -> Generator[None, None, None]:
+        """The drive's quick stop: it brakes on its own ramp; wait for standstill (or give up
+        after QUICK_STOP_TIMEOUT_NS, e.g. without feedback)."""
+        self.controlword = int(Command.QUICK_STOP)
+        self._enabled_ns = None
+        self._ramping = True
+        deadline = self.now_ns + QUICK_STOP_TIMEOUT_NS
+        still, last = 0, self.view.position_counts
+        try:
+            while self.view.state in POWERED and self.now_ns < deadline:
+                counts = self.view.position_counts
+                fresh = self.view.last_tpdo1_ns == self.now_ns
+                if fresh and counts is not None and last is not None:
+                    moved = abs(counts - last) > self._standstill_counts
+                    still = 0 if moved or self.view.state is _OPERATION_ENABLED else still + 1
+                    if still >= STANDSTILL_CYCLES:
+                        break
+                last = counts if fresh else last
+                yield
+        finally:
+            self._ramping = False
+
+    def _power_down(self) -> Generator[None, None, None]:
+        """Switch the drive off (no torque), confirmed by its statusword; from quick stop with
+        'disable voltage' (CiA 402 transition 12), else with 'shutdown' (8)."""
+        self._enabled_ns = None
+        self.traj = None
+        deadline = self.now_ns + STEP_TIMEOUT_NS
+        while True:
+            state = self.view.state
+            if state not in POWERED:
+                if self.controlword not in _SWITCHED_OFF:  # never leave a word that enables
+                    self.controlword = int(Command.SHUTDOWN)
+                return
+            quick = state is PowerState.QUICK_STOP_ACTIVE
+            self.controlword = int(Command.DISABLE_VOLTAGE if quick else Command.SHUTDOWN)
+            if self.now_ns > deadline:
+                self._record(Fault(FaultKind.DRIVE_FAULT, f"drive node {self.node} did not "
+                                   f"switch off within 1 s (still {state.value})"))  # fmt: skip
+                return
+            yield
+
+    def _controlled_stop(self) -> Generator[None, None, None]:
+        """A jerk-limited stop from the commanded state, while the drive follows."""
+        if self.traj is None and self._cmd[1] == 0.0 and self._cmd[2] == 0.0:
+            return
+        self.traj = plan_velocity(self.cmd, 0.0, self.limits)
+        self.traj_start_ns = self.cmd_ns
+        while self.traj is not None and self._enabled_ns is not None:
+            yield
+
     # -- supervision -----------------------------------------------------------------------------
 
     def _supervise(self, now_ns: int) -> None:
+        """Heartbeat, feedback and EMCY in every state from NMT start on (the drive may have
+        power in any of them); power state and following error while commanding."""
         v = self.view
-        since = v.last_heartbeat_ns if v.last_heartbeat_ns is not None else self._enabled_ns or 0
+        since = v.last_heartbeat_ns if v.last_heartbeat_ns is not None else self._watch_since_ns
         if now_ns - since >= self._heartbeat_timeout_ns:
-            self.fault(Fault("heartbeat_lost", f"heartbeat lost: node {self.node} silent for "
-                              f"{(now_ns - since) / 1e6:.0f} ms", communication=True))  # fmt: skip
-            return
+            if not self._heartbeat_lost:
+                self._heartbeat_lost = True
+                self.fault(Fault(FaultKind.HEARTBEAT_LOST, f"heartbeat lost: node {self.node} "
+                                 f"silent for {(now_ns - since) / 1e6:.0f} ms"))  # fmt: skip
+        else:
+            self._heartbeat_lost = False
         # Counted in cycles, not time: a stall of this process is not lost feedback.
-        self._cycles_without_feedback = (
-            0 if v.last_tpdo1_ns == now_ns else self._cycles_without_feedback + 1
-        )
-        if self._cycles_without_feedback >= FEEDBACK_CYCLES:
-            self.fault(Fault("feedback_lost", f"feedback lost: no TPDO1 from node {self.node} "
-                              f"for {self._cycles_without_feedback} cycles",
-                              communication=True))  # fmt: skip
-            return
+        if v.last_tpdo1_ns == now_ns:
+            self._cycles_without_feedback = 0
+            self._feedback_lost = False
+        else:
+            self._cycles_without_feedback += 1
+            if self._cycles_without_feedback >= FEEDBACK_CYCLES and not self._feedback_lost:
+                self._feedback_lost = True
+                self.fault(
+                    Fault(
+                        FaultKind.FEEDBACK_LOST,
+                        f"feedback lost: no TPDO1 from node "
+                        f"{self.node} for {self._cycles_without_feedback} cycles",
+                    )
+                )
         if v.emcy_count > self._seen_emcy and v.last_emergency is not None:
             e = v.last_emergency
             self._seen_emcy = v.emcy_count
-            self.fault(Fault("emcy", f"EMCY 0x{e.code:04X}: {e.message}"))
+            self.fault(Fault(FaultKind.EMCY, f"EMCY 0x{e.code:04X}: {e.message}"))
+        if self.state not in ENABLED_STATES:
             return
         if v.state is not _OPERATION_ENABLED:
             what = "drive fault" if v.state == PowerState.FAULT else "drive left OPERATION_ENABLED"
-            self.fault(Fault("drive_fault", f"{what} (now {v.state.value}, statusword "
-                              f"0x{v.statusword or 0:04X})"))  # fmt: skip
+            self.fault(Fault(FaultKind.DRIVE_FAULT, f"{what} (now {v.state.value}, statusword "
+                             f"0x{v.statusword or 0:04X})"))  # fmt: skip
             return
         fe = abs(self.scaling.distance(v.following_error_counts))
         self.max_following_error = max(self.max_following_error, fe)
         if fe > self.cfg.following_error:
-            self.fault(
-                Fault(
-                    "following_error",
-                    f"following error {fe:.6g} {self.cfg.unit} "
-                    f"exceeds the limit {self.cfg.following_error:g} {self.cfg.unit}",
-                )
-            )
+            self.fault(Fault(FaultKind.FOLLOWING_ERROR,
+                             f"following error {fe:.6g} {self.cfg.unit} exceeds the limit "
+                             f"{self.cfg.following_error:g} {self.cfg.unit}"))  # fmt: skip
 
-    def fault(self, fault: Fault) -> None:
-        """Stop commanding motion, bring the axis to a controlled stop, report the cause."""
+    def _record(self, fault: Fault) -> None:
         log.warning("axis %s: %s", self.name, fault.message)
         self.fault_count += 1
-        self.active_seq = new_command_seq()  # whatever was commanded is over
-        self._publish()
         self.faults.append(fault)
         del self.faults[:-16]
+
+    def fault(self, fault: Fault) -> None:
+        """Stop commanding motion, bring the axis to a stop, switch the drive off, report.
+
+        The reaction escalates, never relaxes: a jerk-limited stop while the drive follows,
+        the drive's own quick stop when it may not hear us (a communication fault) or when
+        our stop itself was refused; then the drive is switched off, and stays supervised."""
+        self._record(fault)
+        self.active_seq = new_command_seq()  # whatever was commanded is over
         self.state = AxisState.FAULT
-        if fault.communication:
-            # The drive may not hear us: have it stop on its own ramp, and send it nothing
-            # that still says "move" (no velocity feed-forward; the position holds).
-            self.controlword = int(Command.QUICK_STOP)
-            self.traj = None
-            self._cmd = (self._cmd[0], 0.0, 0.0)
-        elif self.view.state == PowerState.OPERATION_ENABLED:
-            self.traj = plan_velocity(self.cmd, 0.0, self.limits)  # jerk-limited stop
-            self.traj_start_ns = self.cmd_ns
+        self._publish()
+        escalate = (
+            fault.kind.communication
+            or fault.kind is FaultKind.INTERNAL
+            or (fault.kind is FaultKind.SETPOINT_REFUSED and self._reaction >= _CONTROLLED_STOP)
+        )
+        level = _QUICK_STOP if escalate else _CONTROLLED_STOP
+        if level <= self._reaction and self._task is not None:
+            return  # the reaction under way already does what this fault needs
+        self._reaction = max(level, self._reaction)
+        self._start_task(self._fault_reaction(self._reaction == _QUICK_STOP))
+        self._step_task()  # its first frames go out with the next SYNC
+
+    def _fault_reaction(self, quick: bool) -> Generator[None, None, None]:
+        if not quick and self._enabled_ns is not None and self.view.state is _OPERATION_ENABLED:
+            try:
+                yield from self._controlled_stop()
+            except PlanningError as err:  # from a state the guard passed: should not happen
+                log.error("axis %s: no controlled stop (%s): quick stop", self.name, err)
+                quick = True
+        if quick and self.view.state in POWERED:
+            yield from self._quick_stop()
+        yield from self._power_down()
 
     # -- commands (thread-safe: validated here, applied inside the cycle) ------------------------
+
+    def _queue(self, seq: int, apply: Callable[[], None]) -> int:
+        """Queue ``apply`` for the cycle; an error in it refuses command ``seq`` (with the
+        reason) instead of reaching the loop."""
+
+        def guarded() -> None:
+            try:
+                apply()
+            except Exception as err:  # the command fails, never the cycle
+                log.exception("axis %s: command %d failed", self.name, seq)
+                self.refuse(seq, f"{type(err).__name__}: {err}")
+
+        self.commands.put(guarded)
+        return seq
 
     def check_can_move(self) -> None:
         if self.state == AxisState.FAULT:
             raise DriveFault(f"axis {self.name} is in fault: {self.faults[-1].message}; "
                              "run `motion reset`")  # fmt: skip
         if self.state not in ENABLED_STATES:
-            raise DriveFault(f"axis {self.name} is {self.state.value}, not enabled")
+            hint = "; run `motion enable`" if self.state is AxisState.DISABLED else ""
+            raise DriveFault(f"axis {self.name} is {self.state.value}, not enabled{hint}")
 
     def check_target(self, target: float) -> None:
         lo, hi = self.cfg.soft_limits
         if not lo <= target <= hi:
-            raise InputError(f"target {target:g} {self.cfg.unit} is outside the soft limits "
-                             f"[{lo:g}, {hi:g}] of axis {self.name}")  # fmt: skip
+            raise InputError(f"target {target:.10g} {self.cfg.unit} is outside the soft "
+                             f"limits [{lo:g}, {hi:g}] of axis {self.name}")  # fmt: skip
         self.scaling.position_counts(target)
 
     def move(self, target: float, limits: Limits | None = None) -> int:
@@ -375,7 +546,8 @@ class Axis:
         lim = limits or self.limits
         if abs(velocity) > lim.vmax:
             raise InputError(
-                f"jog velocity {velocity:g} exceeds vmax {lim.vmax:g} {self.cfg.unit}/s"
+                f"jog velocity {velocity:g} {self.cfg.unit}/s exceeds vmax {lim.vmax:g} "
+                f"{self.cfg.unit}/s"
             )
         self.check_can_move()
         if velocity == 0.0:
@@ -384,27 +556,29 @@ class Axis:
         return self._plan_motion(edge, Limits(abs(velocity), lim.amax, lim.jmax, lim.dmax))
 
     def _plan_motion(self, target: float, limits: Limits) -> int:
-        """Queue a move to ``target``, planned in the cycle from the commanded state."""
+        """Queue a move to ``target``, planned in the cycle from the commanded state (planned
+        here once too, so that limits or a target it cannot plan are refused at once)."""
+        plan_move(self.cmd, target, limits)
         seq = new_command_seq()
 
         def apply() -> None:
             if self.can_start():
                 self.start_trajectory(plan_move(self.cmd, target, limits), seq)
             else:
-                self.refuse(seq)
+                self.refuse(seq, f"axis {self.name} is {self.state.value}")
 
-        self.commands.put(apply)
-        return seq
+        return self._queue(seq, apply)
 
     # Inside the cycle only (a command's apply, or the runtime for coordinated moves); each
     # change of the command numbers ends with _publish(), for the threads that read them.
 
     def can_start(self) -> bool:
         """Whether a motion command may start now."""
-        return self.state in ENABLED_STATES
+        return self.state in ENABLED_STATES and self._task is None
 
-    def refuse(self, seq: int) -> None:
+    def refuse(self, seq: int, why: str = "") -> None:
         self.refused_seq = seq
+        self.refused_why = why
         self.applied_seq = max(self.applied_seq, seq)
         self._publish()
 
@@ -425,53 +599,62 @@ class Axis:
         return seq
 
     def stop(self, quick: bool = False) -> int:
-        """Queue a jerk-limited stop (``quick``: the drive's quick stop, which disables)."""
+        """Queue a jerk-limited stop (``quick``: the drive's quick stop, then switched off)."""
         seq = new_command_seq()
-
-        def apply() -> None:
-            self._apply_stop(seq, quick)
-
-        self.commands.put(apply)
-        return seq
+        return self._queue(seq, lambda: self._apply_stop(seq, quick))
 
     def _apply_stop(self, seq: int, quick: bool) -> None:
-        if quick and self.view.state == PowerState.OPERATION_ENABLED:
-            self.controlword = int(Command.QUICK_STOP)
-            self.state = AxisState.DISABLED
-            self._enabled_ns = None
-            self.traj = None
-            self.active_seq = self.finished_seq = seq
-        elif self.state in ENABLED_STATES:
-            self.traj = plan_velocity(self.cmd, 0.0, self.limits)
-            self.traj_start_ns = self.cmd_ns
-            self.state = AxisState.STOPPING
+        if self.state in ENABLED_STATES and self._task is None:
             self.active_seq = seq
-        else:  # nothing to stop
+            if quick:
+                self.state = AxisState.QUICK_STOP
+                self._start_task(self._switch_off(seq, quick=True))
+            else:
+                self.traj = plan_velocity(self.cmd, 0.0, self.limits)
+                self.traj_start_ns = self.cmd_ns
+                self.state = AxisState.STOPPING
+        else:  # nothing to stop (or a sequence that stops by itself is under way)
             self.active_seq = self.finished_seq = seq
         self.applied_seq = max(self.applied_seq, seq)
         self._publish()
 
+    def _switch_off(self, seq: int, quick: bool = False) -> Generator[None, None, None]:
+        """Stop (jerk-limited, or ``quick``: the drive's quick stop), then switch off."""
+        if self._enabled_ns is not None and self.view.state is _OPERATION_ENABLED:
+            if quick:
+                yield from self._quick_stop()
+            elif self.traj is not None or self._cmd[1] != 0.0:
+                self.state = AxisState.STOPPING
+                yield from self._controlled_stop()
+        self.state = AxisState.DISABLING
+        yield from self._power_down()
+        self.state = AxisState.DISABLED
+        self.finished_seq = seq
+        self._publish()
+
     def disable(self) -> int:
+        """Queue: stop under control if moving, then switch the drive off (confirmed)."""
         seq = new_command_seq()
 
         def apply() -> None:
-            self.controlword = int(Command.SHUTDOWN)
-            self.state = AxisState.DISABLED
-            self._enabled_ns = None
-            self._task = None
-            self.traj = None
-            self.active_seq = self.finished_seq = seq
+            self.active_seq = seq
             self.applied_seq = max(self.applied_seq, seq)
+            if self.state is _FAULT:  # the fault's reaction switches it off by itself
+                self.finished_seq = seq
+            elif self.state is not AxisState.DISABLED or self.view.state in POWERED:
+                self._go = False
+                self._start_task(self._switch_off(seq))
+            else:
+                self.finished_seq = seq
             self._publish()
 
-        self.commands.put(apply)
-        return seq
+        return self._queue(seq, apply)
 
     def outcome(self, seq: int, faults_before: int) -> str | None:
         """What became of command ``seq`` (see ``command_outcome``)."""
         return command_outcome(seq, faults_before, self.progress())
 
-    def progress(self) -> dict[str, int]:
+    def progress(self) -> dict:
         """The command numbers ``command_outcome`` needs (also sent across processes), as one
         consistent set: other threads read them while the cycle changes them."""
         return self._progress
@@ -480,29 +663,32 @@ class Axis:
         """Called after every change of the command numbers: replaced in one assignment."""
         self._progress = {"fault_count": self.fault_count, "finished_seq": self.finished_seq,
                           "applied_seq": self.applied_seq, "active_seq": self.active_seq,
-                          "refused_seq": self.refused_seq}  # fmt: skip
+                          "refused_seq": self.refused_seq,
+                          "refused_why": self.refused_why}  # fmt: skip
 
     def enable(self) -> None:
         def apply() -> None:
-            if self.state in (AxisState.DISABLED, AxisState.STARTING) and self._task is None:
+            if self.state is AxisState.DISABLED and self._task is None:
+                self._go = True
+                self._start_task(self._enable() if self._configured else self._bring_up())
                 self.state = AxisState.STARTING
-                self._task = self._enable()
+            elif self.state is AxisState.DISABLED:  # holding after reading the position
+                self._go = True
 
         self.commands.put(apply)
 
     def reset(self) -> None:
-        """Clear faults: fault-reset edge on the drive (retried), then enable again."""
+        """Clear faults: let the fault's reaction finish, fault-reset edge on the drive
+        (retried), then enable again."""
 
         def apply() -> None:
-            self._task = self._reset()
+            self._start_task(self._reset(self._task))
 
         self.commands.put(apply)
 
-    def _reset(self) -> Generator[None, None, None]:
-        # A fault's jerk-limited stop runs to its end first: re-enabling takes over the
-        # actual position, which mid-stop would cut the stop short.
-        while self.traj is not None and self.view.state == PowerState.OPERATION_ENABLED:
-            yield
+    def _reset(self, reaction: Generator[None, None, None] | None) -> Generator[None, None, None]:
+        if reaction is not None:
+            yield from reaction  # a fault's stop runs to its end first
         self.state = AxisState.STARTING
         self._enabled_ns = None
         for _ in range(RESET_TRIES):
@@ -515,10 +701,16 @@ class Axis:
             while self.view.state == PowerState.FAULT and self.now_ns < deadline:
                 yield
         if self.view.state == PowerState.FAULT:
-            raise StartupError(f"axis {self.name}: drive stays in FAULT after {RESET_TRIES} resets")
+            raise StartupError(FaultKind.STARTUP, f"drive node {self.node} stays in FAULT "
+                               f"after {RESET_TRIES} resets")  # fmt: skip
         self.faults.clear()
+        self._reaction = _NO_REACTION
         self._seen_emcy = self.view.emcy_count
-        yield from self._enable()
+        self._go = True
+        if self._configured:
+            yield from self._enable()
+        else:
+            yield from self._bring_up()
 
     # -- reporting -------------------------------------------------------------------------------
 
@@ -529,7 +721,12 @@ class Axis:
 
     @property
     def moving(self) -> bool:
-        return self.traj is not None
+        return self.traj is not None or self._ramping
+
+    @property
+    def powered(self) -> bool:
+        """Whether the drive may have torque (by its last statusword)."""
+        return self.view.state in POWERED
 
     def status(self) -> dict:
         nmt, heard_ns = self.view.nmt_state, self.view.last_heartbeat_ns

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from controller.trajectory import Limits
+from controller.trajectory import Limits, PlanningError
 
 SYSTEM_CONFIG = Path("/etc/motion/config.toml")
 INT32_MAX = 2**31 - 1
@@ -118,6 +118,22 @@ class Config:
         raise ConfigError(f"no axis named {name!r} (configured: {names})")
 
 
+def interpolation_period(period_ms: float) -> tuple[int, int]:
+    """0x60C2 (value, index): the period as value * 10^index seconds, value in 1..255.
+
+    >>> interpolation_period(2.0), interpolation_period(0.25)
+    ((2, -3), (250, -6))
+    """
+    for index in (-3, -4, -5, -6):
+        value = period_ms * 10 ** (-3 - index)
+        if abs(value - round(value)) < 1e-9 and 1 <= round(value) <= 255:
+            return round(value), index
+    raise ConfigError(
+        f"loop.period_ms {period_ms!r} cannot be written to the drive: 0x60C2 holds the period "
+        "as 1..255 times a power of ten seconds (e.g. 0.5, 1, 2, 2.5, 4)"
+    )
+
+
 def _number(key: str, value: Any, *, positive: bool = False, minimum: float | None = None) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{key} must be a number, got {value!r}")
@@ -161,10 +177,17 @@ def _table(key: str, value: Any, known: set[str]) -> dict[str, Any]:
 
 
 def _bus(raw: Any) -> BusConfig:
+    import can  # the registry of python-can's interfaces
+
     t = _table("bus", raw, {"interface", "channel", "bitrate"})
     d = BusConfig()
+    interface = _string("bus.interface", t.get("interface", d.interface))
+    if interface not in can.interfaces.VALID_INTERFACES:
+        known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
+        raise ConfigError(f"bus.interface {interface!r} is not a python-can interface "
+                          f"(known: {known})")  # fmt: skip
     return BusConfig(
-        interface=_string("bus.interface", t.get("interface", d.interface)),
+        interface=interface,
         channel=str(t.get("channel", d.channel)),
         bitrate=_integer("bus.bitrate", t.get("bitrate", d.bitrate), 10_000, 8_000_000),
     )
@@ -176,6 +199,10 @@ def _loop(raw: Any) -> LoopConfig:
     period = _number("loop.period_ms", t.get("period_ms", d.period_ms), positive=True)
     if not 0.25 <= period <= 100:
         raise ConfigError(f"loop.period_ms must be in 0.25..100, got {period!r}")
+    interpolation_period(period)  # 0x60C2
+    if abs(period * 1000 - round(period * 1000)) > 1e-6:  # 0x1006 is in whole microseconds
+        raise ConfigError(f"loop.period_ms {period!r} is not a whole number of microseconds "
+                          "(0x1006 holds it in us)")  # fmt: skip
     realtime = t.get("realtime", d.realtime)
     if realtime not in ("auto", "on", "off"):
         raise ConfigError(f'loop.realtime must be "auto", "on" or "off", got {realtime!r}')
@@ -220,23 +247,12 @@ def _axis(i: int, raw: Any) -> AxisConfig:
                 f"{k}.soft_limits {limits!r} do not fit in int32 counts at "
                 f"counts_per_unit {counts!r}"
             )
-    writes = []
-    for j, w in enumerate(t.get("sdo_writes", [])):
-        wk = f"{k}.sdo_writes[{j}]"
-        if not isinstance(w, dict) or set(w) - {"index", "subindex", "size", "value"}:
-            raise ConfigError(f"{wk} must be {{index, subindex, size, value}}, got {w!r}")
-        size = _integer(f"{wk}.size", w.get("size", 4), 1, 4)
-        if size == 3:
-            raise ConfigError(f"{wk}.size must be 1, 2 or 4, got 3")
-        writes.append(
-            (
-                _integer(f"{wk}.index", w.get("index"), 0x1000, 0xFFFF),
-                _integer(f"{wk}.subindex", w.get("subindex", 0), 0, 255),
-                size,
-                _integer(f"{wk}.value", w.get("value"), -(2**31), 2**32 - 1),
-            )
-        )
-    return AxisConfig(
+    raw_writes = t.get("sdo_writes", [])
+    if not isinstance(raw_writes, list):
+        raise ConfigError(f"{k}.sdo_writes must be a list of [index, subindex, size, value], "
+                          f"got {raw_writes!r}")  # fmt: skip
+    writes = [_sdo_write(f"{k}.sdo_writes[{j}]", w) for j, w in enumerate(raw_writes)]
+    axis = AxisConfig(
         name=_string(f"{k}.name", t.get("name", "xyzabcuvw"[i] if i < 9 else f"axis{i}")),
         node_id=_integer(f"{k}.node_id", t.get("node_id", i + 1), 1, 127),
         unit=_string(f"{k}.unit", t.get("unit", d.unit)),
@@ -255,6 +271,34 @@ def _axis(i: int, raw: Any) -> AxisConfig:
             f"{k}.heartbeat_ms", t.get("heartbeat_ms", d.heartbeat_ms), 10, 10_000
         ),
         sdo_writes=tuple(writes),
+    )
+    try:
+        axis.limits  # noqa: B018 (the planner must be able to use them as a set)
+    except PlanningError as err:
+        raise ConfigError(f"{k} vmax/amax/dmax/jmax: {err}") from None
+    return axis
+
+
+_SDO_FIELDS = ("index", "subindex", "size", "value")
+
+
+def _sdo_write(key: str, w: Any) -> tuple[int, int, int, int]:
+    """One extra start-up SDO write, ``[index, subindex, size, value]`` or the same as an
+    inline table; the value must fit its size (signed or unsigned)."""
+    if isinstance(w, list) and len(w) == 4:
+        w = dict(zip(_SDO_FIELDS, w, strict=True))
+    if not isinstance(w, dict) or set(w) - set(_SDO_FIELDS):
+        raise ConfigError(f"{key} must be [index, subindex, size, value] (or an inline table "
+                          f"with those keys), got {w!r}")  # fmt: skip
+    size = _integer(f"{key}.size", w.get("size", 4), 1, 4)
+    if size == 3:
+        raise ConfigError(f"{key}.size must be 1, 2 or 4, got 3")
+    bits = 8 * size
+    return (
+        _integer(f"{key}.index", w.get("index"), 0x1000, 0xFFFF),
+        _integer(f"{key}.subindex", w.get("subindex", 0), 0, 255),
+        size,
+        _integer(f"{key}.value", w.get("value"), -(2 ** (bits - 1)), 2**bits - 1),
     )
 
 
@@ -282,6 +326,13 @@ def parse(raw: dict[str, Any], source: str = "<dict>") -> Config:
     unknown = sorted(set(raw) - known)
     if unknown:
         raise ConfigError(f"unknown section [{unknown[0]}] (known: {', '.join(sorted(known))})")
+    bus = _bus(raw.get("bus", {}))
+    loop = _loop(raw.get("loop", {}))
+    service = _service(raw.get("service", {}))
+    simulator = _simulator(raw.get("simulator", {}))
+    if "axis" not in raw and source != "<dict>":
+        raise ConfigError("no [[axis]] table: a config file must define its axes (the built-in "
+                          "default has one, `x` on node 1; copy it from config.toml)")  # fmt: skip
     axes_raw = raw.get("axis", [{}])
     if not isinstance(axes_raw, list) or not axes_raw:
         raise ConfigError(f"[[axis]] must be one or more tables, got {axes_raw!r}")
@@ -291,14 +342,14 @@ def parse(raw: dict[str, Any], source: str = "<dict>") -> Config:
         dupes = sorted({v for v in values if values.count(v) > 1}, key=str)
         if dupes:
             raise ConfigError(f"axis.{key} must be unique, {dupes[0]!r} is used twice")
-    return Config(
-        bus=_bus(raw.get("bus", {})),
-        loop=_loop(raw.get("loop", {})),
-        service=_service(raw.get("service", {})),
-        axes=axes,
-        simulator=_simulator(raw.get("simulator", {})),
-        source=source,
-    )
+    cfg = Config(bus, loop, service, axes, simulator, source)
+    if cfg.simulator.enabled and cfg.bus.interface != "virtual":
+        raise ConfigError(
+            f'simulator.enabled = true needs bus.interface = "virtual" (got '
+            f"{cfg.bus.interface!r}); on a real bus set simulator.enabled = false (or run "
+            "`motion sim` on the bus as a separate process)"
+        )
+    return cfg
 
 
 def find(explicit: str | None = None) -> Path | None:

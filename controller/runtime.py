@@ -15,18 +15,13 @@ from dataclasses import dataclass
 
 import can
 
-from controller.axis import (
-    Axis,
-    AxisState,
-    Fault,
-    QueuedCommand,
-    group_outcome,
-    new_command_seq,
-)
+from controller.axis import Axis, QueuedCommand, group_outcome, new_command_seq
 from controller.config import Config
+from controller.drive.cia402 import Command
 from controller.drive.sdo import SdoClient
 from controller.drive.wire import MalformedFrame, Wire, is_data_frame
 from controller.errors import InputError
+from controller.faults import Fault, FaultKind
 from controller.trajectory import Limits, plan_sync
 
 log = logging.getLogger(__name__)
@@ -45,7 +40,10 @@ class MoveGroup:
 
 
 class Runtime:
-    def __init__(self, cfg: Config, bus: can.BusABC, trace: can.Listener | None = None) -> None:
+    def __init__(self, cfg: Config, bus: can.BusABC, trace: can.Listener | None = None,
+                 enable: bool = True) -> None:  # fmt: skip
+        """``enable``: the axes come up enabled; else they stop DISABLED once their position
+        is read, until each is enabled."""
         self.cfg = cfg
         self.bus = bus
         self.trace = trace
@@ -54,7 +52,7 @@ class Runtime:
         # One command queue for every axis, drained at one point of the cycle: commands to
         # several axes apply in the order given, a coordinated move in a single cycle.
         self.commands: queue.SimpleQueue[QueuedCommand] = queue.SimpleQueue()
-        self.axes = {a.name: Axis(a, cfg.loop, self.wire, self.sdo, self.commands)
+        self.axes = {a.name: Axis(a, cfg.loop, self.wire, self.sdo, self.commands, enable)
                      for a in cfg.axes}  # fmt: skip
         self.groups: list[MoveGroup] = []
         self._by_node = {a.node: a for a in self.axes.values()}
@@ -69,6 +67,7 @@ class Runtime:
         self.malformed_frames = 0
         self.foreign_frames = 0
         self.send_errors = 0
+        self.receive_errors = 0
         self._failing_cycles = 0
         self.on_cycle: Callable[[int], None] | None = None  # e.g. the systemd watchdog
         # Runs between sending and receiving: the embedded drive answers the SYNC here.
@@ -89,16 +88,24 @@ class Runtime:
         self._drain(now_ns)
         self.sdo.poll(now_ns)
         while not self.commands.empty():
-            self.commands.get_nowait()()
+            command = self.commands.get_nowait()
+            try:
+                command()
+            except Exception:  # commands refuse themselves; this is the last line
+                log.exception("a command failed in the cycle")
         for axis in self.axes.values():
-            axis.update(now_ns)
+            try:
+                axis.update(now_ns)
+            except Exception as err:  # a bug in the cycle stops this axis, not the loop
+                log.exception("axis %s: cycle failed", axis.name)
+                axis.fault(Fault(FaultKind.INTERNAL, f"internal error in the cycle: "
+                                 f"{type(err).__name__}: {err}"))  # fmt: skip
         if self.groups:
             self._supervise_groups()
-        if self._failing_cycles >= SEND_FAIL_CYCLES:
+        if self._failing_cycles == SEND_FAIL_CYCLES:  # once per outage
             for axis in self.axes.values():
-                if axis.state != AxisState.FAULT:
-                    axis.fault(Fault("bus", f"CAN send failing for {self._failing_cycles} "
-                                      "cycles", communication=True))  # fmt: skip
+                axis.fault(Fault(FaultKind.BUS, f"CAN send failing for {self._failing_cycles} "
+                                 "cycles"))  # fmt: skip
         if self.on_cycle is not None:
             self.on_cycle(now_ns)
         return peer_ns
@@ -119,13 +126,26 @@ class Runtime:
             members.append(axis)
         group = MoveGroup(new_command_seq(), {a.name: a.fault_count for a in members})
 
+        def plan() -> list:
+            return plan_sync([a.cmd for a in members], [targets[a.name] for a in members],
+                             [limits[a.name] for a in members])  # fmt: skip
+
+        plan()  # refused here, at once, if it cannot be planned
+
         def apply() -> None:
-            if not all(a.can_start() for a in members):
-                for a in members:  # all or none: a coordinated move never starts in part
-                    a.refuse(group.seq)
+            try:
+                busy = [a.name for a in members if not a.can_start()]
+                if busy:
+                    why = f"axis {busy[0]} is {self.axes[busy[0]].state.value}"
+                    for a in members:  # all or none: a coordinated move never starts in part
+                        a.refuse(group.seq, why)
+                    return
+                trajs = plan()
+            except Exception as err:
+                log.exception("coordinated move %d failed", group.seq)
+                for a in members:
+                    a.refuse(group.seq, f"{type(err).__name__}: {err}")
                 return
-            trajs = plan_sync([a.cmd for a in members], [targets[a.name] for a in members],
-                              [limits[a.name] for a in members])  # fmt: skip
             for a, traj in zip(members, trajs, strict=True):
                 a.start_trajectory(traj, group.seq)
             self.groups.append(group)
@@ -151,13 +171,30 @@ class Runtime:
             elif all(o is not None for o in outcomes.values()):
                 self.groups.remove(group)
 
+    def switch_off_directly(self) -> None:
+        """The last resort when the loop cannot run (it died, or would not confirm): tell
+        every drive that may have torque to quick-stop, and any other whose last word enabled
+        it to shut down, straight on the bus."""
+        for axis in self.axes.values():
+            if axis.powered:
+                word = Command.QUICK_STOP
+            elif axis._sent_controlword == Command.ENABLE_OPERATION:
+                word = Command.SHUTDOWN
+            else:
+                continue
+            log.warning("axis %s: controlword 0x%02X sent directly", axis.name, word)
+            axis.controlword = int(word)
+            self._send(self.wire.encode("RPDO2", axis.node, Controlword=int(word)))
+            axis._sent_controlword = int(word)
+
     def _send(self, msg: can.Message) -> bool:
         for _ in range(1 + SEND_RETRIES):
             try:
                 self.bus.send(msg, timeout=0)
             except can.CanError as err:
                 self.send_errors += 1
-                log.debug("send failed: %s", err)
+                if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                    log.warning("CAN send failed (%d so far): %s", self.send_errors, err)
                 continue
             if self.trace is not None:
                 msg.timestamp = time.time()
@@ -170,8 +207,10 @@ class Runtime:
         while True:
             try:
                 msg = recv(0.0)
-            except can.CanError as err:
-                log.debug("receive failed: %s", err)
+            except (can.CanError, OSError) as err:
+                self.receive_errors += 1
+                if self.receive_errors == 1 or self.receive_errors % 1000 == 0:
+                    log.warning("CAN receive failed (%d so far): %s", self.receive_errors, err)
                 return
             if msg is None:
                 return

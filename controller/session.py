@@ -45,7 +45,10 @@ class Session:
     """Bus + embedded simulator + runtime + loop, as one context manager."""
 
     def __init__(self, cfg: Config, clock: Clock | None = None,
-                 trace: can.Listener | None = None, owner: str = "motion") -> None:  # fmt: skip
+                 trace: can.Listener | None = None, owner: str = "motion",
+                 enable: bool = True) -> None:  # fmt: skip
+        """``enable``: bring the drives up enabled; else each stops once its position is read
+        (nothing written to it) until ``Axis.enable()``."""
         self.cfg = cfg
         self.clock = clock or MonotonicClock()
         self.sim_bus: can.BusABC | None = None
@@ -60,15 +63,10 @@ class Session:
             self.close()
             raise
         try:
-            if cfg.simulator.enabled:
-                if cfg.bus.interface != "virtual":
-                    raise InputError(
-                        f'simulator.enabled needs bus.interface = "virtual" (got '
-                        f"{cfg.bus.interface!r}); on a real bus run `motion sim` separately"
-                    )
+            if cfg.simulator.enabled:  # the config guarantees a virtual bus
                 self.sim_bus = open_bus(cfg)
                 self.sim = SimRunner(self.sim_bus, cfg)
-            self.runtime = Runtime(cfg, self.bus, trace)
+            self.runtime = Runtime(cfg, self.bus, trace, enable)
             if self.sim is not None:
                 if isinstance(self.clock, SimClock):
                     self.clock.peers.append(self.sim.poll)  # also ticks while nobody cycles
@@ -95,10 +93,35 @@ class Session:
 
     # -- running the loop ------------------------------------------------------------------------
 
+    @property
+    def simulated(self) -> bool:
+        return isinstance(self.clock, SimClock)
+
     def start(self) -> None:
-        """Run the loop in a thread (real time)."""
+        """Run the loop in a thread (real time). On simulated time the loop runs in the
+        caller's thread instead, inside ``wait_for``."""
+        if self.simulated or self._thread is not None:
+            return
         self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
         self._thread.start()
+
+    def running(self) -> bool:
+        """Whether cycles run (or, on simulated time, can be run)."""
+        if self.simulated:
+            return self.error is None and not self.loop.stopping
+        return self._thread is not None and self._thread.is_alive() and not self.loop.stopping
+
+    def join(self, timeout_s: float = 2.0) -> None:
+        """Wait for the loop thread to end (after ``loop.stop()``)."""
+        if self._thread is not None:
+            self._thread.join(timeout=timeout_s)
+
+    def wait_for(self, done, timeout_s: float) -> bool:
+        """Until ``done()`` or ``timeout_s``: run the cycles here on simulated time, wait for
+        the loop thread in real time. False on timeout."""
+        if self.simulated:
+            return self.run_until(done, timeout_s)
+        return self.wait(done, timeout_s)
 
     def _run(self) -> None:
         try:
@@ -110,7 +133,7 @@ class Session:
     def run_until(self, done, timeout_s: float) -> bool:
         """Run cycles in this thread until ``done()``; False on timeout (loop time)."""
         end = self.clock.now_ns() + round(timeout_s * 1e9)
-        self.loop.run(until=lambda: done() or self.clock.now_ns() >= end)
+        self.loop.run(until=lambda: done() or self.clock.now_ns() >= end)  # one cycle at least
         return bool(done())
 
     def wait(self, done, timeout_s: float, poll_s: float = 0.01) -> bool:
@@ -142,6 +165,7 @@ class Session:
                 "recent_lateness_us": stats.recent_lateness_us(),  # the last ~4096 cycles
                 "work_us": stats.work_us(),
                 "realtime": self.loop.realtime_status,
+                "receive_errors": self.runtime.receive_errors,
                 "pid": os.getpid(),  # the control loop's process (motiond runs it apart)
             },
             "bus": {
@@ -150,6 +174,7 @@ class Session:
                 "malformed_frames": self.runtime.malformed_frames,
                 "foreign_frames": self.runtime.foreign_frames,
                 "send_errors": self.runtime.send_errors,
+                "receive_errors": self.runtime.receive_errors,
             },
             "simulator": self.sim is not None,
         }

@@ -54,6 +54,8 @@ def _object_dictionary() -> dict[tuple[int, int], Entry]:
         (0x1000, 0): Entry(0x00020192, 4, writable=False),  # device type: CiA 402 servo
         (0x1006, 0): Entry(0, 4),  # communication cycle period, us
         (0x1017, 0): Entry(0, 2),  # producer heartbeat time, ms
+        (0x1800, 2): Entry(1, 1, lo=1, hi=240),  # TPDO1 transmission type: every N SYNCs
+        (0x1801, 2): Entry(1, 1, lo=1, hi=240),  # TPDO2 transmission type: every N SYNCs
         (0x6040, 0): Entry(0, 2),  # controlword
         (0x6041, 0): Entry(0, 2, writable=False),  # statusword
         (0x6060, 0): Entry(0, 1, signed=True, lo=-128, hi=127),  # modes of operation
@@ -79,7 +81,6 @@ class VirtualDrive:
         node_id: int = 1,
         cfg: SimulatorConfig | None = None,
         *,
-        tpdo2_every: int = 1,
         start_position: int = 0,
     ) -> None:
         self.bus = bus
@@ -88,7 +89,6 @@ class VirtualDrive:
         self.wire = Wire([node_id])
         self.od = _object_dictionary()
         self.servo = Servo(self.cfg, float(start_position))
-        self.tpdo2_every = tpdo2_every
         self.nmt = NmtState.BOOT_UP
         self.state = PowerState.NOT_READY_TO_SWITCH_ON
         self.controlword = 0
@@ -301,7 +301,7 @@ class VirtualDrive:
         if "feedback_loss" in self.faults:
             return
         self._send_frame(self._encode_tpdo1(statusword, position))
-        if self.syncs % self.tpdo2_every == 0:
+        if self.syncs % self.od[(0x1801, 2)].value == 0:  # written by the master
             velocity = _clamp32(round(self.servo.velocity))
             following_error = _clamp32(round(self._target - self.servo.position))
             self._send_frame(self._encode_tpdo2(velocity, following_error))
@@ -363,6 +363,7 @@ class VirtualDrive:
             exists = any(i == index for i, _ in self.od)
             return reply(sdo.ABORT, 0x06090011 if exists else 0x06020000)
         if cmd == sdo.UPLOAD:
+            self._refresh_live()
             size_cmd = {1: 0x4F, 2: 0x4B, 4: 0x43}[entry.size]
             return reply(size_cmd, sdo.to_u32(entry.value, entry.size) if entry.signed
                          else entry.value & 0xFFFFFFFF)  # fmt: skip
@@ -385,6 +386,15 @@ class VirtualDrive:
         if index == 0x6040:
             self._on_controlword(value, self._last_sync_ns or 0)
         return reply(sdo.DOWNLOAD_OK)
+
+    def _refresh_live(self) -> None:
+        """The objects that mirror the live state, as they are now (an SDO upload reads them
+        in any NMT state, not only as of the last SYNC)."""
+        self.od[(0x6064, 0)].value = self.position_counts
+        self.od[(0x606C, 0)].value = _clamp32(round(self.servo.velocity))
+        self.od[(0x6041, 0)].value = self.statusword()
+        self.od[(0x6061, 0)].value = self.od[(0x6060, 0)].value
+        self.od[(0x60F4, 0)].value = _clamp32(round(self._target - self.servo.position))
 
     # -- fault injection -----------------------------------------------------------------------
 

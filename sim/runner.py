@@ -22,10 +22,7 @@ class SimRunner:
     def __init__(self, bus: can.BusABC, cfg: Config) -> None:
         self.bus = bus
         self.drives = {
-            axis.name: VirtualDrive(
-                bus, axis.node_id, cfg.simulator, tpdo2_every=cfg.loop.tpdo2_every
-            )
-            for axis in cfg.axes
+            axis.name: VirtualDrive(bus, axis.node_id, cfg.simulator) for axis in cfg.axes
         }
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()

@@ -129,11 +129,11 @@ def test_broken_config_exits_2_naming_the_key(text: str, message: str, tmp_path:
 
 
 def test_config_search_order(tmp_path: Path) -> None:
-    (tmp_path / "config.toml").write_text("[loop]\nperiod_ms = 1.0\n")
+    (tmp_path / "config.toml").write_text("[loop]\nperiod_ms = 1.0\n[[axis]]\n")
     r = motion("check", "--json", cwd=tmp_path, env_extra={"PYTHONPATH": str(ROOT)})
     assert json.loads(r.stdout)["loop"]["period_ms"] == 1.0
     other = tmp_path / "env.toml"
-    other.write_text("[loop]\nperiod_ms = 4.0\n")
+    other.write_text("[loop]\nperiod_ms = 4.0\n[[axis]]\n")
     r = motion("check", "--json", cwd=tmp_path,
                env_extra={"PYTHONPATH": str(ROOT), "MOTION_CONFIG": str(other)})  # fmt: skip
     assert json.loads(r.stdout)["loop"]["period_ms"] == 4.0

@@ -32,6 +32,8 @@ class Cycle:
     last_tpdo1_ns: int | None
     last_heartbeat_ns: int | None
     send_errors: int
+    power: PowerState  # the drive's, by its statusword
+    controlword: int
 
 
 class Run:
@@ -48,7 +50,8 @@ class Run:
         a, v = self.ax, self.ax.view
         self.cycles.append(Cycle(now_ns, a.state, a.fault_count, a.setpoint, a.cmd.v, a.cmd.a,
                                  v.following_error_counts, v.last_tpdo1_ns,
-                                 v.last_heartbeat_ns, self.s.runtime.send_errors))  # fmt: skip
+                                 v.last_heartbeat_ns, self.s.runtime.send_errors, v.state,
+                                 a.controlword))  # fmt: skip
 
     def run(self, seconds: float) -> None:
         self.s.run_until(lambda: False, seconds)
@@ -107,8 +110,13 @@ def test_heartbeat_stops(run: Run) -> None:
     assert c.last_heartbeat_ns is not None
     assert c.t_ns - c.last_heartbeat_ns <= 3 * HEARTBEAT_NS  # 3 heartbeat periods
     run.run(0.5)
-    _no_motion_setpoints(run, run.after(c.t_ns))
-    assert run.ax.view.state == PowerState.QUICK_STOP_ACTIVE  # the drive stops on its ramp
+    after = run.after(c.t_ns)
+    _no_motion_setpoints(run, after)
+    # The drive stops on its own ramp (it may not hear us); once it stands, it is switched
+    # off ("disable voltage" from quick stop) and stays supervised.
+    assert any(k.power == PowerState.QUICK_STOP_ACTIVE for k in after)
+    assert after[-1].power == PowerState.SWITCH_ON_DISABLED and after[-1].controlword == 0x00
+    assert run.ax.state == AxisState.FAULT and not run.ax.powered
     run.recover()
 
 

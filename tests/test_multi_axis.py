@@ -112,7 +112,8 @@ def test_bus_load_matches_a_hand_computation() -> None:
     assert bus_load(three).percent == pytest.approx((55 + 3 * 385.65) / 10)
     assert "period" in (check_bus_load(three).verdict or "")  # virtual: warns, goes on
     real = make_multi_config(*AXES, loop={"period_ms": 1.0, "realtime": "off"},
-                             bus={"interface": "socketcan", "channel": "can0"})  # fmt: skip
+                             bus={"interface": "socketcan", "channel": "can0"},
+                             simulator={"enabled": False})  # fmt: skip
     with pytest.raises(InputError, match=r"loop\.period_ms.*bus\.bitrate.*tpdo2_every"):
         check_bus_load(real)
 

@@ -1,22 +1,28 @@
 """`motion move TARGET` and `motion jog V`: through motiond when it runs, else direct mode.
 
 Direct mode runs its own control loop on the bus (and refuses while another controller owns
-it). Either way Ctrl-C during a move or jog is a controlled (jerk-limited) stop, never an
-abandoned axis, and the output, `--json` report and exit codes are the same.
+it), through ``controller.machine``: the drives are read before anything is written, checks
+that need their position run before any is enabled, and every way out (the end, an error,
+Ctrl-C, SIGTERM, SIGHUP) stops the axes under control and switches the drives off. Through
+the service, Ctrl-C is a controlled stop too; the output, `--json` report and exit codes are
+the same.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
 import time
+from collections.abc import Callable, Iterator
 from contextlib import nullcontext
 
 import can
 
 from controller import config as config_mod
-from controller.axis import Axis, AxisState
+from controller.busload import check_bus_load
 from controller.cli.common import (
     add_limit_options,
     finite_float,
@@ -25,13 +31,11 @@ from controller.cli.common import (
     service_client,
 )
 from controller.config import AxisConfig, Config
-from controller.drive.cia402 import PowerState
 from controller.errors import CommunicationError, DriveFault, InputError
+from controller.machine import Machine, Ticket
 from controller.service.client import Client
-from controller.session import Session, merge_reports
-from controller.trajectory import Limits, plan_move
-
-START_TIMEOUT_S = 10.0
+from controller.session import Session
+from controller.trajectory import Limits
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -97,11 +101,10 @@ def _print_report(report: dict, unit: str, as_json: bool) -> None:
         print(json.dumps(report, indent=2))
         return
     if "axes" in report:  # a coordinated move: one line per axis
+        per_axis = ("target", "final_position", "actual_position", "max_following_error")
+        single = {k: v for k, v in report.items() if k != "axes"}
         for name in report["axes"]:
-            _print_report({**report, "axis": name,
-                           **{k: report[k][name] for k in ("target", "final_position",
-                                                           "actual_position",
-                                                           "max_following_error")}},
+            _print_report({**single, "axis": name, **{k: report[k][name] for k in per_axis}},
                           unit, False)  # fmt: skip
         return
     actual = report["actual_position"]
@@ -159,66 +162,80 @@ def _do_move(args: argparse.Namespace) -> int:
         if len(parsed) > 1:
             return _do_move_sync(args, parsed)
         ((args.axis, parsed),) = parsed.items()
-    args.target = parsed
-    cfg, axis_cfg, limits = _prepare(args)
-    if not args.relative:
-        _check_soft_limits(axis_cfg, args.target)
-    elif abs(args.target) > axis_cfg.soft_limits[1] - axis_cfg.soft_limits[0]:
-        raise InputError(
-            f"relative move {args.target:g} {axis_cfg.unit} cannot be reached from anywhere "
-            f"within the soft limits of axis {axis_cfg.name}"
-        )
+    cfg, axis_cfg, _limits = _prepare(args)
+    _check_before_the_bus(axis_cfg, parsed, args.relative)
     client = service_client(cfg)
     if client is not None:
         with client:
-            given = client.call("move", axis=axis_cfg.name, target=args.target,
+            given = client.call("move", axis=axis_cfg.name, target=parsed,
                                 relative=args.relative or None,
                                 **_limit_fields(args))  # fmt: skip
             return _follow_via_service(client, args, axis_cfg.unit, given)
+    overrides = _limit_fields(args)
 
-    def start(axis: Axis) -> tuple[float, float]:
-        target = (axis.cmd.p + args.target) if args.relative else args.target
-        axis.check_target(target)  # rejected before anything moves
-        planned = plan_move(axis.cmd, target, limits).duration
-        axis.move(target, limits)
-        return target, planned
+    def give(machine: Machine) -> Ticket:
+        return machine.move(axis_cfg.name, parsed, overrides, args.relative)
 
-    return _run_direct(args, cfg, axis_cfg, start)
+    def check(machine: Machine) -> None:
+        machine.target_of(axis_cfg.name, parsed, args.relative)
+
+    return _run_direct(args, cfg, [axis_cfg.name], check, give)
 
 
 def _do_move_sync(args: argparse.Namespace, targets: dict[str, float]) -> int:
     cfg = config_mod.load(args.config)
     axes = {name: cfg.axis(name) for name in targets}
-    limits = {name: limits_from(args, a, capped=True) for name, a in axes.items()}
-    if not args.relative:
-        for name, a in axes.items():
-            _check_soft_limits(a, targets[name])
+    for name, a in axes.items():
+        limits_from(args, a, capped=True)
+        _check_before_the_bus(a, targets[name], args.relative)
     client = service_client(cfg)
     if client is not None:
         with client:
             given = client.call("move", targets=targets, relative=args.relative or None,
                                 **_limit_fields(args))  # fmt: skip
             return _follow_via_service(client, args, next(iter(axes.values())).unit, given)
-    return _run_direct_sync(args, cfg, targets, limits)
+    overrides = _limit_fields(args)
+
+    def give(machine: Machine) -> Ticket:
+        return machine.move_sync(targets, overrides, args.relative)
+
+    def check(machine: Machine) -> None:
+        for name, target in targets.items():
+            machine.target_of(name, target, args.relative)
+
+    return _run_direct(args, cfg, list(targets), check, give)
+
+
+def _check_before_the_bus(axis_cfg: AxisConfig, target: float, relative: bool) -> None:
+    """What can be refused before the drive is touched (exit 2, nothing sent)."""
+    if not relative:
+        _check_soft_limits(axis_cfg, target)
+    elif abs(target) > axis_cfg.soft_limits[1] - axis_cfg.soft_limits[0]:
+        raise InputError(
+            f"relative move {target:g} {axis_cfg.unit} cannot be reached from anywhere "
+            f"within the soft limits of axis {axis_cfg.name}"
+        )
 
 
 def _do_jog(args: argparse.Namespace) -> int:
     cfg, axis_cfg, limits = _prepare(args)
     if abs(args.velocity) > limits.vmax:
-        raise InputError(f"jog velocity {args.velocity:g} exceeds vmax {limits.vmax:g} "
-                         f"{axis_cfg.unit}/s")  # fmt: skip
+        raise InputError(f"jog velocity {args.velocity:g} {axis_cfg.unit}/s exceeds vmax "
+                         f"{limits.vmax:g} {axis_cfg.unit}/s")  # fmt: skip
+    if args.velocity != 0.0:  # the jog's own limits must be plannable too
+        Limits(abs(args.velocity), limits.amax, limits.jmax, limits.dmax)
     client = service_client(cfg)
     if client is not None:
         with client:
             given = client.call("jog", axis=axis_cfg.name, velocity=args.velocity,
                                 **_limit_fields(args))  # fmt: skip
             return _follow_via_service(client, args, axis_cfg.unit, given)
+    overrides = _limit_fields(args)
 
-    def start(axis: Axis) -> tuple[float, float]:
-        axis.jog(args.velocity, limits)
-        return axis.cmd.p, args.for_s or 0.0
+    def give(machine: Machine) -> Ticket:
+        return machine.jog(axis_cfg.name, args.velocity, overrides)
 
-    return _run_direct(args, cfg, axis_cfg, start)
+    return _run_direct(args, cfg, [axis_cfg.name], lambda _m: None, give)
 
 
 def _prepare(args: argparse.Namespace) -> tuple[Config, AxisConfig, Limits]:
@@ -280,107 +297,99 @@ def _follow_via_service(client: Client, args: argparse.Namespace, unit: str,
 # -- direct mode -------------------------------------------------------------------------------
 
 
-def _run_direct(args: argparse.Namespace, cfg: Config, axis_cfg: AxisConfig, start) -> int:
-    cfg = Config(cfg.bus, cfg.loop, cfg.service, (axis_cfg,), cfg.simulator, cfg.source)
+class Interrupted(KeyboardInterrupt):
+    """SIGINT, SIGTERM or SIGHUP during a direct-mode command: a controlled stop follows."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGHUP end a direct-mode command as Ctrl-C does: stop, switch off, exit
+    128 + the signal's number. (The machine's shutdown is not cut short by a second one.)"""
+
+    def handler(signum: int, _frame: object) -> None:
+        raise Interrupted(signum)
+
+    signums = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    old = {n: signal.signal(n, handler) for n in signums}
+    try:
+        yield
+    finally:
+        for n, h in old.items():
+            signal.signal(n, h)
+
+
+def _run_direct(
+    args: argparse.Namespace,
+    cfg: Config,
+    names: list[str],
+    check: Callable[[Machine], None],
+    give: Callable[[Machine], Ticket],
+) -> int:
+    """Direct mode: the drives are read first (nothing written); ``check`` refuses what it
+    must before anything is enabled; then enable, ``give`` the command and wait. Every way
+    out stops the axes under control and switches the drives off (``Machine``)."""
+    check_bus_load(cfg)  # every configured drive may be on the bus, not just these
+    cfg = Config(cfg.bus, cfg.loop, cfg.service, tuple(cfg.axis(n) for n in names),
+                 cfg.simulator, cfg.source)  # fmt: skip
+    unit = cfg.axis(names[0]).unit
     progress = _Progress(not args.json)
-    with _trace(args.trace) as trace, Session(cfg, trace=trace) as session:
-        (axis,) = _bring_up(session, [axis_cfg.name])
-        target, planned = start(axis)
-        deadline = None if getattr(args, "for_s", None) is None else time.monotonic() + args.for_s
-        t0 = time.monotonic()
+    interrupted: KeyboardInterrupt | None = None
+    ticket: Ticket | None = None
+    with (
+        _signals_interrupt(),
+        _trace(args.trace) as trace,
+        Session(cfg, trace=trace, enable=False) as session,
+        Machine(session) as machine,
+    ):
         try:
-            session.wait(lambda: axis.state == AxisState.MOVING or bool(axis.faults), 1.0)
-            while axis.state in (AxisState.MOVING, AxisState.STOPPING):
-                if session.error is not None:
-                    raise CommunicationError(f"control loop died: {session.error}")
-                if deadline is not None and time.monotonic() >= deadline:
-                    axis.stop()
-                    deadline = None
-                frac = (time.monotonic() - t0) / planned if planned else None
-                progress.show(axis.name, axis.cfg.unit, axis.position, axis.cmd.v, frac)
-                time.sleep(0.02)
-        except KeyboardInterrupt:
-            return _interrupted(session, [axis], progress)
-        progress.done()
-        session.wait(lambda: axis.view.following_error_counts == 0 or bool(axis.faults), 0.2)
-        report = session.report(axis, target, planned)
-        _finish(session, [axis])
-    _print_report(report, axis.cfg.unit, args.json)
-    _raise_fault(axis)
-    return 0
-
-
-def _raise_fault(axis: Axis) -> None:
-    if axis.faults:
-        f = axis.faults[-1]
-        raise _fault_error(axis.name, {"message": f.message, "communication": f.communication})
-
-
-def _bring_up(session: Session, names: list[str]) -> list[Axis]:
-    """Start the loop, wait for the drives to come up; a drive already in fault stops here."""
-    session.start()
-    if not session.wait(session.ready, START_TIMEOUT_S):
-        raise CommunicationError(f"the drives did not come up within {START_TIMEOUT_S:.0f} s")
-    axes = [session.axis(n) for n in names]
-    for a in axes:
-        _raise_fault(a)
-    return axes
-
-
-def _interrupted(session: Session, axes: list[Axis], progress: _Progress) -> int:
-    """Ctrl-C: a controlled stop of the axes, never an abandoned axis; exit 130."""
-    for a in axes:
-        a.stop()
-    session.wait(lambda: not any(a.moving for a in axes) or any(a.faults for a in axes), 30.0)
+            machine.start()
+            check(machine)  # before any drive is enabled
+            machine.enable(names)
+            ticket = give(machine)
+            outcome = _wait(machine, ticket, getattr(args, "for_s", None), progress)
+        except KeyboardInterrupt as err:
+            interrupted = err
+            progress.done()
+            machine.stop_all()
+            outcome = "interrupted"
+            if ticket is None:
+                raise
+        report = machine.report(ticket, outcome)
     progress.done()
-    print("error: interrupted: stopped under control", file=sys.stderr)
-    _finish(session, axes)
-    return 130
-
-
-def _finish(session: Session, axes: list[Axis]) -> None:
-    """Leave the drives disabled and quiet, so they do not fault when the SYNCs stop."""
-    for a in axes:
-        a.disable()
-    session.wait(lambda: all(a.view.state != PowerState.OPERATION_ENABLED for a in axes), 1.0)
-
-
-# -- coordinated moves -------------------------------------------------------------------------
-
-
-def _run_direct_sync(args: argparse.Namespace, cfg: Config, targets: dict[str, float],
-                     limits: dict[str, Limits]) -> int:  # fmt: skip
-    progress = _Progress(not args.json)
-    with _trace(args.trace) as trace, Session(cfg, trace=trace) as session:
-        axes = _bring_up(session, list(targets))
-        if args.relative:
-            targets = {a.name: a.cmd.p + targets[a.name] for a in axes}
-        planned = max(plan_move(a.cmd, targets[a.name], limits[a.name]).duration for a in axes)
-        group = session.runtime.move_sync(targets, limits)
-        t0 = time.monotonic()
-        try:
-            while session.runtime.group_outcome(group) is None or any(a.moving for a in axes):
-                if session.error is not None:
-                    raise CommunicationError(f"control loop died: {session.error}")
-                a = axes[0]
-                progress.show(
-                    a.name,
-                    a.cfg.unit,
-                    a.position,
-                    a.cmd.v,
-                    (time.monotonic() - t0) / planned if planned else None,
-                )
-                time.sleep(0.02)
-        except KeyboardInterrupt:
-            return _interrupted(session, axes, progress)
-        progress.done()
-        session.wait(lambda: all(a.view.following_error_counts == 0 for a in axes), 0.2)
-        report = merge_reports([session.report(a, targets[a.name], planned) for a in axes])
-        outcome = session.runtime.group_outcome(group)  # before disabling supersedes it
-        _finish(session, axes)
-    _print_report(report, axes[0].cfg.unit, args.json)
-    for a in axes:
-        _raise_fault(a)
+    _print_report(report, unit, args.json)
+    if interrupted is not None:
+        signum = getattr(interrupted, "signum", signal.SIGINT)
+        print(f"error: interrupted ({signal.Signals(signum).name}): stopped under control, "
+              "drives switched off", file=sys.stderr)  # fmt: skip
+        return 128 + signum
     if outcome != "done":
-        raise DriveFault(f"the coordinated move ended: {outcome}")
+        machine.raise_outcome(ticket, outcome)
     return 0
+
+
+def _wait(machine: Machine, ticket: Ticket, for_s: float | None, progress: _Progress) -> str:
+    """Wait for the command with progress; a jog ``for_s`` seconds long is then stopped."""
+    axis = machine.session.axis(ticket.axes[0])
+    t0 = time.monotonic()
+
+    def show(_ticket: Ticket) -> None:
+        frac = (time.monotonic() - t0) / ticket.planned_s if ticket.planned_s else None
+        progress.show(axis.name, axis.cfg.unit, axis.position, axis.cmd.v, frac)
+
+    if for_s is None:
+        return machine.wait(ticket, on_progress=show)
+
+    def jog_ended() -> bool:
+        show(ticket)
+        return machine.outcome(ticket) is not None
+
+    machine.session.wait_for(jog_ended, for_s)
+    if machine.outcome(ticket) is not None:  # ended early: a fault, or the soft limit
+        return machine.wait(ticket)
+    (stop,) = machine.stop([axis.name])
+    outcome = machine.wait(stop, on_progress=show)
+    return outcome if outcome == "fault" else "done"

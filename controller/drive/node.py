@@ -59,8 +59,8 @@ class DriveView:
                 self.booted = True
         elif name == "EMCY":
             code = sig["ErrorCode"]
-            if code == 0:
-                self.emergencies.clear()  # "error reset or no error"
+            if code >> 8 == 0:
+                self.emergencies.clear()  # 0x00xx: "error reset or no error" (CiA 301)
             else:
                 self.emcy_count += 1
                 self.last_emergency = Emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns)

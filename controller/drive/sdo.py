@@ -73,6 +73,7 @@ class Transfer:
     signed: bool = False
     deadline_ns: int = 0
     done: bool = False
+    timed_out: bool = False  # no reply at all (the drive may be absent), not a refusal
     error: str | None = None
     result: int | None = None
     request: can.Message | None = field(default=None, repr=False)
@@ -133,11 +134,16 @@ class SdoClient:
         t.done = True
         del self.pending[node]
 
+    def cancel(self, node: int) -> None:
+        """Forget the transfer in flight to ``node`` (its sequence was ended); a late reply
+        is ignored."""
+        self.pending.pop(node, None)
+
     def poll(self, now_ns: int) -> None:
         if not self.pending:  # every cycle, nearly always idle
             return
         for node, t in list(self.pending.items()):
             if now_ns >= t.deadline_ns:
                 t.error = f"{t.describe()}: no reply within {self.timeout_ns / 1e6:.0f} ms"
-                t.done = True
+                t.done = t.timed_out = True
                 del self.pending[node]

@@ -13,6 +13,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
+from controller import axis as axis_mod
 from controller.axis import command_outcome, group_outcome
 from controller.errors import CommunicationError, DriveFault, InputError
 from controller.service.api import Request
@@ -24,6 +25,7 @@ STOP_TIMEOUT_S = 30.0
 MAX_WAIT_S = 3600.0
 KEPT_COMMANDS = 1024  # remembered for `wait`
 LIMITS = ("vmax", "amax", "dmax", "jmax")
+POWERED = {state.value for state in axis_mod.POWERED}
 
 
 class Operations:
@@ -181,13 +183,13 @@ class Operations:
     async def op_disable(self, req: Request) -> dict:
         names = self._names(req)
         axis = req.get("axis") and names[0]
-        moving = await self.link.call("stop_for_disable", axis=axis)
-        # A moving axis is stopped under control first, never dropped.
-        await self._until(lambda s: not any(s["axes"][n]["moving"] for n in moving),
-                          STOP_TIMEOUT_S)  # fmt: skip
+        # A moving axis is stopped under control first, never dropped; then switched off
+        # until its statusword confirms it.
         await self.link.call("disable", axis=axis)
-        await self._until(lambda s: all(s["axes"][n]["power_state"] != "OPERATION_ENABLED"
-                                        for n in names), STATE_TIMEOUT_S)  # fmt: skip
+        await self._fresh()
+        await self._until(lambda s: all(s["axes"][n]["state"] in ("DISABLED", "FAULT")
+                                        and s["axes"][n]["power_state"] not in POWERED
+                                        for n in names), STOP_TIMEOUT_S)  # fmt: skip
         return self._snapshot()["status"]
 
     async def op_reset(self, req: Request) -> dict:

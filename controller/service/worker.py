@@ -13,8 +13,8 @@ own, and the server in the parent. They speak over a pipe:
 
 Status requests are served in the parent from the latest snapshot, so their cost never
 reaches the loop. SIGINT/SIGTERM are the parent's to handle: it asks for an orderly
-``shutdown``. If the parent disappears (the pipe closes), the worker stops the axes and
-disables the drives on its own.
+``shutdown``. Whatever ends the worker (shutdown, the parent gone, a failed pipe send, the
+start-up timeout, an error), ``Machine`` stops the axes and switches the drives off.
 """
 
 from __future__ import annotations
@@ -30,12 +30,12 @@ import can
 
 from controller.axis import Axis, AxisState
 from controller.config import Config
-from controller.drive.cia402 import PowerState
 from controller.errors import DriveFault, InputError, MotionError
 from controller.loop import RT_PRIORITY, enable_realtime
+from controller.machine import Machine
 from controller.service.api import error_code_of
 from controller.session import Session
-from controller.trajectory import PlanningError, plan_move
+from controller.trajectory import PlanningError
 from sim.drive import FAULTS
 
 log = logging.getLogger("motiond.loop")
@@ -46,18 +46,20 @@ SNAPSHOT_S = 0.01
 # after this long. Commands are handled at once: they are rare, and a client waits for them.
 SLACK_WAIT_S = 0.005
 START_TIMEOUT_S = 15.0
-STOP_TIMEOUT_S = 10.0
 
 
 class Worker:
-    def __init__(self, session: Session, conn: Connection) -> None:
+    def __init__(self, session: Session, machine: Machine, conn: Connection) -> None:
         self.session = session
+        self.machine = machine
         self.conn = conn
         self.running = True
 
     # -- the pipe --------------------------------------------------------------------------------
 
     def serve(self) -> None:
+        """Serve the pipe until shutdown, the parent's end, or a failure; the caller's
+        ``with Machine`` then stops the axes and switches the drives off, whichever it was."""
         # Every thread that takes this interpreter's GIL must run at realtime priority too,
         # or a busy machine preempts it while it holds the GIL and the loop waits behind it
         # (priority inversion). This one's work is bounded: snapshots and commands.
@@ -88,13 +90,13 @@ class Worker:
                     self._handle(self.conn.recv())
             except (EOFError, OSError):
                 log.warning("the service went away: stopping the axes")
-                self.do_shutdown()
                 break
 
     def _send(self, kind: str, payload: Any) -> None:
         try:
             self.conn.send((kind, payload))
-        except (OSError, ValueError):
+        except (OSError, ValueError) as err:
+            log.warning("the service's pipe failed (%s): stopping the axes", err)
             self.running = False
 
     def _handle(self, msg: Any) -> None:
@@ -134,57 +136,28 @@ class Worker:
 
     # -- calls -----------------------------------------------------------------------------------
 
-    def _axis(self, axis: str | None) -> Axis:
-        return self.session.axis(axis)
-
     def _axes(self, axis: str | None) -> list[Axis]:
-        return [self._axis(axis)] if axis is not None else list(self.session.runtime.axes.values())
-
-    def _given(self, a: Axis, seq: int, kind: str, target: float | None,
-               planned_s: float | None, faults_before: int) -> dict:  # fmt: skip
-        stats = self.session.loop.stats
-        return {"axis": a.name, "seq": seq, "kind": kind, "target": target,
-                "planned_duration_s": planned_s, "faults_before": faults_before,
-                "cycles0": stats.cycles, "missed0": stats.missed}  # fmt: skip
+        if axis is not None:
+            return [self.session.axis(axis)]
+        return list(self.session.runtime.axes.values())
 
     def do_move(self, axis: str | None, target: float, relative: bool = False,
                 limits: dict | None = None) -> dict:  # fmt: skip
-        a = self._axis(axis)
-        lim = a.cfg.capped_limits(**(limits or {}))
-        if relative:
-            target = a.cmd.p + target
-        a.check_target(target)  # before anything is queued: a refused move changes nothing
-        planned_s = plan_move(a.cmd, target, lim).duration
-        faults_before = a.fault_count
-        return self._given(a, a.move(target, lim), "move", target, planned_s, faults_before)
+        name = self.session.axis(axis).name
+        return self.machine.move(name, target, limits, relative).as_given()
 
     def do_move_sync(self, targets: dict[str, float], relative: bool = False,
                      limits: dict | None = None) -> dict:  # fmt: skip
         """A coordinated move of several axes (plan_sync): they start and arrive together."""
-        runtime = self.session.runtime
-        axes = [self._axis(name) for name in targets]
-        if relative:
-            targets = {a.name: a.cmd.p + targets[a.name] for a in axes}
-        lims = {a.name: a.cfg.capped_limits(**(limits or {})) for a in axes}
-        planned_s = max(plan_move(a.cmd, targets[a.name], lims[a.name]).duration for a in axes)
-        group = runtime.move_sync(targets, lims)
-        stats = self.session.loop.stats
-        return {"axes": list(targets), "seq": group.seq, "kind": "move", "targets": targets,
-                "planned_duration_s": planned_s, "faults_before": group.faults_before,
-                "cycles0": stats.cycles, "missed0": stats.missed}  # fmt: skip
+        return self.machine.move_sync(targets, limits, relative).as_given()
 
     def do_jog(self, axis: str | None, velocity: float, limits: dict | None = None) -> dict:
-        a = self._axis(axis)
-        lim = a.cfg.capped_limits(**(limits or {}))
-        faults_before = a.fault_count
-        return self._given(a, a.jog(velocity, lim), "jog", None, None, faults_before)
+        name = self.session.axis(axis).name
+        return self.machine.jog(name, velocity, limits).as_given()
 
     def do_stop(self, axis: str | None, quick: bool = False) -> list[dict]:
-        given = []
-        for a in self._axes(axis):
-            faults_before = a.fault_count
-            given.append(self._given(a, a.stop(quick=quick), "stop", None, None, faults_before))
-        return given
+        names = [a.name for a in self._axes(axis)]
+        return [t.as_given() for t in self.machine.stop(names, quick)]
 
     def do_enable(self, axis: str | None) -> None:
         axes = self._axes(axis)
@@ -195,16 +168,12 @@ class Worker:
         for a in axes:
             a.enable()
 
-    def do_stop_for_disable(self, axis: str | None) -> list[str]:
-        """Stop the moving axes under control (disable follows once they stand)."""
-        moving = [a for a in self._axes(axis) if a.moving and a.state != AxisState.FAULT]
-        for a in moving:
-            a.stop()
-        return [a.name for a in moving]
-
-    def do_disable(self, axis: str | None) -> None:
-        for a in self._axes(axis):
+    def do_disable(self, axis: str | None) -> list[str]:
+        """Stop under control where moving, then switch off (confirmed in the snapshots)."""
+        axes = self._axes(axis)
+        for a in axes:
             a.disable()
+        return [a.name for a in axes]
 
     def do_reset(self, axis: str | None) -> None:
         for a in self._axes(axis):
@@ -217,36 +186,23 @@ class Worker:
                              "a real drive cannot be told to fail")  # fmt: skip
         if fault not in FAULTS:
             raise InputError(f"unknown fault {fault!r} (known: {', '.join(FAULTS)})")
-        a = self._axis(axis)
-        sim.inject(a.name, fault)
-        return {"axis": a.name, "injected": fault}
+        name = self.session.axis(axis).name
+        # Applied in the cycle like every command: the drive changes between two cycles.
+        self.session.runtime.commands.put(lambda: sim.inject(name, fault))
+        return {"axis": name, "injected": fault}
 
     def do_report(self, axis: str, target: float | None, planned_s: float | None,
                   cycles0: int, missed0: int) -> dict:  # fmt: skip
-        a = self._axis(axis)
+        a = self.session.axis(axis)
         return self.session.report(a, a.cmd.p if target is None else target, planned_s or 0.0,
                                    cycles0, missed0)  # fmt: skip
 
     def do_shutdown(self) -> dict:
-        """Jerk-limited stop of whatever moves, then disable every drive (so none faults
-        when the SYNCs stop); the worker exits after replying."""
-        axes = list(self.session.runtime.axes.values())
-        for a in axes:
-            if a.moving and a.state != AxisState.FAULT:
-                a.stop()
-        end = time.monotonic() + STOP_TIMEOUT_S
-        while any(a.moving for a in axes) and time.monotonic() < end and not self.session.error:
-            time.sleep(0.01)
-        for a in axes:
-            a.disable()
-        end = time.monotonic() + 1.0
-        while (
-            time.monotonic() < end
-            and not self.session.error
-            and any(a.view.state == PowerState.OPERATION_ENABLED for a in axes)
-        ):
-            time.sleep(0.01)
+        """Stop what moves under control, switch every drive off (so none faults when the
+        SYNCs stop); the worker exits after replying."""
+        self.machine.shutdown()
         self.running = False
+        axes = self.session.runtime.axes.values()
         return {"axes": {a.name: {"state": a.state.value, "position": a.cmd.p} for a in axes}}
 
 
@@ -261,9 +217,11 @@ def worker_main(cfg: Config, conn: Connection, log_level: str = "INFO",
     trace = None
     try:
         trace = can.Logger(trace_path) if trace_path else None
-        with Session(cfg, owner="motiond", trace=trace) as session:
+        # Every way out of this block stops the axes and switches the drives off: the end
+        # of serve() (shutdown, a lost pipe, a failed send, the start-up timeout) or an error.
+        with Session(cfg, owner="motiond", trace=trace) as session, Machine(session) as machine:
             session.start()
-            Worker(session, conn).serve()
+            Worker(session, machine, conn).serve()
     except MotionError as err:
         _send_fatal(conn, error_code_of(err), str(err))
     except Exception as err:

@@ -1,0 +1,296 @@
+"""The library facade over a running session: move, jog, stop, wait, report and shut down.
+
+Direct mode (`motion move` without a service) and motiond's loop process both drive the axes
+through this, so there is one lifecycle: every way out of ``with Machine(session)`` (the end,
+an error, a signal turned into an exception, a lost pipe, a time-out) stops what moves under
+control and leaves every drive switched off, confirmed by its statusword. Commands are
+checked here, before anything is queued: a refused command changes nothing.
+
+>>> from controller.clock import SimClock
+>>> from controller.config import parse
+>>> cfg = parse({"bus": {"channel": "doctest"}, "loop": {"realtime": "off"}})
+>>> with Session(cfg, clock=SimClock(), enable=False) as session, Machine(session) as m:
+...     m.start()
+...     m.enable()
+...     m.wait(m.move("x", 10.0))
+'done'
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any
+
+from controller.axis import Axis, AxisState, group_outcome
+from controller.drive.cia402 import Command
+from controller.errors import CommunicationError, DriveFault, MotionError
+from controller.session import Session, merge_reports
+from controller.trajectory import plan_move
+
+log = logging.getLogger(__name__)
+
+START_TIMEOUT_S = 10.0  # the drives must answer and be identified within this
+ENABLE_TIMEOUT_S = 10.0
+STOP_TIMEOUT_S = 30.0  # a controlled stop from full speed takes far less
+OFF_TIMEOUT_S = 10.0  # switching off: a fault's quick stop may take QUICK_STOP_TIMEOUT_NS
+
+
+@dataclass
+class Ticket:
+    """A command the machine took: what waiting for it and reporting on it need."""
+
+    kind: str  # "move", "jog", "stop"
+    seq: int
+    axes: tuple[str, ...]
+    targets: dict[str, float | None]
+    planned_s: float | None
+    faults_before: dict[str, int]
+    cycles0: int = 0
+    missed0: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_given(self) -> dict:
+        """The dict the service's operations keep for ``wait`` (worker -> server)."""
+        given: dict[str, Any] = {"seq": self.seq, "kind": self.kind,
+                                 "planned_duration_s": self.planned_s,
+                                 "cycles0": self.cycles0, "missed0": self.missed0}  # fmt: skip
+        if len(self.axes) == 1 and self.kind != "move_sync":
+            (name,) = self.axes
+            given.update(axis=name, target=self.targets[name],
+                         faults_before=self.faults_before[name])  # fmt: skip
+        else:
+            given.update(axes=list(self.axes), targets=self.targets, kind="move",
+                         faults_before=self.faults_before)  # fmt: skip
+        return given
+
+
+class Machine:
+    def __init__(self, session: Session) -> None:
+        self.session = session
+        self.runtime = session.runtime
+
+    # -- bring-up ------------------------------------------------------------------------------
+
+    def start(self, timeout_s: float = START_TIMEOUT_S) -> None:
+        """Run the loop and wait until every drive has answered (identified, or up if the
+        session enables by itself); a drive that faults on the way raises here."""
+        self.session.start()
+        if not self.session.wait_for(self.session.ready, timeout_s):
+            raise CommunicationError(
+                f"the drives did not answer within {timeout_s:g} s (check node ids, bitrate, "
+                "wiring and drive power)"
+            )
+        for axis in self.runtime.axes.values():
+            raise_fault(axis)
+
+    def enable(self, names: list[str] | None = None, timeout_s: float = ENABLE_TIMEOUT_S) -> None:
+        """Enable the axes (all by default), holding where they stand; raise why not."""
+        axes = self._axes(names)
+        for a in axes:
+            if a.state is AxisState.FAULT:
+                raise DriveFault(f"axis {a.name} is in fault: {a.faults[-1].message}; "
+                                 "run `motion reset`")  # fmt: skip
+            a.enable()
+        self.session.wait_for(lambda: all(a.state not in _COMING_UP for a in axes), timeout_s)
+        for a in axes:
+            raise_fault(a)
+            if a.state not in (AxisState.READY, AxisState.MOVING):
+                raise DriveFault(f"axis {a.name} did not come up: {a.state.value}")
+
+    def _axes(self, names: list[str] | None) -> list[Axis]:
+        if names is None:
+            return list(self.runtime.axes.values())
+        return [self.session.axis(n) for n in names]
+
+    # -- commands ------------------------------------------------------------------------------
+
+    def target_of(self, name: str, target: float, relative: bool) -> float:
+        """The absolute target of a move (``relative``: from the commanded position, or from
+        the drive's when not enabled), checked against the soft limits."""
+        a = self.session.axis(name)
+        if relative:
+            here = a.cmd.p if a.state in _COMMANDING else a.position
+            if here is None:
+                raise CommunicationError(f"axis {name}: the drive's position is not known")
+            target = here + target
+        a.check_target(target)
+        return target
+
+    def move(self, name: str, target: float, overrides: Mapping | None = None,
+             relative: bool = False) -> Ticket:  # fmt: skip
+        a = self.session.axis(name)
+        limits = a.cfg.capped_limits(**(overrides or {}))
+        target = self.target_of(name, target, relative)
+        planned_s = plan_move(a.cmd, target, limits).duration
+        return self._ticket("move", (a,), {a.name: target}, planned_s,
+                            lambda: a.move(target, limits))  # fmt: skip
+
+    def move_sync(self, targets: Mapping[str, float], overrides: Mapping | None = None,
+                  relative: bool = False) -> Ticket:  # fmt: skip
+        """A coordinated move (plan_sync): the axes start and arrive together."""
+        axes = [self.session.axis(n) for n in targets]
+        absolute = {a.name: self.target_of(a.name, targets[a.name], relative) for a in axes}
+        limits = {a.name: a.cfg.capped_limits(**(overrides or {})) for a in axes}
+        planned_s = max(plan_move(a.cmd, absolute[a.name], limits[a.name]).duration
+                        for a in axes)  # fmt: skip
+        return self._ticket("move_sync", tuple(axes), dict(absolute), planned_s,
+                            lambda: self.runtime.move_sync(absolute, limits).seq)  # fmt: skip
+
+    def jog(self, name: str, velocity: float, overrides: Mapping | None = None) -> Ticket:
+        a = self.session.axis(name)
+        limits = a.cfg.capped_limits(**(overrides or {}))
+        return self._ticket("jog", (a,), {a.name: None}, None, lambda: a.jog(velocity, limits))
+
+    def stop(self, names: list[str] | None = None, quick: bool = False) -> list[Ticket]:
+        return [self._ticket("stop", (a,), {a.name: None}, None, _stopper(a, quick))
+                for a in self._axes(names)]  # fmt: skip
+
+    def _ticket(self, kind: str, axes: tuple[Axis, ...], targets: dict[str, float | None],
+                planned_s: float | None, give: Callable[[], int]) -> Ticket:  # fmt: skip
+        faults_before = {a.name: a.fault_count for a in axes}
+        stats = self.session.loop.stats
+        cycles0, missed0 = stats.cycles, stats.missed
+        seq = give()
+        return Ticket(kind, seq, tuple(a.name for a in axes), targets, planned_s,
+                      faults_before, cycles0, missed0)  # fmt: skip
+
+    # -- waiting and reporting -----------------------------------------------------------------
+
+    def outcome(self, ticket: Ticket) -> str | None:
+        """ "done", "superseded", "refused", "fault", or None while it runs; a fault is
+        decided only once every axis of the command stands."""
+        axes = [self.session.axis(n) for n in ticket.axes]
+        outcome = group_outcome([a.outcome(ticket.seq, ticket.faults_before[a.name])
+                                 for a in axes])  # fmt: skip
+        if outcome == "fault" and any(a.moving for a in axes):
+            return None
+        return outcome
+
+    def wait(self, ticket: Ticket, timeout_s: float | None = None,
+             on_progress: Callable[[Ticket], None] | None = None) -> str:  # fmt: skip
+        """Wait for ``ticket``'s outcome (``on_progress`` is called while it runs); raise
+        CommunicationError if the loop dies or ``timeout_s`` passes."""
+
+        def decided() -> bool:
+            if on_progress is not None:
+                on_progress(ticket)
+            return self.outcome(ticket) is not None
+
+        limit = timeout_s if timeout_s is not None else _wait_bound(ticket)
+        if not self.session.wait_for(decided, limit):
+            raise CommunicationError(f"{ticket.kind} did not end within {limit:.0f} s")
+        outcome = self.outcome(ticket)
+        assert outcome is not None
+        # Let the drives settle on the last setpoint before reporting where they are.
+        axes = [self.session.axis(n) for n in ticket.axes]
+        self.session.wait_for(lambda: all(a.view.following_error_counts == 0 or a.faults
+                                          for a in axes), 0.2)  # fmt: skip
+        return outcome
+
+    def report(self, ticket: Ticket, outcome: str | None = None) -> dict:
+        """The report of ``ticket`` (`motion move --json`, DESIGN.md); several axes merged."""
+        reports = []
+        for name in ticket.axes:
+            a = self.session.axis(name)
+            target = ticket.targets.get(name)
+            reports.append(self.session.report(a, a.cmd.p if target is None else target,
+                                               ticket.planned_s or 0.0, ticket.cycles0,
+                                               ticket.missed0))  # fmt: skip
+        report = reports[0] if len(reports) == 1 else merge_reports(reports)
+        if outcome is not None:
+            report["outcome"] = outcome
+        return report
+
+    def raise_outcome(self, ticket: Ticket, outcome: str) -> None:
+        """Raise what a command that did not end "done" means (DriveFault or
+        CommunicationError naming the axis and the reason)."""
+        for name in ticket.axes:
+            raise_fault(self.session.axis(name), since=ticket.faults_before[name])
+        if outcome in ("superseded", "refused"):
+            what = (f"axis {ticket.axes[0]}: the {ticket.kind}" if len(ticket.axes) == 1
+                    else "the coordinated move")  # fmt: skip
+            why = self.session.axis(ticket.axes[0]).refused_why
+            detail = f" ({why})" if outcome == "refused" and why else ""
+            raise DriveFault(f"{what} was {outcome}{detail}")
+
+    # -- the way out ---------------------------------------------------------------------------
+
+    def stop_all(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
+        """A controlled stop of every moving axis; returns once they stand (or time out)."""
+        axes = self._axes(None)
+        for a in axes:
+            if a.moving and a.state is not AxisState.FAULT:
+                a.stop()
+        self.session.wait_for(lambda: not any(a.moving for a in axes), timeout_s)
+
+    def shutdown(self, timeout_s: float = OFF_TIMEOUT_S) -> None:
+        """Stop what moves under control, then switch every drive off, confirmed by its
+        statusword. A Ctrl-C meanwhile does not cut it short (it is raised afterwards); if
+        the loop is dead, the drives are told to stop and switch off directly."""
+        interrupted: BaseException | None = None
+        for _ in range(3):
+            try:
+                self._switch_everything_off(timeout_s)
+                break
+            except KeyboardInterrupt as err:  # the steps are idempotent: once more
+                interrupted = err
+        if interrupted is not None:
+            raise interrupted
+
+    def _switch_everything_off(self, timeout_s: float) -> None:
+        axes = self._axes(None)
+        if self.session.running():
+            for a in axes:
+                a.disable()  # stops under control first if moving
+            if self.session.wait_for(lambda: all(_off(a) for a in axes), timeout_s):
+                return
+            log.error(
+                "drives not confirmed off within %g s: %s",
+                timeout_s,
+                ", ".join(f"{a.name} {a.view.state.value}" for a in axes if not _off(a)),
+            )
+            self.session.loop.stop()
+            self.session.join()
+        self.runtime.switch_off_directly()
+
+    def __enter__(self) -> Machine:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:  # fmt: skip
+        try:
+            self.shutdown()
+        except MotionError as err:  # the error that brought us here matters more
+            if exc is None:
+                raise
+            log.error("shutdown: %s", err)
+
+
+_COMING_UP = (AxisState.STARTING, AxisState.DISABLED)
+_COMMANDING = (AxisState.READY, AxisState.MOVING, AxisState.STOPPING)
+
+
+def _stopper(axis: Axis, quick: bool) -> Callable[[], int]:
+    return lambda: axis.stop(quick)
+
+
+def _off(a: Axis) -> bool:
+    """Switched off (or never on), and sending a controlword that keeps it so."""
+    return not a.powered and a.controlword != int(Command.ENABLE_OPERATION) and not a.moving
+
+
+def _wait_bound(ticket: Ticket) -> float:
+    """How long a command may take before something is wrong: its plan and then some."""
+    return (ticket.planned_s or 0.0) * 1.5 + STOP_TIMEOUT_S if ticket.kind != "jog" else 1e9
+
+
+def raise_fault(axis: Axis, since: int = 0) -> None:
+    """Raise the axis's latest fault (raised after fault count ``since``) as the exception
+    its kind maps to (exit 3, or 4 for communication)."""
+    if axis.faults and axis.fault_count > since:
+        f = axis.faults[-1]
+        err = CommunicationError if f.communication else DriveFault
+        raise err(f"axis {axis.name}: {f.message}")
