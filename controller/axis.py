@@ -240,7 +240,12 @@ class Axis:
         """Evaluate the trajectory for the next setpoint, one period after the last one."""
         if (self.controlword != _ENABLE_OPERATION or self.view.state is not _OPERATION_ENABLED
                 or self._enabled_ns is None):  # fmt: skip
-            self._track_actual()  # not commanding: the drive does not follow setpoints now
+            if self.view.state is _OPERATION_ENABLED and self.setpoint is not None:
+                # Told to stop following, but it may follow still: hold the last setpoint.
+                self.setpoint = (self.setpoint[0], 0)
+                self.traj = None
+            else:
+                self._track_actual()  # the drive does not follow setpoints now
             return
         traj = self.traj
         if traj is not None:
@@ -253,7 +258,8 @@ class Axis:
             self._cmd = (p, v, a)
             if traj_t >= traj.duration:
                 self.traj = None
-                if self.state in (AxisState.MOVING, AxisState.STOPPING):
+                # A move or stop ends here; a sequence's stop (disable, a fault) goes on.
+                if self._task is None and self.state in (AxisState.MOVING, AxisState.STOPPING):
                     self.state = AxisState.READY
                     self.moves_done += 1
                     self.finished_seq = self.active_seq

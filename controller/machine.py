@@ -28,7 +28,7 @@ from controller.axis import Axis, AxisState, group_outcome
 from controller.drive.cia402 import Command
 from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.session import Session, merge_reports
-from controller.trajectory import plan_move
+from controller.trajectory import Limits, State, plan_move
 
 log = logging.getLogger(__name__)
 
@@ -119,12 +119,37 @@ class Machine:
         a.check_target(target)
         return target
 
-    def move(self, name: str, target: float, overrides: Mapping | None = None,
-             relative: bool = False) -> Ticket:  # fmt: skip
+    def check_move(self, name: str, target: float, overrides: Mapping | None = None,
+                   relative: bool = False) -> tuple[float, Limits, float]:  # fmt: skip
+        """(absolute target, limits, planned duration) of a move, or why it is refused:
+        planned from where the axis is commanded, or stands when not enabled."""
         a = self.session.axis(name)
         limits = a.cfg.capped_limits(**(overrides or {}))
         target = self.target_of(name, target, relative)
-        planned_s = plan_move(a.cmd, target, limits).duration
+        return target, limits, plan_move(self._start(a), target, limits).duration
+
+    def check_jog(self, name: str, velocity: float, overrides: Mapping | None = None) -> Limits:
+        """The limits of a jog, or why it is refused (it runs to the soft limit at most)."""
+        a = self.session.axis(name)
+        limits = a.cfg.capped_limits(**(overrides or {}))
+        if velocity != 0.0 and abs(velocity) <= limits.vmax:
+            edge = a.cfg.soft_limits[1] if velocity > 0 else a.cfg.soft_limits[0]
+            jog = Limits(abs(velocity), limits.amax, limits.jmax, limits.dmax)
+            plan_move(self._start(a), edge, jog)
+        return limits
+
+    def _start(self, a: Axis) -> State:
+        """Where a plan for ``a`` starts: its commanded state, or where it stands."""
+        if a.state in _COMMANDING:
+            return a.cmd
+        if a.position is None:
+            raise CommunicationError(f"axis {a.name}: the drive's position is not known")
+        return State(a.position)
+
+    def move(self, name: str, target: float, overrides: Mapping | None = None,
+             relative: bool = False) -> Ticket:  # fmt: skip
+        a = self.session.axis(name)
+        target, limits, planned_s = self.check_move(name, target, overrides, relative)
         return self._ticket("move", (a,), {a.name: target}, planned_s,
                             lambda: a.move(target, limits))  # fmt: skip
 
@@ -132,16 +157,17 @@ class Machine:
                   relative: bool = False) -> Ticket:  # fmt: skip
         """A coordinated move (plan_sync): the axes start and arrive together."""
         axes = [self.session.axis(n) for n in targets]
-        absolute = {a.name: self.target_of(a.name, targets[a.name], relative) for a in axes}
-        limits = {a.name: a.cfg.capped_limits(**(overrides or {})) for a in axes}
-        planned_s = max(plan_move(a.cmd, absolute[a.name], limits[a.name]).duration
-                        for a in axes)  # fmt: skip
+        checked = {a.name: self.check_move(a.name, targets[a.name], overrides, relative)
+                   for a in axes}  # fmt: skip
+        absolute = {n: c[0] for n, c in checked.items()}
+        limits = {n: c[1] for n, c in checked.items()}
+        planned_s = max(c[2] for c in checked.values())
         return self._ticket("move_sync", tuple(axes), dict(absolute), planned_s,
                             lambda: self.runtime.move_sync(absolute, limits).seq)  # fmt: skip
 
     def jog(self, name: str, velocity: float, overrides: Mapping | None = None) -> Ticket:
         a = self.session.axis(name)
-        limits = a.cfg.capped_limits(**(overrides or {}))
+        limits = self.check_jog(name, velocity, overrides)
         return self._ticket("jog", (a,), {a.name: None}, None, lambda: a.jog(velocity, limits))
 
     def stop(self, names: list[str] | None = None, quick: bool = False) -> list[Ticket]:

@@ -177,7 +177,7 @@ def _do_move(args: argparse.Namespace) -> int:
         return machine.move(axis_cfg.name, parsed, overrides, args.relative)
 
     def check(machine: Machine) -> None:
-        machine.target_of(axis_cfg.name, parsed, args.relative)
+        machine.check_move(axis_cfg.name, parsed, overrides, args.relative)
 
     return _run_direct(args, cfg, [axis_cfg.name], check, give)
 
@@ -201,7 +201,7 @@ def _do_move_sync(args: argparse.Namespace, targets: dict[str, float]) -> int:
 
     def check(machine: Machine) -> None:
         for name, target in targets.items():
-            machine.target_of(name, target, args.relative)
+            machine.check_move(name, target, overrides, args.relative)
 
     return _run_direct(args, cfg, list(targets), check, give)
 
@@ -235,7 +235,10 @@ def _do_jog(args: argparse.Namespace) -> int:
     def give(machine: Machine) -> Ticket:
         return machine.jog(axis_cfg.name, args.velocity, overrides)
 
-    return _run_direct(args, cfg, [axis_cfg.name], lambda _m: None, give)
+    def check(machine: Machine) -> None:
+        machine.check_jog(axis_cfg.name, args.velocity, overrides)
+
+    return _run_direct(args, cfg, [axis_cfg.name], check, give)
 
 
 def _prepare(args: argparse.Namespace) -> tuple[Config, AxisConfig, Limits]:

@@ -1,0 +1,260 @@
+"""Every way a command or the service ends, and hostile-but-typed limits, read off the frame
+trace each run records (can.Logger, read back with python-can and the DBC): the last
+controlword sent is never 0x0F (enable operation), and no setpoint the drive followed
+stepped further than vmax x period."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.test_service import Service, workdir
+from tests.tracecheck import controlwords, max_setpoint_step, read
+
+ROOT = Path(__file__).resolve().parents[1]
+PERIOD_S = 0.002
+COUNTS_PER_MM = 1000.0
+VMAX = 100.0
+
+
+def _config(tmp_path: Path, **replace: str) -> Path:
+    text = (ROOT / "config.toml").read_text()
+    text = text.replace('channel = "motion0"', f'channel = "exit-{tmp_path.name}"')
+    text = text.replace("/run/motiond/motiond.sock", str(tmp_path / "none.sock"))
+    for old, new in replace.items():
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "config.toml"
+    path.write_text(text)
+    return path
+
+
+def _motion(config: Path, *args: str, **popen: object) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "controller.cli.main", "--config", str(config), *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **popen,
+    )  # type: ignore[call-overload]
+
+
+def _wait_moving(trace: Path, proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Until the trace shows a setpoint 2 mm along (the logger flushes in chunks)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        assert proc.poll() is None, proc.communicate()
+        if trace.exists():
+            for data in re.findall(r" 201#([0-9A-F]{16})", trace.read_text()):
+                if abs(int.from_bytes(bytes.fromhex(data[:8]), "little", signed=True)) > 2000:
+                    return
+        time.sleep(0.02)
+    raise AssertionError("the move never started")
+
+
+def _check_trace(trace: Path, vmax: float = VMAX, controlled: bool = True) -> None:
+    frames = read(trace)
+    words = controlwords(frames)
+    if controlled:
+        assert words, "no controlword was sent"
+    assert not words or words[-1] != 0x0F, [hex(w) for w in words[-5:]]
+    _sent, step = max_setpoint_step(frames)
+    assert step <= vmax * COUNTS_PER_MM * PERIOD_S + 1, step
+
+
+# -- direct mode -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "controlled"),
+    [
+        (["move", "20"], 0, True),  # the normal end
+        (["jog", "-30", "--for", "0.3"], 0, True),
+        (["move", "--relative", "1500"], 2, False),  # refused once the position is read
+    ],
+)
+def test_a_command_that_ends_leaves_the_drive_off(args, code, controlled, tmp_path: Path):
+    trace = tmp_path / "t.log"
+    proc = _motion(_config(tmp_path), *args, "--trace", str(trace))
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    _check_trace(trace, controlled=controlled)
+    if not controlled:
+        assert not controlwords(read(trace)) and "soft limits" in err  # nothing was enabled
+
+
+def test_a_fault_after_enabling_leaves_the_drive_off(tmp_path: Path) -> None:
+    config = _config(tmp_path, **{"following_error = 1.0": "following_error = 0.001"})
+    trace = tmp_path / "t.log"
+    proc = _motion(config, "move", "200", "--trace", str(trace))
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 3 and "following error" in err, err
+    _check_trace(trace)
+    assert controlwords(read(trace))[-1] == 0x06  # stopped under control, then shut down
+
+
+def test_no_drive_on_the_bus_exits_4_and_enables_nothing(tmp_path: Path) -> None:
+    config = _config(tmp_path, **{"enabled = true": "enabled = false"})
+    trace = tmp_path / "t.log"
+    proc = _motion(config, "move", "20", "--trace", str(trace))
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 4 and "no reply" in err, err
+    assert not controlwords(read(trace))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_mid_move_stops_under_control_and_leaves_the_drive_off(signum, tmp_path):
+    trace = tmp_path / "t.log"
+    proc = _motion(_config(tmp_path), "move", "500", "--json", "--trace", str(trace))
+    _wait_moving(trace, proc)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signum, err
+    assert "stopped under control" in err
+    report = json.loads(out)
+    assert report["outcome"] == "interrupted" and 2.0 < report["final_position"] < 500.0
+    _check_trace(trace)
+    assert controlwords(read(trace))[-1] == 0x06
+
+
+# -- hostile limits --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["move", "10", "--dmax", "1e-12"], "dmax"),  # once: a 10 mm step in one cycle
+        (["move", "10", "--jmax", "1e-300"], "jmax"),
+        (["move", "10", "--amax", "1e-300"], "amax"),  # once: exit 1, drive left enabled
+        (["move", "10", "--vmax", "5e-324"], "vmax"),
+        (["move", "10", "--vmax", "1e-300"], "vmax"),  # once: a move of 1e301 s
+        (["move", "10", "--vmax", "1e-7"], "more than"),  # in proportion, but 1e8 s long
+        (["move", "10", "--amax", "1e300"], "exceeds the axis"),
+        (["move", "10", "--jmax", "5e-324", "--amax", "1e-300"], "Limits"),
+        (["jog", "1e-300"], "vmax"),
+        (["jog", "1e-5"], "more than"),  # to the soft limit: 1e8 s
+        (["move", "x=1", "--dmax", "1e-12"], "dmax"),
+    ],
+)
+def test_hostile_limits_exit_2_and_send_nothing(args, named, tmp_path: Path) -> None:
+    trace = tmp_path / "t.log"
+    proc = _motion(_config(tmp_path), *args, "--trace", str(trace))
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and named in err, (proc.returncode, err)
+    assert not trace.exists() or not controlwords(read(trace))
+
+
+@pytest.mark.parametrize(
+    ("args", "vmax"),
+    [
+        (["move", "1", "--jmax", "100"], VMAX),  # vmax*jmax/amax^2 = 0.01
+        (["move", "2", "--vmax", "30", "--dmax", "2"], 30.0),  # dmax/amax = 0.002
+    ],
+)
+def test_lowered_limits_in_odd_ratios_move_within_them(args, vmax, tmp_path: Path) -> None:
+    trace = tmp_path / "t.log"
+    proc = _motion(_config(tmp_path), *args, "--json", "--trace", str(trace))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    report = json.loads(out)
+    assert report["actual_position"] == pytest.approx(float(args[1]), abs=0.01)
+    _check_trace(trace, vmax=vmax)
+
+
+# -- reports ---------------------------------------------------------------------------------
+
+
+def test_reports_of_single_and_coordinated_moves_plain_and_json(tmp_path: Path) -> None:
+    text = (ROOT / "config.toml").read_text()
+    _head, axis = text.split("[[axis]]", 1)
+    axis, _sim = axis.split("[simulator]", 1)
+    more = "".join(
+        "[[axis]]" + axis.replace('name = "x"', f'name = "{n}"').replace("node_id = 1",
+                                                                           f"node_id = {i}")
+        for i, n in ((2, "y"), (3, "z"))
+    )  # fmt: skip
+    config = _config(tmp_path)
+    config.write_text(config.read_text().replace("[simulator]", more + "[simulator]", 1))
+    for args in (["move", "3"], ["move", "x=1", "y=2", "z=3"]):
+        proc = _motion(config, *args)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err  # a coordinated plain report once crashed (exit 1)
+        lines = out.splitlines()
+        assert len(lines) == len(args) - 1 and all(" at " in line for line in lines), out
+        proc = _motion(config, *args, "--json")
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        report = json.loads(out)
+        assert report["outcome"] == "done" and report["faults"] == []
+    assert report["final_position"] == {"x": 1.0, "y": 2.0, "z": 3.0}
+
+
+# -- the service -----------------------------------------------------------------------------
+
+
+def test_the_service_refuses_hostile_limits_and_lives_on() -> None:
+    d = workdir()
+    svc = Service(d)
+    try:
+        with svc.client() as c:
+            for op, fields in (("jog", {"velocity": 50.0, "amax": 1e-300}),
+                               ("jog", {"velocity": 1e-300}),
+                               ("move", {"target": 10.0, "dmax": 1e-12}),
+                               ("move", {"target": 10.0, "vmax": 5e-324}),
+                               ("move", {"targets": {"x": 1.0}, "jmax": 1e-300})):  # fmt: skip
+                with pytest.raises(Exception, match="Limits") as err:
+                    c.call(op, **fields)
+                assert getattr(err.value, "exit_code", None) == 2, err.value
+            status = c.call("status")["axes"][0]
+            assert status["axis_state"] == "READY" and not status["moving"]
+            given = c.call("move", target=5.0)
+            assert c.call("wait", seq=given["seq"], timeout_s=20.0)["outcome"] == "done"
+    finally:
+        code, err = svc.stop()
+    assert code == 0, err
+
+
+def test_the_loop_process_switches_off_when_the_service_dies(tmp_path: Path) -> None:
+    """SIGKILL to the server process only: the loop process loses its pipe, stops the axis
+    under control and shuts the drive down before it exits."""
+    d = workdir()
+    trace = tmp_path / "svc.log"
+    svc = Service(d, trace=trace)
+    try:
+        with svc.client() as c:
+            c.call("move", target=600.0)
+            loop_pid = c.call("status")["loop"]["pid"]
+        _wait_moving(trace, svc.proc)
+        os.kill(svc.proc.pid, signal.SIGKILL)
+        svc.proc.wait(timeout=10)
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end and _alive(loop_pid):
+            time.sleep(0.05)
+        assert not _alive(loop_pid), "the loop process did not end"
+    finally:
+        svc.notify.close()
+        shutil.rmtree(d, ignore_errors=True)
+    _check_trace(trace)
+    assert controlwords(read(trace))[-1] == 0x06
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie (the killed parent never reaps it) has ended too.
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
