@@ -1,6 +1,6 @@
 """The control loop at 1 kHz with one axis moving, beside a plain ``time.sleep(period)`` loop.
 
-    python bench/bench_loop.py [--seconds 60] [--period-ms 1] [--load]
+    python bench/bench_loop.py [--seconds 60] [--period-ms 1] [--load] [--guard]
 
 All run in this process, one after the other, for the same time. The baseline wakes with
 ``time.sleep(period)``; its lateness is each wake's delay past the time it asked for (its
@@ -11,7 +11,8 @@ empty), so the work it shows is the bus's share of ours.
 Ours runs the whole controller (SYNC + RPDO1 out, the embedded virtual drive answering,
 supervision, trajectory) on back-and-forth moves. ``--load`` keeps the other core busy with a
 spinning process for the whole run. Reports lateness p50/p99/max, missed deadlines, work per
-cycle, CPU as % of one core, and the ratio of the p99s.
+cycle, CPU as % of one core, and the ratio of the p99s; first, the setpoint guard's cost per
+axis-cycle (``--guard``: only that).
 """
 
 from __future__ import annotations
@@ -30,8 +31,10 @@ import numpy as np
 from controller.clock import MonotonicClock
 from controller.config import parse
 from controller.drive.wire import Wire
+from controller.guard import SetpointGuard
 from controller.loop import Loop
 from controller.session import Session, open_bus
+from controller.trajectory import State, plan_move
 
 
 def _cpu_s() -> float:
@@ -180,6 +183,44 @@ def controller_loop(period_ms: float, seconds: float, n_axes: int = 1,
     return result
 
 
+def guard_cost(period_ms: float, batches: int = 2000, batch: int = 100) -> dict:
+    """The setpoint guard's cost per axis-cycle: ``SetpointGuard.check`` on the setpoints of
+    real moves (back and forth, with stops), timed in batches, beside a baseline in the same
+    run: a call of the same shape that checks nothing (the cost of calling at all)."""
+    axis = parse({"bus": {"channel": "bench-guard"}}).axes[0]
+    period_s = period_ms / 1e3
+    guard = SetpointGuard(axis.limits, axis.soft_limits, period_s, axis.counts_per_unit)
+    points: list[tuple[float, float, float]] = []
+    state = State(0.0)
+    for target in (300.0, -200.0, 5.0, 0.0):
+        traj = plan_move(state, target, axis.limits)
+        points += [traj.at(k * period_s)[:3] for k in range(1, int(traj.duration / period_s) + 2)]
+        state = State(target)
+
+    def nothing(p: float, v: float, a: float) -> None:
+        return None
+
+    def run(check) -> np.ndarray:
+        out = np.empty(batches)
+        k = 0
+        for i in range(batches):
+            chunk = [points[(k + j) % len(points)] for j in range(batch)]
+            k += batch
+            if check is guard.check:
+                guard.reset(*points[(k - batch - 1) % len(points)])
+            t0 = time.perf_counter_ns()
+            for p, v, a in chunk:
+                check(p, v, a)
+            out[i] = (time.perf_counter_ns() - t0) / batch
+        return out
+
+    guard.reset(*points[0])
+    refused = sum(guard.check(*sp) is not None for sp in points[1:])  # 0: all real setpoints
+    base, ours = run(nothing), run(guard.check)
+    return {"guard_ns": np.percentile(ours, [50, 99]), "call_ns": np.percentile(base, [50, 99]),
+            "setpoints": len(points), "refused": refused}  # fmt: skip
+
+
 def _pct(ns: np.ndarray) -> dict:
     p50, p99 = np.percentile(ns, [50, 99])
     return {"p50": round(p50 / 1e3, 1), "p99": round(p99 / 1e3, 1),
@@ -216,7 +257,16 @@ def main() -> None:
     ap.add_argument("--load", action="store_true", help="keep the other core busy")
     ap.add_argument("--axes", help="e.g. 1,2,4,8: the controller alone with that many axes, "
                     "one after the other (no plain-sleep baseline)")  # fmt: skip
+    ap.add_argument("--guard", action="store_true", help="only the setpoint guard's cost")
     args = ap.parse_args()
+    guard = guard_cost(args.period_ms)
+    g, c = guard["guard_ns"], guard["call_ns"]
+    print(f"setpoint guard per axis-cycle ({guard['setpoints']} setpoints of 4 moves, "
+          f"{guard['refused']} refused): p50 {g[0] / 1e3:.2f} us, p99 {g[1] / 1e3:.2f} us; "
+          f"an empty call of the same shape p50 {c[0] / 1e3:.2f} us; the checks themselves "
+          f"{(g[0] - c[0]) / 1e3:.2f} us at p50 (target: the guard under 2 us)")  # fmt: skip
+    if args.guard:
+        return
     if args.axes:
         axes_table(args.period_ms, args.seconds, [int(n) for n in args.axes.split(",")])
         return

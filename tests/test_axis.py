@@ -178,3 +178,45 @@ def test_garbage_frames_are_counted_not_fatal() -> None:
             s.run_until(lambda: False, 0.002)
         assert s.runtime.malformed_frames > 0
         assert s.run_until(lambda: ax.moves_done == 1 or bool(ax.faults), 10.0)
+
+
+def test_tpdo2_every_is_written_to_the_drive() -> None:
+    """loop.tpdo2_every reaches the drive as TPDO2's transmission type (0x1801:02, every N
+    SYNCs), not only the embedded simulator's constructor."""
+    rec = Recorder()
+    cfg = make_config()
+    cfg = type(cfg)(cfg.bus, type(cfg.loop)(cfg.loop.period_ms, "off", 4), cfg.service,
+                    cfg.axes, cfg.simulator, cfg.source)  # fmt: skip
+    with Session(cfg, clock=SimClock(), trace=rec) as s:
+        assert s.run_until(s.ready, 5.0)
+        writes = [f for f in rec.decoded("SDO_Request") if f["SDO_Index"] == 0x1801]
+        assert [(f["SDO_Subindex"], f["SDO_Data"]) for f in writes] == [(2, 4)]
+        assert s.sim.drives["x"].od[(0x1801, 2)].value == 4  # type: ignore[union-attr]
+        first = len(rec.frames)
+        s.run_until(lambda: False, 0.2)
+        names = [rec_name for rec_name in _names(rec.frames[first:])]
+        assert names.count("TPDO1") == pytest.approx(4 * names.count("TPDO2"), abs=4)
+
+
+def _names(frames) -> list[str]:
+    wire = Wire([1])
+    return [d[0] for d in (wire.decode(m) for m in frames) if d is not None]
+
+
+def test_receive_errors_are_counted_and_shown() -> None:
+    import can
+
+    with _session() as s:
+        recv = s.bus.recv
+        failures = iter([True, True, False])
+
+        def flaky(timeout=None):
+            if next(failures, False):
+                raise can.CanOperationError("receive failed (test)")
+            return recv(timeout)
+
+        s.bus.recv = flaky  # type: ignore[method-assign]
+        s.run_until(lambda: False, 0.02)
+        status = s.status()
+        assert status["loop"]["receive_errors"] == 2 == status["bus"]["receive_errors"]
+        assert not s.axis().faults  # two lost reads are not a lost drive

@@ -119,6 +119,17 @@ def test_bad_input_exits_2_and_sends_nothing(args, message, tmp_path: Path) -> N
         ('[service]\nallowed_groups = "motion"\n', "service.allowed_groups"),
         ("[service]\nsocket = 3\n", "service.socket"),
         ("axis = 3\n", "[[axis]]"),
+        # What bring-up could not write, refused at load (it once failed inside the cycle):
+        ("[loop]\nperiod_ms = 0.333\n[[axis]]\n", "loop.period_ms 0.333 cannot be written"),
+        ("[loop]\nperiod_ms = 0.2505\n[[axis]]\n", "loop.period_ms"),
+        ("[[axis]]\nsdo_writes = [[0x2000, 0, 1, 300]]\n", "sdo_writes[0].value"),
+        ("[[axis]]\nsdo_writes = [[0x2000, 0, 2, -40000]]\n", "sdo_writes[0].value"),
+        ("[[axis]]\nsdo_writes = 5\n", "sdo_writes"),
+        ("[bus]\nchannel = 'x'\n", "no [[axis]] table"),  # no silent built-in axis on node 1
+        ("[bus]\ninterface = 'nonsense'\n[[axis]]\n", "not a python-can interface"),
+        ("[bus]\ninterface = 'socketcan'\n[[axis]]\n", "simulator.enabled"),
+        ("[[axis]]\ndmax = 1e-9\n", "axis[0] vmax/amax/dmax/jmax"),
+        ("[[axis]]\namax = 1e12\n", "axis[0] vmax/amax/dmax/jmax"),
     ],
 )
 def test_broken_config_exits_2_naming_the_key(text: str, message: str, tmp_path: Path) -> None:
@@ -147,3 +158,13 @@ def test_service_commands_without_a_service_exit_4(tmp_path: Path) -> None:
         r = motion("--config", str(config), *args)
         assert r.returncode == 4, (args, r.stderr)
         assert "needs motiond" in r.stderr
+
+
+def test_sdo_writes_as_the_readme_shows_them(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text("[[axis]]\nsdo_writes = [[0x2000, 1, 2, -5], {index = 0x2001, value = 7}]\n")
+    r = motion("--config", str(path), "check")
+    assert r.returncode == 0, r.stderr
+    from controller.config import load
+
+    assert load(str(path)).axes[0].sdo_writes == ((0x2000, 1, 2, -5), (0x2001, 0, 4, 7))
