@@ -258,3 +258,39 @@ def _alive(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
     except OSError:
         return False
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_to_a_client_waiting_on_the_service_stops_its_move(signum) -> None:
+    """Ctrl-C once crashed the client (`KeyError: 'stops'`: it read the interrupted wait's
+    reply as the stop's); replies are matched to requests by id now."""
+    d = workdir()
+    svc = Service(d)
+    try:
+        proc = _motion(svc.config, "move", "600")
+        with svc.client() as c:
+            end = time.monotonic() + 20.0
+            while not c.call("status")["axes"][0]["moving"]:
+                assert time.monotonic() < end and proc.poll() is None, proc.communicate()
+                time.sleep(0.02)
+            proc.send_signal(signum)
+            _out, err = proc.communicate(timeout=30)
+            assert proc.returncode == 128 + signum, err
+            assert "stopped under control" in err and "internal" not in err
+            axis = c.call("status")["axes"][0]
+            assert not axis["moving"] and axis["axis_state"] == "READY"
+            assert 0.0 < axis["commanded_position"] < 600.0
+    finally:
+        code, err = svc.stop()
+        shutil.rmtree(d, ignore_errors=True)
+    assert code == 0, err
+
+
+def test_the_service_with_no_drive_exits_4_and_enables_nothing(tmp_path: Path) -> None:
+    config = _config(tmp_path, **{"enabled = true": "enabled = false"})
+    trace = tmp_path / "svc.log"
+    proc = subprocess.run([sys.executable, "-m", "controller.service.main", "--config",
+                           str(config), "--trace", str(trace)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 4 and "no drive answers" in proc.stderr, proc.stderr
+    assert not controlwords(read(trace))

@@ -267,22 +267,26 @@ def _follow_via_service(client: Client, args: argparse.Namespace, unit: str,
     for_s = getattr(args, "for_s", None)
     t0 = time.monotonic()
     try:
-        while True:
-            if for_s is not None and time.monotonic() - t0 >= for_s:
-                seq = client.call("stop", axis=axis)["stops"][0]["seq"]
-                for_s = None
-            r = client.call("wait", seq=seq, timeout_s=0.1)
-            if r["done"]:
-                break
-            ax = r["axis"] if "axis" in r else r["axes"][0]
-            frac = (time.monotonic() - t0) / planned if planned else None
-            progress.show(ax["name"], unit, ax["position"], ax["velocity"], frac)
-    except KeyboardInterrupt:
+        with _signals_interrupt():
+            while True:
+                if for_s is not None and time.monotonic() - t0 >= for_s:
+                    seq = client.call("stop", axis=axis)["stops"][0]["seq"]
+                    for_s = None
+                r = client.call("wait", seq=seq, timeout_s=0.1)
+                if r["done"]:
+                    break
+                ax = r["axis"] if "axis" in r else r["axes"][0]
+                frac = (time.monotonic() - t0) / planned if planned else None
+                progress.show(ax["name"], unit, ax["position"], ax["velocity"], frac)
+    except KeyboardInterrupt as err:
+        # The reply to the interrupted wait may still come: the client skips it (by id).
         for stop in client.call("stop", axis=axis)["stops"]:
             client.call("wait", seq=stop["seq"], timeout_s=30.0)
         progress.done()
-        print("error: interrupted: stopped under control", file=sys.stderr)
-        return 130
+        signum = getattr(err, "signum", signal.SIGINT)
+        print(f"error: interrupted ({signal.Signals(signum).name}): stopped under control",
+              file=sys.stderr)  # fmt: skip
+        return 128 + signum
     progress.done()
     report = r["report"]
     if axis is not None and given.get("target") is not None:

@@ -70,11 +70,22 @@ class Client:
             except CommunicationError:
                 raise CommunicationError(f"lost the connection to motiond: {err}") from None
         else:
-            reply = self._read()
+            reply = self._reply(rid)
         if reply.get("ok"):
             return reply.get("result")
         error = reply.get("error") or {}
         raise api.motion_error(error.get("code", "internal"), error.get("message", str(reply)))
+
+    def _reply(self, rid: int) -> dict:
+        """The reply to request ``rid``: replies to earlier requests (one whose wait was cut
+        short by Ctrl-C) and events are passed over. A reply without an id is the service
+        refusing the connection or the line: it is ours too."""
+        while True:
+            msg = self._read()
+            if "event" in msg:
+                continue
+            if msg.get("id") == rid or msg.get("id") is None:
+                return msg
 
     def events(self, interval_s: float = 0.1) -> Iterator[dict]:
         """Subscribe and yield status snapshots until the connection closes."""
