@@ -67,7 +67,7 @@ def bench_codec(n: int) -> str:
 def bench_drive(n: int) -> str:
     channel = "bench-protocol"
     bus = can.Bus(interface="virtual", channel=channel)  # alone on its channel: sends go nowhere
-    drive = VirtualDrive(bus, 1)
+    drive = VirtualDrive(bus, 1, premapped=True)
     wire = Wire([1])
     now = [0]
     drive.tick(0)

@@ -21,12 +21,13 @@ from enum import Enum
 
 import can
 
-from controller.config import AxisConfig, LoopConfig, interpolation_period
+from controller.config import AxisConfig, BusConfig, LoopConfig
 from controller.drive.cia402 import ENABLE_PATH, Command, PowerState
-from controller.drive.nmt import NmtCommand, nmt_frame, nmt_state_name
+from controller.drive.nmt import nmt_state_name
 from controller.drive.node import DriveView
 from controller.drive.scaling import Scaling
-from controller.drive.sdo import SdoClient, Transfer
+from controller.drive.sdo import SdoClient
+from controller.drive.startup import DriveStartup, Identity, StartupError
 from controller.drive.wire import Wire
 from controller.errors import DriveFault, InputError
 from controller.faults import Fault, FaultKind
@@ -110,14 +111,6 @@ def group_outcome(outcomes: list[str | None]) -> str | None:
     return "refused" if "refused" in outcomes else "superseded"
 
 
-class StartupError(Exception):
-    """A bring-up step failed; ``kind`` says whether the drive answered at all."""
-
-    def __init__(self, kind: FaultKind, message: str) -> None:
-        super().__init__(message)
-        self.kind = kind
-
-
 class Axis:
     def __init__(
         self,
@@ -127,6 +120,7 @@ class Axis:
         sdo: SdoClient,
         commands: queue.SimpleQueue[QueuedCommand],
         enable: bool = True,
+        bus_cfg: BusConfig | None = None,
     ) -> None:
         """``enable``: bring the drive up to OPERATION_ENABLED by itself; else stop once its
         position is read (DISABLED, nothing written) until ``enable()``."""
@@ -181,7 +175,14 @@ class Axis:
         self._cycles_without_feedback = 0
         self._reaction = _NO_REACTION
         self._ramping = False  # the drive brakes on its own quick-stop ramp
+        self.startup = DriveStartup(cfg, loop_cfg, bus_cfg or BusConfig(), wire, sdo,
+                                    self._queue_frame, lambda: self.now_ns)  # fmt: skip
+        self.identity: Identity | None = None
         self._task: Generator[None, None, None] | None = self._bring_up()
+
+    def _queue_frame(self, frame: can.Message) -> None:
+        """A start-up frame (SDO, NMT) for the next cycle, after the cyclic ones."""
+        self.outbox.append(frame)
 
     @property
     def cmd(self) -> State:
@@ -293,62 +294,34 @@ class Axis:
         deadline = self.now_ns + STEP_TIMEOUT_NS
         while not done():
             if self.now_ns > deadline:
+                why = f" ({self.view.bad_feedback})" if self.view.bad_feedback else ""
                 raise StartupError(
-                    FaultKind.STARTUP_NO_REPLY, f"{what}: no reply within 1 s from node {self.node}"
+                    FaultKind.STARTUP_NO_REPLY,
+                    f"{what}: no reply within 1 s from node {self.node}{why}",
                 )
             yield
 
-    def _sdo(self, transfer: Transfer) -> Generator[None, None, int]:
-        assert transfer.request is not None
-        self.outbox.append(transfer.request)
-        while not transfer.done:
-            yield
-        if transfer.error:
-            kind = FaultKind.STARTUP_NO_REPLY if transfer.timed_out else FaultKind.STARTUP
-            raise StartupError(kind, transfer.error)
-        assert transfer.result is not None
-        return transfer.result
-
     def _bring_up(self) -> Generator[None, None, None]:
-        """Read where the motor is (touching nothing); then, once allowed, the SDO
-        configuration, NMT start and the enable sequence (DESIGN.md "Wire format")."""
-        counts = yield from self._sdo(self.sdo.read(self.node, 0x6064, 0, self.now_ns, True))
+        """Identify the drive and read where the motor is (nothing written); then, once
+        allowed, configure it, NMT start, and the enable sequence (drive.startup)."""
+        ident = yield from self.startup.identify()
+        self.identity = ident
         if self.view.position_counts is None:
-            self.view.position_counts = counts
+            self.view.position_counts = ident.position_counts
         if not self._go:
             self.state = AxisState.DISABLED
             log.info("axis %s: node %d at %.6f %s, not enabled", self.name, self.node,
-                     self.scaling.position(counts), self.cfg.unit)  # fmt: skip
+                     self.scaling.position(ident.position_counts), self.cfg.unit)  # fmt: skip
             while not self._go:
                 yield
         self.state = AxisState.STARTING
-        for index, sub, value, size in self._configuration():
-            yield from self._sdo(self.sdo.write(self.node, index, sub, value, size, self.now_ns))
-        self.outbox.append(nmt_frame(self.wire, NmtCommand.START, self.node))
+        yield from self.startup.configure(self.scaling)
         self._configured = True
         yield from self._wait(lambda: self.view.last_tpdo1_ns is not None, "first TPDO1")
         self._watching = True
         self._watch_since_ns = self.now_ns
         self._cycles_without_feedback = 0
         yield from self._enable()
-
-    def _configuration(self) -> list[tuple[int, int, int, int]]:
-        """The SDO writes of bring-up: (index, subindex, value, size in bytes)."""
-        value, index = interpolation_period(self.loop_cfg.period_ms)
-        lo, hi = sorted(self.scaling.position_counts(x) for x in self.cfg.soft_limits)
-        fe_window = max(1, round(self.cfg.following_error * self.cfg.counts_per_unit * 2))
-        return [
-            (0x6060, 0, 8, 1),  # modes of operation: cyclic synchronous position
-            (0x60C2, 2, index, 1),
-            (0x60C2, 1, value, 1),
-            (0x1006, 0, round(self.loop_cfg.period_ms * 1000), 4),
-            (0x1017, 0, self.cfg.heartbeat_ms, 2),
-            (0x1801, 2, self.loop_cfg.tpdo2_every, 1),  # TPDO2: synchronous, every N SYNCs
-            (0x6065, 0, fe_window, 4),  # the drive's own window: twice ours, a backstop
-            (0x607D, 1, lo, 4),
-            (0x607D, 2, hi, 4),
-            *((i, s, v, n) for i, s, n, v in self.cfg.sdo_writes),
-        ]
 
     def _enable(self) -> Generator[None, None, None]:
         self._track_actual()  # the setpoint starts where the motor is
@@ -450,7 +423,8 @@ class Axis:
                     Fault(
                         FaultKind.FEEDBACK_LOST,
                         f"feedback lost: no TPDO1 from node "
-                        f"{self.node} for {self._cycles_without_feedback} cycles",
+                        f"{self.node} for {self._cycles_without_feedback} cycles"
+                        + (f" ({v.bad_feedback})" if v.bad_feedback else ""),
                     )
                 )
         if v.emcy_count > self._seen_emcy and v.last_emergency is not None:

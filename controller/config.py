@@ -28,6 +28,8 @@ class BusConfig:
     interface: str = "virtual"
     channel: str = "motion0"
     bitrate: int = 1_000_000
+    master_node_id: int = 127  # the controller's own node id: its heartbeat is 0x700 + this
+    master_heartbeat_ms: int = 100  # its heartbeat period; drives watch it (0x1016)
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,8 @@ class AxisConfig:
     following_error: float = 1.0  # user units
     heartbeat_ms: int = 100
     sdo_writes: tuple[tuple[int, int, int, int], ...] = ()  # (index, subindex, size, value)
+    pdo_mapping: str = "dbc"  # "dbc": write the DBC's PDO mapping; "drive": verify it only
+    expect: tuple[tuple[str, int], ...] = ()  # identity (0x1018) the drive must have
 
     @property
     def limits(self) -> Limits:
@@ -96,6 +100,7 @@ class SimulatorConfig:
     friction: float = 2.0  # viscous friction, 1/s
     quick_stop_decel: float = 2e6  # counts/s^2, the drive's own stop ramp
     watchdog_periods: int = 100  # SYNC periods without SYNC before the drive faults (0x8250)
+    premapped: bool = False  # boot with the DBC's PDO mapping instead of CiA 402's predefined
 
 
 @dataclass(frozen=True)
@@ -179,7 +184,8 @@ def _table(key: str, value: Any, known: set[str]) -> dict[str, Any]:
 def _bus(raw: Any) -> BusConfig:
     import can  # the registry of python-can's interfaces
 
-    t = _table("bus", raw, {"interface", "channel", "bitrate"})
+    t = _table("bus", raw, {"interface", "channel", "bitrate", "master_node_id",
+                            "master_heartbeat_ms"})  # fmt: skip
     d = BusConfig()
     interface = _string("bus.interface", t.get("interface", d.interface))
     if interface not in can.interfaces.VALID_INTERFACES:
@@ -190,7 +196,12 @@ def _bus(raw: Any) -> BusConfig:
         interface=interface,
         channel=str(t.get("channel", d.channel)),
         bitrate=_integer("bus.bitrate", t.get("bitrate", d.bitrate), 10_000, 8_000_000),
-    )
+        master_node_id=_integer("bus.master_node_id", t.get("master_node_id",
+                                                            d.master_node_id), 1, 127),
+        master_heartbeat_ms=_integer("bus.master_heartbeat_ms",
+                                     t.get("master_heartbeat_ms", d.master_heartbeat_ms), 10,
+                                     10_000),
+    )  # fmt: skip
 
 
 def _loop(raw: Any) -> LoopConfig:
@@ -221,8 +232,10 @@ def _service(raw: Any) -> ServiceConfig:
 
 _AXIS_KEYS = {
     "name", "node_id", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
-    "jmax", "soft_limits", "following_error", "heartbeat_ms", "sdo_writes",
+    "jmax", "soft_limits", "following_error", "heartbeat_ms", "sdo_writes", "pdo_mapping",
+    "expect",
 }  # fmt: skip
+IDENTITY = {"vendor_id": 1, "product_code": 2, "revision": 3, "serial": 4}  # 0x1018 sub
 
 
 def _axis(i: int, raw: Any) -> AxisConfig:
@@ -271,12 +284,28 @@ def _axis(i: int, raw: Any) -> AxisConfig:
             f"{k}.heartbeat_ms", t.get("heartbeat_ms", d.heartbeat_ms), 10, 10_000
         ),
         sdo_writes=tuple(writes),
-    )
+        pdo_mapping=_choice(f"{k}.pdo_mapping", t.get("pdo_mapping", d.pdo_mapping),
+                            ("dbc", "drive")),
+        expect=_expect(f"{k}.expect", t.get("expect", {})),
+    )  # fmt: skip
     try:
         axis.limits  # noqa: B018 (the planner must be able to use them as a set)
     except PlanningError as err:
         raise ConfigError(f"{k} vmax/amax/dmax/jmax: {err}") from None
     return axis
+
+
+def _choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ConfigError(f"{key} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+    return value
+
+
+def _expect(key: str, value: Any) -> tuple[tuple[str, int], ...]:
+    """The identity a drive must report (0x1018): vendor_id, product_code, revision, serial."""
+    t = _table(key, value, set(IDENTITY))
+    return tuple((name, _integer(f"{key}.{name}", t[name], 0, 2**32 - 1)) for name in IDENTITY
+                 if name in t)  # fmt: skip
 
 
 _SDO_FIELDS = ("index", "subindex", "size", "value")
@@ -305,7 +334,7 @@ def _sdo_write(key: str, w: Any) -> tuple[int, int, int, int]:
 def _simulator(raw: Any) -> SimulatorConfig:
     d = SimulatorConfig()
     numbers = ("kp", "kv", "velocity_bandwidth_hz", "accel_limit", "friction", "quick_stop_decel")
-    t = _table("simulator", raw, {"enabled", "watchdog_periods", *numbers})
+    t = _table("simulator", raw, {"enabled", "watchdog_periods", "premapped", *numbers})
     values: dict[str, Any] = {
         name: _number(f"simulator.{name}", t.get(name, getattr(d, name)),
                       positive=name not in ("kv", "friction"), minimum=0.0)
@@ -313,6 +342,7 @@ def _simulator(raw: Any) -> SimulatorConfig:
     }  # fmt: skip
     return SimulatorConfig(
         enabled=_boolean("simulator.enabled", t.get("enabled", d.enabled)),
+        premapped=_boolean("simulator.premapped", t.get("premapped", d.premapped)),
         watchdog_periods=_integer(
             "simulator.watchdog_periods", t.get("watchdog_periods", d.watchdog_periods), 2, 1000
         ),
@@ -342,6 +372,12 @@ def parse(raw: dict[str, Any], source: str = "<dict>") -> Config:
         dupes = sorted({v for v in values if values.count(v) > 1}, key=str)
         if dupes:
             raise ConfigError(f"axis.{key} must be unique, {dupes[0]!r} is used twice")
+    for a in axes:
+        if a.node_id == bus.master_node_id:
+            raise ConfigError(
+                f"axis {a.name!r} node_id {a.node_id} is bus.master_node_id, the "
+                "controller's own (its heartbeat): give one of them another id"
+            )
     cfg = Config(bus, loop, service, axes, simulator, source)
     if cfg.simulator.enabled and cfg.bus.interface != "virtual":
         raise ConfigError(

@@ -52,18 +52,25 @@ class Runtime:
         # One command queue for every axis, drained at one point of the cycle: commands to
         # several axes apply in the order given, a coordinated move in a single cycle.
         self.commands: queue.SimpleQueue[QueuedCommand] = queue.SimpleQueue()
-        self.axes = {a.name: Axis(a, cfg.loop, self.wire, self.sdo, self.commands, enable)
+        self.axes = {a.name: Axis(a, cfg.loop, self.wire, self.sdo, self.commands, enable, cfg.bus)
                      for a in cfg.axes}  # fmt: skip
         self.groups: list[MoveGroup] = []
         self._by_node = {a.node: a for a in self.axes.values()}
         # The feedback PDOs, every cycle from every axis, go straight into the drive's view
         # (the general decode builds a dict per frame): id -> (length, unpack, apply).
         self._feedback: dict[int, tuple[int, Callable, Callable]] = {}
+        self._feedback_names: dict[int, tuple[str, Axis]] = {}  # for what a bad one is
         for a in self.axes.values():
             for name, apply in (("TPDO1", a.view.on_tpdo1), ("TPDO2", a.view.on_tpdo2)):
                 length, unpack = self.wire.unpacker(name, a.node)
-                self._feedback[self.wire.cob_id(name, a.node)] = (length, unpack, apply)
+                cob_id = self.wire.cob_id(name, a.node)
+                self._feedback[cob_id] = (length, unpack, apply)
+                self._feedback_names[cob_id] = (name, a)
         self._sync = self.wire.encode("SYNC")
+        # The master's own heartbeat, which the drives watch (0x1016): NMT state operational.
+        self._heartbeat = self.wire.heartbeat(cfg.bus.master_node_id, 0x05)
+        self._heartbeat_ns = cfg.bus.master_heartbeat_ms * 1_000_000
+        self._next_heartbeat_ns = 0
         self.malformed_frames = 0
         self.foreign_frames = 0
         self.send_errors = 0
@@ -79,6 +86,9 @@ class Runtime:
         for axis in self.axes.values():
             for msg in axis.frames():
                 ok = self._send(msg) and ok
+        if now_ns >= self._next_heartbeat_ns:
+            self._next_heartbeat_ns = now_ns + self._heartbeat_ns
+            ok = self._send(self._heartbeat) and ok
         self._failing_cycles = 0 if ok else self._failing_cycles + 1
         peer_ns = 0
         if self.after_send is not None:
@@ -224,6 +234,12 @@ class Runtime:
                 decoded = self.wire.decode(msg)
             except MalformedFrame:
                 self.malformed_frames += 1
+                if fast is not None:  # feedback of the wrong shape: say what it means
+                    name, owner = self._feedback_names[msg.arbitration_id]
+                    owner.view.bad_feedback = (
+                        f"{name} from node {owner.node} is {len(msg.data)} bytes, the DBC maps "
+                        f"{fast[0]}: the drive's PDO mapping differs"
+                    )
                 continue
             if decoded is None:
                 self.foreign_frames += 1

@@ -1,10 +1,14 @@
-"""A virtual CiA 402 drive (CSP) that speaks the DBC's frames on any python-can bus.
+"""A virtual CiA 402 drive (CSP) that speaks CANopen on any python-can bus, as a real one does.
 
-It does what a real drive does: boots and sends heartbeats, serves its object dictionary over
-expedited SDO, runs the power state machine from the controlword (the table in
-``controller.drive.cia402``, shared with the master), latches RPDO1 on SYNC and answers with
-TPDO1/TPDO2, and protects itself: SYNC watchdog (EMCY 0x8250), following-error window
-(0x8611), software position limits. Faults are injected for tests and rehearsals.
+It boots pre-operational with the CiA 402 predefined PDO mapping (``sim.od``), so a master
+must map the PDOs it wants; it serves its dictionary over SDO (expedited and segmented, with
+CiA 301's aborts, never answering a received abort), in any NMT state but STOPPED; it runs
+the power state machine from the controlword (the table in ``controller.drive.cia402``,
+shared with the master); synchronous RPDOs take effect at the next SYNC (with or without a
+counter byte), event-driven ones at once; TPDOs go out as their transmission type says. It
+protects itself: a SYNC watchdog (EMCY 0x8250), a heartbeat consumer watching the master
+(0x1016, EMCY 0x8130), a following-error window (0x8611) and software limits. No EMCY is
+sent while STOPPED. Faults are injected for tests and rehearsals.
 
 Time comes from ``now_ns`` arguments, so it runs on a wall clock or on simulated time.
 """
@@ -12,7 +16,6 @@ Time comes from ``now_ns`` arguments, so it runs on a wall clock or on simulated
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import can
 
@@ -28,66 +31,29 @@ from controller.drive.cia402 import (
     command_of,
 )
 from controller.drive.nmt import NmtCommand, NmtState
-from controller.drive.wire import MalformedFrame, Wire, is_data_frame
+from controller.drive.wire import Frame
+from sim import od as od_mod
+from sim.od import Entry, Pdo
 from sim.servo import Servo
 
 log = logging.getLogger(__name__)
 
 FAULTS = ("heartbeat_loss", "feedback_loss", "stall", "emcy", "clear")
 INT32 = (-(2**31), 2**31 - 1)
-
-
-@dataclass
-class Entry:
-    """One object dictionary entry."""
-
-    value: int
-    size: int
-    writable: bool = True
-    signed: bool = False
-    lo: int | None = None
-    hi: int | None = None
-
-
-def _object_dictionary() -> dict[tuple[int, int], Entry]:
-    return {
-        (0x1000, 0): Entry(0x00020192, 4, writable=False),  # device type: CiA 402 servo
-        (0x1006, 0): Entry(0, 4),  # communication cycle period, us
-        (0x1017, 0): Entry(0, 2),  # producer heartbeat time, ms
-        (0x1800, 2): Entry(1, 1, lo=1, hi=240),  # TPDO1 transmission type: every N SYNCs
-        (0x1801, 2): Entry(1, 1, lo=1, hi=240),  # TPDO2 transmission type: every N SYNCs
-        (0x6040, 0): Entry(0, 2),  # controlword
-        (0x6041, 0): Entry(0, 2, writable=False),  # statusword
-        (0x6060, 0): Entry(0, 1, signed=True, lo=-128, hi=127),  # modes of operation
-        (0x6061, 0): Entry(0, 1, writable=False, signed=True),  # modes of operation display
-        (0x6064, 0): Entry(0, 4, writable=False, signed=True),  # position actual value
-        (0x6065, 0): Entry(10_000, 4),  # following error window, counts
-        (0x6066, 0): Entry(10, 2),  # following error time out, ms
-        (0x606C, 0): Entry(0, 4, writable=False, signed=True),  # velocity actual value
-        (0x607D, 1): Entry(INT32[0], 4, signed=True),  # min software position limit
-        (0x607D, 2): Entry(INT32[1], 4, signed=True),  # max software position limit
-        (0x60C2, 1): Entry(2, 1),  # interpolation time period value
-        (0x60C2, 2): Entry(-3, 1, signed=True, lo=-6, hi=0),  # interpolation time index
-        (0x60F4, 0): Entry(0, 4, writable=False, signed=True),  # following error actual
-    }
+_SETPOINT_OBJECTS = ((0x607A, 0), (0x60B1, 0))
+_LIVE_POWER = (PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE)
 
 
 class VirtualDrive:
     """One simulated drive on ``bus`` answering as node ``node_id``."""
 
-    def __init__(
-        self,
-        bus: can.BusABC,
-        node_id: int = 1,
-        cfg: SimulatorConfig | None = None,
-        *,
-        start_position: int = 0,
-    ) -> None:
+    def __init__(self, bus: can.BusABC, node_id: int = 1, cfg: SimulatorConfig | None = None,
+                 *, start_position: int = 0, premapped: bool | None = None) -> None:  # fmt: skip
         self.bus = bus
         self.node = node_id
         self.cfg = cfg or SimulatorConfig()
-        self.wire = Wire([node_id])
-        self.od = _object_dictionary()
+        self.premapped = self.cfg.premapped if premapped is None else premapped
+        self.od = od_mod.dictionary(node_id, self.premapped)
         self.servo = Servo(self.cfg, float(start_position))
         self.nmt = NmtState.BOOT_UP
         self.state = PowerState.NOT_READY_TO_SWITCH_ON
@@ -100,29 +66,34 @@ class VirtualDrive:
         self._target = float(start_position)  # latched setpoint, counts
         self._prev_target = float(start_position)
         self._velocity_ff = 0.0
-        self._pending: tuple[int, int] | None = None  # RPDO1 received since the last SYNC
+        self._fresh_setpoint = False  # a setpoint came since the last SYNC
+        self._pending: list[tuple[Pdo, tuple]] = []  # synchronous RPDOs, applied at SYNC
         self._last_sync_ns: int | None = None
         self._physics_ns: int | None = None  # the motor's physics ran up to here
         self._last_heartbeat_ns: int | None = None
+        self._master_heard_ns: int | None = None  # the heartbeat consumer's last beat
         self._fe_since_ns: int | None = None
         self._booted = False
         self._period_s: float | None = None  # see period_s
-        # The frames of every cycle, signals by position (wire.CYCLIC_SIGNALS); received ones
-        # go straight to their handlers: id -> (length, handler).
-        self._encode_tpdo1 = self.wire.encoder("TPDO1", node_id)
-        self._encode_tpdo2 = self.wire.encoder("TPDO2", node_id)
-        length, self._unpack_rpdo1 = self.wire.unpacker("RPDO1", node_id)
-        self._cyclic = {
-            self.wire.cob_id("SYNC", 0): (0, lambda _data, now_ns: self._on_sync(now_ns)),
-            self.wire.cob_id("RPDO1", node_id): (length, self._on_rpdo1),
-        }
+        self._segment: dict | None = None  # a segmented SDO transfer under way
+        self._compile()
 
-    # -- time and frames ---------------------------------------------------------------------
+    # -- the dictionary and its PDOs ---------------------------------------------------------
+
+    def _compile(self) -> None:
+        """Work out the PDOs (and the SYNC period) once per change of the dictionary: frames
+        of every cycle then go straight to their handlers."""
+        self._period_s = None
+        self._rpdos = {p.cob_id: p for p in od_mod.compile_pdos(self.od, tpdo=False)}
+        self._tpdos = od_mod.compile_pdos(self.od, tpdo=True)
+        self._sync_id = 0x080
+        self._sdo_id = 0x600 + self.node
+        self._nmt_id = 0x000
+        self._heartbeat_watch = self.od[(0x1016, 1)].value
 
     @property
     def period_s(self) -> float:
-        """The SYNC period the master configured (0x1006, else 0x60C2), worked out once per
-        change of the dictionary: it is needed several times a cycle."""
+        """The SYNC period the master configured (0x1006, else 0x60C2)."""
         if self._period_s is None:
             us = self.od[(0x1006, 0)].value
             if us:
@@ -132,38 +103,64 @@ class VirtualDrive:
                 self._period_s = value * 10.0**index if value else 0.002
         return self._period_s
 
+    # -- frames in ---------------------------------------------------------------------------
+
     def handle(self, msg: can.Message, now_ns: int) -> None:
         """React to one received frame; malformed or foreign frames are counted, never fatal."""
-        fast = self._cyclic.get(msg.arbitration_id)
-        if fast is not None and is_data_frame(msg, fast[0]):
-            fast[1](msg.data, now_ns)
-            return
-        try:
-            decoded = self.wire.decode(msg)
-        except MalformedFrame as err:
-            self.malformed += 1
-            log.debug("node %d ignores %s", self.node, err)
-            return
-        if decoded is None:
+        if msg.is_error_frame or msg.is_extended_id:
             self.unknown += 1
             return
-        name, _node, sig = decoded  # SYNC and RPDO1, well formed, took the fast path above
-        if name == "NMT":
-            if sig["NMT_Node"] in (0, self.node):
-                self._on_nmt(sig["NMT_Command"], now_ns)
-        elif self.nmt == NmtState.STOPPED:
-            return  # a stopped node only listens to NMT
-        elif name == "RPDO2" and self.nmt == NmtState.OPERATIONAL:
-            self._on_controlword(sig["Controlword"], now_ns)
-        elif name == "SDO_Request":
-            self._on_sdo(sig)
+        cob, data = msg.arbitration_id, msg.data
+        if msg.is_remote_frame:
+            self.unknown += 1
+        elif cob == self._sync_id:
+            if len(data) <= 1:  # with or without the counter byte (0x1019)
+                self._on_sync(now_ns)
+            else:
+                self.malformed += 1
+        elif cob in self._rpdos:
+            self._on_rpdo(self._rpdos[cob], data, now_ns)
+        elif cob == self._nmt_id:
+            if len(data) == 2:
+                if data[1] in (0, self.node):
+                    self._on_nmt(data[0], now_ns)
+            else:
+                self.malformed += 1
+        elif self._heartbeat_watch and cob == 0x700 + (self._heartbeat_watch >> 16):
+            self._master_heard_ns = now_ns
+        elif cob == self._sdo_id:
+            if len(data) != 8:
+                self.malformed += 1
+            elif self.nmt != NmtState.STOPPED:
+                self._on_sdo(bytes(data), now_ns)
+        else:
+            self.unknown += 1
 
-    def _on_rpdo1(self, data: bytes | bytearray, now_ns: int) -> None:
-        if self.nmt == NmtState.OPERATIONAL:  # latched by the next SYNC
-            self._pending = self._unpack_rpdo1(data)
+    def _on_rpdo(self, pdo: Pdo, data: bytes | bytearray, now_ns: int) -> None:
+        if len(data) != pdo.layout.size:
+            self.malformed += 1
+            return
+        if self.nmt != NmtState.OPERATIONAL:
+            return
+        values = pdo.layout.unpack(data)
+        if pdo.synchronous:
+            self._pending.append((pdo, values))  # latched by the next SYNC
+        else:
+            self._apply(pdo, values, now_ns)
+
+    def _apply(self, pdo: Pdo, values: tuple, now_ns: int) -> None:
+        for key, entry, value in zip(pdo.keys, pdo.entries, values, strict=True):
+            entry.value = value
+            if key == (0x6040, 0):
+                self._on_controlword(value, now_ns)
+            elif key in _SETPOINT_OBJECTS:
+                self._fresh_setpoint = True
+
+    # -- time --------------------------------------------------------------------------------
 
     def tick(self, now_ns: int) -> None:
-        """Time-driven duties: boot-up, heartbeat, SYNC watchdog."""
+        """Time-driven duties: boot-up, heartbeat (producer and consumer), SYNC watchdog,
+        event-driven TPDOs."""
         if not self._booted:
             self._booted = True
             self._boot(now_ns)
@@ -174,13 +171,19 @@ class VirtualDrive:
             and (self._last_heartbeat_ns is None or now_ns - self._last_heartbeat_ns >= hb_ms * 1e6)
         ):
             self._last_heartbeat_ns = now_ns
-            self._send("Heartbeat", NMT_State=int(self.nmt))
-        if (
-            self.state in (PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE)
-            and self._last_sync_ns is not None
-            and now_ns - self._last_sync_ns > self.cfg.watchdog_periods * self.period_s * 1e9
-        ):
-            self._fault(0x8250, "no SYNC: setpoint watchdog")
+            self._send(0x700 + self.node, bytes([int(self.nmt)]))
+        if self.state in _LIVE_POWER:
+            if (
+                self._last_sync_ns is not None
+                and now_ns - self._last_sync_ns > self.cfg.watchdog_periods * self.period_s * 1e9
+            ):
+                self._fault(0x8250, "no SYNC: setpoint watchdog")
+            consumer_ms = self._heartbeat_watch & 0xFFFF
+            if (consumer_ms and self._master_heard_ns is not None
+                    and now_ns - self._master_heard_ns > consumer_ms * 1e6):  # fmt: skip
+                self._fault(0x8130, "heartbeat of the master lost")
+        if self.nmt == NmtState.OPERATIONAL:
+            self._send_event_tpdos(now_ns)
         self._coast(now_ns)
 
     def _coast(self, now_ns: int) -> None:
@@ -194,12 +197,9 @@ class VirtualDrive:
             self._step_physics(self.period_s, setpoint=False)
         self._physics_ns += steps * period_ns
 
-    def _send(self, name: str, **signals: int) -> None:
-        self._send_frame(self.wire.encode(name, self.node, **signals))
-
-    def _send_frame(self, frame: can.Message) -> None:
+    def _send(self, cob_id: int, data: bytes) -> None:
         try:
-            self.bus.send(frame, timeout=0)
+            self.bus.send(Frame.standard(cob_id, data), timeout=0)
         except can.CanError as err:
             log.warning("virtual drive %d: send failed: %s", self.node, err)
 
@@ -207,7 +207,7 @@ class VirtualDrive:
 
     def _boot(self, now_ns: int) -> None:
         self.nmt = NmtState.BOOT_UP
-        self._send("Heartbeat", NMT_State=int(NmtState.BOOT_UP))
+        self._send(0x700 + self.node, bytes([int(NmtState.BOOT_UP)]))
         self.nmt = NmtState.PRE_OPERATIONAL
         self.state = PowerState.SWITCH_ON_DISABLED
         self._last_heartbeat_ns = now_ns
@@ -216,22 +216,25 @@ class VirtualDrive:
         if command == NmtCommand.START:
             self.nmt = NmtState.OPERATIONAL
         elif command == NmtCommand.STOP:
-            self.nmt = NmtState.STOPPED
-            if self.state == PowerState.OPERATION_ENABLED:
+            if self.state in _LIVE_POWER:
                 self._fault(0x8130, "stopped by NMT while enabled")
+            self.nmt = NmtState.STOPPED
         elif command == NmtCommand.PRE_OPERATIONAL:
             self.nmt = NmtState.PRE_OPERATIONAL
+            self._pending.clear()
         elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
             # Reset node restores the whole dictionary, reset communication only 0x1000-0x1FFF;
             # either way the drive reboots with its power stage off (the motor stays put).
-            defaults = _object_dictionary()
+            defaults = od_mod.dictionary(self.node, self.premapped)
             for key, entry in defaults.items():
                 if command == NmtCommand.RESET_NODE or key[0] < 0x2000:
                     self.od[key] = entry
-            self._period_s = None
+            self._compile()
             self.state = PowerState.NOT_READY_TO_SWITCH_ON
             self.controlword = 0
-            self._pending = None
+            self._pending.clear()
+            self._segment = None
+            self._master_heard_ns = None
             self._last_heartbeat_ns = None
             self._boot(now_ns)
 
@@ -245,7 +248,8 @@ class VirtualDrive:
             if rising_reset and not self._fault_persists():
                 self.state = PowerState.SWITCH_ON_DISABLED
                 self.fault_code = None
-                self._send("EMCY", ErrorCode=0, ErrorRegister=0, ManufacturerData=0)
+                self.od[(0x1001, 0)].value = 0
+                self._emcy(0, 0)
             return
         command = command_of(controlword)
         if command is None:
@@ -256,10 +260,12 @@ class VirtualDrive:
         if new == PowerState.OPERATION_ENABLED:
             # Enabling takes over the present position: the motor must not jump.
             self._target = self._prev_target = self.servo.position
+            self.od[(0x607A, 0)].value = round(self.servo.position)
             self._velocity_ff = 0.0
-            self._pending = None
+            self._fresh_setpoint = False
             self._last_sync_ns = now_ns
         self.state = new
+        self._refresh_live()
 
     def _fault_persists(self) -> bool:
         return "emcy" in self.faults
@@ -271,7 +277,12 @@ class VirtualDrive:
         self.state = PowerState.FAULT
         self.fault_code = code
         register = 0x01 | (0x08 if code == 0x4310 else 0) | (0x10 if code >> 8 == 0x81 else 0)
-        self._send("EMCY", ErrorCode=code, ErrorRegister=register, ManufacturerData=0)
+        self.od[(0x1001, 0)].value = register
+        self._emcy(code, register)
+
+    def _emcy(self, code: int, register: int) -> None:
+        if self.nmt != NmtState.STOPPED:  # a stopped node sends nothing but heartbeats
+            self._send(0x080 + self.node, code.to_bytes(2, "little") + bytes([register]) + bytes(5))
 
     def statusword(self) -> int:
         word = STATUS_BITS.get(self.state, 0) | STATUS_REMOTE
@@ -290,35 +301,66 @@ class VirtualDrive:
         self.syncs += 1
         self._last_sync_ns = now_ns
         self._physics_ns = now_ns
+        if self._pending:
+            for pdo, values in self._pending:
+                self._apply(pdo, values, now_ns)
+            self._pending.clear()
         self._step_physics(self.period_s, setpoint=True)
         if self.state == PowerState.OPERATION_ENABLED and self.od[(0x6060, 0)].value == 8:
             self._check_following_error(now_ns)
-        position, statusword = self.position_counts, self.statusword()
-        self.od[(0x6064, 0)].value = position
-        self.od[(0x606C, 0)].value = round(self.servo.velocity)
-        self.od[(0x6041, 0)].value = statusword
-        self.od[(0x6061, 0)].value = self.od[(0x6060, 0)].value
+        self._refresh_live()
         if "feedback_loss" in self.faults:
             return
-        self._send_frame(self._encode_tpdo1(statusword, position))
-        if self.syncs % self.od[(0x1801, 2)].value == 0:  # written by the master
-            velocity = _clamp32(round(self.servo.velocity))
-            following_error = _clamp32(round(self._target - self.servo.position))
-            self._send_frame(self._encode_tpdo2(velocity, following_error))
+        for pdo in self._tpdos:
+            if pdo.transmission_type == 0 or pdo.synchronous is False:
+                continue
+            pdo.syncs += 1
+            if pdo.syncs >= pdo.transmission_type:
+                pdo.syncs = 0
+                self._send_tpdo(pdo, now_ns)
+
+    def _send_tpdo(self, pdo: Pdo, now_ns: int) -> None:
+        data = pdo.layout.pack(*[e.value for e in pdo.entries])
+        pdo.last_data, pdo.sent_ns = data, now_ns
+        self._send(pdo.cob_id, data)
+
+    def _send_event_tpdos(self, now_ns: int) -> None:
+        """Event-driven TPDOs (254/255): on a change of what they carry, or by the event timer."""
+        if "feedback_loss" in self.faults:
+            return
+        refreshed = False
+        for pdo in self._tpdos:
+            if pdo.synchronous:
+                continue
+            if not refreshed:
+                self._refresh_live()
+                refreshed = True
+            data = pdo.layout.pack(*[e.value for e in pdo.entries])
+            timer_due = pdo.event_ms and now_ns - pdo.sent_ns >= pdo.event_ms * 1e6
+            if data != pdo.last_data or timer_due:
+                self._send_tpdo(pdo, now_ns)
+
+    def _refresh_live(self) -> None:
+        """The objects that mirror the live state, as they are now (what TPDOs carry, and what
+        an SDO upload reads in any NMT state)."""
+        od = self.od
+        od[(0x6064, 0)].value = self.position_counts
+        od[(0x606C, 0)].value = _clamp32(round(self.servo.velocity))
+        od[(0x6041, 0)].value = self.statusword()
+        od[(0x6061, 0)].value = od[(0x6060, 0)].value
+        od[(0x60F4, 0)].value = _clamp32(round(self._target - self.servo.position))
 
     def _step_physics(self, dt: float, setpoint: bool) -> None:
-        """One period of the motor; ``setpoint``: a SYNC latched the pending RPDO1."""
+        """One period of the motor; ``setpoint``: a SYNC latched the setpoint objects."""
         csp = self.od[(0x6060, 0)].value == 8
         if self.state == PowerState.OPERATION_ENABLED and csp:
-            if setpoint and self._pending is not None:
-                target, velocity = self._pending
+            self._prev_target = self._target
+            if setpoint and self._fresh_setpoint:
                 lo, hi = self.od[(0x607D, 1)].value, self.od[(0x607D, 2)].value
-                self._prev_target = self._target
-                self._target = float(min(max(target, lo), hi))
-                self._velocity_ff = float(velocity)
-                self._pending = None
+                self._target = float(min(max(self.od[(0x607A, 0)].value, lo), hi))
+                self._velocity_ff = float(self.od[(0x60B1, 0)].value)
+                self._fresh_setpoint = False
             else:  # no new setpoint: hold the last one (real drives extrapolate or hold)
-                self._prev_target = self._target
                 self._velocity_ff = 0.0
             self.servo.follow(self._prev_target, self._target, self._velocity_ff, dt)
         elif self.state in (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT):
@@ -346,55 +388,106 @@ class VirtualDrive:
 
     # -- SDO server ----------------------------------------------------------------------------
 
-    def _on_sdo(self, sig: dict[str, int]) -> None:
-        index, sub, cmd, data = (
-            sig["SDO_Index"],
-            sig["SDO_Subindex"],
-            sig["SDO_Command"],
-            sig["SDO_Data"],
-        )
-
-        def reply(command: int, value: int = 0) -> None:
-            self._send("SDO_Response", SDO_Command=command, SDO_Index=index, SDO_Subindex=sub,
-                       SDO_Data=value)  # fmt: skip
-
+    def _on_sdo(self, data: bytes, now_ns: int) -> None:
+        cmd = data[0]
+        ccs = cmd >> 5
+        if cmd == sdo.ABORT:  # CiA 301: an abort is never answered
+            self._segment = None
+            return
+        if ccs in (0, 3):  # a download or upload segment
+            self._on_segment(cmd, data)
+            return
+        index, sub = int.from_bytes(data[1:3], "little"), data[3]
+        self._segment = None
         entry = self.od.get((index, sub))
+        if ccs not in (1, 2):
+            return self._abort(index, sub, 0x05040001)
         if entry is None:
             exists = any(i == index for i, _ in self.od)
-            return reply(sdo.ABORT, 0x06090011 if exists else 0x06020000)
-        if cmd == sdo.UPLOAD:
+            return self._abort(index, sub, 0x06090011 if exists else 0x06020000)
+        if ccs == 2:  # initiate upload
             self._refresh_live()
+            if entry.text is not None:
+                text = entry.text
+                if len(text) <= 4:
+                    return self._reply(
+                        0x43 | (4 - len(text)) << 2, index, sub, text.ljust(4, b"\0")
+                    )
+                self._segment = {"upload": True, "data": text, "toggle": 0}
+                return self._reply(0x41, index, sub, len(text).to_bytes(4, "little"))
             size_cmd = {1: 0x4F, 2: 0x4B, 4: 0x43}[entry.size]
-            return reply(size_cmd, sdo.to_u32(entry.value, entry.size) if entry.signed
-                         else entry.value & 0xFFFFFFFF)  # fmt: skip
-        size = {v: k for k, v in sdo.DOWNLOAD.items()}.get(cmd)
-        if size is None:
-            return reply(sdo.ABORT, 0x05040001)
+            raw = sdo.to_u32(entry.value, entry.size) if entry.signed else entry.value
+            return self._reply(size_cmd, index, sub, raw.to_bytes(4, "little"))
+        # initiate download
         if not entry.writable:
-            return reply(sdo.ABORT, 0x06010002)
-        if size != entry.size:
-            return reply(sdo.ABORT, 0x06070010)
-        value = sdo.from_u32(data, size, entry.signed)
+            return self._abort(index, sub, od_mod.READ_ONLY)
+        if cmd & 0x02:  # expedited
+            n = 4 - ((cmd >> 2) & 0x03) if cmd & 0x01 else entry.size
+            self._download(index, sub, entry, data[4 : 4 + n], now_ns)
+        else:
+            self._segment = {"upload": False, "index": index, "sub": sub, "data": b"",
+                             "toggle": 0}  # fmt: skip
+            self._reply(0x60, index, sub, bytes(4))
+
+    def _download(self, index: int, sub: int, entry: Entry, raw: bytes, now_ns: int) -> None:
+        if len(raw) != entry.size:
+            return self._abort(index, sub, 0x06070010)
+        value = int.from_bytes(raw, "little", signed=entry.signed)
         if (entry.lo is not None and value < entry.lo) or (
             entry.hi is not None and value > entry.hi
         ):
-            return reply(sdo.ABORT, 0x06090030)
+            return self._abort(index, sub, 0x06090030)
         if index == 0x6060 and self.state == PowerState.OPERATION_ENABLED and value != entry.value:
-            return reply(sdo.ABORT, 0x08000022)
+            return self._abort(index, sub, od_mod.DEVICE_STATE)
+        if od_mod.is_pdo_object(index):
+            refusal = od_mod.pdo_write_refusal(self.od, index, sub, value,
+                                               self.nmt == NmtState.OPERATIONAL)  # fmt: skip
+            if refusal is not None:
+                return self._abort(index, sub, refusal)
         entry.value = value
-        self._period_s = None
+        self._compile()
         if index == 0x6040:
-            self._on_controlword(value, self._last_sync_ns or 0)
-        return reply(sdo.DOWNLOAD_OK)
+            self._on_controlword(value, self._last_sync_ns or now_ns)
+        self._reply(0x60, index, sub, bytes(4))
 
-    def _refresh_live(self) -> None:
-        """The objects that mirror the live state, as they are now (an SDO upload reads them
-        in any NMT state, not only as of the last SYNC)."""
-        self.od[(0x6064, 0)].value = self.position_counts
-        self.od[(0x606C, 0)].value = _clamp32(round(self.servo.velocity))
-        self.od[(0x6041, 0)].value = self.statusword()
-        self.od[(0x6061, 0)].value = self.od[(0x6060, 0)].value
-        self.od[(0x60F4, 0)].value = _clamp32(round(self._target - self.servo.position))
+    def _on_segment(self, cmd: int, data: bytes) -> None:
+        seg = self._segment
+        toggle = (cmd >> 4) & 1
+        if seg is None or toggle != seg["toggle"]:
+            self._segment = None
+            return self._abort(0, 0, 0x05030000 if seg is not None else 0x05040001)
+        seg["toggle"] ^= 1
+        if seg["upload"]:
+            if cmd & 0xEF != 0x60:
+                return self._abort(0, 0, 0x05040001)
+            chunk, seg["data"] = seg["data"][:7], seg["data"][7:]
+            last = not seg["data"]
+            reply = toggle << 4 | (7 - len(chunk)) << 1 | int(last)
+            if last:
+                self._segment = None
+            self._send(0x580 + self.node, bytes([reply]) + chunk.ljust(7, b"\0"))
+            return
+        n = 7 - ((cmd >> 1) & 0x07)
+        seg["data"] += data[1 : 1 + n]
+        self._send(0x580 + self.node, bytes([0x20 | toggle << 4]) + bytes(7))
+        if cmd & 0x01:  # the last segment
+            self._segment = None
+            index, sub = seg["index"], seg["sub"]
+            entry = self.od[(index, sub)]
+            if entry.text is not None:
+                entry.text = seg["data"]
+                entry.size = len(entry.text)
+            else:
+                self._abort(index, sub, 0x06070010)
+
+    def _reply(self, command: int, index: int, sub: int, payload: bytes) -> None:
+        self._send(
+            0x580 + self.node,
+            bytes([command]) + index.to_bytes(2, "little") + bytes([sub]) + payload[:4],
+        )
+
+    def _abort(self, index: int, sub: int, code: int) -> None:
+        self._reply(sdo.ABORT, index, sub, code.to_bytes(4, "little"))
 
     # -- fault injection -----------------------------------------------------------------------
 

@@ -189,8 +189,9 @@ def test_tpdo2_every_is_written_to_the_drive() -> None:
                     cfg.axes, cfg.simulator, cfg.source)  # fmt: skip
     with Session(cfg, clock=SimClock(), trace=rec) as s:
         assert s.run_until(s.ready, 5.0)
-        writes = [f for f in rec.decoded("SDO_Request") if f["SDO_Index"] == 0x1801]
-        assert [(f["SDO_Subindex"], f["SDO_Data"]) for f in writes] == [(2, 4)]
+        writes = [f for f in rec.decoded("SDO_Request") if f["SDO_Command"] == 0x2F
+                  and (f["SDO_Index"], f["SDO_Subindex"]) == (0x1801, 2)]  # fmt: skip
+        assert [f["SDO_Data"] for f in writes] == [4]  # the transmission type, once
         assert s.sim.drives["x"].od[(0x1801, 2)].value == 4  # type: ignore[union-attr]
         first = len(rec.frames)
         s.run_until(lambda: False, 0.2)

@@ -115,12 +115,13 @@ def test_scaling_rejects_what_int32_cannot_hold() -> None:
 
 
 class Pair:
-    """A master-side bus and a virtual drive on the same `virtual` channel."""
+    """A master-side bus and a virtual drive on the same `virtual` channel, the drive mapped as
+    the DBC says (a fresh one has the CiA 402 predefined mapping: tests/test_canopen.py)."""
 
     def __init__(self, channel: str) -> None:
         self.master = can.Bus(interface="virtual", channel=channel)
         self.drive_bus = can.Bus(interface="virtual", channel=channel)
-        self.drive = VirtualDrive(self.drive_bus, 1)
+        self.drive = VirtualDrive(self.drive_bus, 1, premapped=True)
         self.wire = Wire([1])
         self.now = 0
         self.drive.tick(self.now)

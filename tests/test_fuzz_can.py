@@ -111,7 +111,7 @@ def test_any_frame_is_decoded_refused_or_ignored(arbitration_id, extended, remot
         assert set(signals) == {s.name for s in database().get_message_by_name(name).signals}
     bus = can.Bus(interface="virtual", channel=f"fuzz-one-{arbitration_id}")
     try:
-        drive = VirtualDrive(bus, 1)
+        drive = VirtualDrive(bus, 1, premapped=True)  # mapped as the controller maps it
         counted = drive.malformed + drive.unknown
         drive.handle(msg, 0)
         if decoded in (None, "malformed"):

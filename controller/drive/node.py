@@ -33,6 +33,7 @@ class DriveView:
     emcy_count: int = 0  # every error EMCY ever received: a new one is never missed
     last_emergency: Emergency | None = None  # kept after an "error reset" EMCY
     booted: bool = False
+    bad_feedback: str | None = None  # why the last feedback frame of the wrong shape was bad
 
     # The feedback PDOs arrive every cycle: the runtime unpacks them straight into these
     # (signals in the order of wire.CYCLIC_SIGNALS).

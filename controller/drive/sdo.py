@@ -74,6 +74,7 @@ class Transfer:
     deadline_ns: int = 0
     done: bool = False
     timed_out: bool = False  # no reply at all (the drive may be absent), not a refusal
+    abort_code: int | None = None  # the drive's reason, when it aborted
     error: str | None = None
     result: int | None = None
     request: can.Message | None = field(default=None, repr=False)
@@ -124,6 +125,7 @@ class SdoClient:
         cmd = signals["SDO_Command"]
         data = signals["SDO_Data"]
         if cmd == ABORT:
+            t.abort_code = data
             t.error = f"{t.describe()} aborted: 0x{data:08X} {abort_text(data)}"
         elif t.write and cmd == DOWNLOAD_OK:
             t.result = t.value

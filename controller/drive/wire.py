@@ -172,6 +172,12 @@ class Wire:
             data = b""
         return Frame.standard(frame.arbitration_id, data)
 
+    def heartbeat(self, node: int, nmt_state: int) -> can.Message:
+        """A heartbeat of ``node`` (the master's own too, which is not one of the drives)."""
+        message = self.messages["Heartbeat"]
+        data = message.encode({"NMT_State": nmt_state}, scaling=False, strict=True)
+        return Frame.standard(message.frame_id + node - 1, data)
+
     def encoder(self, name: str, node: int = 1) -> Callable[..., can.Message]:
         """A fast encoder of frame ``name`` taking its signal values in layout order
         (CYCLIC_SIGNALS; for the frames sent every cycle, ``encode`` is the general one)."""
