@@ -1,0 +1,222 @@
+"""Interop with an independent CANopen stack, the ``canopen`` library, both ways, on the
+`virtual` bus in real time: canopen's master drives our virtual drive (SDO, PDO read and
+remap, the CiA 402 state machine, the mode of operation), and our controller brings up,
+remaps, verifies, enables and moves a canopen LocalNode that holds a CiA 402 dictionary with
+the predefined mapping (the virtual drive's EDS)."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from pathlib import Path
+
+import can
+import canopen
+import pytest
+from canopen.sdo.exceptions import SdoAbortedError
+
+from controller.config import parse
+from controller.machine import Machine
+from controller.session import Session
+from sim import od as od_mod
+from sim.eds import eds_text
+from sim.runner import SimRunner
+
+ROOT = Path(__file__).resolve().parents[1]
+EDS = ROOT / "sim" / "virtual_drive.eds"
+_channels = itertools.count()
+
+
+def test_the_checked_in_eds_is_the_virtual_drives_own() -> None:
+    assert EDS.read_text() == eds_text(), "run: python -m sim.eds > sim/virtual_drive.eds"
+    od = canopen.import_od(str(EDS), node_id=3)
+    ours = od_mod.dictionary(3)
+    for (index, sub), entry in ours.items():
+        top = od[index]
+        obj = top if isinstance(top, canopen.objectdictionary.ODVariable) else top[sub]
+        if entry.text is None:  # strings have no fixed length
+            assert len(obj) == 8 * entry.size, (hex(index), sub)
+        assert obj.writable == entry.writable, (hex(index), sub)
+        if entry.text is None and (index, sub) != (0x1018, 4):
+            assert obj.default == entry.value, (hex(index), sub)
+
+
+@pytest.fixture
+def virtual_drive():
+    """Our virtual drive alone on a fresh channel (real time), and canopen's network there."""
+    channel = f"canopen-{next(_channels)}"
+    cfg = parse({"bus": {"channel": channel}, "loop": {"realtime": "off"}})
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    runner = SimRunner(bus, cfg)
+    network = canopen.Network()
+    network.connect(interface="virtual", channel=channel, receive_own_messages=False)
+    node = canopen.BaseNode402(1, str(EDS))
+    network.add_node(node)
+    runner.start()
+    try:
+        yield node, network, runner.drives["x"]
+    finally:
+        network.disconnect()
+        runner.stop()
+        bus.shutdown()
+
+
+def test_canopen_reads_remaps_and_drives_the_virtual_drive(virtual_drive) -> None:
+    node, network, drive = virtual_drive
+    node.nmt.state = "PRE-OPERATIONAL"
+    assert node.sdo[0x1000].raw == od_mod.DEVICE_TYPE
+    assert node.sdo[0x1008].raw == od_mod.DEVICE_NAME.decode()  # a segmented upload
+    assert node.sdo[0x1018][1].raw == od_mod.VENDOR_ID
+    with pytest.raises(SdoAbortedError) as err:
+        node.sdo.upload(0x2345, 0)
+    assert err.value.code == 0x06020000
+    assert node.sdo[0x1000].raw == od_mod.DEVICE_TYPE  # the abort left nothing behind
+    # The CiA 402 predefined mapping, read by canopen.
+    node.tpdo.read()
+    node.rpdo.read()
+    assert [v.index for v in node.tpdo[1].map] == [0x6041]
+    assert [v.index for v in node.rpdo[1].map] == [0x6040]
+    assert [v.index for v in node.rpdo[2].map] == [0x6040, 0x6060]
+    # Remapped and saved by canopen (its own order of CiA 301 writes), read back.
+    tpdo = node.tpdo[3]
+    tpdo.clear()
+    tpdo.add_variable(0x6041)
+    tpdo.add_variable(0x6064)
+    tpdo.add_variable(0x6061)
+    tpdo.trans_type = 1
+    tpdo.enabled = True
+    # canopen takes an event-driven TPDO received twice for a periodic one and then waits
+    # for the next: make the one with 0x6061 synchronous, as a master running SYNC would.
+    node.tpdo[2].trans_type = 1
+    node.tpdo.save()
+    node.tpdo.read()
+    assert [v.index for v in node.tpdo[3].map] == [0x6041, 0x6064, 0x6061]
+    assert node.tpdo[3].trans_type == 1
+    with pytest.raises(SdoAbortedError) as err:  # 9 bytes do not fit a PDO
+        node.sdo[0x1A03][0].raw = 0
+        for k, (index, bits) in enumerate(((0x6064, 32), (0x606C, 32), (0x6060, 8)), 1):
+            node.sdo[0x1A03][k].raw = index << 16 | bits
+        node.sdo[0x1A03][0].raw = 3
+    assert err.value.code == od_mod.DEVICE_STATE  # the PDO is valid: its mapping is fixed
+    node.nmt.state = "OPERATIONAL"
+    with pytest.raises(SdoAbortedError) as err:
+        node.sdo[0x1A00][0].raw = 0
+    assert err.value.code == od_mod.DEVICE_STATE  # no remapping while operational
+    # The CiA 402 state machine and the mode of operation, through canopen's profile.
+    node.nmt.state = "PRE-OPERATIONAL"
+    node.setup_402_state_machine()
+    node.nmt.state = "OPERATIONAL"
+    network.sync.start(0.01)
+    try:
+        node.op_mode = "CYCLIC SYNCHRONOUS POSITION"
+        assert node.op_mode == "CYCLIC SYNCHRONOUS POSITION"
+        node.state = "OPERATION ENABLED"
+        assert node.state == "OPERATION ENABLED" and drive.state.value == "OPERATION_ENABLED"
+        node.state = "SWITCH ON DISABLED"
+        assert drive.state.value == "SWITCH_ON_DISABLED"
+    finally:
+        network.sync.stop()
+
+
+# The local drive's state machine: (state, controlword & 0x8F) -> state, and its statuswords.
+LOCAL_TRANSITIONS = {("SOD", 0x06): "RTSO", ("RTSO", 0x07): "SO", ("SO", 0x0F): "OE",
+                     ("RTSO", 0x0F): "SO", ("OE", 0x07): "SO", ("OE", 0x06): "RTSO",
+                     ("SO", 0x06): "RTSO", ("OE", 0x02): "QS", ("QS", 0x00): "SOD",
+                     ("OE", 0x00): "SOD", ("RTSO", 0x00): "SOD", ("SO", 0x00): "SOD"}  # fmt: skip
+LOCAL_STATUS = {"SOD": 0x0240, "RTSO": 0x0231, "SO": 0x0233, "OE": 0x0237, "QS": 0x0217}
+
+
+class LocalDrive:
+    """A CiA 402 drive made of canopen's LocalNode (its SDO server, NMT slave, heartbeat and
+    PDO packing) and a few lines of drive: the state machine and an ideal position loop."""
+
+    def __init__(self, network: canopen.Network, node_id: int, position: int) -> None:
+        self.node = canopen.LocalNode(node_id, str(EDS))
+        network.add_node(self.node)
+        network.subscribe(0x80, self._on_sync)
+        self.state = "SOD"
+        self.position = self.target = position
+        self.controlwords: list[int] = []
+        self._pdos_ready = False
+        self._lock = threading.Lock()
+        self._publish()
+
+    def _set(self, index: int, value: int, size: int, signed: bool = False) -> None:
+        self.node.set_data(index, 0, value.to_bytes(size, "little", signed=signed))
+
+    def _publish(self) -> None:
+        self._set(0x6041, LOCAL_STATUS[self.state], 2)
+        self._set(0x6064, self.position, 4, signed=True)
+        self._set(0x606C, 0, 4, signed=True)
+        self._set(0x60F4, self.target - self.position if self.state == "OE" else 0, 4, True)
+
+    def _start_pdos(self) -> None:
+        """At NMT start: the PDOs as the master mapped them (canopen reads them back)."""
+        self.node.rpdo.read()
+        self.node.tpdo.read()
+        for rpdo in self.node.rpdo.values():
+            if rpdo.enabled:
+                rpdo.add_callback(self._on_rpdo)
+        self._pdos_ready = True
+
+    def _on_rpdo(self, pdo) -> None:
+        with self._lock:
+            for var in pdo.map:
+                if var.index == 0x6040:
+                    self.controlwords.append(var.raw)
+                    self.state = LOCAL_TRANSITIONS.get((self.state, var.raw & 0x8F), self.state)
+                    if self.state == "OE" and self.controlwords[-2:-1] != [0x0F]:
+                        self.target = self.position  # enabling takes over the position
+                elif var.index == 0x607A and self.state == "OE":
+                    self.target = var.raw
+
+    def _on_sync(self, _can_id, _data, _timestamp) -> None:
+        if self.node.nmt.state != "OPERATIONAL":
+            return
+        if not self._pdos_ready:
+            self._start_pdos()
+        with self._lock:
+            if self.state == "OE":
+                self.position = self.target  # an ideal position loop
+            self._publish()
+            for tpdo in self.node.tpdo.values():
+                if tpdo.enabled and tpdo.trans_type <= 240:
+                    for var in tpdo.map:
+                        var.raw = self.node.sdo[var.index][var.subindex].raw \
+                            if var.subindex else self.node.sdo[var.index].raw  # fmt: skip
+                    tpdo.transmit()
+
+
+def test_the_controller_brings_up_and_moves_a_canopen_local_node() -> None:
+    channel = f"canopen-local-{next(_channels)}"
+    network = canopen.Network()
+    network.connect(interface="virtual", channel=channel, receive_own_messages=False)
+    local = LocalDrive(network, 1, position=12_345)
+    # A long period: canopen's node answers from a thread of its own, not within the cycle.
+    cfg = parse({"bus": {"channel": channel}, "loop": {"realtime": "off", "period_ms": 10.0},
+                 "simulator": {"enabled": False},
+                 "axis": [{"name": "x", "node_id": 1, "heartbeat_ms": 200}]})  # fmt: skip
+    try:
+        with Session(cfg, enable=False) as session, Machine(session) as machine:
+            machine.start()
+            axis = session.axis("x")
+            assert axis.identity is not None and axis.identity.vendor_id == od_mod.VENDOR_ID
+            assert axis.position == pytest.approx(12.345)
+            machine.enable()
+            ticket = machine.move("x", 20.0)
+            assert machine.wait(ticket, timeout_s=20.0) == "done"
+            # canopen's thread applies the last setpoints a cycle or two later.
+            assert session.wait_for(lambda: local.position == 20_000, 2.0), local.position
+            assert session.wait_for(lambda: axis.position == pytest.approx(20.0), 2.0)
+        # canopen reads back the mapping our controller wrote from the DBC.
+        assert [v.index for v in local.node.tpdo[1].map] == [0x6041, 0x6064]
+        assert [v.index for v in local.node.tpdo[2].map] == [0x606C, 0x60F4]
+        assert [v.index for v in local.node.rpdo[1].map] == [0x607A, 0x60B1]
+        assert [v.index for v in local.node.rpdo[2].map] == [0x6040]
+        assert not local.node.tpdo[3].enabled and not local.node.rpdo[4].enabled
+        assert local.node.sdo[0x1016][1].raw == 127 << 16 | 300  # it watches our heartbeat
+        assert local.controlwords[-1] == 0x06 and local.state == "RTSO"  # switched off
+    finally:
+        network.disconnect()
+        time.sleep(0)  # let canopen's notifier thread end
