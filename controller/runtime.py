@@ -71,6 +71,7 @@ class Runtime:
         self._heartbeat = self.wire.heartbeat(cfg.bus.master_node_id, 0x05)
         self._heartbeat_ns = cfg.bus.master_heartbeat_ms * 1_000_000
         self._next_heartbeat_ns = 0
+        self._sdo_out: list[can.Message] = []
         self.malformed_frames = 0
         self.foreign_frames = 0
         self.send_errors = 0
@@ -86,6 +87,10 @@ class Runtime:
         for axis in self.axes.values():
             for msg in axis.frames():
                 ok = self._send(msg) and ok
+        if self._sdo_out:
+            for msg in self._sdo_out:
+                ok = self._send(msg) and ok
+            self._sdo_out = []
         if now_ns >= self._next_heartbeat_ns:
             self._next_heartbeat_ns = now_ns + self._heartbeat_ns
             ok = self._send(self._heartbeat) and ok
@@ -97,6 +102,8 @@ class Runtime:
             peer_ns = time.perf_counter_ns() - t0
         self._drain(now_ns)
         self.sdo.poll(now_ns)
+        if self.sdo.outgoing:  # segments and aborts: they go out with the next cycle's frames
+            self._sdo_out, self.sdo.outgoing = self.sdo.outgoing, []
         while not self.commands.empty():
             command = self.commands.get_nowait()
             try:

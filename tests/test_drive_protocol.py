@@ -188,6 +188,60 @@ def test_sdo_success_and_aborts(pair: Pair) -> None:
     assert late.done and "no reply" in (late.error or "")
 
 
+def _transfer(pair: Pair, client: sdo.SdoClient, t: sdo.Transfer) -> list[tuple]:
+    """Run one transfer to its end: the request, then what the client queues (segments,
+    aborts); returns every frame the master sent."""
+    sent = [t.request]
+    frames = [t.request]
+    while frames and not t.done:
+        replies = []
+        for msg in frames:
+            replies += pair.exchange(msg)
+        for name, node, sig in replies:
+            if name == "SDO_Response":
+                client.on_response(node, sig)
+        frames, client.outgoing = client.outgoing, []
+        sent += frames
+    sent += client.outgoing
+    return [pair.wire.decode(m) for m in sent]
+
+
+def test_segmented_upload_and_the_aborts_the_client_sends(pair: Pair) -> None:
+    pair.master.recv(0)
+    client = sdo.SdoClient(pair.wire)
+    t = client.read(1, 0x1008, 0, 0)
+    sent = _transfer(pair, client, t)
+    assert t.error is None and t.data == b"virtual CiA 402 drive"
+    assert [s["SDO_Command"] for _, _, s in sent] == [
+        0x40,
+        0x60,
+        0x70,
+        0x60,
+    ]  # 21 bytes: 3 segments
+    # A segmented download to a read-only object: the drive refuses it at the initiation.
+    t = client.write_bytes(1, 0x1008, 0, b"a new name for it", 0)
+    _transfer(pair, client, t)
+    assert t.abort_code == 0x06010002 and "read-only" in (t.error or "")
+    # The drive never answers an abort, so a client that sent one can go on at once.
+    t = client.read(1, 0x1000, 0, 0)
+    _transfer(pair, client, t)
+    assert t.result == 0x00020192
+    # A reply that makes no sense: the client aborts the transfer and tells the drive why.
+    t = client.read(1, 0x6041, 0, 0)
+    client.on_response(1, {"SDO_Command": 0x20, "SDO_Index": 0x6041, "SDO_Subindex": 0,
+                           "SDO_Data": 0})  # fmt: skip
+    assert t.done and "unexpected reply" in (t.error or "")
+    (abort,) = client.outgoing
+    assert pair.wire.decode(abort)[2] == {"SDO_Command": 0x80, "SDO_Index": 0x6041,
+                                          "SDO_Subindex": 0, "SDO_Data": 0x05040001}  # fmt: skip
+    client.outgoing.clear()
+    # A time-out: named, and aborted on the bus too.
+    t = client.read(1, 0x6041, 0, now_ns=0)
+    client.poll(10**9)
+    assert t.timed_out and "no reply within 500 ms" in (t.error or "")
+    assert pair.wire.decode(client.outgoing[0])[2]["SDO_Data"] == 0x05040000
+
+
 def _sync(pair: Pair) -> dict[str, dict]:
     """One SYNC: the drive's answers by message name."""
     pair.now += 2_000_000

@@ -1,7 +1,9 @@
-"""Expedited SDO (CiA 301): the command bytes, abort codes, and a non-blocking client.
+"""SDO (CiA 301): the command bytes, abort codes, and a non-blocking client.
 
 The client keeps one transfer in flight per node; the control loop polls it every cycle, so
-start-up never blocks the cycle. Values travel as an unsigned 32-bit field (``SDO_Data``).
+start-up never blocks the cycle. Expedited transfers carry up to 4 bytes in ``SDO_Data``;
+longer ones (a device name) go in 7-byte segments. On a protocol error or a time-out the
+client aborts the transfer, telling the server why.
 """
 
 from __future__ import annotations
@@ -62,7 +64,8 @@ class SdoError(Exception):
 
 @dataclass
 class Transfer:
-    """One expedited transfer; ``done`` once answered, aborted or timed out."""
+    """One transfer, expedited or segmented; ``done`` once answered, aborted or timed out.
+    A read's ``result`` is its value as an integer; ``data`` holds the bytes read."""
 
     node: int
     index: int
@@ -77,20 +80,41 @@ class Transfer:
     abort_code: int | None = None  # the drive's reason, when it aborted
     error: str | None = None
     result: int | None = None
+    data: bytes = b""
     request: can.Message | None = field(default=None, repr=False)
+    segments: bytes | None = field(default=None, repr=False)  # a download's bytes still to go
+    segmented: bool = False  # past the initiation: what comes now are segments
+    toggle: int = 0
 
     def describe(self) -> str:
         what = "write" if self.write else "read"
         return f"SDO {what} 0x{self.index:04X}:{self.subindex:02X} on node {self.node}"
 
 
+# Abort codes the client sends (CiA 301).
+ABORT_TIMEOUT = 0x0504_0000
+ABORT_TOGGLE = 0x0503_0000
+ABORT_COMMAND = 0x0504_0001
+
+
 class SdoClient:
-    """Expedited SDO client for several nodes; feed it responses, poll it for time-outs."""
+    """SDO client for several nodes, expedited and segmented, one transfer in flight per node:
+    feed it responses, poll it for time-outs, and send what it queues in ``outgoing`` (the
+    segments after the first request, and the aborts it sends on a protocol error or a
+    time-out)."""
 
     def __init__(self, wire: Wire, timeout_ns: int = 500_000_000) -> None:
         self.wire = wire
         self.timeout_ns = timeout_ns
         self.pending: dict[int, Transfer] = {}
+        self.outgoing: list[can.Message] = []
+
+    def _frame(self, node: int, raw: bytes) -> can.Message:
+        """An SDO request from its 8 bytes (the DBC's signals tile them)."""
+        return self.wire.encode("SDO_Request", node, SDO_Command=raw[0],
+                                SDO_Index=int.from_bytes(raw[1:3], "little"),
+                                SDO_Subindex=raw[3],
+                                SDO_Data=int.from_bytes(raw[4:8], "little"))  # fmt: skip
 
     def write(self, node: int, index: int, subindex: int, value: int, size: int,
               now_ns: int) -> Transfer:  # fmt: skip
@@ -102,8 +126,18 @@ class SdoClient:
                                      SDO_Data=to_u32(value, size))  # fmt: skip
         return self._start(t)
 
+    def write_bytes(self, node: int, index: int, subindex: int, data: bytes,
+                    now_ns: int) -> Transfer:  # fmt: skip
+        """A segmented download of ``data`` (a string, an object over 4 bytes)."""
+        t = Transfer(node, index, subindex, True, len(data), deadline_ns=now_ns + self.timeout_ns)
+        t.segments = data
+        head = bytes([0x21]) + index.to_bytes(2, "little") + bytes([subindex])
+        t.request = self._frame(node, head + len(data).to_bytes(4, "little"))
+        return self._start(t)
+
     def read(self, node: int, index: int, subindex: int, now_ns: int,
              signed: bool = False) -> Transfer:  # fmt: skip
+        """An upload: the server answers expedited or segmented, as the object needs."""
         t = Transfer(node, index, subindex, False, 4, signed=signed,
                      deadline_ns=now_ns + self.timeout_ns)  # fmt: skip
         t.request = self.wire.encode("SDO_Request", node, SDO_Command=UPLOAD, SDO_Index=index,
@@ -120,21 +154,90 @@ class SdoClient:
         t = self.pending.get(node)
         if t is None:
             return  # late or unsolicited: ignore
-        if (signals["SDO_Index"], signals["SDO_Subindex"]) != (t.index, t.subindex):
-            return
         cmd = signals["SDO_Command"]
+        raw = (
+            bytes([cmd])
+            + signals["SDO_Index"].to_bytes(2, "little")
+            + bytes([signals["SDO_Subindex"]])
+            + signals["SDO_Data"].to_bytes(4, "little")
+        )
+        scs = cmd >> 5
+        if t.segmented:
+            self._on_segment(t, cmd, raw)
+            return
+        if (signals["SDO_Index"], signals["SDO_Subindex"]) != (t.index, t.subindex):
+            return  # another transfer's late reply
         data = signals["SDO_Data"]
         if cmd == ABORT:
             t.abort_code = data
-            t.error = f"{t.describe()} aborted: 0x{data:08X} {abort_text(data)}"
+            self._end(t, f"{t.describe()} aborted: 0x{data:08X} {abort_text(data)}")
         elif t.write and cmd == DOWNLOAD_OK:
-            t.result = t.value
-        elif not t.write and cmd in UPLOAD_OK:
-            t.result = from_u32(data, UPLOAD_OK[cmd], t.signed)
+            if t.segments is None:
+                t.result = t.value
+                self._end(t)
+            else:
+                self._next_download_segment(t)
+        elif not t.write and scs == 2 and cmd & 0x02:  # expedited upload reply
+            n = 4 - ((cmd >> 2) & 0x03) if cmd & 0x01 else 4
+            t.data = raw[4 : 4 + n]
+            t.result = from_u32(data, n, t.signed)
+            self._end(t)
+        elif not t.write and scs == 2:  # segmented upload: ask for the first segment
+            t.size = data if cmd & 0x01 else 0
+            t.segmented = True
+            self.outgoing.append(self._frame(t.node, bytes([0x60]) + bytes(7)))
         else:
-            t.error = f"{t.describe()}: unexpected reply 0x{cmd:02X}"
+            self._fail(t, ABORT_COMMAND, f"unexpected reply 0x{cmd:02X}")
+
+    def _on_segment(self, t: Transfer, cmd: int, raw: bytes) -> None:
+        toggle = (cmd >> 4) & 1
+        if cmd == ABORT:
+            t.abort_code = int.from_bytes(raw[4:8], "little")
+            self._end(t, f"{t.describe()} aborted: 0x{t.abort_code:08X} "
+                         f"{abort_text(t.abort_code)}")  # fmt: skip
+            return
+        if toggle != t.toggle:
+            self._fail(t, ABORT_TOGGLE, "toggle bit not alternated")
+            return
+        t.toggle ^= 1
+        if t.write:
+            if cmd >> 5 != 1:
+                self._fail(t, ABORT_COMMAND, f"unexpected segment reply 0x{cmd:02X}")
+            elif not t.segments:
+                t.result = len(t.data)
+                self._end(t)
+            else:
+                self._next_download_segment(t)
+            return
+        if cmd >> 5 != 0:
+            self._fail(t, ABORT_COMMAND, f"unexpected segment 0x{cmd:02X}")
+            return
+        t.data += raw[1 : 8 - ((cmd >> 1) & 0x07)]
+        if cmd & 0x01:  # the last segment
+            t.result = int.from_bytes(t.data[:8], "little", signed=t.signed) if t.data else 0
+            self._end(t)
+        else:
+            self.outgoing.append(self._frame(t.node, bytes([0x60 | t.toggle << 4]) + bytes(7)))
+
+    def _next_download_segment(self, t: Transfer) -> None:
+        assert t.segments is not None
+        chunk, t.segments = t.segments[:7], t.segments[7:]
+        t.data += chunk
+        t.segmented = True
+        last = not t.segments
+        cmd = t.toggle << 4 | (7 - len(chunk)) << 1 | int(last)
+        self.outgoing.append(self._frame(t.node, bytes([cmd]) + chunk.ljust(7, b"\0")))
+
+    def _fail(self, t: Transfer, code: int, why: str) -> None:
+        """A protocol error: the server is told (an abort), the transfer fails."""
+        head = bytes([ABORT]) + t.index.to_bytes(2, "little") + bytes([t.subindex])
+        self.outgoing.append(self._frame(t.node, head + code.to_bytes(4, "little")))
+        self._end(t, f"{t.describe()}: {why} (aborted with 0x{code:08X})")
+
+    def _end(self, t: Transfer, error: str | None = None) -> None:
+        t.error = error
         t.done = True
-        del self.pending[node]
+        self.pending.pop(t.node, None)
 
     def cancel(self, node: int) -> None:
         """Forget the transfer in flight to ``node`` (its sequence was ended); a late reply
@@ -144,8 +247,8 @@ class SdoClient:
     def poll(self, now_ns: int) -> None:
         if not self.pending:  # every cycle, nearly always idle
             return
-        for node, t in list(self.pending.items()):
+        for t in list(self.pending.values()):
             if now_ns >= t.deadline_ns:
+                self._fail(t, ABORT_TIMEOUT, f"no reply within {self.timeout_ns / 1e6:.0f} ms")
+                t.timed_out = True
                 t.error = f"{t.describe()}: no reply within {self.timeout_ns / 1e6:.0f} ms"
-                t.done = t.timed_out = True
-                del self.pending[node]
