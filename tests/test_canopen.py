@@ -220,3 +220,35 @@ def test_the_controller_brings_up_and_moves_a_canopen_local_node() -> None:
     finally:
         network.disconnect()
         time.sleep(0)  # let canopen's notifier thread end
+
+
+def test_scan_finds_every_node_and_only_reads() -> None:
+    from controller.scan import scan
+
+    channel = f"scan-{next(_channels)}"
+    cfg = parse({"bus": {"channel": channel}, "loop": {"realtime": "off"},
+                 "axis": [{"name": "x", "node_id": 3}, {"name": "y", "node_id": 17}]})  # fmt: skip
+    drives_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    ours = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    listener = can.Bus(interface="virtual", channel=channel)
+    runner = SimRunner(drives_bus, cfg)
+    runner.start()
+    try:
+        nodes = scan(ours, exclude=frozenset({127}))
+    finally:
+        runner.stop()
+    seen = []
+    while (m := listener.recv(0)) is not None:
+        seen.append(m)
+    for b in (drives_bus, ours, listener):
+        b.shutdown()
+    assert [(n.node_id, n.nmt_state, n.vendor_id, n.name) for n in nodes] == [
+        (3, "PRE_OPERATIONAL", od_mod.VENDOR_ID, "virtual CiA 402 drive"),
+        (17, "PRE_OPERATIONAL", od_mod.VENDOR_ID, "virtual CiA 402 drive"),
+    ]
+    assert nodes[1].serial == 0x5EED_0000 + 17 and nodes[0].device_type == od_mod.DEVICE_TYPE
+    requests = [m for m in seen if 0x600 < m.arbitration_id < 0x680]
+    # Uploads and their segments only (and the aborts of the probes nobody answered).
+    assert requests and all(m.data[0] in (0x40, 0x60, 0x70, 0x80) for m in requests)
+    assert not [m for m in seen if m.arbitration_id == 0 or 0x200 <= m.arbitration_id < 0x580]
+    assert runner.drives["x"].nmt.name == "PRE_OPERATIONAL"  # never started

@@ -168,3 +168,15 @@ def test_sdo_writes_as_the_readme_shows_them(tmp_path: Path) -> None:
     from controller.config import load
 
     assert load(str(path)).axes[0].sdo_writes == ((0x2000, 1, 2, -5), (0x2001, 0, 4, 7))
+
+
+def test_scan_lists_the_embedded_drives_and_says_when_none_answers(tmp_path: Path) -> None:
+    r = motion("scan", "--json")
+    assert r.returncode == 0, r.stderr
+    (node,) = json.loads(r.stdout)["nodes"]
+    assert node["node_id"] == 1 and node["device_type"] == 0x00020192
+    assert node["name"] == "virtual CiA 402 drive" and node["nmt_state"] == "PRE_OPERATIONAL"
+    config = tmp_path / "c.toml"
+    config.write_text("[bus]\nchannel = 'empty'\n[[axis]]\n[simulator]\nenabled = false\n")
+    r = motion("--config", str(config), "scan")
+    assert r.returncode == 4 and "no node answered" in r.stderr

@@ -7,12 +7,12 @@ import sys
 import traceback
 from collections.abc import Sequence
 
-from controller.cli import check, inject, move, plan, power, serve, sim, status, stop
+from controller.cli import check, inject, move, plan, power, scan, serve, sim, status, stop
 from controller.config import ConfigError
 from controller.errors import MotionError
 from controller.trajectory import PlanningError
 
-SUBCOMMANDS = (move, stop, status, power, inject, plan, check, sim, serve)
+SUBCOMMANDS = (move, stop, status, power, inject, plan, check, scan, sim, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:
