@@ -114,7 +114,11 @@ def test_any_frame_is_decoded_refused_or_ignored(arbitration_id, extended, remot
         drive = VirtualDrive(bus, 1, premapped=True)  # mapped as the controller maps it
         counted = drive.malformed + drive.unknown
         drive.handle(msg, 0)
-        if decoded in (None, "malformed"):
+        # A SYNC carrying a counter byte (0x1019) is one to the drive; our DBC's SYNC has none.
+        sync_with_counter = (arbitration_id, len(data)) == (0x080, 1) and not (
+            extended or remote or error
+        )
+        if decoded in (None, "malformed") and not sync_with_counter:
             assert drive.malformed + drive.unknown == counted + 1
     finally:
         bus.shutdown()
