@@ -67,6 +67,7 @@ class AxisConfig:
     sdo_writes: tuple[tuple[int, int, int, int], ...] = ()  # (index, subindex, size, value)
     pdo_mapping: str = "dbc"  # "dbc": write the DBC's PDO mapping; "drive": verify it only
     expect: tuple[tuple[str, int], ...] = ()  # identity (0x1018) the drive must have
+    eds: str | None = None  # its EDS/DCF: what bring-up writes is checked against it at load
 
     @property
     def limits(self) -> Limits:
@@ -233,7 +234,7 @@ def _service(raw: Any) -> ServiceConfig:
 _AXIS_KEYS = {
     "name", "node_id", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
     "jmax", "soft_limits", "following_error", "heartbeat_ms", "sdo_writes", "pdo_mapping",
-    "expect",
+    "expect", "eds",
 }  # fmt: skip
 IDENTITY = {"vendor_id": 1, "product_code": 2, "revision": 3, "serial": 4}  # 0x1018 sub
 
@@ -287,6 +288,7 @@ def _axis(i: int, raw: Any) -> AxisConfig:
         pdo_mapping=_choice(f"{k}.pdo_mapping", t.get("pdo_mapping", d.pdo_mapping),
                             ("dbc", "drive")),
         expect=_expect(f"{k}.expect", t.get("expect", {})),
+        eds=None if t.get("eds") is None else _string(f"{k}.eds", t.get("eds")),
     )  # fmt: skip
     try:
         axis.limits  # noqa: B018 (the planner must be able to use them as a set)
@@ -379,6 +381,12 @@ def parse(raw: dict[str, Any], source: str = "<dict>") -> Config:
                 "controller's own (its heartbeat): give one of them another id"
             )
     cfg = Config(bus, loop, service, axes, simulator, source)
+    base = Path(source).parent if source != "<dict>" else Path.cwd()
+    for i, a in enumerate(axes):
+        if a.eds is not None:
+            from controller.drive.eds import check_axis  # imports canopen only when asked
+
+            check_axis(f"axis[{i}].eds", base / a.eds, a, loop, bus)
     if cfg.simulator.enabled and cfg.bus.interface != "virtual":
         raise ConfigError(
             f'simulator.enabled = true needs bus.interface = "virtual" (got '

@@ -180,3 +180,34 @@ def test_scan_lists_the_embedded_drives_and_says_when_none_answers(tmp_path: Pat
     config.write_text("[bus]\nchannel = 'empty'\n[[axis]]\n[simulator]\nenabled = false\n")
     r = motion("--config", str(config), "scan")
     assert r.returncode == 4 and "no node answered" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("edit", "extra", "message"),
+    [
+        (None, "", None),  # the virtual drive's own EDS takes everything bring-up writes
+        (("[1016sub1]", "[1016sub9]"), "", "0x1016:01 does not exist"),
+        (("[6065]\nParameterName=Following error window\nObjectType=0x7\nDataType=0x0007\n"
+          "AccessType=rw", "[6065]\nParameterName=Following error window\nObjectType=0x7\n"
+          "DataType=0x0007\nAccessType=ro"), "", "0x6065:00 (Following error window) is "
+                                                  "read-only"),
+        (("LowLimit=-6", "LowLimit=-4"), "[loop]\nperiod_ms = 0.25\n", "takes -4..0; bring-up "
+                                                                       "writes -5"),
+        (("DataType=0x0007\nAccessType=rw\nDefaultValue=0x2710",
+          "DataType=0x0006\nAccessType=rw\nDefaultValue=0x2710"), "", "is 2 bytes"),
+    ],
+)  # fmt: skip
+def test_axis_eds_checks_what_bring_up_writes(edit, extra, message, tmp_path: Path) -> None:
+    text = (ROOT / "sim" / "virtual_drive.eds").read_text()
+    if edit is not None:
+        assert edit[0] in text
+        text = text.replace(edit[0], edit[1], 1)
+    (tmp_path / "drive.eds").write_text(text)
+    config = tmp_path / "c.toml"
+    config.write_text(f'{extra}[[axis]]\neds = "drive.eds"\n')  # relative to the config file
+    r = motion("--config", str(config), "check")
+    if message is None:
+        assert r.returncode == 0, r.stderr
+    else:
+        assert r.returncode == 2 and "axis[0].eds: drive.eds: " in r.stderr, r.stderr
+        assert message in r.stderr, r.stderr

@@ -127,42 +127,16 @@ class DriveStartup:
 
     # -- 2. configure ------------------------------------------------------------------------
 
-    def pdo_writes(self) -> list[tuple[int, int, int, int]]:
-        """(index, subindex, value, size) that map the DBC's PDOs on this node."""
-        writes = []
-        for layout in pdo_layouts().values():
-            writes += layout.writes(self.node, self._transmission_type(layout.name))
-        return writes
-
     def _transmission_type(self, name: str) -> int | None:
-        return self.loop.tpdo2_every if name == "TPDO2" else None
-
-    def parameters(self, scaling: Scaling) -> list[tuple[int, int, int, int]]:
-        """(index, subindex, value, size) of the drive's parameters."""
-        value, index = interpolation_period(self.loop.period_ms)
-        lo, hi = sorted(scaling.position_counts(x) for x in self.cfg.soft_limits)
-        fe_window = max(1, round(self.cfg.following_error * self.cfg.counts_per_unit * 2))
-        consumer_ms = HEARTBEAT_CONSUMER_FACTOR * self.bus.master_heartbeat_ms
-        return [
-            (0x6060, 0, 8, 1),  # modes of operation: cyclic synchronous position
-            (0x60C2, 2, index, 1),
-            (0x60C2, 1, value, 1),
-            (0x1006, 0, round(self.loop.period_ms * 1000), 4),
-            (0x1017, 0, self.cfg.heartbeat_ms, 2),
-            (0x1016, 1, self.bus.master_node_id << 16 | consumer_ms, 4),  # watch the master
-            (0x6065, 0, fe_window, 4),  # the drive's own window: twice ours, a backstop
-            (0x607D, 1, lo, 4),
-            (0x607D, 2, hi, 4),
-            *((i, s, v, n) for i, s, n, v in self.cfg.sdo_writes),
-        ]
+        return _transmission_type(self.loop, name)
 
     def configure(self, scaling: Scaling) -> Steps:
         if self.cfg.pdo_mapping == "dbc":
-            for index, sub, value, size in self.pdo_writes():
+            for index, sub, value, size in pdo_writes(self.cfg, self.loop):
                 yield from self.write(index, sub, value, size)
         yield from self._verify_mapping()
         yield from self._switch_off_unused_pdos()
-        for index, sub, value, size in self.parameters(scaling):
+        for index, sub, value, size in parameters(self.cfg, self.loop, self.bus, scaling):
             yield from self.write(index, sub, value, size)
         self.send(nmt_frame(self.wire, NmtCommand.START, self.node))
 
@@ -198,6 +172,46 @@ class DriveStartup:
                 cob = yield from self.read(comm, 1, optional=True)
                 if cob is not None and not cob & INVALID:
                     yield from self.write(comm, 1, cob | INVALID, 4)
+
+
+def _transmission_type(loop: LoopConfig, name: str) -> int | None:
+    return loop.tpdo2_every if name == "TPDO2" else None
+
+
+def pdo_writes(cfg: AxisConfig, loop: LoopConfig) -> list[tuple[int, int, int, int]]:
+    """(index, subindex, value, size) that map the DBC's PDOs on the axis's node."""
+    writes = []
+    for layout in pdo_layouts().values():
+        writes += layout.writes(cfg.node_id, _transmission_type(loop, layout.name))
+    return writes
+
+
+def parameters(cfg: AxisConfig, loop: LoopConfig, bus: BusConfig,
+               scaling: Scaling) -> list[tuple[int, int, int, int]]:  # fmt: skip
+    """(index, subindex, value, size) of the drive's parameters."""
+    value, index = interpolation_period(loop.period_ms)
+    lo, hi = sorted(scaling.position_counts(x) for x in cfg.soft_limits)
+    fe_window = max(1, round(cfg.following_error * cfg.counts_per_unit * 2))
+    consumer_ms = HEARTBEAT_CONSUMER_FACTOR * bus.master_heartbeat_ms
+    return [
+        (0x6060, 0, 8, 1),  # modes of operation: cyclic synchronous position
+        (0x60C2, 2, index, 1),
+        (0x60C2, 1, value, 1),
+        (0x1006, 0, round(loop.period_ms * 1000), 4),
+        (0x1017, 0, cfg.heartbeat_ms, 2),
+        (0x1016, 1, bus.master_node_id << 16 | consumer_ms, 4),  # watch the master
+        (0x6065, 0, fe_window, 4),  # the drive's own window: twice ours, a backstop
+        (0x607D, 1, lo, 4),
+        (0x607D, 2, hi, 4),
+        *((i, s, v, n) for i, s, n, v in cfg.sdo_writes),
+    ]
+
+
+def writes_of(cfg: AxisConfig, loop: LoopConfig, bus: BusConfig) -> list[tuple[int, int, int, int]]:
+    """Everything bring-up writes to the axis's drive: (index, subindex, value, size)."""
+    scaling = Scaling(cfg.counts_per_unit, cfg.invert, cfg.offset)
+    pdos = pdo_writes(cfg, loop) if cfg.pdo_mapping == "dbc" else []
+    return pdos + parameters(cfg, loop, bus, scaling)
 
 
 def _kind(t: Transfer) -> FaultKind:
