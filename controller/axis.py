@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 STEP_TIMEOUT_NS = 1_000_000_000  # each start-up step must be confirmed within this
 RESET_TRIES = 5
+LEDGER_SIZE = 256  # commands whose ending is remembered (for `wait`)
 FEEDBACK_CYCLES = 3  # cycles without TPDO1 before feedback counts as lost
 QUICK_STOP_TIMEOUT_NS = 5_000_000_000  # the drive's own ramp must reach standstill within this
 STANDSTILL_CYCLES = 10  # consecutive cycles that show standstill before switching off
@@ -90,6 +91,9 @@ def command_outcome(seq: int, faults_before: int, progress: dict) -> str | None:
     """What became of command ``seq``: "done", "superseded", "refused", "fault", or None while
     it waits for its cycle or runs. ``faults_before``: the axis's fault_count when it was given;
     ``progress``: ``Axis.progress()`` now."""
+    ended = progress.get("ended", {}).get(seq)
+    if ended is not None:
+        return ended[0]
     if progress["fault_count"] > faults_before:
         return "fault"
     if progress["finished_seq"] == seq:
@@ -161,6 +165,7 @@ class Axis:
         self.finished_seq = 0  # the last motion command that ran to its end
         self.refused_seq = 0  # the last one that could not apply when its cycle came
         self.refused_why = ""  # and why
+        self._ended: dict[int, tuple[str, float, int]] = {}  # the ledger: see _end
         self.applied_seq = 0  # the highest one whose cycle came (applied or refused)
         self._publish()
         self.now_ns = 0
@@ -264,6 +269,7 @@ class Axis:
                     self.state = AxisState.READY
                     self.moves_done += 1
                     self.finished_seq = self.active_seq
+                    self._end(self.active_seq, "done")
                     self._publish()
         self.cmd_ns = at_ns
         p, v, _ = self._cmd
@@ -458,6 +464,7 @@ class Axis:
         the drive's own quick stop when it may not hear us (a communication fault) or when
         our stop itself was refused; then the drive is switched off, and stays supervised."""
         self._record(fault)
+        self._end(self.active_seq, "fault")
         self.active_seq = new_command_seq()  # whatever was commanded is over
         self.state = AxisState.FAULT
         self._publish()
@@ -559,6 +566,7 @@ class Axis:
     def refuse(self, seq: int, why: str = "") -> None:
         self.refused_seq = seq
         self.refused_why = why
+        self._end(seq, "refused")
         self.applied_seq = max(self.applied_seq, seq)
         self._publish()
 
@@ -567,7 +575,7 @@ class Axis:
         self.traj = traj
         self.traj_start_ns = self.cmd_ns
         self.state = AxisState.MOVING
-        self.active_seq = seq
+        self._take_charge(seq)
         self.max_following_error = 0.0
         self.applied_seq = max(self.applied_seq, seq)
         self._publish()
@@ -585,7 +593,7 @@ class Axis:
 
     def _apply_stop(self, seq: int, quick: bool) -> None:
         if self.state in ENABLED_STATES and self._task is None:
-            self.active_seq = seq
+            self._take_charge(seq)
             if quick:
                 self.state = AxisState.QUICK_STOP
                 self._start_task(self._switch_off(seq, quick=True))
@@ -594,7 +602,9 @@ class Axis:
                 self.traj_start_ns = self.cmd_ns
                 self.state = AxisState.STOPPING
         else:  # nothing to stop (or a sequence that stops by itself is under way)
-            self.active_seq = self.finished_seq = seq
+            self._take_charge(seq)
+            self.finished_seq = seq
+            self._end(seq, "done")
         self.applied_seq = max(self.applied_seq, seq)
         self._publish()
 
@@ -610,6 +620,7 @@ class Axis:
         yield from self._power_down()
         self.state = AxisState.DISABLED
         self.finished_seq = seq
+        self._end(seq, "done")
         self._publish()
 
     def disable(self) -> int:
@@ -617,15 +628,15 @@ class Axis:
         seq = new_command_seq()
 
         def apply() -> None:
-            self.active_seq = seq
+            self._take_charge(seq)
             self.applied_seq = max(self.applied_seq, seq)
-            if self.state is _FAULT:  # the fault's reaction switches it off by itself
-                self.finished_seq = seq
-            elif self.state is not AxisState.DISABLED or self.view.state in POWERED:
+            if self.state is not _FAULT and (self.state is not AxisState.DISABLED
+                                             or self.view.state in POWERED):  # fmt: skip
                 self._go = False
                 self._start_task(self._switch_off(seq))
-            else:
+            else:  # off already, or the fault's reaction switches it off by itself
                 self.finished_seq = seq
+                self._end(seq, "done")
             self._publish()
 
         return self._queue(seq, apply)
@@ -643,8 +654,29 @@ class Axis:
         """Called after every change of the command numbers: replaced in one assignment."""
         self._progress = {"fault_count": self.fault_count, "finished_seq": self.finished_seq,
                           "applied_seq": self.applied_seq, "active_seq": self.active_seq,
-                          "refused_seq": self.refused_seq,
-                          "refused_why": self.refused_why}  # fmt: skip
+                          "refused_seq": self.refused_seq, "refused_why": self.refused_why,
+                          "ended": dict(self._ended)}  # fmt: skip
+
+    # The command ledger: what became of each command, decided when it ended (not when a
+    # waiter asks: a fault after a move does not make that move a fault).
+
+    def _end(self, seq: int, outcome: str) -> None:
+        """Record how command ``seq`` ended (the first word counts), with where the axis was
+        commanded then."""
+        if seq and seq not in self._ended:
+            self._ended[seq] = (outcome, self._cmd[0], self.now_ns)
+            while len(self._ended) > LEDGER_SIZE:
+                del self._ended[next(iter(self._ended))]
+
+    def _take_charge(self, seq: int) -> None:
+        """``seq`` decides the motion from now on; the one before it is superseded."""
+        if self.active_seq != seq:
+            self._end(self.active_seq, "superseded")
+        self.active_seq = seq
+
+    def ended(self, seq: int) -> tuple[str, float, int] | None:
+        """(outcome, commanded position, when) of a command that has ended, or None."""
+        return self._ended.get(seq)
 
     def enable(self) -> None:
         def apply() -> None:

@@ -50,13 +50,15 @@ class Ticket:
     faults_before: dict[str, int]
     cycles0: int = 0
     missed0: int = 0
+    given_ns: int = 0  # on the loop's clock
     extra: dict[str, Any] = field(default_factory=dict)
 
     def as_given(self) -> dict:
         """The dict the service's operations keep for ``wait`` (worker -> server)."""
         given: dict[str, Any] = {"seq": self.seq, "kind": self.kind,
                                  "planned_duration_s": self.planned_s,
-                                 "cycles0": self.cycles0, "missed0": self.missed0}  # fmt: skip
+                                 "cycles0": self.cycles0, "missed0": self.missed0,
+                                 "given_ns": self.given_ns}  # fmt: skip
         if len(self.axes) == 1 and self.kind != "move_sync":
             (name,) = self.axes
             given.update(axis=name, target=self.targets[name],
@@ -179,9 +181,10 @@ class Machine:
         faults_before = {a.name: a.fault_count for a in axes}
         stats = self.session.loop.stats
         cycles0, missed0 = stats.cycles, stats.missed
+        given_ns = self.session.clock.now_ns()
         seq = give()
         return Ticket(kind, seq, tuple(a.name for a in axes), targets, planned_s,
-                      faults_before, cycles0, missed0)  # fmt: skip
+                      faults_before, cycles0, missed0, given_ns)  # fmt: skip
 
     # -- waiting and reporting -----------------------------------------------------------------
 
@@ -221,11 +224,12 @@ class Machine:
         reports = []
         for name in ticket.axes:
             a = self.session.axis(name)
-            target = ticket.targets.get(name)
-            reports.append(self.session.report(a, a.cmd.p if target is None else target,
-                                               ticket.planned_s or 0.0, ticket.cycles0,
-                                               ticket.missed0))  # fmt: skip
+            reports.append(self.session.report(a, ticket.targets.get(name), ticket.planned_s,
+                                               ticket.cycles0, ticket.missed0, ticket.seq,
+                                               ticket.given_ns))  # fmt: skip
         report = reports[0] if len(reports) == 1 else merge_reports(reports)
+        if len(reports) > 1:
+            report["reached"] = all(r["reached"] for r in reports)
         if outcome is not None:
             report["outcome"] = outcome
         return report

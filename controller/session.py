@@ -179,15 +179,27 @@ class Session:
             "simulator": self.sim is not None,
         }
 
-    def report(self, axis: Axis, target: float, planned_s: float, cycles0: int = 0,
-               missed0: int = 0) -> dict:  # fmt: skip
-        """The report of one move (`motion move --json`, DESIGN.md), counted from cycles0."""
+    def report(self, axis: Axis, target: float | None, planned_s: float | None,
+               cycles0: int = 0, missed0: int = 0, seq: int = 0,
+               given_ns: int | None = None) -> dict:  # fmt: skip
+        """The report of command ``seq`` on ``axis`` (`motion move --json`, DESIGN.md): where
+        it ended (from the command ledger: where the axis was commanded when it ended, not
+        now), whether it reached ``target`` (None for a jog), how long it ran."""
         stats = self.loop.stats
+        ended = axis.ended(seq) if seq else None
+        final = axis.cmd.p if ended is None else ended[1]
+        end_ns = self.clock.now_ns() if ended is None else ended[2]
+        half_count = 0.5 / axis.cfg.counts_per_unit
         return {
             "axis": axis.name,
             "target": target,
-            "final_position": axis.cmd.p,
+            "final_position": final,
             "actual_position": axis.position,
+            "reached": ended is not None
+            and ended[0] == "done"
+            and target is not None
+            and abs(final - target) <= half_count,
+            "ran_s": None if given_ns is None else round((end_ns - given_ns) / 1e9, 6),
             "planned_duration_s": planned_s,
             "cycles": stats.cycles - cycles0,
             "missed_deadlines": stats.missed - missed0,
@@ -228,7 +240,7 @@ class Session:
 def merge_reports(reports: list[dict]) -> dict:
     """One report for a coordinated move: per-axis values become maps by axis name; what the
     loop measured is the same for all."""
-    per_axis = ("target", "final_position", "actual_position", "max_following_error")
+    per_axis = ("target", "final_position", "actual_position", "max_following_error", "reached")
     merged = dict(reports[0])
     merged.pop("axis", None)
     merged["axes"] = [r["axis"] for r in reports]

@@ -294,3 +294,45 @@ def test_the_service_with_no_drive_exits_4_and_enables_nothing(tmp_path: Path) -
                           text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 4 and "no drive answers" in proc.stderr, proc.stderr
     assert not controlwords(read(trace))
+
+
+def test_a_finished_moves_outcome_is_decided_when_it_ended() -> None:
+    """`wait` on a move that finished reads "done" at its end position, whatever happened
+    after (a later fault once made every earlier move read "fault", at the position now)."""
+    d = workdir()
+    svc = Service(d)
+    try:
+        with svc.client() as c:
+            given = c.call("move", target=5.0)
+            first = c.call("wait", seq=given["seq"], timeout_s=20.0)
+            assert first["outcome"] == "done" and first["report"]["reached"] is True
+            c.call("jog", velocity=20.0)
+            c.call("inject", fault="emcy")
+            end = time.monotonic() + 10
+            while c.call("status")["axes"][0]["axis_state"] != "FAULT":
+                assert time.monotonic() < end
+                time.sleep(0.02)
+            again = c.call("wait", seq=given["seq"], timeout_s=5.0)
+            assert again["outcome"] == "done", again
+            assert again["report"]["final_position"] == pytest.approx(5.0)
+            assert again["report"]["reached"] is True
+            c.call("inject", fault="clear")
+            c.call("reset")
+    finally:
+        code, err = svc.stop()
+        shutil.rmtree(d, ignore_errors=True)
+    assert code == 0, err
+
+
+def test_reports_say_what_happened(tmp_path: Path) -> None:
+    config = _config(tmp_path)
+    proc = _motion(config, "jog", "20", "--for", "0.3", "--json")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    report = json.loads(out)
+    assert report["target"] is None and report["reached"] is False  # a jog has no target
+    assert report["ran_s"] > 0.3 and report["final_position"] == pytest.approx(
+        report["actual_position"], abs=0.01)  # where the stop ended  # fmt: skip
+    proc = _motion(config, "jog", "20", "--for", "0.3")
+    out, _err = proc.communicate(timeout=60)
+    assert "stopped at" in out and "after 0." in out and "in 0.000 s" not in out

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import signal
 import sys
@@ -107,12 +108,22 @@ def _print_report(report: dict, unit: str, as_json: bool) -> None:
             _print_report({**single, "axis": name, **{k: report[k][name] for k in per_axis}},
                           unit, False)  # fmt: skip
         return
-    actual = report["actual_position"]
-    print(f"{report['axis']}: at {report['final_position']:.6g} {unit} "
-          f"(drive {'?' if actual is None else format(actual, '.6g')}) in "
-          f"{report['planned_duration_s']:.3f} s, {report['cycles']} cycles, "
-          f"{report['missed_deadlines']} missed, lateness p99 {report['lateness_us']['p99']} us, "
-          f"max following error {report['max_following_error']:.4g} {unit}")  # fmt: skip
+    actual, target, final = report["actual_position"], report["target"], report["final_position"]
+    outcome = report.get("outcome", "done")
+    if report.get("reached"):
+        where = f"at {final:.6g} {unit}"
+    elif target is None:  # a jog
+        where = f"stopped at {final:.6g} {unit}" + ("" if outcome == "done" else f" ({outcome})")
+    else:
+        where = f"stopped at {final:.6g} {unit}, not at the target {target:.6g} ({outcome})"
+    ran, planned = report.get("ran_s"), report.get("planned_duration_s")
+    when = f"after {ran:.3f} s" if ran is not None else ""
+    if planned:
+        when += f" (planned {planned:.3f} s)"
+    print(f"{report['axis']}: {where} (drive {'?' if actual is None else format(actual, '.6g')})"
+          f" {when}, {report['cycles']} cycles, {report['missed_deadlines']} missed, lateness "
+          f"p99 {report['lateness_us']['p99']} us, max following error "
+          f"{report['max_following_error']:.4g} {unit}")  # fmt: skip
 
 
 def _fault_error(axis_name: str, fault: dict) -> Exception:
@@ -357,7 +368,7 @@ def _run_direct(
             check(machine)  # before any drive is enabled
             machine.enable(names)
             ticket = give(machine)
-            outcome = _wait(machine, ticket, getattr(args, "for_s", None), progress)
+            outcome, ticket = _wait(machine, ticket, getattr(args, "for_s", None), progress)
         except KeyboardInterrupt as err:
             interrupted = err
             progress.done()
@@ -365,6 +376,7 @@ def _run_direct(
             outcome = "interrupted"
             if ticket is None:
                 raise
+            ticket = dataclasses.replace(ticket, seq=0)  # reported where the stop ended: now
         report = machine.report(ticket, outcome)
     progress.done()
     _print_report(report, unit, args.json)
@@ -378,8 +390,10 @@ def _run_direct(
     return 0
 
 
-def _wait(machine: Machine, ticket: Ticket, for_s: float | None, progress: _Progress) -> str:
-    """Wait for the command with progress; a jog ``for_s`` seconds long is then stopped."""
+def _wait(machine: Machine, ticket: Ticket, for_s: float | None,
+          progress: _Progress) -> tuple[str, Ticket]:  # fmt: skip
+    """Wait for the command with progress; a jog ``for_s`` seconds long is then stopped (and
+    reported from its start to where the stop ended)."""
     axis = machine.session.axis(ticket.axes[0])
     t0 = time.monotonic()
 
@@ -388,7 +402,7 @@ def _wait(machine: Machine, ticket: Ticket, for_s: float | None, progress: _Prog
         progress.show(axis.name, axis.cfg.unit, axis.position, axis.cmd.v, frac)
 
     if for_s is None:
-        return machine.wait(ticket, on_progress=show)
+        return machine.wait(ticket, on_progress=show), ticket
 
     def jog_ended() -> bool:
         show(ticket)
@@ -396,7 +410,9 @@ def _wait(machine: Machine, ticket: Ticket, for_s: float | None, progress: _Prog
 
     machine.session.wait_for(jog_ended, for_s)
     if machine.outcome(ticket) is not None:  # ended early: a fault, or the soft limit
-        return machine.wait(ticket)
+        return machine.wait(ticket), ticket
     (stop,) = machine.stop([axis.name])
     outcome = machine.wait(stop, on_progress=show)
-    return outcome if outcome == "fault" else "done"
+    whole = dataclasses.replace(stop, kind="jog", given_ns=ticket.given_ns,
+                                cycles0=ticket.cycles0, missed0=ticket.missed0)  # fmt: skip
+    return ("fault" if outcome == "fault" else "done"), whole

@@ -161,9 +161,13 @@ class Operations:
         await self._until(lambda s: all(s["axes"][n]["settled"] for n in names), 0.2)
         reports = [await self.link.call("report", axis=n, target=targets[n],
                                         planned_s=cmd["planned_duration_s"],
-                                        cycles0=cmd["cycles0"], missed0=cmd["missed0"])
+                                        cycles0=cmd["cycles0"], missed0=cmd["missed0"],
+                                        seq=seq, given_ns=cmd.get("given_ns"))
                    for n in names]  # fmt: skip
         result["report"] = reports[0] if single else merge_reports(reports)
+        result["report"]["outcome"] = outcome
+        if not single:
+            result["report"]["reached"] = all(r["reached"] for r in reports)
         if outcome == "fault":
             snap = self._snapshot()
             faulted = [{**snap["axes"][n]["fault"], "axis": n} for n, o in outcomes(snap).items()

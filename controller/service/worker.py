@@ -192,10 +192,10 @@ class Worker:
         return {"axis": name, "injected": fault}
 
     def do_report(self, axis: str, target: float | None, planned_s: float | None,
-                  cycles0: int, missed0: int) -> dict:  # fmt: skip
-        a = self.session.axis(axis)
-        return self.session.report(a, a.cmd.p if target is None else target, planned_s or 0.0,
-                                   cycles0, missed0)  # fmt: skip
+                  cycles0: int, missed0: int, seq: int = 0,
+                  given_ns: int | None = None) -> dict:  # fmt: skip
+        return self.session.report(self.session.axis(axis), target, planned_s, cycles0,
+                                   missed0, seq, given_ns)  # fmt: skip
 
     def do_shutdown(self) -> dict:
         """Stop what moves under control, switch every drive off (so none faults when the
