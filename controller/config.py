@@ -47,6 +47,7 @@ class LoopConfig:
 class ServiceConfig:
     socket: str = "/run/motiond/motiond.sock"
     allowed_groups: tuple[str, ...] = ("motion",)
+    trace_max_bytes: int = 50_000_000  # `motiond --trace` rotates its file at this size
 
 
 @dataclass(frozen=True)
@@ -79,12 +80,15 @@ class AxisConfig:
         from controller.errors import InputError  # errors does not import config
 
         values = {}
+        per = {"vmax": "/s", "amax": "/s^2", "dmax": "/s^2", "jmax": "/s^3"}
         for name in ("vmax", "amax", "dmax", "jmax"):
             axis_value = getattr(self, name)
             given = overrides.get(name)
             if given is not None and given > axis_value:
-                raise InputError(f"{name} {given:g} exceeds the axis {self.name!r} limit "
-                                 f"{axis_value:g} {self.unit}")  # fmt: skip
+                raise InputError(
+                    f"{name} {given:g} {self.unit}{per[name]} exceeds the limit "
+                    f"{axis_value:g} {self.unit}{per[name]} of axis {self.name}"
+                )
             values[name] = axis_value if given is None else given
         return Limits(values["vmax"], values["amax"], values["jmax"], values["dmax"])
 
@@ -223,12 +227,15 @@ def _loop(raw: Any) -> LoopConfig:
 
 
 def _service(raw: Any) -> ServiceConfig:
-    t = _table("service", raw, {"socket", "allowed_groups"})
+    t = _table("service", raw, {"socket", "allowed_groups", "trace_max_bytes"})
     d = ServiceConfig()
     groups = t.get("allowed_groups", list(d.allowed_groups))
     if not isinstance(groups, list) or not all(isinstance(g, str) and g for g in groups):
         raise ConfigError(f"service.allowed_groups must be a list of group names, got {groups!r}")
-    return ServiceConfig(_string("service.socket", t.get("socket", d.socket)), tuple(groups))
+    return ServiceConfig(_string("service.socket", t.get("socket", d.socket)), tuple(groups),
+                         _integer("service.trace_max_bytes",
+                                  t.get("trace_max_bytes", d.trace_max_bytes), 100_000,
+                                  2**40))  # fmt: skip
 
 
 _AXIS_KEYS = {

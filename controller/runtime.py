@@ -72,6 +72,7 @@ class Runtime:
         self._heartbeat_ns = cfg.bus.master_heartbeat_ms * 1_000_000
         self._next_heartbeat_ns = 0
         self._sdo_out: list[can.Message] = []
+        self._channel = cfg.bus.channel
         self.malformed_frames = 0
         self.foreign_frames = 0
         self.send_errors = 0
@@ -213,8 +214,10 @@ class Runtime:
                 if self.send_errors == 1 or self.send_errors % 1000 == 0:
                     log.warning("CAN send failed (%d so far): %s", self.send_errors, err)
                 continue
-            if self.trace is not None:
+            if self.trace is not None:  # as sent: Tx, on our channel, at the real time
                 msg.timestamp = time.time()
+                msg.is_rx = False
+                msg.channel = self._channel
                 self.trace.on_message_received(msg)
             return True
         return False

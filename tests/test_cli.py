@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import can
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -211,3 +212,24 @@ def test_axis_eds_checks_what_bring_up_writes(edit, extra, message, tmp_path: Pa
     else:
         assert r.returncode == 2 and "axis[0].eds: drive.eds: " in r.stderr, r.stderr
         assert message in r.stderr, r.stderr
+
+
+def test_traces_mark_what_was_sent_and_on_which_channel(tmp_path: Path) -> None:
+    for suffix in ("asc", "log"):
+        trace = tmp_path / f"t.{suffix}"
+        r = motion("move", "2", "--trace", str(trace))
+        assert r.returncode == 0, r.stderr
+        frames = list(can.LogReader(str(trace)))
+        sent = [m for m in frames if m.arbitration_id == 0x201]  # RPDO1: ours
+        received = [m for m in frames if m.arbitration_id == 0x181]  # TPDO1: the drive's
+        assert sent and all(not m.is_rx for m in sent)
+        assert received and all(m.is_rx for m in received)
+        if suffix == "log":
+            assert {m.channel for m in sent} == {m.channel for m in received} == {"motion0"}
+
+
+def test_limit_messages_carry_their_units_and_motion_sim_says_what_virtual_means() -> None:
+    r = motion("move", "3", "--jmax", "1e9")
+    assert r.returncode == 2 and "jmax 1e+09 mm/s^3 exceeds the limit 10000 mm/s^3" in r.stderr
+    r = motion("sim", "--for", "0.1")
+    assert r.returncode == 0 and "reaches no other process" in r.stderr

@@ -336,3 +336,28 @@ def test_reports_say_what_happened(tmp_path: Path) -> None:
     proc = _motion(config, "jog", "20", "--for", "0.3")
     out, _err = proc.communicate(timeout=60)
     assert "stopped at" in out and "after 0." in out and "in 0.000 s" not in out
+
+
+def test_the_services_trace_rotates_at_its_configured_size(tmp_path: Path) -> None:
+    d = workdir()
+    trace = tmp_path / "svc.log"
+    text = (
+        (ROOT / "config.toml")
+        .read_text()
+        .replace(
+            'allowed_groups = ["motion"]', 'allowed_groups = ["motion"]\ntrace_max_bytes = 100000'
+        )
+    )
+    svc = Service(d, text, trace=trace)
+    try:
+        end = time.monotonic() + 30.0
+        while len(list(tmp_path.glob("svc*.log"))) < 3:  # two rotations: ~3 s of cycles
+            assert time.monotonic() < end, list(tmp_path.iterdir())
+            time.sleep(0.05)
+    finally:
+        code, err = svc.stop()
+        shutil.rmtree(d, ignore_errors=True)
+    assert code == 0, err
+    files = sorted(tmp_path.glob("svc*.log"))
+    assert all(f.stat().st_size < 100_000 + 10_000 for f in files)  # rotated at the size
+    assert all(read(f) for f in files)  # each a readable trace of its own

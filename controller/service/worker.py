@@ -216,7 +216,9 @@ def worker_main(cfg: Config, conn: Connection, log_level: str = "INFO",
     logging.basicConfig(level=log_level, format="%(levelname)s %(name)s: %(message)s")
     trace = None
     try:
-        trace = can.Logger(trace_path) if trace_path else None
+        # Rotated at service.trace_max_bytes: a service's trace must not fill the disk.
+        trace = (can.SizedRotatingLogger(trace_path, max_bytes=cfg.service.trace_max_bytes)
+                 if trace_path else None)  # fmt: skip
         # Every way out of this block stops the axes and switches the drives off: the end
         # of serve() (shutdown, a lost pipe, a failed send, the start-up timeout) or an error.
         with Session(cfg, owner="motiond", trace=trace) as session, Machine(session) as machine:
