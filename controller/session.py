@@ -21,6 +21,7 @@ from controller.config import Config
 from controller.errors import CommunicationError, InputError
 from controller.loop import Loop
 from controller.runtime import Runtime
+from sim import state as sim_state
 from sim.runner import SimRunner
 
 log = logging.getLogger(__name__)
@@ -53,6 +54,7 @@ class Session:
         self.clock = clock or MonotonicClock()
         self.sim_bus: can.BusABC | None = None
         self.sim: SimRunner | None = None
+        self._keep_positions = False
         self._thread: threading.Thread | None = None
         self.bus_load = check_bus_load(cfg)  # a cycle that cannot fit on the wire: refused
         # Simulated time drives no real bus (tests): only real-time sessions take the lock.
@@ -65,7 +67,11 @@ class Session:
         try:
             if cfg.simulator.enabled:  # the config guarantees a virtual bus
                 self.sim_bus = open_bus(cfg)
-                self.sim = SimRunner(self.sim_bus, cfg)
+                # In real time the motors keep their positions between commands (a file);
+                # simulated time (tests) always starts them fresh.
+                self._keep_positions = not isinstance(self.clock, SimClock)
+                positions = sim_state.load(cfg.bus.channel) if self._keep_positions else {}
+                self.sim = SimRunner(self.sim_bus, cfg, positions)
             self.runtime = Runtime(cfg, self.bus, trace, enable)
             if self.sim is not None:
                 if isinstance(self.clock, SimClock):
@@ -220,6 +226,8 @@ class Session:
             self._thread = None
         if self.sim is not None:
             self.sim.stop()
+            if self._keep_positions:
+                sim_state.save(self.cfg.bus.channel, self.sim.positions())
             self.sim = None
         for bus in (self.sim_bus, getattr(self, "bus", None)):
             if bus is not None:

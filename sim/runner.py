@@ -19,14 +19,24 @@ class SimRunner:
     ``start()`` does the same from a thread on the monotonic clock (real time).
     """
 
-    def __init__(self, bus: can.BusABC, cfg: Config) -> None:
+    def __init__(
+        self, bus: can.BusABC, cfg: Config, positions: dict[int, int] | None = None
+    ) -> None:
+        """``positions``: node -> counts where each motor stands (0 when not given)."""
         self.bus = bus
+        positions = positions or {}
         self.drives = {
-            axis.name: VirtualDrive(bus, axis.node_id, cfg.simulator) for axis in cfg.axes
-        }
+            axis.name: VirtualDrive(bus, axis.node_id, cfg.simulator,
+                                    start_position=positions.get(axis.node_id, 0))
+            for axis in cfg.axes
+        }  # fmt: skip
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.clock: Callable[[], int] = time.monotonic_ns
+
+    def positions(self) -> dict[int, int]:
+        """node -> counts where each motor stands now."""
+        return {d.node: d.position_counts for d in self.drives.values()}
 
     def poll(self, now_ns: int) -> None:
         for drive in self.drives.values():

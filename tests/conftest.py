@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import os
+import tempfile
 
 import pytest
 
@@ -11,6 +13,10 @@ from controller.config import Config, parse
 from controller.session import Session
 
 _channels = itertools.count()
+
+# The embedded drives keep their positions between commands in a state file (sim/state.py):
+# the suite keeps its own, fresh each run, for every command it starts.
+os.environ["MOTION_STATE_DIR"] = tempfile.mkdtemp(prefix="motion-state-")
 
 
 def make_config(**axis: object) -> Config:

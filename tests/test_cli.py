@@ -63,7 +63,7 @@ def test_real_move_on_the_embedded_simulator(tmp_path: Path) -> None:
         (["move", "nan"], "must be finite"),
         (["move", "inf"], "must be finite"),
         (["move", "abc"], "not a number"),
-        (["move", "10", "--vmax", "1e9"], "exceeds the axis"),
+        (["move", "10", "--vmax", "1e9"], "exceeds the limit"),
         (["move", "10", "--vmax", "-1"], "must be > 0"),
         (["move", "10", "--axis", "q"], "no axis named"),
         (["jog", "1e6"], "exceeds vmax"),
@@ -233,3 +233,16 @@ def test_limit_messages_carry_their_units_and_motion_sim_says_what_virtual_means
     assert r.returncode == 2 and "jmax 1e+09 mm/s^3 exceeds the limit 10000 mm/s^3" in r.stderr
     r = motion("sim", "--for", "0.1")
     assert r.returncode == 0 and "reaches no other process" in r.stderr
+
+
+def test_direct_mode_remembers_where_the_embedded_drive_stands(tmp_path: Path) -> None:
+    env = {"MOTION_STATE_DIR": str(tmp_path / "state")}
+    config = tmp_path / "c.toml"
+    config.write_text((ROOT / "config.toml").read_text().replace('"motion0"', '"remember"'))
+    r = motion("--config", str(config), "move", "50", env_extra=env)
+    assert r.returncode == 0 and "start fresh at 0" in r.stderr, r.stderr
+    r = motion("--config", str(config), "move", "10", "--relative", "--json", env_extra=env)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["final_position"] == pytest.approx(60.0)  # a motor does not forget
+    assert "start fresh" not in r.stderr

@@ -1,0 +1,57 @@
+"""Where the embedded virtual drives' motors stood when the last command ended, kept between
+commands: a motor does not forget where it is, so `motion move 50` then `motion move 10
+--relative` ends at 60.
+
+One small JSON file per bus channel, in ``$MOTION_STATE_DIR`` (else
+``$XDG_STATE_HOME/motion``, else ``~/.local/state/motion``): ``{"<node>": counts}``. A missing
+or unreadable file means drives that start fresh at 0 (and the log says so); a file that
+cannot be written is logged, never fatal.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def state_dir() -> Path:
+    explicit = os.environ.get("MOTION_STATE_DIR")
+    if explicit:
+        return Path(explicit)
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "motion"
+
+
+def state_path(channel: str) -> Path:
+    return state_dir() / f"virtual-drives-{re.sub(r'[^A-Za-z0-9_.-]', '_', channel)}.json"
+
+
+def load(channel: str) -> dict[int, int]:
+    """node -> position counts where the drives stood; empty when they start fresh."""
+    path = state_path(channel)
+    try:
+        raw = json.loads(path.read_text())
+        positions = {int(node): int(counts) for node, counts in raw.items()}
+    except FileNotFoundError:
+        log.warning("virtual drives start fresh at 0 counts (no saved state in %s)", path)
+        return {}
+    except (OSError, ValueError, TypeError, AttributeError) as err:
+        log.warning("virtual drives start fresh at 0 counts (%s unreadable: %s)", path, err)
+        return {}
+    return positions
+
+
+def save(channel: str, positions: dict[int, int]) -> None:
+    path = state_path(channel)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({str(n): c for n, c in sorted(positions.items())}))
+        tmp.replace(path)  # atomic: a crash mid-write leaves the old state
+    except OSError as err:
+        log.warning("could not save the virtual drives' positions to %s: %s", path, err)
