@@ -40,7 +40,19 @@ class BusLock:
     def __init__(self, cfg: Config, owner: str) -> None:
         self.path = lock_path(cfg)
         self._fd: int | None = None
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o664)
+        writable = True
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o664)
+        except PermissionError:
+            # Left by another user (root, mode 0644): a read-only descriptor locks as well.
+            writable = False
+            try:
+                fd = os.open(self.path, os.O_RDONLY | os.O_CLOEXEC)
+            except OSError as err:
+                raise CommunicationError(
+                    f"cannot take the bus lock {self.path}: {err.strerror}; remove the file "
+                    "(another user left it) or set $MOTION_LOCK_DIR"
+                ) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -51,14 +63,17 @@ class BusLock:
                 f"(lock {self.path}); only one controller may drive a bus: with motiond "
                 "running, `motion` is its client (service.socket must name motiond's socket)"
             ) from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{owner} (pid {os.getpid()})\n".encode(), 0)
+        if writable:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{owner} (pid {os.getpid()})\n".encode(), 0)
         self._fd = fd
+        self._writable = writable
 
     def release(self) -> None:
         """Give the bus back; safe to call twice."""
         if self._fd is not None:
-            with contextlib.suppress(OSError):
-                os.ftruncate(self._fd, 0)
+            if self._writable:
+                with contextlib.suppress(OSError):
+                    os.ftruncate(self._fd, 0)
             os.close(self._fd)
             self._fd = None

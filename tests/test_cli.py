@@ -246,3 +246,43 @@ def test_direct_mode_remembers_where_the_embedded_drive_stands(tmp_path: Path) -
     report = json.loads(r.stdout)
     assert report["final_position"] == pytest.approx(60.0)  # a motor does not forget
     assert "start fresh" not in r.stderr
+
+
+def test_a_lock_file_left_by_root_does_not_stop_another_user() -> None:
+    """A lock file root left behind (mode 0644) once made every other user's command an
+    internal error: it is locked read-only now, and the command runs."""
+    if os.geteuid() != 0:
+        pytest.skip("needs root to leave the file and to fork a process as nobody")
+    import tempfile
+
+    from controller.buslock import BusLock
+    from controller.config import parse
+
+    lock_dir = Path(tempfile.mkdtemp(prefix="motion-locks-"))  # nobody may reach it
+    lock_dir.chmod(0o755)
+    os.environ["MOTION_LOCK_DIR"] = str(lock_dir)
+    try:
+        cfg = parse({"bus": {"channel": "left-by-root"}})
+        BusLock(cfg, "root").release()  # the file stays, root's, 0644 after umask
+        (lock_dir / "motion-virtual-left-by-root.lock").chmod(0o644)
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:
+            try:
+                os.setgroups([])
+                os.setgid(65534)
+                os.setuid(65534)
+                try:
+                    BusLock(cfg, "nobody").release()
+                    result = "locked"
+                except Exception as err:
+                    result = f"{type(err).__name__}: {err}"
+                os.write(write, result.encode())
+            finally:
+                os._exit(0)
+        os.close(write)
+        os.waitpid(pid, 0)
+        with os.fdopen(read) as f:
+            assert f.read() == "locked"
+    finally:
+        del os.environ["MOTION_LOCK_DIR"]
