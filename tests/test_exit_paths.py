@@ -361,3 +361,22 @@ def test_the_services_trace_rotates_at_its_configured_size(tmp_path: Path) -> No
     files = sorted(tmp_path.glob("svc*.log"))
     assert all(f.stat().st_size < 100_000 + 10_000 for f in files)  # rotated at the size
     assert all(read(f) for f in files)  # each a readable trace of its own
+
+
+def test_sigterm_while_a_client_waits_tells_it_why_and_logs_no_traceback() -> None:
+    d = workdir()
+    svc = Service(d)
+    try:
+        proc = _motion(svc.config, "move", "900")  # waits on the service
+        with svc.client() as c:
+            end = time.monotonic() + 20.0
+            while not c.call("status")["axes"][0]["moving"]:
+                assert time.monotonic() < end and proc.poll() is None, proc.communicate()
+                time.sleep(0.02)
+    finally:
+        code, err = svc.stop()
+        shutil.rmtree(d, ignore_errors=True)
+    _out, client_err = proc.communicate(timeout=30)
+    assert code == 0, err
+    assert "Traceback" not in err and "CancelledError" not in err, err[-2000:]
+    assert proc.returncode == 4 and "motiond is stopping" in client_err, client_err

@@ -153,6 +153,11 @@ class Server:
             await self._serve_lines(reader, writer)
         except (TimeoutError, ConnectionError, asyncio.IncompleteReadError):
             log.debug("client dropped")  # it went away or stalled: nothing else changes
+        except asyncio.CancelledError:
+            # The service is stopping (asyncio cancels what still waits): the client is told
+            # why, and the handler ends quietly instead of leaving a traceback in the log.
+            with contextlib.suppress(Exception):
+                writer.write(api.reply_error(None, "communication", "motiond is stopping"))
         except Exception:
             log.exception("client handler failed")
         finally:
