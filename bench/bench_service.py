@@ -120,6 +120,7 @@ def main() -> None:
                 raise SystemExit("motiond did not start")
             time.sleep(0.1)
         with Client(str(sock)) as probe:
+            probe.call("enable")  # motiond leaves the drives off until asked
             for name, pollers in (("moves only", 0), ("+ 1 client polling status at 100 Hz", 1),
                                   (f"+ {args.clients} clients polling status at 100 Hz",
                                    args.clients)):  # fmt: skip

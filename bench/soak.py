@@ -143,6 +143,7 @@ def soak_real(minutes: float, rng: random.Random) -> dict:
         assert time.monotonic() < end and svc.poll() is None, "motiond did not start"
         time.sleep(0.1)
     with Client(str(sock)) as c:
+        c.call("enable")  # motiond leaves the drives off until asked
         loop_pid = c.call("status")["loop"]["pid"]
         t_end = time.monotonic() + minutes * 60.0
         next_rss = time.monotonic()

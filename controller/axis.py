@@ -686,6 +686,7 @@ class Axis:
                 self.state = AxisState.STARTING
             elif self.state is AxisState.DISABLED:  # holding after reading the position
                 self._go = True
+                self.state = AxisState.STARTING
 
         self.commands.put(apply)
 

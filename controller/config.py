@@ -48,6 +48,7 @@ class ServiceConfig:
     socket: str = "/run/motiond/motiond.sock"
     allowed_groups: tuple[str, ...] = ("motion",)
     trace_max_bytes: int = 50_000_000  # `motiond --trace` rotates its file at this size
+    enable_at_start: bool = False  # motiond enables the drives once up (else: `motion enable`)
 
 
 @dataclass(frozen=True)
@@ -227,7 +228,8 @@ def _loop(raw: Any) -> LoopConfig:
 
 
 def _service(raw: Any) -> ServiceConfig:
-    t = _table("service", raw, {"socket", "allowed_groups", "trace_max_bytes"})
+    t = _table("service", raw, {"socket", "allowed_groups", "trace_max_bytes",
+                                "enable_at_start"})  # fmt: skip
     d = ServiceConfig()
     groups = t.get("allowed_groups", list(d.allowed_groups))
     if not isinstance(groups, list) or not all(isinstance(g, str) and g for g in groups):
@@ -235,7 +237,9 @@ def _service(raw: Any) -> ServiceConfig:
     return ServiceConfig(_string("service.socket", t.get("socket", d.socket)), tuple(groups),
                          _integer("service.trace_max_bytes",
                                   t.get("trace_max_bytes", d.trace_max_bytes), 100_000,
-                                  2**40))  # fmt: skip
+                                  2**40),
+                         _boolean("service.enable_at_start",
+                                  t.get("enable_at_start", d.enable_at_start)))  # fmt: skip
 
 
 _AXIS_KEYS = {

@@ -380,3 +380,41 @@ def test_sigterm_while_a_client_waits_tells_it_why_and_logs_no_traceback() -> No
     assert code == 0, err
     assert "Traceback" not in err and "CancelledError" not in err, err[-2000:]
     assert proc.returncode == 4 and "motiond is stopping" in client_err, client_err
+
+
+def test_motiond_leaves_the_drives_off_until_asked(tmp_path: Path) -> None:
+    """By default motiond identifies the drives (position read, nothing written) and enables
+    them only on `motion enable` (service.enable_at_start = true enables them at start)."""
+    d = workdir()
+    trace = tmp_path / "svc.log"
+    svc = Service(d, trace=trace, enable=False)
+    try:
+        with svc.client() as c:
+            axis = c.call("status")["axes"][0]
+            assert axis["axis_state"] == "DISABLED" and axis["position"] == pytest.approx(0.0)
+            with pytest.raises(Exception, match="DISABLED, not enabled"):
+                c.call("move", target=5.0)
+        r = svc.motion("enable")
+        assert r.returncode == 0 and "READY" in r.stdout, r.stderr
+    finally:
+        code, err = svc.stop()
+        shutil.rmtree(d, ignore_errors=True)
+    assert code == 0, err
+    words = controlwords(read(trace))
+    assert 0x0F in words and words[-1] == 0x06  # enabled when asked, off at the end
+    text = (
+        (ROOT / "config.toml")
+        .read_text()
+        .replace(
+            'allowed_groups = ["motion"]', 'allowed_groups = ["motion"]\nenable_at_start = true'
+        )
+    )
+    d = workdir()
+    svc = Service(d, text, enable=False)
+    try:
+        with svc.client() as c:
+            assert c.call("status")["axes"][0]["axis_state"] == "READY"
+    finally:
+        code, err = svc.stop()
+        shutil.rmtree(d, ignore_errors=True)
+    assert code == 0, err

@@ -74,7 +74,8 @@ class Service:
     """A running motiond with its own bus channel, socket directory and notify socket."""
 
     def __init__(self, workdir: Path, config_text: str | None = None,
-                 trace: Path | None = None) -> None:  # fmt: skip
+                 trace: Path | None = None, enable: bool = True) -> None:  # fmt: skip
+        """``enable``: `motion enable` once it is up (motiond leaves the drives off)."""
         self.dir = workdir
         self.socket = workdir / "motiond.sock"
         self.channel = f"svc{os.getpid()}-{next(_channels)}"
@@ -93,6 +94,9 @@ class Service:
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         self.ready = self.notify.wait_for("READY=1")
+        if enable:
+            with self.client() as c:
+                c.call("enable")
 
     def client(self) -> Client:
         return Client(str(self.socket))
@@ -146,8 +150,10 @@ def raw(svc: Service, payload: bytes, timeout_s: float = 10.0) -> list[dict]:
 
 def test_ready_status_and_watchdog_from_the_loop(service: Service) -> None:
     assert service.ready == "READY=1"
-    status = service.notify.wait_for("STATUS=x: ")  # with READY=1, then every second
-    assert "READY at" in status and "loop 2 ms" in status
+    first = service.notify.wait_for("STATUS=x: ")  # with READY=1: the drive is not enabled
+    assert "DISABLED at" in first, first
+    status = service.notify.wait_for("STATUS=x: READY at")  # every second, once enabled
+    assert "loop 2 ms" in status
     t0 = time.monotonic()
     time.sleep(1.0)
     assert service.notify.count("WATCHDOG=1", t0) >= 3  # every WATCHDOG_USEC / 2 = 200 ms

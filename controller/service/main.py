@@ -2,10 +2,11 @@
 
 Two processes: the control loop (bus lock, bus, drives, loop: worker.py) and this one, which
 serves the clients and speaks to systemd. Start-up: the loop process brings the drives up
-(NMT, SDO, enable, holding where they stand), then the socket listens, then READY=1. The
-watchdog is fed by the loop's progress. SIGTERM or SIGINT: moving axes stop under control,
-drives are disabled, exit 0. If the loop process dies, the service exits non-zero
-(systemd restarts it) and the drives' own watchdogs stop the axes.
+(identified, position read; enabled only when asked, or with service.enable_at_start), then
+the socket listens, then READY=1. The watchdog is fed by the loop's progress. SIGTERM or
+SIGINT: moving axes stop under control, drives are disabled, exit 0. If the loop process
+dies, the service exits non-zero (systemd restarts it) and the drives' own watchdogs stop
+the axes.
 """
 
 from __future__ import annotations

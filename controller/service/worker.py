@@ -221,7 +221,11 @@ def worker_main(cfg: Config, conn: Connection, log_level: str = "INFO",
                  if trace_path else None)  # fmt: skip
         # Every way out of this block stops the axes and switches the drives off: the end
         # of serve() (shutdown, a lost pipe, a failed send, the start-up timeout) or an error.
-        with Session(cfg, owner="motiond", trace=trace) as session, Machine(session) as machine:
+        # The drives are identified (position read, nothing written) and enabled only when
+        # asked (`motion enable`), unless service.enable_at_start.
+        enable = cfg.service.enable_at_start
+        with Session(cfg, owner="motiond", trace=trace, enable=enable) as session, \
+                Machine(session) as machine:  # fmt: skip
             session.start()
             Worker(session, machine, conn).serve()
     except MotionError as err:
