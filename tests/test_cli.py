@@ -286,3 +286,12 @@ def test_a_lock_file_left_by_root_does_not_stop_another_user() -> None:
             assert f.read() == "locked"
     finally:
         del os.environ["MOTION_LOCK_DIR"]
+
+
+def test_plan_reports_the_exact_peaks() -> None:
+    """Once a sampled 998 where the plan's own segments reach 1000."""
+    plan = json.loads(motion("plan", "100", "--json").stdout)
+    assert plan["peak_acceleration"] == pytest.approx(1000.0, rel=1e-12)
+    assert plan["peak_velocity"] == pytest.approx(100.0, rel=1e-12)
+    r = motion("plan", "1", "--vmax", "1e-300")
+    assert r.returncode == 2 and "vmax" in r.stderr and len(r.stderr) < 300

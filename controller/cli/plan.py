@@ -30,8 +30,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _summary(traj: Trajectory, target: float) -> dict:
-    ts = np.linspace(0.0, traj.duration, 2001)
-    _p, v, a, _ = traj.sample(ts)
+    # Exact peaks, not sampled ones: acceleration is piecewise linear (its extremes sit on
+    # segment ends), velocity piecewise quadratic (on ends, or where a segment's a passes 0).
+    ts, t0 = [0.0, traj.duration], 0.0
+    for seg in traj.segments:
+        ts.append(t0)
+        if seg.jerk and 0.0 < -seg.a / seg.jerk < seg.duration:
+            ts.append(t0 - seg.a / seg.jerk)
+        t0 += seg.duration
+    _p, v, a, _ = traj.sample(np.array(ts))
     return {
         "target": target,
         "duration_s": traj.duration,
