@@ -39,3 +39,26 @@ def session():
     with Session(make_config(), clock=clock) as s:
         assert s.run_until(s.ready, 5.0), s.axis().faults
         yield s
+
+
+def as_nobody(action) -> str:
+    """What ``action()`` returns (or the exception it raised, as "Type: message") when run
+    in a forked child that has become the user nobody (needs root)."""
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: become nobody, act, report
+        try:
+            os.setgroups([])
+            os.setgid(65534)
+            os.setuid(65534)
+            try:
+                result = action()
+            except Exception as err:
+                result = f"{type(err).__name__}: {err}"
+            os.write(write, str(result).encode())
+        finally:
+            os._exit(0)
+    os.close(write)
+    os.waitpid(pid, 0)
+    with os.fdopen(read) as f:
+        return f.read()

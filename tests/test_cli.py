@@ -257,6 +257,7 @@ def test_a_lock_file_left_by_root_does_not_stop_another_user() -> None:
 
     from controller.buslock import BusLock
     from controller.config import parse
+    from tests.conftest import as_nobody
 
     lock_dir = Path(tempfile.mkdtemp(prefix="motion-locks-"))  # nobody may reach it
     lock_dir.chmod(0o755)
@@ -265,25 +266,12 @@ def test_a_lock_file_left_by_root_does_not_stop_another_user() -> None:
         cfg = parse({"bus": {"channel": "left-by-root"}})
         BusLock(cfg, "root").release()  # the file stays, root's, 0644 after umask
         (lock_dir / "motion-virtual-left-by-root.lock").chmod(0o644)
-        read, write = os.pipe()
-        pid = os.fork()
-        if pid == 0:
-            try:
-                os.setgroups([])
-                os.setgid(65534)
-                os.setuid(65534)
-                try:
-                    BusLock(cfg, "nobody").release()
-                    result = "locked"
-                except Exception as err:
-                    result = f"{type(err).__name__}: {err}"
-                os.write(write, result.encode())
-            finally:
-                os._exit(0)
-        os.close(write)
-        os.waitpid(pid, 0)
-        with os.fdopen(read) as f:
-            assert f.read() == "locked"
+
+        def take() -> str:
+            BusLock(cfg, "nobody").release()
+            return "locked"
+
+        assert as_nobody(take) == "locked"
     finally:
         del os.environ["MOTION_LOCK_DIR"]
 

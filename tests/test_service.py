@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 
 from controller.service import api
 from controller.service.client import Client
+from tests.conftest import as_nobody
 
 ROOT = Path(__file__).resolve().parents[1]
 _channels = itertools.count()
@@ -408,33 +409,19 @@ def test_an_unprivileged_user_is_refused(service: Service) -> None:
         pytest.skip("needs root to fork a process as nobody")
     assert service.socket.stat().st_mode & 0o777 == 0o660
 
-    def as_nobody(path: str) -> str:
-        read, write = os.pipe()
-        pid = os.fork()
-        if pid == 0:  # the child: become nobody, try the service, report what happened
-            try:
-                os.setgroups([])
-                os.setgid(65534)
-                os.setuid(65534)
-                try:
-                    with Client(path, timeout_s=5.0) as c:
-                        c.call("move", target=1.0)
-                        result = "accepted"
-                except Exception as err:
-                    result = f"{type(err).__name__}: {err}"
-                os.write(write, result.encode())
-            finally:
-                os._exit(0)
-        os.close(write)
-        os.waitpid(pid, 0)
-        with os.fdopen(read) as f:
-            return f.read()
+    def try_service(path: str) -> str:
+        def action() -> str:
+            with Client(path, timeout_s=5.0) as c:
+                c.call("move", target=1.0)
+            return "accepted"
+
+        return as_nobody(action)
 
     # The socket's mode keeps nobody out; were it opened to all, SO_PEERCRED still would.
-    assert "PermissionError" in as_nobody(str(service.socket))
+    assert "PermissionError" in try_service(str(service.socket))
     os.chmod(service.socket, 0o666)
     try:
-        assert "not in any allowed group" in as_nobody(str(service.socket))
+        assert "not in any allowed group" in try_service(str(service.socket))
     finally:
         os.chmod(service.socket, 0o660)
     with service.client() as c:
