@@ -28,7 +28,7 @@ from controller.axis import Axis, AxisState, group_outcome
 from controller.drive.cia402 import Command
 from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.session import Session, merge_reports
-from controller.trajectory import Limits, State, plan_move
+from controller.trajectory import Limits, State, plan_move, plan_sync, sync_mode
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,7 @@ class Ticket:
                          faults_before=self.faults_before[name])  # fmt: skip
         else:
             given.update(axes=list(self.axes), targets=self.targets, kind="move",
-                         faults_before=self.faults_before)  # fmt: skip
+                         faults_before=self.faults_before, sync=self.extra.get("sync"))  # fmt: skip
         return given
 
 
@@ -156,16 +156,27 @@ class Machine:
                             lambda: a.move(target, limits))  # fmt: skip
 
     def move_sync(self, targets: Mapping[str, float], overrides: Mapping | None = None,
-                  relative: bool = False) -> Ticket:  # fmt: skip
-        """A coordinated move (plan_sync): the axes start and arrive together."""
+                  relative: bool = False, sync: str = "phase") -> Ticket:  # fmt: skip
+        """A coordinated move (plan_sync): the axes start and arrive together, on a straight
+        line from rest (``sync="phase"``; ``"time"``: each axis its own profile)."""
         axes = [self.session.axis(n) for n in targets]
         checked = {a.name: self.check_move(a.name, targets[a.name], overrides, relative)
                    for a in axes}  # fmt: skip
         absolute = {n: c[0] for n, c in checked.items()}
         limits = {n: c[1] for n, c in checked.items()}
-        planned_s = max(c[2] for c in checked.values())
-        return self._ticket("move_sync", tuple(axes), dict(absolute), planned_s,
-                            lambda: self.runtime.move_sync(absolute, limits).seq)  # fmt: skip
+        starts = [self._start(a) for a in axes]
+        mode = sync_mode(starts, sync)
+        planned = plan_sync(starts, [absolute[a.name] for a in axes],
+                            [limits[a.name] for a in axes], mode)  # fmt: skip
+        ticket = self._ticket(
+            "move_sync",
+            tuple(axes),
+            dict(absolute),
+            planned[0].duration,
+            lambda: self.runtime.move_sync(absolute, limits, mode).seq,
+        )
+        ticket.extra["sync"] = mode
+        return ticket
 
     def jog(self, name: str, velocity: float, overrides: Mapping | None = None) -> Ticket:
         a = self.session.axis(name)
@@ -230,6 +241,7 @@ class Machine:
         report = reports[0] if len(reports) == 1 else merge_reports(reports)
         if len(reports) > 1:
             report["reached"] = all(r["reached"] for r in reports)
+            report["sync"] = ticket.extra.get("sync")
         if outcome is not None:
             report["outcome"] = outcome
         return report

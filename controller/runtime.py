@@ -130,7 +130,8 @@ class Runtime:
 
     # -- coordinated moves ------------------------------------------------------------------
 
-    def move_sync(self, targets: Mapping[str, float], limits: Mapping[str, Limits]) -> MoveGroup:
+    def move_sync(self, targets: Mapping[str, float], limits: Mapping[str, Limits],
+                  sync: str = "phase") -> MoveGroup:  # fmt: skip
         """Queue a move of several axes planned with plan_sync: all start in the same cycle
         and arrive together. Checked here (soft limits, enabled), planned in the cycle from
         each axis's commanded state."""
@@ -146,7 +147,7 @@ class Runtime:
 
         def plan() -> list:
             return plan_sync([a.cmd for a in members], [targets[a.name] for a in members],
-                             [limits[a.name] for a in members])  # fmt: skip
+                             [limits[a.name] for a in members], sync)  # fmt: skip
 
         plan()  # refused here, at once, if it cannot be planned
 

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.test_service import Service, workdir
@@ -418,3 +419,48 @@ def test_motiond_leaves_the_drives_off_until_asked(tmp_path: Path) -> None:
         code, err = svc.stop()
         shutil.rmtree(d, ignore_errors=True)
     assert code == 0, err
+
+
+def _three_axes(tmp_path: Path) -> Path:
+    text = (ROOT / "config.toml").read_text()
+    _head, axis = text.split("[[axis]]", 1)
+    axis, _sim = axis.split("[simulator]", 1)
+    more = "".join(
+        "[[axis]]" + axis.replace('name = "x"', f'name = "{n}"').replace("node_id = 1",
+                                                                           f"node_id = {i}")
+        for i, n in ((2, "y"), (3, "z"))
+    )  # fmt: skip
+    config = _config(tmp_path)
+    config.write_text(config.read_text().replace("[simulator]", more + "[simulator]", 1))
+    return config
+
+
+def test_a_coordinated_move_is_a_straight_line_on_the_wire(tmp_path: Path) -> None:
+    config = _three_axes(tmp_path)
+    trace = tmp_path / "t.log"
+    proc = _motion(config, "move", "x=30", "y=-20", "z=10", "--json", "--trace", str(trace))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    report = json.loads(out)
+    assert report["sync"] == "phase" and report["reached"] is True
+    # The setpoints of each cycle (between two SYNCs), in counts: on the segment to 2 counts.
+    from controller.drive.wire import Wire
+
+    wire, points, cycle = Wire([1, 2, 3]), [], {}
+    for msg in read(trace):
+        d = wire.decode(msg)
+        if d is None:
+            continue
+        if d[0] == "SYNC" and len(cycle) == 3:
+            points.append([cycle[n] for n in (1, 2, 3)])
+        elif d[0] == "RPDO1":
+            cycle[d[1]] = d[2]["TargetPosition"]
+    p = np.array(points, dtype=float)
+    direction = np.array([30_000.0, -20_000.0, 10_000.0])
+    moving = p[np.linalg.norm(p, axis=1) > 0]
+    assert len(moving) > 100
+    along = moving @ direction / (direction @ direction)
+    assert np.max(np.linalg.norm(moving - np.outer(along, direction), axis=1)) <= 2.0
+    proc = _motion(config, "move", "x=0", "y=0", "z=0", "--sync", "time", "--json")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and json.loads(out)["sync"] == "time", err

@@ -17,6 +17,7 @@ from controller.trajectory import (
     plan_sync,
     plan_velocity,
     shapes,
+    sync_mode,
 )
 from controller.trajectory.planner import MAX_DURATION_S
 from controller.trajectory.shapes import duration, stop_velocity, transition
@@ -118,7 +119,7 @@ def test_velocity_mode_and_sync_match_ruckig() -> None:
             limits = [_random_limits(rng) for _ in range(3)]
             starts = [State(rng.normal()) for _ in range(3)]
             targets = [s.p + _distance(rng) for s in starts]
-            trajs = plan_sync(starts, targets, limits)
+            trajs = plan_sync(starts, targets, limits, sync="time")
             theirs = three.move([(s.p, 0.0, 0.0) for s in starts], targets, limits)
             durations = [t.duration for t in trajs]
             assert max(durations) - min(durations) <= 1e-9 * max(durations)
@@ -503,3 +504,54 @@ def test_high_vmax_against_amax_squared_over_jmax_ends_on_target() -> None:
         traj = plan_move(State(), 1.0, lim)
         assert traj.duration == pytest.approx(2.0 ** (5 / 3), rel=1e-9)  # Ruckig: 3.1748
         check_profile(traj, lim, target=1.0)
+
+
+# -- phase synchronization: straight coordinated lines -----------------------------------------
+
+
+def test_phase_sync_from_rest_is_a_straight_line_in_ruckigs_time() -> None:
+    rng = np.random.default_rng(2026)
+    for n_axes in (2, 3):
+        oracle = Oracle(n_axes)
+        worst, compared = 0.0, 0
+        for _ in range(300):
+            limits = [_random_limits(rng) for _ in range(n_axes)]
+            starts = [State(float(rng.normal() * 5)) for _ in range(n_axes)]
+            targets = [s.p + _distance(rng) for s in starts]
+            if rng.random() < 0.2:
+                targets[0] = starts[0].p  # an axis that does not move stays put
+            trajs = plan_sync(starts, targets, limits)
+            durations = {round(t.duration, 9) for t in trajs}
+            assert len(durations) == 1
+            theirs = oracle.move([(s.p, 0.0, 0.0) for s in starts], targets, limits, phase=True)
+            if not math.isnan(theirs) and oracle.straight([s.p for s in starts], targets):
+                worst = max(worst, abs(trajs[0].duration - theirs) / theirs)
+                compared += 1
+            elif not math.isnan(theirs):
+                # Ruckig fell back to time synchronization (not a line): never slower.
+                assert trajs[0].duration >= theirs * (1 - 1e-9)
+            length = math.dist([s.p for s in starts], targets)
+            ts = np.linspace(0.0, trajs[0].duration, 401)
+            path = np.array([t.sample(ts)[0] for t in trajs]).T - [s.p for s in starts]
+            d = np.array(targets) - [s.p for s in starts]
+            along = path @ d / (d @ d)
+            off = np.max(np.linalg.norm(path - np.outer(along, d), axis=1))
+            assert off <= 1e-9 * max(length, 1e-300), off  # on the segment, to 1e-9
+            for traj, lim, target in zip(trajs, limits, targets, strict=True):
+                check_profile(traj, lim, target=target, points=401)
+        assert worst <= 1e-6, worst
+        assert compared > 100  # Ruckig finds a line for most of them
+
+
+def test_phase_sync_needs_rest_and_time_sync_is_the_fallback() -> None:
+    lim = Limits(1.0, 1.0, 1.0)
+    moving = [State(0.0, 0.5), State(0.0)]
+    assert sync_mode(moving) == "time" and sync_mode([State(), State()]) == "phase"
+    assert sync_mode([State(), State()], "time") == "time"
+    with pytest.raises(PlanningError, match="sync"):
+        sync_mode([State()], "diagonal")
+    trajs = plan_sync(moving, [3.0, 4.0], lim)  # from a moving start: time synchronized
+    assert len({round(t.duration, 9) for t in trajs}) == 1
+    phase = plan_sync([State(), State()], [3.0, 4.0], lim)
+    time_ = plan_sync([State(), State()], [3.0, 4.0], lim, sync="time")
+    assert phase[0].duration >= time_[0].duration * (1 - 1e-9)  # the line never saves time

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization
 from ruckig import Trajectory as RuckigTrajectory
 
 from controller.trajectory import Limits, Trajectory
@@ -39,8 +39,10 @@ class Oracle:
         targets: list[float],
         limits: list[Limits],
         forward: list[bool] | None = None,
+        phase: bool = False,
     ) -> float:
         self.inp.control_interface = ControlInterface.Position
+        self.inp.synchronization = Synchronization.Phase if phase else Synchronization.Time
         self.inp.current_position = [s[0] for s in starts]
         self.inp.current_velocity = [s[1] for s in starts]
         self.inp.current_acceleration = [s[2] for s in starts]
@@ -57,6 +59,19 @@ class Oracle:
         except (RuckigError, ValueError):  # ValueError: a result code the binding lacks
             return math.nan
         return float(self.out.duration) if result in _OK else math.nan
+
+    def straight(self, starts: list[float], targets: list[float], points: int = 50) -> bool:
+        """Whether Ruckig's last trajectory is the straight segment (a phase-synchronized
+        one; where phase synchronization is not possible Ruckig falls back to time)."""
+        d = np.array(targets) - starts
+        length = float(np.linalg.norm(d))
+        if length == 0.0:
+            return True
+        for t in np.linspace(0.0, self.out.duration, points):
+            p = np.array(self.out.at_time(float(t))[0]) - starts
+            if np.linalg.norm(p - d * (p @ d) / (d @ d)) > 1e-6 * length:
+                return False
+        return True
 
     def velocity(self, v0: float, a0: float, v1: float, limits: Limits) -> float:
         self.inp.control_interface = ControlInterface.Velocity

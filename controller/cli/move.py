@@ -45,6 +45,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    help="target position (user units), or AXIS=TARGET for each axis of a "
                         "coordinated move (all start and arrive together)")  # fmt: skip
     p.add_argument("--relative", action="store_true", help="TARGET is relative to the position")
+    p.add_argument("--sync", choices=("phase", "time"), default="phase",
+                   help="coordinated moves: phase (from rest, a straight line; the default) or "
+                        "time (each axis its own profile, arriving together)")  # fmt: skip
     add_limit_options(p)
     _common(p)
     p.set_defaults(func=_do_move)
@@ -203,12 +206,12 @@ def _do_move_sync(args: argparse.Namespace, targets: dict[str, float]) -> int:
     if client is not None:
         with client:
             given = client.call("move", targets=targets, relative=args.relative or None,
-                                **_limit_fields(args))  # fmt: skip
+                                sync=args.sync, **_limit_fields(args))  # fmt: skip
             return _follow_via_service(client, args, next(iter(axes.values())).unit, given)
     overrides = _limit_fields(args)
 
     def give(machine: Machine) -> Ticket:
-        return machine.move_sync(targets, overrides, args.relative)
+        return machine.move_sync(targets, overrides, args.relative, args.sync)
 
     def check(machine: Machine) -> None:
         for name, target in targets.items():

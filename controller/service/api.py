@@ -105,8 +105,16 @@ def _targets(value: Any) -> dict[str, float]:
 
 LIMIT_FIELDS = {"vmax": _positive, "amax": _positive, "dmax": _positive, "jmax": _positive}
 
+
 # op -> (required fields, optional fields), each field -> its checker
-MOVE_FIELDS = {"axis": _name, "target": _number, "targets": _targets, "relative": _boolean}
+def _sync(value: Any) -> str:
+    if value not in ("phase", "time"):
+        raise TypeError('"phase" or "time"')
+    return value
+
+
+MOVE_FIELDS = {"axis": _name, "target": _number, "targets": _targets, "relative": _boolean,
+               "sync": _sync}  # fmt: skip
 OPS: dict[str, tuple[dict, dict]] = {
     "move": ({}, {**MOVE_FIELDS, **LIMIT_FIELDS}),
     "jog": ({"velocity": _number}, {"axis": _name, **LIMIT_FIELDS}),

@@ -61,7 +61,7 @@ class Operations:
         self.commands[given["seq"]] = given
         while len(self.commands) > KEPT_COMMANDS:
             self.commands.popitem(last=False)
-        keys = ("axis", "axes", "seq", "kind", "target", "targets", "planned_duration_s")
+        keys = ("axis", "axes", "seq", "kind", "target", "targets", "planned_duration_s", "sync")
         return {k: given[k] for k in keys if k in given}
 
     async def _until(self, done: Callable[[dict], bool], timeout_s: float) -> bool:
@@ -89,7 +89,7 @@ class Operations:
             given = await self.link.call("move_sync", targets=dict(zip(names, targets.values(),
                                                                         strict=True)),
                                          relative=req.get("relative", False),
-                                         limits=limits)  # fmt: skip
+                                         limits=limits, sync=req.get("sync", "phase"))  # fmt: skip
             return self._remember(given)
         if targets is not None:
             ((axis, target),) = targets.items()
@@ -168,6 +168,7 @@ class Operations:
         result["report"]["outcome"] = outcome
         if not single:
             result["report"]["reached"] = all(r["reached"] for r in reports)
+            result["report"]["sync"] = cmd.get("sync")
         if outcome == "fault":
             snap = self._snapshot()
             faulted = [{**snap["axes"][n]["fault"], "axis": n} for n, o in outcomes(snap).items()

@@ -147,9 +147,9 @@ class Worker:
         return self.machine.move(name, target, limits, relative).as_given()
 
     def do_move_sync(self, targets: dict[str, float], relative: bool = False,
-                     limits: dict | None = None) -> dict:  # fmt: skip
+                     limits: dict | None = None, sync: str = "phase") -> dict:  # fmt: skip
         """A coordinated move of several axes (plan_sync): they start and arrive together."""
-        return self.machine.move_sync(targets, limits, relative).as_given()
+        return self.machine.move_sync(targets, limits, relative, sync).as_given()
 
     def do_jog(self, axis: str | None, velocity: float, limits: dict | None = None) -> dict:
         name = self.session.axis(axis).name

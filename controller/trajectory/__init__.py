@@ -7,11 +7,18 @@
 (100.0, 0.0)
 """
 
-from controller.trajectory.planner import plan_move, plan_sync, plan_velocity
+from controller.trajectory.planner import (
+    SYNC_MODES,
+    plan_move,
+    plan_sync,
+    plan_velocity,
+    sync_mode,
+)
 from controller.trajectory.profile import Segment, Trajectory
 from controller.trajectory.types import Limits, PlanningError, State
 
 __all__ = [
+    "SYNC_MODES",
     "Limits",
     "PlanningError",
     "Segment",
@@ -20,4 +27,5 @@ __all__ = [
     "plan_move",
     "plan_sync",
     "plan_velocity",
+    "sync_mode",
 ]

@@ -311,24 +311,79 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float) -> T
     )
 
 
+SYNC_MODES = ("phase", "time")
+
+
+def sync_mode(starts: Sequence[State], sync: str = "phase") -> str:
+    """The synchronization ``plan_sync`` gives these starts: "phase" (one normalized profile,
+    a straight line) needs every axis at rest; otherwise "time" (each axis its own profile,
+    all arriving together)."""
+    if sync not in SYNC_MODES:
+        raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)}, got {sync!r}")
+    at_rest = all(_check_state(s).v == 0.0 and _check_state(s).a == 0.0 for s in starts)
+    return "phase" if sync == "phase" and at_rest else "time"
+
+
 def plan_sync(
-    starts: Sequence[State], targets: Sequence[float], limits: Limits | Sequence[Limits]
+    starts: Sequence[State],
+    targets: Sequence[float],
+    limits: Limits | Sequence[Limits],
+    sync: str = "phase",
 ) -> list[Trajectory]:
     """Moves for several axes that start together and arrive together at the earliest time.
 
     ``limits`` is one Limits for all axes or one per axis; each axis keeps its own.
+    ``sync="phase"`` (from rest): every axis follows one normalized profile, so the path is
+    the straight segment from start to target; ``"time"`` (and phase from a moving start,
+    see ``sync_mode``): the faster axes are stretched by a slower cruise.
+
+    >>> x, y = plan_sync([State(0.0), State(0.0)], [3.0, 4.0], Limits(1.0, 1.0, 1.0))
+    >>> [round(p / x.at(1.0)[0], 9) for p in (x.at(1.0)[0], y.at(1.0)[0])]
+    [1.0, 1.333333333]
     """
     if len(starts) != len(targets):
         raise PlanningError(f"{len(starts)} start states but {len(targets)} targets")
     per_axis = [limits] * len(starts) if isinstance(limits, Limits) else list(limits)
     if len(per_axis) != len(starts):
         raise PlanningError(f"{len(starts)} axes but {len(per_axis)} limits")
-    fastest = [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, per_axis, strict=True)]
+    states = [_check_state(s) for s in starts]
+    ends = [check_number("target", t) for t in targets]
+    if sync_mode(states, sync) == "phase":
+        return _phase_sync(states, ends, [_check_limits(lim) for lim in per_axis])
+    fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
     total_s = max((t.duration for t in fastest), default=0.0)
     result = []
-    for traj, s, t, lim in zip(fastest, starts, targets, per_axis, strict=True):
+    for traj, s, t, lim in zip(fastest, states, ends, per_axis, strict=True):
         if traj.duration >= total_s * (1.0 - 1e-12):
             result.append(traj)
         else:
-            result.append(_stretched(_check_state(s), check_number("target", t), lim, total_s))
+            result.append(_stretched(s, t, lim, total_s))
     return result
+
+
+def _phase_sync(
+    starts: list[State], targets: list[float], limits: list[Limits]
+) -> list[Trajectory]:
+    """Straight-line moves from rest: axis i at p_i + d_i u(t), with u going from 0 to 1 under
+    the tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
+    for every axis, so amax and dmax map one to one)."""
+    d = [t - s.p for s, t in zip(starts, targets, strict=True)]
+    moving = [(abs(di), lim) for di, lim in zip(d, limits, strict=True) if di != 0.0]
+    if not moving:
+        return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
+    u_limits = Limits(*(min(getattr(lim, name) / m for m, lim in moving)
+                        for name in ("vmax", "amax", "jmax", "decel")))  # fmt: skip
+    u = plan_move(State(0.0), 1.0, u_limits)
+    pieces = [(seg.duration, seg.jerk) for seg in u.segments]
+    return [
+        _bounded(
+            Trajectory(
+                (s.p, 0.0, 0.0),
+                [(t, j * di) for t, j in pieces],
+                end_p=target,
+                end_v=0.0,
+                a_scale=lim.amax,
+            )
+        )
+        for s, target, di, lim in zip(starts, targets, d, limits, strict=True)
+    ]
