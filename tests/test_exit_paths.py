@@ -268,16 +268,18 @@ def test_a_signal_to_a_client_waiting_on_the_service_stops_its_move(signum) -> N
     d = workdir()
     svc = Service(d)
     try:
-        proc = _motion(svc.config, "move", "600")
+        proc = _motion(svc.config, "move", "600", "--json")
         with svc.client() as c:
             end = time.monotonic() + 20.0
             while not c.call("status")["axes"][0]["moving"]:
                 assert time.monotonic() < end and proc.poll() is None, proc.communicate()
                 time.sleep(0.02)
             proc.send_signal(signum)
-            _out, err = proc.communicate(timeout=30)
+            out, err = proc.communicate(timeout=30)
             assert proc.returncode == 128 + signum, err
             assert "stopped under control" in err and "internal" not in err
+            report = json.loads(out)  # --json: the report, even when interrupted
+            assert report["outcome"] == "interrupted" and report["target"] == 600.0
             axis = c.call("status")["axes"][0]
             assert not axis["moving"] and axis["axis_state"] == "READY"
             assert 0.0 < axis["commanded_position"] < 600.0

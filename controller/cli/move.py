@@ -294,9 +294,12 @@ def _follow_via_service(client: Client, args: argparse.Namespace, unit: str,
                 progress.show(ax["name"], unit, ax["position"], ax["velocity"], frac)
     except KeyboardInterrupt as err:
         # The reply to the interrupted wait may still come: the client skips it (by id).
-        for stop in client.call("stop", axis=axis)["stops"]:
-            client.call("wait", seq=stop["seq"], timeout_s=30.0)
+        stopped = [client.call("wait", seq=stop["seq"], timeout_s=30.0)
+                   for stop in client.call("stop", axis=axis)["stops"]]  # fmt: skip
         progress.done()
+        if args.json and stopped and "report" in stopped[0]:
+            _print_report({**stopped[0]["report"], "outcome": "interrupted",
+                           "target": given.get("target")}, unit, True)  # fmt: skip
         signum = getattr(err, "signum", signal.SIGINT)
         print(f"error: interrupted ({signal.Signals(signum).name}): stopped under control",
               file=sys.stderr)  # fmt: skip
