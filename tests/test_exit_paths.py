@@ -172,10 +172,7 @@ def test_lowered_limits_in_odd_ratios_move_within_them(args, vmax, tmp_path: Pat
     _check_trace(trace, vmax=vmax)
 
 
-# -- reports ---------------------------------------------------------------------------------
-
-
-def test_reports_of_single_and_coordinated_moves_plain_and_json(tmp_path: Path) -> None:
+def _three_axes(tmp_path: Path) -> Path:
     text = (ROOT / "config.toml").read_text()
     _head, axis = text.split("[[axis]]", 1)
     axis, _sim = axis.split("[simulator]", 1)
@@ -186,6 +183,14 @@ def test_reports_of_single_and_coordinated_moves_plain_and_json(tmp_path: Path) 
     )  # fmt: skip
     config = _config(tmp_path)
     config.write_text(config.read_text().replace("[simulator]", more + "[simulator]", 1))
+    return config
+
+
+# -- reports ---------------------------------------------------------------------------------
+
+
+def test_reports_of_single_and_coordinated_moves_plain_and_json(tmp_path: Path) -> None:
+    config = _three_axes(tmp_path)
     for args in (["move", "3"], ["move", "x=1", "y=2", "z=3"]):
         proc = _motion(config, *args)
         out, err = proc.communicate(timeout=60)
@@ -421,20 +426,6 @@ def test_motiond_leaves_the_drives_off_until_asked(tmp_path: Path) -> None:
         code, err = svc.stop()
         shutil.rmtree(d, ignore_errors=True)
     assert code == 0, err
-
-
-def _three_axes(tmp_path: Path) -> Path:
-    text = (ROOT / "config.toml").read_text()
-    _head, axis = text.split("[[axis]]", 1)
-    axis, _sim = axis.split("[simulator]", 1)
-    more = "".join(
-        "[[axis]]" + axis.replace('name = "x"', f'name = "{n}"').replace("node_id = 1",
-                                                                           f"node_id = {i}")
-        for i, n in ((2, "y"), (3, "z"))
-    )  # fmt: skip
-    config = _config(tmp_path)
-    config.write_text(config.read_text().replace("[simulator]", more + "[simulator]", 1))
-    return config
 
 
 def test_a_coordinated_move_is_a_straight_line_on_the_wire(tmp_path: Path) -> None:
