@@ -152,7 +152,7 @@ class Axis:
         self.commands = commands
         self.outbox: list[can.Message] = []
         self.controlword = 0
-        self._sent_controlword: int | None = None
+        self.sent_controlword: int | None = None  # the last one that went out (RPDO2)
         self.traj: Trajectory | None = None
         self.traj_start_ns = 0
         self._cmd = (0.0, 0.0, 0.0)  # commanded (p, v, a) at cmd_ns, user units: see cmd
@@ -204,9 +204,9 @@ class Axis:
         out = []
         if self.setpoint is not None:
             out.append(self._encode_rpdo1(*self.setpoint))  # wire.CYCLIC_SIGNALS order
-        if self.controlword != self._sent_controlword and self._configured:
+        if self.controlword != self.sent_controlword and self._configured:
             out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
-            self._sent_controlword = self.controlword
+            self.sent_controlword = self.controlword
         if self.outbox:  # start-up SDO and NMT frames; empty in normal cycles
             out += self.outbox
             self.outbox = []

@@ -71,7 +71,6 @@ class Runtime:
         self._heartbeat = self.wire.heartbeat(cfg.bus.master_node_id, 0x05)
         self._heartbeat_ns = cfg.bus.master_heartbeat_ms * 1_000_000
         self._next_heartbeat_ns = 0
-        self._sdo_out: list[can.Message] = []
         self._channel = cfg.bus.channel
         self.malformed_frames = 0
         self.foreign_frames = 0
@@ -88,10 +87,10 @@ class Runtime:
         for axis in self.axes.values():
             for msg in axis.frames():
                 ok = self._send(msg) and ok
-        if self._sdo_out:
-            for msg in self._sdo_out:
+        if self.sdo.outgoing:  # SDO segments and aborts queued by the last cycle's replies
+            for msg in self.sdo.outgoing:
                 ok = self._send(msg) and ok
-            self._sdo_out = []
+            self.sdo.outgoing.clear()
         if now_ns >= self._next_heartbeat_ns:
             self._next_heartbeat_ns = now_ns + self._heartbeat_ns
             ok = self._send(self._heartbeat) and ok
@@ -103,8 +102,6 @@ class Runtime:
             peer_ns = time.perf_counter_ns() - t0
         self._drain(now_ns)
         self.sdo.poll(now_ns)
-        if self.sdo.outgoing:  # segments and aborts: they go out with the next cycle's frames
-            self._sdo_out, self.sdo.outgoing = self.sdo.outgoing, []
         while not self.commands.empty():
             command = self.commands.get_nowait()
             try:
@@ -197,14 +194,14 @@ class Runtime:
         for axis in self.axes.values():
             if axis.powered:
                 word = Command.QUICK_STOP
-            elif axis._sent_controlword == Command.ENABLE_OPERATION:
+            elif axis.sent_controlword == Command.ENABLE_OPERATION:
                 word = Command.SHUTDOWN
             else:
                 continue
             log.warning("axis %s: controlword 0x%02X sent directly", axis.name, word)
             axis.controlword = int(word)
-            self._send(self.wire.encode("RPDO2", axis.node, Controlword=int(word)))
-            axis._sent_controlword = int(word)
+            if self._send(self.wire.encode("RPDO2", axis.node, Controlword=int(word))):
+                axis.sent_controlword = int(word)
 
     def _send(self, msg: can.Message) -> bool:
         for _ in range(1 + SEND_RETRIES):

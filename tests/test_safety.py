@@ -19,8 +19,8 @@ from controller.guard import SetpointGuard
 from controller.machine import Machine
 from controller.session import Session
 from controller.trajectory import Limits, State, Trajectory, plan_move, plan_velocity
-from tests.conftest import make_config, make_multi_config
-from tests.test_axis import Recorder
+from tests.conftest import make_multi_config
+from tests.test_axis import Recorder, _session
 from tests.tracecheck import controlwords, max_setpoint_step
 
 LIMITS = Limits(vmax=100.0, amax=1000.0, jmax=10_000.0, dmax=500.0)
@@ -98,12 +98,6 @@ def test_outside_the_soft_limits_the_guard_lets_the_axis_come_back_only() -> Non
 
 
 # -- the guard in the cycle ------------------------------------------------------------------
-
-
-def _session(recorder: Recorder | None = None, **axis: object) -> Session:
-    s = Session(make_config(**axis), clock=SimClock(), trace=recorder)
-    assert s.run_until(s.ready, 5.0), s.axis().faults
-    return s
 
 
 def _controlwords(rec: Recorder) -> list[int]:

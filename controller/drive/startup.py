@@ -127,9 +127,6 @@ class DriveStartup:
 
     # -- 2. configure ------------------------------------------------------------------------
 
-    def _transmission_type(self, name: str) -> int | None:
-        return _transmission_type(self.loop, name)
-
     def configure(self, scaling: Scaling) -> Steps:
         if self.cfg.pdo_mapping == "dbc":
             for index, sub, value, size in pdo_writes(self.cfg, self.loop):
@@ -143,7 +140,7 @@ class DriveStartup:
     def _verify_mapping(self) -> Steps:
         """Read the PDO objects back; any difference from the DBC refuses the drive."""
         for layout in pdo_layouts().values():
-            expected = layout.expected(self.node, self._transmission_type(layout.name))
+            expected = layout.expected(self.node, _transmission_type(self.loop, layout.name))
             for (index, sub), want in expected.items():
                 got = yield from self.read(index, sub)
                 if index == layout.comm_index and sub == 1:
