@@ -34,7 +34,7 @@ def run(n_axes: int, runs: int) -> dict:
             s.start()
             assert s.wait(lambda axes=axes: all(a.state.value == "READY" for a in axes), 20.0)
             wall.append(time.monotonic() - t0)
-            trips = max(a.startup.round_trips for a in axes)
+            trips = max(a.drive.startup.round_trips for a in axes)  # type: ignore[attr-defined]
     return {"wall_s": statistics.median(wall), "round_trips": trips, "floor_s": trips * 0.002}
 
 

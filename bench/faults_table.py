@@ -32,7 +32,7 @@ def _measure(fault: str) -> tuple[str, float, str]:
     if fault == "heartbeat_loss":
         since = c.last_heartbeat_ns or t0
     elif fault == "feedback_loss":
-        since = c.last_tpdo1_ns or t0
+        since = c.last_feedback_ns or t0
     elif fault == "stall":
         limit = run.ax.cfg.following_error * run.ax.cfg.counts_per_unit
         since = next(k.t_ns for k in run.cycles if abs(k.following_error_counts) > limit)

@@ -1,9 +1,11 @@
-"""One axis at run time: bring-up, the active trajectory, commands, supervision, fault reaction.
+"""One axis at run time: the active trajectory, commands, and the reaction to faults.
 
 Called once per cycle by the runtime (``update``), after the received frames were applied to
-``view``. Commands from other threads are queued and applied inside the cycle, so planning
-always starts from the commanded state of the last setpoint: no discontinuity, ever. Every
-setpoint passes the ``SetpointGuard`` before it is encoded.
+the drive's feedback. The drive itself is behind its profile (``drive/profile.py``): the axis
+asks it for power and hands it setpoints in user units; supervision (``supervision.py``) and
+the command ledger (``ledger.py``) are parts of their own. Commands from other threads are
+queued and applied inside the cycle, so planning always starts from the commanded state of the
+last setpoint: no discontinuity, ever. Every setpoint passes the ``SetpointGuard`` first.
 
 Sequences that span cycles (bring-up, enabling, a fault's stop, disabling, a reset) are
 generators in ``_task``, stepped once per cycle; at most one runs at a time.
@@ -13,7 +15,6 @@ Time names: ``*_ns`` on the loop's clock; ``traj_t`` is trajectory time in secon
 
 from __future__ import annotations
 
-import itertools
 import logging
 import queue
 from collections.abc import Callable, Generator
@@ -21,48 +22,36 @@ from enum import Enum
 
 import can
 
-from controller.config import AxisConfig, BusConfig, LoopConfig
-from controller.drive.cia402 import ENABLE_PATH, Command, PowerState
-from controller.drive.nmt import nmt_state_name
-from controller.drive.node import DriveView
+from controller.config import AxisConfig, Config
+from controller.drive.profile import STEP_TIMEOUT_NS, BusProtocol, Identity, Power, StartupError
+from controller.drive.registry import profile_class
 from controller.drive.scaling import Scaling
-from controller.drive.sdo import SdoClient
-from controller.drive.startup import DriveStartup, Identity, StartupError
-from controller.drive.wire import Wire
 from controller.errors import DriveFault, InputError
 from controller.faults import Fault, FaultKind
 from controller.guard import SetpointGuard
+from controller.ledger import CommandLedger, command_outcome, group_outcome, new_command_seq
+from controller.supervision import Supervisor
 from controller.trajectory import Limits, PlanningError, State, Trajectory, plan_move, plan_velocity
+
+__all__ = ["Axis", "AxisState", "QueuedCommand", "command_outcome", "group_outcome",
+           "new_command_seq"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
-STEP_TIMEOUT_NS = 1_000_000_000  # each start-up step must be confirmed within this
-RESET_TRIES = 5
-LEDGER_SIZE = 256  # commands whose ending is remembered (for `wait`)
-FEEDBACK_CYCLES = 3  # cycles without TPDO1 before feedback counts as lost
 QUICK_STOP_TIMEOUT_NS = 5_000_000_000  # the drive's own ramp must reach standstill within this
 STANDSTILL_CYCLES = 10  # consecutive cycles that show standstill before switching off
 STANDSTILL_FRACTION = 0.01  # of vmax: what counts as standing still
 
-# Every command that decides the motion (move, jog, stop, disable, a fault) gets a number when
-# it is given; waiters compare it with what the axis applied and finished (see ``outcome``).
-_command_seq = itertools.count(1)
-
-
 QueuedCommand = Callable[[], None]  # applied inside the cycle
 
 
-def new_command_seq() -> int:
-    return next(_command_seq)
-
-
 class AxisState(Enum):
-    STARTING = "STARTING"  # bring-up: SDO configuration, NMT start, enabling
+    STARTING = "STARTING"  # bring-up: configuration, start of cyclic operation, enabling
     READY = "READY"  # enabled, holding position
     MOVING = "MOVING"
     STOPPING = "STOPPING"  # a jerk-limited stop
     QUICK_STOP = "QUICK_STOP"  # the drive's own quick-stop ramp
-    DISABLING = "DISABLING"  # switching the drive off, until its statusword confirms it
+    DISABLING = "DISABLING"  # switching the drive off, until it confirms it
     DISABLED = "DISABLED"  # the drive has no torque (confirmed); position known
     FAULT = "FAULT"  # a fault was raised; its reaction stops and switches the drive off
 
@@ -71,123 +60,52 @@ class AxisState(Enum):
 # attribute lookup costs more than the identity tests of a tuple.
 ENABLED_STATES = (AxisState.READY, AxisState.MOVING, AxisState.STOPPING)
 _FAULT = AxisState.FAULT
-_OPERATION_ENABLED = PowerState.OPERATION_ENABLED
-_ENABLE_OPERATION = int(Command.ENABLE_OPERATION)
-# Drive states in which the motor may have torque: only these need switching off.
-POWERED = (
-    PowerState.OPERATION_ENABLED,
-    PowerState.QUICK_STOP_ACTIVE,
-    PowerState.FAULT_REACTION_ACTIVE,
-)
-
-# Controlwords that leave a drive without torque.
-_SWITCHED_OFF = (int(Command.SHUTDOWN), int(Command.DISABLE_VOLTAGE), int(Command.QUICK_STOP))
+_ENABLE = Power.ENABLE
 
 # Fault reactions, in escalating order.
 _NO_REACTION, _CONTROLLED_STOP, _QUICK_STOP = 0, 1, 2
 
 
-def command_outcome(seq: int, faults_before: int, progress: dict) -> str | None:
-    """What became of command ``seq``: "done", "superseded", "refused", "fault", or None while
-    it waits for its cycle or runs. ``faults_before``: the axis's fault_count when it was given;
-    ``progress``: ``Axis.progress()`` now."""
-    ended = progress.get("ended", {}).get(seq)
-    if ended is not None:
-        return ended[0]
-    if progress["fault_count"] > faults_before:
-        return "fault"
-    if progress["finished_seq"] == seq:
-        return "done"
-    if progress["applied_seq"] < seq or progress["active_seq"] == seq:
-        return None
-    return "refused" if progress["refused_seq"] == seq else "superseded"
-
-
-def group_outcome(outcomes: list[str | None]) -> str | None:
-    """The outcome of a coordinated move from its axes' outcomes: a fault anywhere is the
-    move's fault; it is done when every axis is."""
-    if "fault" in outcomes:
-        return "fault"
-    if any(o is None for o in outcomes):
-        return None
-    if all(o == "done" for o in outcomes):
-        return "done"
-    return "refused" if "refused" in outcomes else "superseded"
-
-
 class Axis:
-    def __init__(
-        self,
-        cfg: AxisConfig,
-        loop_cfg: LoopConfig,
-        wire: Wire,
-        sdo: SdoClient,
-        commands: queue.SimpleQueue[QueuedCommand],
-        enable: bool = True,
-        bus_cfg: BusConfig | None = None,
-    ) -> None:
-        """``enable``: bring the drive up to OPERATION_ENABLED by itself; else stop once its
-        position is read (DISABLED, nothing written) until ``enable()``."""
+    def __init__(self, cfg: AxisConfig, config: Config, bus: BusProtocol,
+                 commands: queue.SimpleQueue[QueuedCommand],
+                 enable: bool = True) -> None:  # fmt: skip
+        """``bus``: the shared part of the axis's drive profile on this bus. ``enable``: bring
+        the drive up to following setpoints by itself; else stop once its position is read
+        (DISABLED, nothing written) until ``enable()``."""
         self.cfg = cfg
         self.name = cfg.name
         self.node = cfg.node_id
-        self.loop_cfg = loop_cfg
-        self.period_ns = loop_cfg.period_ns
-        self._heartbeat_timeout_ns = 3 * cfg.heartbeat_ms * 1_000_000  # 2 missed, 3rd due
-        self.wire = wire
-        self.sdo = sdo
+        self.period_ns = config.loop.period_ns
         self.scaling = Scaling(cfg.counts_per_unit, cfg.invert, cfg.offset)
         self.limits = cfg.limits
-        self.guard = SetpointGuard(self.limits, cfg.soft_limits, loop_cfg.period_ms / 1e3,
+        self.guard = SetpointGuard(self.limits, cfg.soft_limits, config.loop.period_ms / 1e3,
                                    cfg.counts_per_unit, cfg.unit)  # fmt: skip
         self._standstill_counts = max(
             1, round(STANDSTILL_FRACTION * cfg.vmax * cfg.counts_per_unit * self.period_ns / 1e9)
         )
-        self.view = DriveView(cfg.node_id)
-        self._encode_rpdo1 = wire.encoder("RPDO1", self.node)
+        self.now_ns = 0
+        self.drive = profile_class(cfg.protocol)(cfg, config, bus, self.scaling,
+                                                 lambda: self.now_ns)  # fmt: skip
+        self.feedback = self.drive.feedback
+        self.ledger = CommandLedger()
+        self.supervisor = Supervisor(cfg, self.feedback, self.scaling, self.fault)
         self.state = AxisState.STARTING
         self.faults: list[Fault] = []
         # Commands from other threads, applied inside the cycle. The runtime shares one queue
         # among its axes and drains it, so commands to several axes keep their order.
         self.commands = commands
-        self.outbox: list[can.Message] = []
-        self.controlword = 0
-        self.sent_controlword: int | None = None  # the last one that went out (RPDO2)
         self.traj: Trajectory | None = None
         self.traj_start_ns = 0
         self._cmd = (0.0, 0.0, 0.0)  # commanded (p, v, a) at cmd_ns, user units: see cmd
         self.cmd_ns = 0
-        self.setpoint: tuple[int, int] | None = None  # next RPDO1 (counts, counts/s)
-        self.max_following_error = 0.0  # since the last motion command
         self.moves_done = 0
-        self.fault_count = 0  # faults ever raised: a waiter's fault is never missed
-        self.active_seq = 0  # the motion command in charge now
-        self.finished_seq = 0  # the last motion command that ran to its end
-        self.refused_seq = 0  # the last one that could not apply when its cycle came
-        self.refused_why = ""  # and why
-        self._ended: dict[int, tuple[str, float, int]] = {}  # the ledger: see _end
-        self.applied_seq = 0  # the highest one whose cycle came (applied or refused)
-        self._publish()
-        self.now_ns = 0
         self._go = enable  # bring-up may go past reading the position
-        self._configured = False  # SDO configuration written and NMT started
-        self._enabled_ns: int | None = None  # when OPERATION_ENABLED was reached (commanding)
-        self._watching = False  # heartbeat and feedback supervised (from NMT start on)
-        self._watch_since_ns = 0
-        self._heartbeat_lost = False
-        self._feedback_lost = False
-        self._seen_emcy = 0
-        self._cycles_without_feedback = 0
+        self._enabled_ns: int | None = None  # when the drive followed (commanding since)
         self._reaction = _NO_REACTION
         self._ramping = False  # the drive brakes on its own quick-stop ramp
-        self.startup = DriveStartup(cfg, loop_cfg, bus_cfg or BusConfig(), wire, sdo,
-                                    self._queue_frame, lambda: self.now_ns)  # fmt: skip
         self.identity: Identity | None = None
         self._task: Generator[None, None, None] | None = self._bring_up()
-
-    def _queue_frame(self, frame: can.Message) -> None:
-        """A start-up frame (SDO, NMT) for the next cycle, after the cyclic ones."""
-        self.outbox.append(frame)
 
     @property
     def cmd(self) -> State:
@@ -197,20 +115,14 @@ class Axis:
         p, v, a = self._cmd
         return State(p, v, a)
 
-    # -- frames out ----------------------------------------------------------------------------
+    @property
+    def setpoint(self) -> tuple[int, int] | None:
+        """The next setpoint, in the drive's units."""
+        return self.drive.setpoint
 
     def frames(self) -> list[can.Message]:
-        """This cycle's frames after SYNC: RPDO1, RPDO2 on a controlword change, then others."""
-        out = []
-        if self.setpoint is not None:
-            out.append(self._encode_rpdo1(*self.setpoint))  # wire.CYCLIC_SIGNALS order
-        if self.controlword != self.sent_controlword and self._configured:
-            out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
-            self.sent_controlword = self.controlword
-        if self.outbox:  # start-up SDO and NMT frames; empty in normal cycles
-            out += self.outbox
-            self.outbox = []
-        return out
+        """This cycle's frames to the drive."""
+        return self.drive.frames()
 
     # -- the cycle -------------------------------------------------------------------------------
 
@@ -218,8 +130,10 @@ class Axis:
         self.now_ns = now_ns
         if self._task is not None:
             self._step_task()
-        if self._watching:
-            self._supervise(now_ns)
+        if self.supervisor.watching:
+            self.supervisor.check(now_ns)
+            if self.state in ENABLED_STATES:  # (a fault just found has changed it)
+                self.supervisor.check_following()
         # Trajectory time advances one period per cycle: after a stall (a late, skipped cycle)
         # the profile resumes where it was instead of jumping the setpoint ahead.
         self._next_setpoint(self.cmd_ns + self.period_ns)
@@ -238,17 +152,17 @@ class Axis:
             self.fault(Fault(err.kind, str(err)))
 
     def _start_task(self, task: Generator[None, None, None]) -> None:
-        """Make ``task`` the axis's sequence, ending the one before (and its SDO transfer)."""
-        self.sdo.cancel(self.node)
+        """Make ``task`` the axis's sequence, ending the one before (and its requests)."""
+        self.drive.cancel()
         self._task = task
 
     def _next_setpoint(self, at_ns: int) -> None:
         """Evaluate the trajectory for the next setpoint, one period after the last one."""
-        if (self.controlword != _ENABLE_OPERATION or self.view.state is not _OPERATION_ENABLED
-                or self._enabled_ns is None):  # fmt: skip
-            if self.view.state is _OPERATION_ENABLED and self.setpoint is not None:
+        fb = self.feedback
+        if self.drive.power is not _ENABLE or not fb.following or self._enabled_ns is None:
+            if fb.following and self.drive.setpoint is not None:
                 # Told to stop following, but it may follow still: hold the last setpoint.
-                self.setpoint = (self.setpoint[0], 0)
+                self.drive.hold()
                 self.traj = None
             else:
                 self._track_actual()  # the drive does not follow setpoints now
@@ -268,12 +182,10 @@ class Axis:
                 if self._task is None and self.state in (AxisState.MOVING, AxisState.STOPPING):
                     self.state = AxisState.READY
                     self.moves_done += 1
-                    self.finished_seq = self.active_seq
-                    self._end(self.active_seq, "done")
-                    self._publish()
+                    self.ledger.finished(self.ledger.active_seq, p, self.now_ns)
         self.cmd_ns = at_ns
         p, v, _ = self._cmd
-        self.setpoint = (self.scaling.position_counts(p), self.scaling.velocity_counts(v))
+        self.drive.command(p, v)
 
     def _refuse_setpoint(self, why: str, at_ns: int) -> None:
         """A setpoint the guard refused never goes out: the axis faults and stops from the
@@ -284,15 +196,14 @@ class Axis:
 
     def _track_actual(self) -> None:
         """Not commanding motion: the setpoint follows the drive, so enabling never jumps."""
-        counts = self.view.position_counts
+        counts = self.feedback.position_counts
         if counts is not None:
             p = self.scaling.position(counts)
             self._cmd = (p, 0.0, 0.0)
             self.guard.reset(p)
             self.cmd_ns = self.now_ns + self.period_ns
             self.traj = None
-            if self._configured:
-                self.setpoint = (counts, 0)
+            self.drive.track_actual()
 
     # -- bring-up --------------------------------------------------------------------------------
 
@@ -300,20 +211,21 @@ class Axis:
         deadline = self.now_ns + STEP_TIMEOUT_NS
         while not done():
             if self.now_ns > deadline:
-                why = f" ({self.view.bad_feedback})" if self.view.bad_feedback else ""
+                bad = self.feedback.bad_feedback
                 raise StartupError(
                     FaultKind.STARTUP_NO_REPLY,
-                    f"{what}: no reply within 1 s from node {self.node}{why}",
+                    f"{what}: no reply within 1 s from node {self.node}"
+                    + (f" ({bad})" if bad else ""),
                 )
             yield
 
     def _bring_up(self) -> Generator[None, None, None]:
         """Identify the drive and read where the motor is (nothing written); then, once
-        allowed, configure it, NMT start, and the enable sequence (drive.startup)."""
-        ident = yield from self.startup.identify()
+        allowed, configure it, start its cyclic exchange and enable it."""
+        ident = yield from self.drive.identify()
         self.identity = ident
-        if self.view.position_counts is None:
-            self.view.position_counts = ident.position_counts
+        if self.feedback.position_counts is None:
+            self.feedback.position_counts = ident.position_counts
         if not self._go:
             self.state = AxisState.DISABLED
             log.info("axis %s: node %d at %.6f %s, not enabled", self.name, self.node,
@@ -321,32 +233,32 @@ class Axis:
             while not self._go:
                 yield
         self.state = AxisState.STARTING
-        yield from self.startup.configure(self.scaling)
-        self._configured = True
-        yield from self._wait(lambda: self.view.last_tpdo1_ns is not None, "first TPDO1")
-        self._watching = True
-        self._watch_since_ns = self.now_ns
-        self._cycles_without_feedback = 0
+        yield from self.drive.configure()
+        feedback = self.drive.feedback
+        yield from self._wait(lambda: feedback.last_feedback_ns is not None,
+                              f"first {feedback.feedback_frame}")  # fmt: skip
+        self.supervisor.watch(self.now_ns)
         yield from self._enable()
 
     def _enable(self) -> Generator[None, None, None]:
         self._track_actual()  # the setpoint starts where the motor is
         deadline = self.now_ns + 3 * STEP_TIMEOUT_NS
-        while self.view.state != PowerState.OPERATION_ENABLED:
-            if self.view.state == PowerState.FAULT:
+        while True:
+            self.drive.request(Power.ENABLE)
+            if self.feedback.following:
+                break
+            if self.feedback.faulted:
                 raise StartupError(FaultKind.STARTUP, f"drive node {self.node} is in FAULT; "
                                    "run `motion reset`")  # fmt: skip
-            command = ENABLE_PATH.get(self.view.state)
-            if command is not None:
-                self.controlword = int(command)
             if self.now_ns > deadline:
                 raise StartupError(FaultKind.STARTUP_NO_REPLY, f"drive node {self.node} stuck "
-                                   f"in {self.view.state.value}: no reply within 3 s")  # fmt: skip
+                                   f"in {self.feedback.state_name}: no reply within "
+                                   "3 s")  # fmt: skip
             self._track_actual()
             yield
         self._track_actual()
         self._enabled_ns = self.now_ns
-        self._seen_emcy = self.view.emcy_count
+        self.supervisor.acknowledge_errors()
         self.state = AxisState.READY
         log.info("axis %s: operation enabled at %.6f %s", self.name, self.cmd.p, self.cfg.unit)
 
@@ -355,18 +267,19 @@ class Axis:
     def _quick_stop(self) -> Generator[None, None, None]:
         """The drive's quick stop: it brakes on its own ramp; wait for standstill (or give up
         after QUICK_STOP_TIMEOUT_NS, e.g. without feedback)."""
-        self.controlword = int(Command.QUICK_STOP)
+        self.drive.request(Power.QUICK_STOP)
         self._enabled_ns = None
         self._ramping = True
+        fb = self.feedback
         deadline = self.now_ns + QUICK_STOP_TIMEOUT_NS
-        still, last = 0, self.view.position_counts
+        still, last = 0, fb.position_counts
         try:
-            while self.view.state in POWERED and self.now_ns < deadline:
-                counts = self.view.position_counts
-                fresh = self.view.last_tpdo1_ns == self.now_ns
+            while fb.powered and self.now_ns < deadline:
+                counts = fb.position_counts
+                fresh = fb.last_feedback_ns == self.now_ns
                 if fresh and counts is not None and last is not None:
                     moved = abs(counts - last) > self._standstill_counts
-                    still = 0 if moved or self.view.state is _OPERATION_ENABLED else still + 1
+                    still = 0 if moved or fb.following else still + 1
                     if still >= STANDSTILL_CYCLES:
                         break
                 last = counts if fresh else last
@@ -375,22 +288,18 @@ class Axis:
             self._ramping = False
 
     def _power_down(self) -> Generator[None, None, None]:
-        """Switch the drive off (no torque), confirmed by its statusword; from quick stop with
-        'disable voltage' (CiA 402 transition 12), else with 'shutdown' (8)."""
+        """Switch the drive off (no torque), confirmed by the drive."""
         self._enabled_ns = None
         self.traj = None
         deadline = self.now_ns + STEP_TIMEOUT_NS
         while True:
-            state = self.view.state
-            if state not in POWERED:
-                if self.controlword not in _SWITCHED_OFF:  # never leave a word that enables
-                    self.controlword = int(Command.SHUTDOWN)
+            self.drive.request(Power.OFF)
+            if not self.feedback.powered:
                 return
-            quick = state is PowerState.QUICK_STOP_ACTIVE
-            self.controlword = int(Command.DISABLE_VOLTAGE if quick else Command.SHUTDOWN)
             if self.now_ns > deadline:
                 self._record(Fault(FaultKind.DRIVE_FAULT, f"drive node {self.node} did not "
-                                   f"switch off within 1 s (still {state.value})"))  # fmt: skip
+                                   f"switch off within 1 s (still "
+                                   f"{self.feedback.state_name})"))  # fmt: skip
                 return
             yield
 
@@ -403,57 +312,11 @@ class Axis:
         while self.traj is not None and self._enabled_ns is not None:
             yield
 
-    # -- supervision -----------------------------------------------------------------------------
-
-    def _supervise(self, now_ns: int) -> None:
-        """Heartbeat, feedback and EMCY in every state from NMT start on (the drive may have
-        power in any of them); power state and following error while commanding."""
-        v = self.view
-        since = v.last_heartbeat_ns if v.last_heartbeat_ns is not None else self._watch_since_ns
-        if now_ns - since >= self._heartbeat_timeout_ns:
-            if not self._heartbeat_lost:
-                self._heartbeat_lost = True
-                self.fault(Fault(FaultKind.HEARTBEAT_LOST, f"heartbeat lost: node {self.node} "
-                                 f"silent for {(now_ns - since) / 1e6:.0f} ms"))  # fmt: skip
-        else:
-            self._heartbeat_lost = False
-        # Counted in cycles, not time: a stall of this process is not lost feedback.
-        if v.last_tpdo1_ns == now_ns:
-            self._cycles_without_feedback = 0
-            self._feedback_lost = False
-        else:
-            self._cycles_without_feedback += 1
-            if self._cycles_without_feedback >= FEEDBACK_CYCLES and not self._feedback_lost:
-                self._feedback_lost = True
-                self.fault(
-                    Fault(
-                        FaultKind.FEEDBACK_LOST,
-                        f"feedback lost: no TPDO1 from node "
-                        f"{self.node} for {self._cycles_without_feedback} cycles"
-                        + (f" ({v.bad_feedback})" if v.bad_feedback else ""),
-                    )
-                )
-        if v.emcy_count > self._seen_emcy and v.last_emergency is not None:
-            e = v.last_emergency
-            self._seen_emcy = v.emcy_count
-            self.fault(Fault(FaultKind.EMCY, f"EMCY 0x{e.code:04X}: {e.message}"))
-        if self.state not in ENABLED_STATES:
-            return
-        if v.state is not _OPERATION_ENABLED:
-            what = "drive fault" if v.state == PowerState.FAULT else "drive left OPERATION_ENABLED"
-            self.fault(Fault(FaultKind.DRIVE_FAULT, f"{what} (now {v.state.value}, statusword "
-                             f"0x{v.statusword or 0:04X})"))  # fmt: skip
-            return
-        fe = abs(self.scaling.distance(v.following_error_counts))
-        self.max_following_error = max(self.max_following_error, fe)
-        if fe > self.cfg.following_error:
-            self.fault(Fault(FaultKind.FOLLOWING_ERROR,
-                             f"following error {fe:.6g} {self.cfg.unit} exceeds the limit "
-                             f"{self.cfg.following_error:g} {self.cfg.unit}"))  # fmt: skip
+    # -- faults ----------------------------------------------------------------------------------
 
     def _record(self, fault: Fault) -> None:
         log.warning("axis %s: %s", self.name, fault.message)
-        self.fault_count += 1
+        self.ledger.count_fault()
         self.faults.append(fault)
         del self.faults[:-16]
 
@@ -464,10 +327,8 @@ class Axis:
         the drive's own quick stop when it may not hear us (a communication fault) or when
         our stop itself was refused; then the drive is switched off, and stays supervised."""
         self._record(fault)
-        self._end(self.active_seq, "fault")
-        self.active_seq = new_command_seq()  # whatever was commanded is over
+        self.ledger.faulted(self._cmd[0], self.now_ns)
         self.state = AxisState.FAULT
-        self._publish()
         escalate = (
             fault.kind.communication
             or fault.kind is FaultKind.INTERNAL
@@ -478,16 +339,16 @@ class Axis:
             return  # the reaction under way already does what this fault needs
         self._reaction = max(level, self._reaction)
         self._start_task(self._fault_reaction(self._reaction == _QUICK_STOP))
-        self._step_task()  # its first frames go out with the next SYNC
+        self._step_task()  # its first frames go out with the next cycle's
 
     def _fault_reaction(self, quick: bool) -> Generator[None, None, None]:
-        if not quick and self._enabled_ns is not None and self.view.state is _OPERATION_ENABLED:
+        if not quick and self._enabled_ns is not None and self.feedback.following:
             try:
                 yield from self._controlled_stop()
             except PlanningError as err:  # from a state the guard passed: should not happen
                 log.error("axis %s: no controlled stop (%s): quick stop", self.name, err)
                 quick = True
-        if quick and self.view.state in POWERED:
+        if quick and self.feedback.powered:
             yield from self._quick_stop()
         yield from self._power_down()
 
@@ -556,19 +417,20 @@ class Axis:
 
         return self._queue(seq, apply)
 
-    # Inside the cycle only (a command's apply, or the runtime for coordinated moves); each
-    # change of the command numbers ends with _publish(), for the threads that read them.
+    # Inside the cycle only (a command's apply, or the runtime for coordinated moves).
 
     def can_start(self) -> bool:
         """Whether a motion command may start now."""
         return self.state in ENABLED_STATES and self._task is None
 
     def refuse(self, seq: int, why: str = "") -> None:
-        self.refused_seq = seq
-        self.refused_why = why
-        self._end(seq, "refused")
-        self.applied_seq = max(self.applied_seq, seq)
-        self._publish()
+        self.ledger.refuse(seq, why, self._cmd[0], self.now_ns)
+
+    def _take_charge(self, seq: int) -> None:
+        self.ledger.take_charge(seq, self._cmd[0], self.now_ns)
+
+    def _finished(self, seq: int) -> None:
+        self.ledger.finished(seq, self._cmd[0], self.now_ns)
 
     def start_trajectory(self, traj: Trajectory, seq: int) -> None:
         """Follow ``traj`` from the next setpoint on (it starts at the commanded state)."""
@@ -576,9 +438,8 @@ class Axis:
         self.traj_start_ns = self.cmd_ns
         self.state = AxisState.MOVING
         self._take_charge(seq)
-        self.max_following_error = 0.0
-        self.applied_seq = max(self.applied_seq, seq)
-        self._publish()
+        self.supervisor.max_following_error = 0.0
+        self.ledger.applied(seq)
 
     def stop_now(self) -> int:
         """A jerk-limited stop, inside the cycle (e.g. another axis of the move faulted)."""
@@ -592,8 +453,8 @@ class Axis:
         return self._queue(seq, lambda: self._apply_stop(seq, quick))
 
     def _apply_stop(self, seq: int, quick: bool) -> None:
+        self._take_charge(seq)
         if self.state in ENABLED_STATES and self._task is None:
-            self._take_charge(seq)
             if quick:
                 self.state = AxisState.QUICK_STOP
                 self._start_task(self._switch_off(seq, quick=True))
@@ -602,15 +463,12 @@ class Axis:
                 self.traj_start_ns = self.cmd_ns
                 self.state = AxisState.STOPPING
         else:  # nothing to stop (or a sequence that stops by itself is under way)
-            self._take_charge(seq)
-            self.finished_seq = seq
-            self._end(seq, "done")
-        self.applied_seq = max(self.applied_seq, seq)
-        self._publish()
+            self._finished(seq)
+        self.ledger.applied(seq)
 
     def _switch_off(self, seq: int, quick: bool = False) -> Generator[None, None, None]:
         """Stop (jerk-limited, or ``quick``: the drive's quick stop), then switch off."""
-        if self._enabled_ns is not None and self.view.state is _OPERATION_ENABLED:
+        if self._enabled_ns is not None and self.feedback.following:
             if quick:
                 yield from self._quick_stop()
             elif self.traj is not None or self._cmd[1] != 0.0:
@@ -619,9 +477,7 @@ class Axis:
         self.state = AxisState.DISABLING
         yield from self._power_down()
         self.state = AxisState.DISABLED
-        self.finished_seq = seq
-        self._end(seq, "done")
-        self._publish()
+        self._finished(seq)
 
     def disable(self) -> int:
         """Queue: stop under control if moving, then switch the drive off (confirmed)."""
@@ -629,60 +485,21 @@ class Axis:
 
         def apply() -> None:
             self._take_charge(seq)
-            self.applied_seq = max(self.applied_seq, seq)
+            self.ledger.applied(seq)
             if self.state is not _FAULT and (self.state is not AxisState.DISABLED
-                                             or self.view.state in POWERED):  # fmt: skip
+                                             or self.feedback.powered):  # fmt: skip
                 self._go = False
                 self._start_task(self._switch_off(seq))
             else:  # off already, or the fault's reaction switches it off by itself
-                self.finished_seq = seq
-                self._end(seq, "done")
-            self._publish()
+                self._finished(seq)
 
         return self._queue(seq, apply)
-
-    def outcome(self, seq: int, faults_before: int) -> str | None:
-        """What became of command ``seq`` (see ``command_outcome``)."""
-        return command_outcome(seq, faults_before, self.progress())
-
-    def progress(self) -> dict:
-        """The command numbers ``command_outcome`` needs (also sent across processes), as one
-        consistent set: other threads read them while the cycle changes them."""
-        return self._progress
-
-    def _publish(self) -> None:
-        """Called after every change of the command numbers: replaced in one assignment."""
-        self._progress = {"fault_count": self.fault_count, "finished_seq": self.finished_seq,
-                          "applied_seq": self.applied_seq, "active_seq": self.active_seq,
-                          "refused_seq": self.refused_seq, "refused_why": self.refused_why,
-                          "ended": dict(self._ended)}  # fmt: skip
-
-    # The command ledger: what became of each command, decided when it ended (not when a
-    # waiter asks: a fault after a move does not make that move a fault).
-
-    def _end(self, seq: int, outcome: str) -> None:
-        """Record how command ``seq`` ended (the first word counts), with where the axis was
-        commanded then."""
-        if seq and seq not in self._ended:
-            self._ended[seq] = (outcome, self._cmd[0], self.now_ns)
-            while len(self._ended) > LEDGER_SIZE:
-                del self._ended[next(iter(self._ended))]
-
-    def _take_charge(self, seq: int) -> None:
-        """``seq`` decides the motion from now on; the one before it is superseded."""
-        if self.active_seq != seq:
-            self._end(self.active_seq, "superseded")
-        self.active_seq = seq
-
-    def ended(self, seq: int) -> tuple[str, float, int] | None:
-        """(outcome, commanded position, when) of a command that has ended, or None."""
-        return self._ended.get(seq)
 
     def enable(self) -> None:
         def apply() -> None:
             if self.state is AxisState.DISABLED and self._task is None:
                 self._go = True
-                self._start_task(self._enable() if self._configured else self._bring_up())
+                self._start_task(self._enable() if self.drive.configured else self._bring_up())
                 self.state = AxisState.STARTING
             elif self.state is AxisState.DISABLED:  # holding after reading the position
                 self._go = True
@@ -691,8 +508,8 @@ class Axis:
         self.commands.put(apply)
 
     def reset(self) -> None:
-        """Clear faults: let the fault's reaction finish, fault-reset edge on the drive
-        (retried), then enable again."""
+        """Clear faults: let the fault's reaction finish, reset the drive's fault, then
+        enable again."""
 
         def apply() -> None:
             self._start_task(self._reset(self._task))
@@ -704,32 +521,45 @@ class Axis:
             yield from reaction  # a fault's stop runs to its end first
         self.state = AxisState.STARTING
         self._enabled_ns = None
-        for _ in range(RESET_TRIES):
-            if self.view.state != PowerState.FAULT:
-                break
-            self.controlword = 0x00
-            yield
-            self.controlword = int(Command.FAULT_RESET)
-            deadline = self.now_ns + STEP_TIMEOUT_NS // 5
-            while self.view.state == PowerState.FAULT and self.now_ns < deadline:
-                yield
-        if self.view.state == PowerState.FAULT:
-            raise StartupError(FaultKind.STARTUP, f"drive node {self.node} stays in FAULT "
-                               f"after {RESET_TRIES} resets")  # fmt: skip
+        yield from self.drive.reset_fault()
         self.faults.clear()
         self._reaction = _NO_REACTION
-        self._seen_emcy = self.view.emcy_count
+        self.supervisor.acknowledge_errors()
         self._go = True
-        if self._configured:
+        if self.drive.configured:
             yield from self._enable()
         else:
             yield from self._bring_up()
 
+    # -- the ledger, for waiters ---------------------------------------------------------------
+
+    @property
+    def fault_count(self) -> int:
+        return self.ledger.fault_count
+
+    @property
+    def refused_why(self) -> str:
+        return self.ledger.refused_why
+
+    def outcome(self, seq: int, faults_before: int) -> str | None:
+        """What became of command ``seq`` (see ``ledger.command_outcome``)."""
+        return command_outcome(seq, faults_before, self.ledger.progress)
+
+    def progress(self) -> dict:
+        return self.ledger.progress
+
+    def ended(self, seq: int) -> tuple[str, float, int] | None:
+        return self.ledger.ended(seq)
+
     # -- reporting -------------------------------------------------------------------------------
 
     @property
+    def max_following_error(self) -> float:
+        return self.supervisor.max_following_error
+
+    @property
     def position(self) -> float | None:
-        c = self.view.position_counts
+        c = self.feedback.position_counts
         return None if c is None else self.scaling.position(c)
 
     @property
@@ -738,22 +568,28 @@ class Axis:
 
     @property
     def powered(self) -> bool:
-        """Whether the drive may have torque (by its last statusword)."""
-        return self.view.state in POWERED
+        """Whether the drive may have torque (as it last reported)."""
+        return self.feedback.powered
+
+    @property
+    def switched_off(self) -> bool:
+        """Off (or never on), and told to stay so."""
+        return not self.feedback.powered and self.drive.power is not _ENABLE and not self.moving
 
     def status(self) -> dict:
-        nmt, heard_ns = self.view.nmt_state, self.view.last_heartbeat_ns
+        heard_ns = self.feedback.last_heartbeat_ns
         return {
             "name": self.name,
             "unit": self.cfg.unit,
-            "state": self.view.state.value,
+            "protocol": self.cfg.protocol,
+            "state": self.feedback.state_name,
             "axis_state": self.state.value,
             "position": self.position,
             "commanded_position": self.cmd.p,
-            "velocity": self.scaling.velocity(self.view.velocity_counts),
+            "velocity": self.scaling.velocity(self.feedback.velocity_counts),
             "moving": self.moving,
             "faults": [f.as_dict() for f in self.faults],
-            "nmt_state": None if nmt is None else nmt_state_name(nmt),
+            **self.drive.status(),
             "heartbeat_age_ms": None
             if heard_ns is None
             else round((self.now_ns - heard_ns) / 1e6, 1),

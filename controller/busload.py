@@ -1,10 +1,11 @@
 """Worst-case CAN bus load of the control cycle, with bit stuffing, and what to do about it.
 
-Per cycle: one SYNC for all drives; per axis RPDO1 (setpoint), TPDO1 (status, position) and
-TPDO2 (velocity, following error) every ``loop.tpdo2_every`` cycles; each drive's heartbeat
-at its rate. RPDO2 (only on a controlword change), EMCY and SDO (start-up) are not periodic
-and are left out. Above 100% the cycle cannot fit on the wire: start-up refuses, naming what
-to change. python-can's ``virtual`` bus has no bandwidth, so there it only warns.
+The periodic frames come from each drive profile (``cyclic_load``); for CiA 402: one SYNC
+and the master's heartbeat for all drives, per axis RPDO1 (setpoint), TPDO1 (status,
+position), TPDO2 (velocity, following error) every ``loop.tpdo2_every`` cycles and the drive's
+heartbeat at its rate. What is not periodic (a controlword change, EMCY, SDO at start-up) is
+left out. Above 100% the cycle cannot fit on the wire: start-up refuses, naming what to
+change. python-can's ``virtual`` bus has no bandwidth, so there it only warns.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import logging
 from dataclasses import dataclass
 
 from controller.config import Config
+from controller.drive.registry import profile_class
 from controller.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -50,15 +52,21 @@ class BusLoad:
 
 
 def bus_load(cfg: Config) -> BusLoad:
-    n_axes = len(cfg.axes)
-    frames = [("SYNC", 1.0, frame_bits(0)), ("RPDO1", float(n_axes), frame_bits(8)),
-              ("TPDO1", float(n_axes), frame_bits(6)),
-              ("TPDO2", n_axes / cfg.loop.tpdo2_every, frame_bits(8)),
-              ("Heartbeat", sum(cfg.loop.period_ms / a.heartbeat_ms for a in cfg.axes),
-               frame_bits(1))]  # fmt: skip
-    bits = sum(count * each for _, count, each in frames)
+    counts: dict[str, float] = {}
+    lengths: dict[str, int] = {}
+    for name in dict.fromkeys(a.protocol for a in cfg.axes):
+        profile = profile_class(name)
+        frames = profile.bus_protocol.cyclic_load(cfg, cfg.axes)
+        for axis in cfg.axes:
+            if axis.protocol == name:
+                frames += profile.cyclic_load(axis, cfg)
+        for frame, per_cycle, data_bytes in frames:
+            counts[frame] = counts.get(frame, 0.0) + per_cycle
+            lengths[frame] = data_bytes
+    table = tuple((frame, counts[frame], frame_bits(lengths[frame])) for frame in counts)
+    bits = sum(count * each for _, count, each in table)
     percent = 100.0 * bits / (cfg.bus.bitrate * cfg.loop.period_ms / 1000.0)
-    return BusLoad(bits, percent, tuple(frames))
+    return BusLoad(bits, percent, table)
 
 
 def check_bus_load(cfg: Config) -> BusLoad:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from controller.drive.registry import DEFAULT_PROFILE, PROFILES
 from controller.trajectory import Limits, PlanningError
 
 SYSTEM_CONFIG = Path("/etc/motion/config.toml")
@@ -55,6 +56,7 @@ class ServiceConfig:
 class AxisConfig:
     name: str = "x"
     node_id: int = 1
+    protocol: str = DEFAULT_PROFILE  # the drive profile it speaks (drive/registry.py)
     unit: str = "mm"
     counts_per_unit: float = 1000.0
     invert: bool = False
@@ -245,7 +247,7 @@ def _service(raw: Any) -> ServiceConfig:
 _AXIS_KEYS = {
     "name", "node_id", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
     "jmax", "soft_limits", "following_error", "heartbeat_ms", "sdo_writes", "pdo_mapping",
-    "expect", "eds",
+    "expect", "eds", "protocol",
 }  # fmt: skip
 IDENTITY = {"vendor_id": 1, "product_code": 2, "revision": 3, "serial": 4}  # 0x1018 sub
 
@@ -280,6 +282,7 @@ def _axis(i: int, raw: Any) -> AxisConfig:
     axis = AxisConfig(
         name=_string(f"{k}.name", t.get("name", "xyzabcuvw"[i] if i < 9 else f"axis{i}")),
         node_id=_integer(f"{k}.node_id", t.get("node_id", i + 1), 1, 127),
+        protocol=_choice(f"{k}.protocol", t.get("protocol", d.protocol), tuple(PROFILES)),
         unit=_string(f"{k}.unit", t.get("unit", d.unit)),
         counts_per_unit=counts,
         invert=_boolean(f"{k}.invert", t.get("invert", d.invert)),

@@ -25,7 +25,6 @@ from types import TracebackType
 from typing import Any
 
 from controller.axis import Axis, AxisState, group_outcome
-from controller.drive.cia402 import Command
 from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.session import Session, merge_reports
 from controller.trajectory import Limits, State, plan_move, plan_sync, sync_mode
@@ -226,7 +225,7 @@ class Machine:
         assert outcome is not None
         # Let the drives settle on the last setpoint before reporting where they are.
         axes = [self.session.axis(n) for n in ticket.axes]
-        self.session.wait_for(lambda: all(a.view.following_error_counts == 0 or a.faults
+        self.session.wait_for(lambda: all(a.feedback.following_error_counts == 0 or a.faults
                                           for a in axes), 0.2)  # fmt: skip
         return outcome
 
@@ -292,7 +291,7 @@ class Machine:
             log.error(
                 "drives not confirmed off within %g s: %s",
                 timeout_s,
-                ", ".join(f"{a.name} {a.view.state.value}" for a in axes if not _off(a)),
+                ", ".join(f"{a.name} {a.feedback.state_name}" for a in axes if not _off(a)),
             )
             self.session.loop.stop()
             self.session.join()
@@ -320,8 +319,7 @@ def _stopper(axis: Axis, quick: bool) -> Callable[[], int]:
 
 
 def _off(a: Axis) -> bool:
-    """Switched off (or never on), and sending a controlword that keeps it so."""
-    return not a.powered and a.controlword != int(Command.ENABLE_OPERATION) and not a.moving
+    return a.switched_off
 
 
 def _wait_bound(ticket: Ticket) -> float:

@@ -16,10 +16,9 @@ from dataclasses import dataclass
 import can
 
 from controller.axis import Axis, QueuedCommand, group_outcome, new_command_seq
-from controller.config import Config
-from controller.drive.cia402 import Command
-from controller.drive.sdo import SdoClient
-from controller.drive.wire import MalformedFrame, Wire, is_data_frame
+from controller.config import Config, ConfigError
+from controller.drive.profile import BusProtocol, FastHandler, Received
+from controller.drive.registry import profile_class
 from controller.errors import InputError
 from controller.faults import Fault, FaultKind
 from controller.trajectory import Limits, plan_sync
@@ -47,30 +46,30 @@ class Runtime:
         self.cfg = cfg
         self.bus = bus
         self.trace = trace
-        self.wire = Wire([a.node_id for a in cfg.axes])
-        self.sdo = SdoClient(self.wire)
         # One command queue for every axis, drained at one point of the cycle: commands to
         # several axes apply in the order given, a coordinated move in a single cycle.
         self.commands: queue.SimpleQueue[QueuedCommand] = queue.SimpleQueue()
-        self.axes = {a.name: Axis(a, cfg.loop, self.wire, self.sdo, self.commands, enable, cfg.bus)
+        # Each drive profile's shared part, once for the axes that speak it.
+        protocols: dict[str, BusProtocol] = {}
+        for name in dict.fromkeys(a.protocol for a in cfg.axes):
+            axes = tuple(a for a in cfg.axes if a.protocol == name)
+            protocols[name] = profile_class(name).bus_protocol(cfg, axes)
+        self.protocols = list(protocols.values())
+        self.axes = {a.name: Axis(a, cfg, protocols[a.protocol], self.commands, enable)
                      for a in cfg.axes}  # fmt: skip
         self.groups: list[MoveGroup] = []
-        self._by_node = {a.node: a for a in self.axes.values()}
-        # The feedback PDOs, every cycle from every axis, go straight into the drive's view
-        # (the general decode builds a dict per frame): id -> (length, unpack, apply).
-        self._feedback: dict[int, tuple[int, Callable, Callable]] = {}
-        self._feedback_names: dict[int, tuple[str, Axis]] = {}  # for what a bad one is
+        # The cyclic feedback, every cycle from every axis, goes straight into the drive's
+        # feedback (the general decode builds a dict per frame): id -> (length, unpack, apply).
+        self._feedback: dict[int, FastHandler] = {}
+        owners: dict[int, str] = {}
         for a in self.axes.values():
-            for name, apply in (("TPDO1", a.view.on_tpdo1), ("TPDO2", a.view.on_tpdo2)):
-                length, unpack = self.wire.unpacker(name, a.node)
-                cob_id = self.wire.cob_id(name, a.node)
-                self._feedback[cob_id] = (length, unpack, apply)
-                self._feedback_names[cob_id] = (name, a)
-        self._sync = self.wire.encode("SYNC")
-        # The master's own heartbeat, which the drives watch (0x1016): NMT state operational.
-        self._heartbeat = self.wire.heartbeat(cfg.bus.master_node_id, 0x05)
-        self._heartbeat_ns = cfg.bus.master_heartbeat_ms * 1_000_000
-        self._next_heartbeat_ns = 0
+            for frame_id, handler in a.drive.fast_feedback().items():
+                if frame_id in owners:
+                    raise ConfigError(f"axes {owners[frame_id]} and {a.name} both receive "
+                                      f"frame 0x{frame_id:03X}: check their node_id and "
+                                      "protocol")  # fmt: skip
+                owners[frame_id] = a.name
+                self._feedback[frame_id] = handler
         self._channel = cfg.bus.channel
         self.malformed_frames = 0
         self.foreign_frames = 0
@@ -83,17 +82,16 @@ class Runtime:
 
     def cycle(self, now_ns: int) -> int:
         """One cycle; returns the nanoseconds spent in ``after_send`` (the embedded drive)."""
-        ok = self._send(self._sync)
+        ok = True
+        for protocol in self.protocols:
+            for msg in protocol.leading_frames(now_ns):
+                ok = self._send(msg) and ok
         for axis in self.axes.values():
             for msg in axis.frames():
                 ok = self._send(msg) and ok
-        if self.sdo.outgoing:  # SDO segments and aborts queued by the last cycle's replies
-            for msg in self.sdo.outgoing:
+        for protocol in self.protocols:
+            for msg in protocol.trailing_frames(now_ns):
                 ok = self._send(msg) and ok
-            self.sdo.outgoing.clear()
-        if now_ns >= self._next_heartbeat_ns:
-            self._next_heartbeat_ns = now_ns + self._heartbeat_ns
-            ok = self._send(self._heartbeat) and ok
         self._failing_cycles = 0 if ok else self._failing_cycles + 1
         peer_ns = 0
         if self.after_send is not None:
@@ -101,7 +99,8 @@ class Runtime:
             self.after_send(now_ns)
             peer_ns = time.perf_counter_ns() - t0
         self._drain(now_ns)
-        self.sdo.poll(now_ns)
+        for protocol in self.protocols:
+            protocol.poll(now_ns)
         while not self.commands.empty():
             command = self.commands.get_nowait()
             try:
@@ -188,20 +187,13 @@ class Runtime:
                 self.groups.remove(group)
 
     def switch_off_directly(self) -> None:
-        """The last resort when the loop cannot run (it died, or would not confirm): tell
-        every drive that may have torque to quick-stop, and any other whose last word enabled
-        it to shut down, straight on the bus."""
+        """The last resort when the loop cannot run (it died, or would not confirm): every
+        drive that may have torque, or was last told to enable, is told to stop or switch off
+        straight on the bus, by its profile."""
         for axis in self.axes.values():
-            if axis.powered:
-                word = Command.QUICK_STOP
-            elif axis.sent_controlword == Command.ENABLE_OPERATION:
-                word = Command.SHUTDOWN
-            else:
-                continue
-            log.warning("axis %s: controlword 0x%02X sent directly", axis.name, word)
-            axis.controlword = int(word)
-            if self._send(self.wire.encode("RPDO2", axis.node, Controlword=int(word))):
-                axis.sent_controlword = int(word)
+            sent = axis.drive.switch_off_directly(self._send)
+            if sent is not None:
+                log.warning("axis %s: %s sent directly", axis.name, sent)
 
     def _send(self, msg: can.Message) -> bool:
         for _ in range(1 + SEND_RETRIES):
@@ -235,27 +227,16 @@ class Runtime:
             if trace is not None:
                 trace.on_message_received(msg)
             fast = feedback.get(msg.arbitration_id)
-            if fast is not None and is_data_frame(msg, fast[0]):
+            if (fast is not None and len(msg.data) == fast[0] and not msg.is_extended_id
+                    and not msg.is_remote_frame and not msg.is_error_frame):  # fmt: skip
                 fast[2](*fast[1](msg.data), now_ns)
                 continue
-            try:
-                decoded = self.wire.decode(msg)
-            except MalformedFrame:
+            received = Received.FOREIGN
+            for protocol in self.protocols:
+                received = protocol.receive(msg, now_ns)
+                if received is not Received.FOREIGN:
+                    break
+            if received is Received.MALFORMED:
                 self.malformed_frames += 1
-                if fast is not None:  # feedback of the wrong shape: say what it means
-                    name, owner = self._feedback_names[msg.arbitration_id]
-                    owner.view.bad_feedback = (
-                        f"{name} from node {owner.node} is {len(msg.data)} bytes, the DBC maps "
-                        f"{fast[0]}: the drive's PDO mapping differs"
-                    )
-                continue
-            if decoded is None:
+            elif received is Received.FOREIGN:
                 self.foreign_frames += 1
-                continue
-            name, node, sig = decoded
-            if name == "SDO_Response":
-                self.sdo.on_response(node, sig)
-                continue
-            axis = self._by_node.get(node)
-            if axis is not None:
-                axis.view.on_frame(name, sig, now_ns)

@@ -113,7 +113,7 @@ def test_stop_and_quick_stop() -> None:
         ax.move(0.0)
         s.run_until(lambda: False, 0.3)
         ax.stop(quick=True)
-        assert s.run_until(lambda: ax.view.state == PowerState.QUICK_STOP_ACTIVE, 1.0)
+        assert s.run_until(lambda: ax.drive.view.state == PowerState.QUICK_STOP_ACTIVE, 1.0)
         _settle(s, 0.5)
         assert abs(s.sim.drives["x"].servo.velocity) < 1.0
 

@@ -201,7 +201,9 @@ def test_the_controller_brings_up_and_moves_a_canopen_local_node() -> None:
         with Session(cfg, enable=False) as session, Machine(session) as machine:
             machine.start()
             axis = session.axis("x")
-            assert axis.identity is not None and axis.identity.vendor_id == od_mod.VENDOR_ID
+            assert (
+                axis.identity is not None and axis.identity.device["vendor_id"] == od_mod.VENDOR_ID
+            )
             assert axis.position == pytest.approx(12.345)
             machine.enable()
             ticket = machine.move("x", 20.0)

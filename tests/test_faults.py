@@ -47,11 +47,11 @@ class Run:
         self.s.runtime.on_cycle = self._record
 
     def _record(self, now_ns: int) -> None:
-        a, v = self.ax, self.ax.view
+        a, v = self.ax, self.ax.drive.view
         self.cycles.append(Cycle(now_ns, a.state, a.fault_count, a.setpoint, a.cmd.v, a.cmd.a,
-                                 v.following_error_counts, v.last_tpdo1_ns,
+                                 v.following_error_counts, v.last_feedback_ns,
                                  v.last_heartbeat_ns, self.s.runtime.send_errors, v.state,
-                                 a.controlword))  # fmt: skip
+                                 a.drive.controlword))  # fmt: skip
 
     def run(self, seconds: float) -> None:
         self.s.run_until(lambda: False, seconds)

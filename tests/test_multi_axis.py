@@ -102,14 +102,15 @@ def test_bus_load_matches_a_hand_computation() -> None:
     # 0 bytes 55, 1 byte 65, 6 bytes 115, 8 bytes 135 bits.
     assert [frame_bits(n) for n in (0, 1, 6, 8)] == [55, 65, 115, 135]
     one = make_multi_config(AXES[0], loop={"period_ms": 1.0, "realtime": "off"})
-    # SYNC 55 + RPDO1 135 + TPDO1 115 + TPDO2 135 + heartbeat 65 every 100 cycles
-    assert bus_load(one).bits_per_cycle == pytest.approx(440.65)
-    assert bus_load(one).percent == pytest.approx(44.065)
+    # SYNC 55 + RPDO1 135 + TPDO1 115 + TPDO2 135 + the drive's heartbeat 65 every 100
+    # cycles, + the master's own heartbeat 65 every 100 cycles
+    assert bus_load(one).bits_per_cycle == pytest.approx(441.3)
+    assert bus_load(one).percent == pytest.approx(44.13)
     slow_tpdo2 = make_multi_config(AXES[0], loop={"period_ms": 1.0, "tpdo2_every": 5,
                                                  "realtime": "off"})  # fmt: skip
-    assert bus_load(slow_tpdo2).bits_per_cycle == pytest.approx(440.65 - 135 * 0.8)
+    assert bus_load(slow_tpdo2).bits_per_cycle == pytest.approx(441.3 - 135 * 0.8)
     three = make_multi_config(*AXES, loop={"period_ms": 1.0, "realtime": "off"})
-    assert bus_load(three).percent == pytest.approx((55 + 3 * 385.65) / 10)
+    assert bus_load(three).percent == pytest.approx((55 + 0.65 + 3 * 385.65) / 10)
     assert "period" in (check_bus_load(three).verdict or "")  # virtual: warns, goes on
     real = make_multi_config(*AXES, loop={"period_ms": 1.0, "realtime": "off"},
                              bus={"interface": "socketcan", "channel": "can0"},

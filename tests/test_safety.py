@@ -12,7 +12,7 @@ import pytest
 from controller import axis as axis_mod
 from controller.axis import AxisState
 from controller.clock import SimClock
-from controller.drive.cia402 import PowerState
+from controller.drive.cia402 import POWERED, PowerState
 from controller.errors import DriveFault
 from controller.faults import FaultKind
 from controller.guard import SetpointGuard
@@ -135,7 +135,7 @@ def test_a_broken_trajectory_never_reaches_the_bus() -> None:
         s.run_until(lambda: False, 0.1)
         assert _max_step_counts(rec) <= VMAX_STEP_COUNTS
         assert _controlwords(rec)[-1] == 0x06  # shut down once stopped, never left at 0x0F
-        assert ax.view.state == PowerState.READY_TO_SWITCH_ON
+        assert ax.drive.view.state == PowerState.READY_TO_SWITCH_ON
         assert ax.state == AxisState.FAULT and ax.cmd.v == 0.0
 
 
@@ -174,11 +174,11 @@ def test_after_a_faults_stop_the_drive_is_off_and_still_supervised() -> None:
         s.sim.inject("x", "stall")  # type: ignore[union-attr]
         assert s.run_until(lambda: bool(ax.faults), 1.0)
         assert ax.faults[0].kind is FaultKind.FOLLOWING_ERROR
-        assert s.run_until(lambda: not ax.powered and ax.controlword == 0x06, 2.0)
+        assert s.run_until(lambda: not ax.powered and ax.drive.controlword == 0x06, 2.0)
         s.run_until(lambda: False, 0.01)
         # Off: shut down after the stop, or in FAULT if the drive's own window tripped too.
         assert _controlwords(rec)[-1] == 0x06
-        assert ax.view.state in (PowerState.READY_TO_SWITCH_ON, PowerState.FAULT)
+        assert ax.drive.view.state in (PowerState.READY_TO_SWITCH_ON, PowerState.FAULT)
         s.sim.inject("x", "heartbeat_loss")  # type: ignore[union-attr]
         kinds = lambda: [f.kind for f in ax.faults]  # noqa: E731
         assert s.run_until(lambda: FaultKind.HEARTBEAT_LOST in kinds(), 1.0)
@@ -192,7 +192,7 @@ def test_quick_stop_is_disabled_only_once_the_drive_is_off_and_stays_supervised(
     with _session() as s:
         ax = s.axis()
         seen: list[tuple[AxisState, PowerState]] = []
-        s.runtime.on_cycle = lambda _now: seen.append((ax.state, ax.view.state))
+        s.runtime.on_cycle = lambda _now: seen.append((ax.state, ax.drive.view.state))
         ax.move(500.0)
         s.run_until(lambda: False, 0.5)
         seq = ax.stop(quick=True)
@@ -201,8 +201,8 @@ def test_quick_stop_is_disabled_only_once_the_drive_is_off_and_stays_supervised(
         assert AxisState.QUICK_STOP in states and states[-1] is AxisState.DISABLED
         assert PowerState.QUICK_STOP_ACTIVE in [d for _, d in seen]
         # Never DISABLED while the drive may have torque.
-        assert all(d not in axis_mod.POWERED for a, d in seen if a is AxisState.DISABLED)
-        assert ax.view.state == PowerState.SWITCH_ON_DISABLED and ax.controlword == 0x00
+        assert all(d not in POWERED for a, d in seen if a is AxisState.DISABLED)
+        assert ax.drive.view.state == PowerState.SWITCH_ON_DISABLED and ax.drive.controlword == 0x00
         with pytest.raises(DriveFault, match="not enabled"):
             ax.move(0.0)
         s.sim.inject("x", "feedback_loss")  # type: ignore[union-attr]
@@ -224,7 +224,9 @@ def test_disable_stops_under_control_first_then_confirms() -> None:
         seq = ax.disable()
         assert s.run_until(lambda: ax.state == AxisState.STOPPING, 0.1)
         assert s.run_until(lambda: ax.outcome(seq, 0) == "done", 5.0)
-        assert ax.state == AxisState.DISABLED and ax.view.state == PowerState.READY_TO_SWITCH_ON
+        assert (
+            ax.state == AxisState.DISABLED and ax.drive.view.state == PowerState.READY_TO_SWITCH_ON
+        )
         assert _max_step_counts(rec) <= VMAX_STEP_COUNTS
         targets = [f["TargetPosition"] for f in rec.decoded("RPDO1")]
         v = np.diff(targets) / 0.002 / COUNTS_PER_MM
@@ -277,7 +279,7 @@ def test_an_error_inside_one_axis_cycle_faults_that_axis_only() -> None:
         assert x.faults[0].kind is FaultKind.INTERNAL and "a bug" in x.faults[0].message
         assert s.run_until(lambda: y.outcome(seq_y, 0) == "done", 5.0)  # y went on
         assert s.run_until(lambda: not x.powered, 6.0)  # x: the drive's quick stop, then off
-        assert x.controlword == 0x00 and not y.faults
+        assert x.drive.controlword == 0x00 and not y.faults
 
 
 # -- the facade ------------------------------------------------------------------------------

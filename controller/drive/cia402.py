@@ -113,3 +113,10 @@ ENABLE_PATH: dict[PowerState, Command] = {
     PowerState.SWITCHED_ON: Command.ENABLE_OPERATION,
     PowerState.QUICK_STOP_ACTIVE: Command.ENABLE_OPERATION,
 }
+
+# Drive states in which the motor may have torque: only these need switching off.
+POWERED = frozenset(
+    {PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT_REACTION_ACTIVE}
+)
+# Controlwords that leave a drive without torque.
+SWITCHED_OFF = (int(Command.SHUTDOWN), int(Command.DISABLE_VOLTAGE), int(Command.QUICK_STOP))

@@ -1,52 +1,48 @@
-"""What the master knows of one drive, from its frames: power state, feedback, heartbeat, EMCY."""
+"""What the master knows of one CiA 402 drive, from its frames: power state, feedback,
+heartbeat, EMCY."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
-from controller.drive.cia402 import PowerState, decode_statusword
+from controller.drive.cia402 import POWERED, PowerState, decode_statusword
 from controller.drive.emcy import emcy_text
+from controller.drive.profile import Feedback
+
+_OPERATION_ENABLED = PowerState.OPERATION_ENABLED
 
 
-@dataclass
-class Emergency:
-    code: int
-    register: int
-    message: str
-    at_ns: int
+class DriveView(Feedback):
+    following_state = "OPERATION_ENABLED"
+    feedback_frame = "TPDO1"
 
+    def __init__(self, node: int) -> None:
+        super().__init__()
+        self.node = node
+        self.statusword: int | None = None
+        self.state = PowerState.UNKNOWN
+        self.nmt_state: int | None = None
+        self.booted = False
 
-@dataclass
-class DriveView:
-    node: int
-    statusword: int | None = None
-    state: PowerState = PowerState.UNKNOWN
-    position_counts: int | None = None
-    velocity_counts: int = 0
-    following_error_counts: int = 0
-    nmt_state: int | None = None
-    last_tpdo1_ns: int | None = None
-    last_tpdo2_ns: int | None = None
-    last_heartbeat_ns: int | None = None
-    emergencies: list[Emergency] = field(default_factory=list)  # active ones, newest last
-    emcy_count: int = 0  # every error EMCY ever received: a new one is never missed
-    last_emergency: Emergency | None = None  # kept after an "error reset" EMCY
-    booted: bool = False
-    bad_feedback: str | None = None  # why the last feedback frame of the wrong shape was bad
+    def describe_state(self) -> str:
+        return f"{self.state_name}, statusword 0x{self.statusword or 0:04X}"
 
     # The feedback PDOs arrive every cycle: the runtime unpacks them straight into these
     # (signals in the order of wire.CYCLIC_SIGNALS).
     def on_tpdo1(self, statusword: int, position_counts: int, now_ns: int) -> None:
-        self.statusword = statusword
-        self.state = decode_statusword(statusword)
+        if statusword != self.statusword:
+            self.statusword = statusword
+            state = self.state = decode_statusword(statusword)
+            self.following = state is _OPERATION_ENABLED
+            self.powered = state in POWERED
+            self.faulted = state is PowerState.FAULT
+            self.state_name = state.value
         self.position_counts = position_counts
-        self.last_tpdo1_ns = now_ns
+        self.last_feedback_ns = now_ns
 
     def on_tpdo2(self, velocity_counts: int, following_error_counts: int, now_ns: int) -> None:
         self.velocity_counts = velocity_counts
         self.following_error_counts = following_error_counts
-        self.last_tpdo2_ns = now_ns
 
     def on_frame(self, name: str, sig: dict[str, Any], now_ns: int) -> None:
         if name == "TPDO1":
@@ -63,7 +59,4 @@ class DriveView:
             if code >> 8 == 0:
                 self.emergencies.clear()  # 0x00xx: "error reset or no error" (CiA 301)
             else:
-                self.emcy_count += 1
-                self.last_emergency = Emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns)
-                self.emergencies.append(self.last_emergency)
-                del self.emergencies[:-16]
+                self.emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns)

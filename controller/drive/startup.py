@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Generator
-from dataclasses import dataclass, field
 
 import can
 
 from controller.config import AxisConfig, BusConfig, LoopConfig, interpolation_period
 from controller.drive.nmt import NmtCommand, nmt_frame
 from controller.drive.pdo import INVALID, pdo_layouts
+from controller.drive.profile import Identity, StartupError, Steps
 from controller.drive.scaling import Scaling
 from controller.drive.sdo import SdoClient, Transfer
 from controller.drive.wire import Wire
@@ -33,29 +33,6 @@ CIA402 = 402  # 0x1000 bits 0..15: the device profile
 IDENTITY_SUBS = {"vendor_id": 1, "product_code": 2, "revision": 3, "serial": 4}
 MISSING = (0x0602_0000, 0x0609_0011)  # aborts meaning "no such object / sub-index"
 HEARTBEAT_CONSUMER_FACTOR = 3  # a drive declares the master lost after this many periods
-
-
-class StartupError(Exception):
-    """A bring-up step failed; ``kind`` says whether the drive answered at all."""
-
-    def __init__(self, kind: FaultKind, message: str) -> None:
-        super().__init__(message)
-        self.kind = kind
-
-
-Steps = Generator[None, None, None]
-
-
-@dataclass
-class Identity:
-    device_type: int = 0
-    vendor_id: int | None = None
-    product_code: int | None = None
-    revision: int | None = None
-    serial: int | None = None
-    position_counts: int = 0
-    sdo_round_trips: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 class DriveStartup:
@@ -101,19 +78,18 @@ class DriveStartup:
 
     def identify(self) -> Generator[None, None, Identity]:
         self.send(nmt_frame(self.wire, NmtCommand.PRE_OPERATIONAL, self.node))
-        ident = Identity()
+        device: dict[str, int | None] = {}
         device_type = yield from self.read(0x1000, 0)
         assert device_type is not None
-        ident.device_type = device_type
+        device["device_type"] = device_type
         if device_type & 0xFFFF != CIA402:
             raise StartupError(FaultKind.STARTUP, f"node {self.node} is not a CiA 402 drive "
                                f"(0x1000 device type 0x{device_type:08X}, profile "
                                f"{device_type & 0xFFFF})")  # fmt: skip
         for name, sub in IDENTITY_SUBS.items():
-            value = yield from self.read(0x1018, sub, optional=sub > 1)
-            setattr(ident, name, value)
+            device[name] = yield from self.read(0x1018, sub, optional=sub > 1)
         for name, want in self.cfg.expect:
-            got = getattr(ident, name)
+            got = device[name]
             if got != want:
                 shown = "none" if got is None else f"0x{got:08X}"
                 raise StartupError(FaultKind.STARTUP, f"node {self.node} is not the drive "
@@ -121,9 +97,7 @@ class DriveStartup:
                                    f"0x{want:08X}")  # fmt: skip
         position = yield from self.read(0x6064, 0, signed=True)
         assert position is not None
-        ident.position_counts = position
-        ident.sdo_round_trips = self.round_trips
-        return ident
+        return Identity(position, device)
 
     # -- 2. configure ------------------------------------------------------------------------
 

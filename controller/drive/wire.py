@@ -43,6 +43,11 @@ def database() -> Database:
     return db
 
 
+def frame_length(name: str) -> int:
+    """The data length of frame ``name`` in the DBC."""
+    return int(database().get_message_by_name(name).length)
+
+
 class MalformedFrame(ValueError):
     """A frame with a known id but the wrong length or content."""
 

@@ -13,7 +13,6 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
-from controller import axis as axis_mod
 from controller.axis import command_outcome, group_outcome
 from controller.errors import CommunicationError, DriveFault, InputError
 from controller.service.api import Request
@@ -25,7 +24,6 @@ STOP_TIMEOUT_S = 30.0
 MAX_WAIT_S = 3600.0
 KEPT_COMMANDS = 1024  # remembered for `wait`
 LIMITS = ("vmax", "amax", "dmax", "jmax")
-POWERED = {state.value for state in axis_mod.POWERED}
 
 
 class Operations:
@@ -193,7 +191,7 @@ class Operations:
         await self.link.call("disable", axis=axis)
         await self._fresh()
         await self._until(lambda s: all(s["axes"][n]["state"] in ("DISABLED", "FAULT")
-                                        and s["axes"][n]["power_state"] not in POWERED
+                                        and not s["axes"][n]["powered"]
                                         for n in names), STOP_TIMEOUT_S)  # fmt: skip
         return self._snapshot()["status"]
 

@@ -124,9 +124,10 @@ class Worker:
             axes[a.name] = {
                 **a.progress(),
                 "state": a.state.value,
-                "power_state": a.view.state.value,
+                "power_state": a.feedback.state_name,
+                "powered": a.powered,
                 "moving": a.moving,
-                "settled": a.view.following_error_counts == 0,
+                "settled": a.feedback.following_error_counts == 0,
                 "fault": None if fault is None else {**fault.as_dict(),
                                                      "communication": fault.communication},
             }  # fmt: skip

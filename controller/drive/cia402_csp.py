@@ -1,0 +1,250 @@
+"""The CiA 402 cyclic-synchronous-position profile: the first drive profile (see profile.py).
+
+Frames from the DBC (``wire.py``): every cycle SYNC, then RPDO1 (target position, velocity
+offset) to each drive, RPDO2 (controlword) only when it changes; TPDO1 (statusword, position)
+and TPDO2 (velocity, following error) come back. Bring-up is CiA 301's order (``startup.py``);
+the power state machine is CiA 402's (``cia402.py``), a power request becoming the
+controlword the drive's state needs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Generator
+from typing import TYPE_CHECKING
+
+import can
+
+from controller.drive.cia402 import ENABLE_PATH, POWERED, SWITCHED_OFF, Command, PowerState
+from controller.drive.nmt import nmt_state_name
+from controller.drive.node import DriveView
+from controller.drive.profile import (
+    STEP_TIMEOUT_NS,
+    BusProtocol,
+    CyclicFrame,
+    DriveProtocol,
+    FastHandler,
+    Identity,
+    Power,
+    Received,
+    StartupError,
+    Steps,
+)
+from controller.drive.sdo import SdoClient
+from controller.drive.startup import DriveStartup
+from controller.drive.wire import MalformedFrame, Wire, frame_length
+from controller.faults import FaultKind
+
+if TYPE_CHECKING:
+    from controller.config import AxisConfig, Config
+    from controller.drive.scaling import Scaling
+
+RESET_TRIES = 5
+MASTER_OPERATIONAL = 0x05  # the NMT state the master's own heartbeat announces
+
+_OPERATION_ENABLED = PowerState.OPERATION_ENABLED
+_QUICK_STOP_ACTIVE = PowerState.QUICK_STOP_ACTIVE
+_NO_FRAMES: list[can.Message] = []
+
+
+class Cia402Bus(BusProtocol):
+    """SYNC, the master's heartbeat (which the drives watch, 0x1016) and the SDO client,
+    once for all the CiA 402 drives on the bus."""
+
+    def __init__(self, cfg: Config, axes: tuple[AxisConfig, ...]) -> None:
+        super().__init__(cfg, axes)
+        self.wire = Wire([a.node_id for a in axes])
+        self.sdo = SdoClient(self.wire)
+        self.drives: dict[int, Cia402Drive] = {}
+        self._sync = [self.wire.encode("SYNC")]
+        self._heartbeat = self.wire.heartbeat(cfg.bus.master_node_id, MASTER_OPERATIONAL)
+        self._heartbeat_ns = cfg.bus.master_heartbeat_ms * 1_000_000
+        self._next_heartbeat_ns = 0
+
+    @classmethod
+    def cyclic_load(cls, cfg: Config, axes: tuple[AxisConfig, ...]) -> list[CyclicFrame]:
+        return [("SYNC", 1.0, frame_length("SYNC")),
+                ("Heartbeat", cfg.loop.period_ms / cfg.bus.master_heartbeat_ms,
+                 frame_length("Heartbeat"))]  # fmt: skip
+
+    def leading_frames(self, now_ns: int) -> list[can.Message]:
+        return self._sync
+
+    def trailing_frames(self, now_ns: int) -> list[can.Message]:
+        due = now_ns >= self._next_heartbeat_ns
+        if not self.sdo.outgoing and not due:
+            return _NO_FRAMES
+        out = list(self.sdo.outgoing)  # segments and aborts queued by the last replies
+        self.sdo.outgoing.clear()
+        if due:
+            self._next_heartbeat_ns = now_ns + self._heartbeat_ns
+            out.append(self._heartbeat)
+        return out
+
+    def receive(self, msg: can.Message, now_ns: int) -> Received:
+        try:
+            decoded = self.wire.decode(msg)
+        except MalformedFrame:
+            self._explain_bad_feedback(msg)
+            return Received.MALFORMED
+        if decoded is None:
+            return Received.FOREIGN
+        name, node, sig = decoded
+        if name == "SDO_Response":
+            self.sdo.on_response(node, sig)
+            return Received.HANDLED
+        drive = self.drives.get(node)
+        if drive is None:
+            return Received.FOREIGN
+        drive.view.on_frame(name, sig, now_ns)
+        return Received.HANDLED
+
+    def _explain_bad_feedback(self, msg: can.Message) -> None:
+        """Feedback of the wrong shape: say what it means (the mapping differs)."""
+        for drive in self.drives.values():
+            for name in ("TPDO1", "TPDO2"):
+                if self.wire.cob_id(name, drive.node) == msg.arbitration_id:
+                    length = self.wire.messages[name].length
+                    drive.view.bad_feedback = (
+                        f"{name} from node {drive.node} is {len(msg.data)} bytes, the DBC maps "
+                        f"{length}: the drive's PDO mapping differs"
+                    )
+
+    def poll(self, now_ns: int) -> None:
+        self.sdo.poll(now_ns)
+
+
+class Cia402Drive(DriveProtocol):
+    """One CiA 402 drive in cyclic synchronous position mode."""
+
+    bus_protocol = Cia402Bus
+
+    def __init__(self, cfg: AxisConfig, config: Config, bus: BusProtocol, scaling: Scaling,
+                 now_ns: Callable[[], int]) -> None:  # fmt: skip
+        super().__init__(cfg, config, bus, scaling, now_ns)
+        assert isinstance(bus, Cia402Bus)
+        self.node = cfg.node_id
+        self.bus = bus
+        bus.drives[self.node] = self
+        self.wire = bus.wire
+        self.view = DriveView(self.node)
+        self.controlword = 0
+        self.sent_controlword: int | None = None  # the last one that went out (RPDO2)
+        self._setpoint: tuple[int, int] | None = None  # next RPDO1 (counts, counts/s)
+        self._encode_rpdo1 = self.wire.encoder("RPDO1", self.node)
+        self.outbox: list[can.Message] = []  # bring-up frames (SDO, NMT) for the next cycle
+        self.startup = DriveStartup(cfg, config.loop, config.bus, self.wire, bus.sdo,
+                                    self.outbox.append, now_ns)  # fmt: skip
+
+    @classmethod
+    def cyclic_load(cls, cfg: AxisConfig, config: Config) -> list[CyclicFrame]:
+        return [("RPDO1", 1.0, frame_length("RPDO1")),
+                ("TPDO1", 1.0, frame_length("TPDO1")),
+                ("TPDO2", 1.0 / config.loop.tpdo2_every, frame_length("TPDO2")),
+                ("Heartbeat", config.loop.period_ms / cfg.heartbeat_ms,
+                 frame_length("Heartbeat"))]  # fmt: skip
+
+    @property
+    def feedback(self) -> DriveView:
+        return self.view
+
+    # -- bring-up ------------------------------------------------------------------------------
+
+    def identify(self) -> Generator[None, None, Identity]:
+        return (yield from self.startup.identify())
+
+    def configure(self) -> Steps:
+        yield from self.startup.configure(self.scaling)
+        self.configured = True
+
+    # -- power ---------------------------------------------------------------------------------
+
+    def request(self, power: Power) -> None:
+        self.power = power
+        state = self.view.state
+        if power is Power.ENABLE:
+            command = ENABLE_PATH.get(state)
+            if command is not None:
+                self.controlword = int(command)
+            elif state is _OPERATION_ENABLED:
+                self.controlword = int(Command.ENABLE_OPERATION)
+        elif power is Power.QUICK_STOP:
+            self.controlword = int(Command.QUICK_STOP)
+        elif state in POWERED:  # off: from quick stop by 'disable voltage' (transition 12),
+            quick = state is _QUICK_STOP_ACTIVE  # else by 'shutdown' (8)
+            self.controlword = int(Command.DISABLE_VOLTAGE if quick else Command.SHUTDOWN)
+        elif self.controlword not in SWITCHED_OFF:  # never leave a word that enables
+            self.controlword = int(Command.SHUTDOWN)
+
+    def reset_fault(self) -> Steps:
+        """A rising edge of controlword bit 7, confirmed by the statusword; retried."""
+        self.power = Power.OFF
+        for _ in range(RESET_TRIES):
+            if self.view.state is not PowerState.FAULT:
+                return
+            self.controlword = int(Command.DISABLE_VOLTAGE)
+            yield
+            self.controlword = int(Command.FAULT_RESET)
+            deadline = self.now_ns() + STEP_TIMEOUT_NS // 5
+            while self.view.state is PowerState.FAULT and self.now_ns() < deadline:
+                yield
+        if self.view.state is PowerState.FAULT:
+            raise StartupError(FaultKind.STARTUP, f"drive node {self.node} stays in FAULT "
+                               f"after {RESET_TRIES} resets")  # fmt: skip
+
+    # -- setpoints and frames ------------------------------------------------------------------
+
+    @property
+    def setpoint(self) -> tuple[int, int] | None:
+        return self._setpoint
+
+    def command(self, position: float, velocity: float) -> None:
+        sc = self.scaling
+        self._setpoint = (sc.position_counts(position), sc.velocity_counts(velocity))
+
+    def hold(self) -> None:
+        if self._setpoint is not None:
+            self._setpoint = (self._setpoint[0], 0)
+
+    def track_actual(self) -> None:
+        counts = self.view.position_counts
+        if counts is not None and self.configured:
+            self._setpoint = (counts, 0)
+
+    def frames(self) -> list[can.Message]:
+        """RPDO1, RPDO2 on a controlword change, then bring-up frames."""
+        out = []
+        if self._setpoint is not None:
+            out.append(self._encode_rpdo1(*self._setpoint))  # wire.CYCLIC_SIGNALS order
+        if self.controlword != self.sent_controlword and self.configured:
+            out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
+            self.sent_controlword = self.controlword
+        if self.outbox:  # empty in normal cycles
+            out += self.outbox
+            self.outbox.clear()
+        return out
+
+    def fast_feedback(self) -> dict[int, FastHandler]:
+        handlers: dict[int, FastHandler] = {}
+        for name, apply in (("TPDO1", self.view.on_tpdo1), ("TPDO2", self.view.on_tpdo2)):
+            length, unpack = self.wire.unpacker(name, self.node)
+            handlers[self.wire.cob_id(name, self.node)] = (length, unpack, apply)
+        return handlers
+
+    def switch_off_directly(self, send: Callable[[can.Message], bool]) -> str | None:
+        if self.view.state in POWERED:
+            word, self.power = Command.QUICK_STOP, Power.QUICK_STOP
+        elif self.sent_controlword == Command.ENABLE_OPERATION:
+            word, self.power = Command.SHUTDOWN, Power.OFF
+        else:
+            return None
+        self.controlword = int(word)
+        if send(self.wire.encode("RPDO2", self.node, Controlword=int(word))):
+            self.sent_controlword = int(word)
+        return f"controlword 0x{int(word):02X}"
+
+    def cancel(self) -> None:
+        self.bus.sdo.cancel(self.node)
+
+    def status(self) -> dict:
+        nmt = self.view.nmt_state
+        return {"nmt_state": None if nmt is None else nmt_state_name(nmt)}

@@ -1,0 +1,94 @@
+"""Supervision of one drive, every cycle: is it alive, is it answering, does it report errors,
+does it follow.
+
+Heartbeat, feedback and error reports are watched in every state from the start of cyclic
+operation on (the drive may have power in any of them); the power state and the following
+error while the axis commands motion. Each finding is raised once per occurrence through
+``raise_fault``; the axis decides the reaction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from controller.config import AxisConfig
+from controller.drive.profile import Feedback
+from controller.drive.scaling import Scaling
+from controller.faults import Fault, FaultKind
+
+FEEDBACK_CYCLES = 3  # cycles without position feedback before it counts as lost
+HEARTBEAT_PERIODS = 3  # heartbeat periods of silence before the drive counts as lost
+
+
+class Supervisor:
+    def __init__(self, cfg: AxisConfig, feedback: Feedback, scaling: Scaling,
+                 raise_fault: Callable[[Fault], None]) -> None:  # fmt: skip
+        self.cfg = cfg
+        self.feedback = feedback
+        self.scaling = scaling
+        self.raise_fault = raise_fault
+        self.node = cfg.node_id
+        self._heartbeat_timeout_ns = HEARTBEAT_PERIODS * cfg.heartbeat_ms * 1_000_000
+        self.watching = False
+        self._since_ns = 0
+        self._heartbeat_lost = False
+        self._feedback_lost = False
+        self._seen_emcy = 0
+        self._cycles_without_feedback = 0
+        self.max_following_error = 0.0  # since the last motion command (user units)
+
+    def watch(self, now_ns: int) -> None:
+        """From now on (cyclic operation started): heartbeat and feedback are due."""
+        self.watching = True
+        self._since_ns = now_ns
+        self._cycles_without_feedback = 0
+
+    def acknowledge_errors(self) -> None:
+        """The drive's error reports so far are known (a reset or an enable cleared them)."""
+        self._seen_emcy = self.feedback.emcy_count
+
+    def check(self, now_ns: int) -> None:
+        """Alive, answering, no new error report."""
+        fb = self.feedback
+        heard = fb.last_heartbeat_ns if fb.last_heartbeat_ns is not None else self._since_ns
+        if now_ns - heard >= self._heartbeat_timeout_ns:
+            if not self._heartbeat_lost:
+                self._heartbeat_lost = True
+                self.raise_fault(Fault(FaultKind.HEARTBEAT_LOST, f"heartbeat lost: node "
+                                       f"{self.node} silent for {(now_ns - heard) / 1e6:.0f} "
+                                       "ms"))  # fmt: skip
+        else:
+            self._heartbeat_lost = False
+        # Counted in cycles, not time: a stall of this process is not lost feedback.
+        if fb.last_feedback_ns == now_ns:
+            self._cycles_without_feedback = 0
+            self._feedback_lost = False
+        else:
+            self._cycles_without_feedback += 1
+            if self._cycles_without_feedback >= FEEDBACK_CYCLES and not self._feedback_lost:
+                self._feedback_lost = True
+                why = f" ({fb.bad_feedback})" if fb.bad_feedback else ""
+                self.raise_fault(Fault(FaultKind.FEEDBACK_LOST, f"feedback lost: no "
+                                       f"{fb.feedback_frame} from node {self.node} for "
+                                       f"{self._cycles_without_feedback} cycles{why}"))  # fmt: skip
+        if fb.emcy_count > self._seen_emcy and fb.last_emergency is not None:
+            e = fb.last_emergency
+            self._seen_emcy = fb.emcy_count
+            self.raise_fault(Fault(FaultKind.EMCY, f"EMCY 0x{e.code:04X}: {e.message}"))
+
+    def check_following(self) -> None:
+        """While commanding motion: the drive follows, within the following-error limit."""
+        fb = self.feedback
+        if not fb.following:
+            what = "drive fault" if fb.faulted else f"drive left {fb.following_state}"
+            self.raise_fault(Fault(FaultKind.DRIVE_FAULT,
+                                   f"{what} (now {fb.describe_state()})"))  # fmt: skip
+            return
+        fe = abs(self.scaling.distance(fb.following_error_counts))
+        if fe > self.max_following_error:
+            self.max_following_error = fe
+        if fe > self.cfg.following_error:
+            self.raise_fault(Fault(FaultKind.FOLLOWING_ERROR,
+                                   f"following error {fe:.6g} {self.cfg.unit} exceeds the "
+                                   f"limit {self.cfg.following_error:g} "
+                                   f"{self.cfg.unit}"))  # fmt: skip
