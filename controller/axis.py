@@ -116,7 +116,7 @@ class Axis:
         return State(p, v, a)
 
     @property
-    def setpoint(self) -> tuple[int, int] | None:
+    def setpoint(self) -> tuple[float, float] | None:
         """The next setpoint, in the drive's units."""
         return self.drive.setpoint
 

@@ -1,8 +1,9 @@
 """One control cycle for all axes on one bus: send, receive, supervise, plan the next setpoint.
 
-Order within a cycle (DESIGN.md "The cycle"): SYNC and the setpoints computed in the previous
-cycle go out first, so the send instant is tight; then received frames are applied; then
-each axis supervises and evaluates its trajectory for the next cycle.
+Order within a cycle: each drive profile's leading frames (CiA 402: SYNC) and the setpoints
+computed in the previous cycle go out first, so the send instant is tight; then the profiles'
+trailing frames; then received frames are applied; then each axis supervises and evaluates
+its trajectory for the next cycle. Nothing here knows which protocol a drive speaks.
 """
 
 from __future__ import annotations

@@ -9,11 +9,13 @@ from collections.abc import Callable
 import can
 
 from controller.config import Config
+from controller.errors import InputError
 from sim.drive import VirtualDrive
 
 
 class SimRunner:
-    """The virtual drives of every configured axis, sharing ``bus``.
+    """The virtual CiA 402 drives of every configured axis that speaks CiA 402, sharing
+    ``bus``.
 
     ``poll(now_ns)`` handles what is waiting and runs the drives' timers (simulated time);
     ``start()`` does the same from a thread on the monotonic clock (real time).
@@ -29,6 +31,7 @@ class SimRunner:
             axis.name: VirtualDrive(bus, axis.node_id, cfg.simulator,
                                     start_position=positions.get(axis.node_id, 0))
             for axis in cfg.axes
+            if axis.protocol == "cia402"
         }  # fmt: skip
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -48,7 +51,11 @@ class SimRunner:
             drive.tick(now_ns)
 
     def inject(self, axis: str, fault: str) -> None:
-        self.drives[axis].inject(fault)
+        drive = self.drives.get(axis)
+        if drive is None:
+            raise InputError(f"axis {axis!r} has no embedded virtual drive (it simulates CiA "
+                             "402 drives only)")  # fmt: skip
+        drive.inject(fault)
 
     def start(self) -> None:
         self._stop.clear()

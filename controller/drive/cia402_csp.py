@@ -208,7 +208,7 @@ class Cia402Drive(DriveProtocol):
     def track_actual(self) -> None:
         counts = self.view.position_counts
         if counts is not None and self.configured:
-            self._setpoint = (counts, 0)
+            self._setpoint = (round(counts), 0)
 
     def frames(self) -> list[can.Message]:
         """RPDO1, RPDO2 on a controlword change, then bring-up frames."""

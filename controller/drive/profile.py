@@ -78,9 +78,9 @@ class Feedback:
     """What the master knows of one drive from its frames, in the drive's units. The profile
     keeps it current; the axis and its supervision read it."""
 
-    position_counts: int | None = None
-    velocity_counts: int = 0
-    following_error_counts: int = 0  # as the drive reports it
+    position_counts: float | None = None  # (an int for drives that count in integers)
+    velocity_counts: float = 0
+    following_error_counts: float = 0  # as the drive reports it
     last_feedback_ns: int | None = None  # the cyclic position feedback, last received
     last_heartbeat_ns: int | None = None  # the drive's sign of life
     emergencies: list[Emergency] = field(default_factory=list)  # active ones, newest last
@@ -112,7 +112,7 @@ class Feedback:
 class Identity:
     """What bring-up learned of a drive before writing anything to it."""
 
-    position_counts: int  # where the motor is
+    position_counts: float  # where the motor is
     device: dict[str, Any] = field(default_factory=dict)  # the profile's identification
 
 
@@ -191,7 +191,7 @@ class DriveProtocol(ABC):
 
     @property
     @abstractmethod
-    def setpoint(self) -> tuple[int, int] | None:
+    def setpoint(self) -> tuple[float, float] | None:
         """The next setpoint in the drive's units, None before there is one."""
 
     @abstractmethod

@@ -37,13 +37,13 @@ class Scaling:
             raise InputError(f"velocity {velocity!r} is outside the drive's int32 count range")
         return counts
 
-    def position(self, counts: int) -> float:
+    def position(self, counts: float) -> float:
         return self.offset + counts / self._k
 
-    def velocity(self, counts_per_s: int) -> float:
+    def velocity(self, counts_per_s: float) -> float:
         return counts_per_s / self._k
 
-    def distance(self, counts: int) -> float:
+    def distance(self, counts: float) -> float:
         """A count difference (e.g. following error) as a user-unit magnitude with sign."""
         return counts / self._k
 
