@@ -389,6 +389,65 @@ def test_time_at_position_and_velocity() -> None:
     assert t is not None and jog.at(t)[0] == pytest.approx(10.0)
 
 
+# The audit's cases (issue 13): start, target, limits. Each must end exactly at rest as its
+# own segments integrate, keep every limit, and take Ruckig's time (its acceleration limits
+# mirrored for a move in the negative direction, where speeding up means a < 0).
+EDGE_CASES = [
+    # The start's stop velocity is within rounding of -vmax: ended 0.149 short, still moving.
+    (State(-0.004574207423076216, -0.12120171661387841, -1.6085154571443165),
+     -672.3561851626766, Limits(0.12994995842361287, 1.6085154571443185, 147.87668380366384)),
+    # The same with dmax: the last segment sped up at 0.291 against amax 0.186.
+    (State(47.11365984754177, -0.1275177959462874, -0.18576776387812005), -20.953707616582108,
+     Limits(0.1275290270152595, 0.1857677638782906, 1536.3480618767962, 0.92677614527962)),
+    # A plain stop lands on the target to rounding: it was planned 5e-5 slower.
+    (State(-46.62802437684485, -0.7952669571535218, 1.3193357590556265), -46.947604149620275,
+     Limits(1.5905339143070447, 16.576186482781193, 1.0943789563149564)),
+    (State(), 1.0, Limits(1e8, 1.0, 1.0)),
+    (State(), 1e-16, Limits(1.0, 1.0, 1.0)),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("start", "target", "lim"), EDGE_CASES)
+def test_the_audits_edge_cases_end_exactly_in_ruckigs_time(start, target, lim) -> None:
+    traj = plan_move(start, target, lim)
+    check_profile(traj, lim, target=target, points=200_001)
+    forward = target >= start.p
+    oracle = Oracle().move([(start.p, start.v, start.a)], [target], [lim], [forward])
+    assert traj.duration == pytest.approx(oracle, rel=1e-6)
+
+
+def test_time_at_position_finds_turning_points_and_every_crossing() -> None:
+    # The issue's case: a start moving away from the target turns at t = 0.2476 s; its
+    # position there is touched, not crossed (Ruckig gives 0.2476169206761999).
+    tr = plan_move(State(0.7831641372129781, -0.023231432573261906, -0.062102573730064),
+                   440.2705461367238, Limits(0.026596529785543374, 261.1368744390895,
+                                             1.2593858780676543))  # fmt: skip
+    turn = tr.time_at_velocity(0.0)
+    assert turn is not None and turn == pytest.approx(0.2476169206761999, abs=1e-12)
+    assert tr.time_at_position(tr.at(turn)[0]) == pytest.approx(turn, abs=1e-9)
+    # Every crossing of a position passed twice (out, back through it): with after=.
+    rng = np.random.default_rng(13)
+    found = 0
+    for _ in range(300):
+        lim = _random_limits(rng)
+        start = State(0.0, rng.uniform(-1.0, -0.2) * lim.vmax, 0.0)
+        traj = plan_move(start, rng.uniform(0.1, 2.0) * lim.vmax**2 / lim.amax, lim)
+        t_turn = traj.time_at_velocity(0.0)
+        assert t_turn is not None
+        p_turn = traj.at(t_turn)[0]
+        p = 0.5 * p_turn  # passed on the way out and on the way back
+        first = traj.time_at_position(p)
+        assert first is not None and first < t_turn
+        second = traj.time_at_position(p, after=first + 1e-9 * traj.duration)
+        assert second is not None and second > t_turn
+        for t in (first, second):
+            assert traj.at(t)[0] == pytest.approx(p, abs=1e-9 * max(1.0, abs(p_turn)))
+        assert traj.time_at_position(p, after=second + 1e-9 * traj.duration) is None
+        assert traj.time_at_position(p_turn) == pytest.approx(t_turn, rel=1e-6)
+        found += 1
+    assert found == 300
+
+
 def test_sync_stretches_the_faster_axes() -> None:
     limits = [Limits(1.0, 1.0, 1.0), Limits(2.0, 1.0, 5.0), Limits(0.5, 3.0, 9.0)]
     starts = [State(0.0), State(1.0, 0.3, 0.0), State(-1.0)]

@@ -141,7 +141,9 @@ class _MoveSolver:
         stop = self.to_rest(self.v, self.a)
         stop_d = integrate(stop, 0.0, self.v, self.a)[0]
         error = stop_d - self.d
-        if abs(error) <= 1e-15 * max(abs(self.d), abs(stop_d)):
+        # Positions are known to their rounding: a stop that lands within it of the target
+        # is the move (a push would only be found where the distance is flat, later).
+        if abs(error) <= 1e-15 * max(abs(self.d), abs(stop_d), self.p_scale):
             return 0.0
         return 1.0 if error < 0.0 else -1.0
 

@@ -15,6 +15,10 @@ import numpy as np
 
 from controller.trajectory import roots
 
+# Positions carry this relative rounding (a few ulp): a turning point within it of a queried
+# position touches it.
+_POSITION_ROUNDING = 4 * 2.0**-52
+
 
 class Segment(NamedTuple):
     """One constant-jerk piece: its duration, jerk and the state it starts from."""
@@ -158,18 +162,29 @@ class Trajectory:
         out[3] = jerk
         return out
 
-    def time_at_position(self, p: float) -> float | None:
-        """The first time the profile passes position ``p`` (a cubic solve per segment), or None."""
-        if not math.isfinite(p):
+    def time_at_position(self, p: float, after: float = 0.0) -> float | None:
+        """The first time at or after ``after`` that the profile is at position ``p`` (a cubic
+        solve per segment; a turning point that only touches ``p`` counts), or None.
+
+        Every crossing, one after the other: ``t = time_at_position(p)``, then
+        ``time_at_position(p, after=t + dt)`` for the next.
+        """
+        if not math.isfinite(p) or not math.isfinite(after):
             return None
+        after = max(after, 0.0)
         for t0, seg in zip(self._t0, self.segments, strict=True):
-            t = roots.first_cubic_root(seg.jerk / 6.0, seg.a / 2.0, seg.v, seg.p - p, seg.duration)
+            if t0 + seg.duration < after:
+                continue
+            touch = _POSITION_ROUNDING * max(abs(seg.p), abs(p))
+            t = roots.first_cubic_root(seg.jerk / 6.0, seg.a / 2.0, seg.v, seg.p - p,
+                                       seg.duration, max(0.0, after - t0), touch)  # fmt: skip
             if t is not None:
                 return t0 + t
         p_end, v_end, _ = self._end
-        if p_end == p:
-            return self.duration
-        if v_end != 0.0 and (p - p_end) / v_end > 0.0:
+        start = max(after, self.duration)
+        if p_end + v_end * (start - self.duration) == p:
+            return start
+        if v_end != 0.0 and (p - p_end) / v_end >= start - self.duration:
             return self.duration + (p - p_end) / v_end
         return None
 

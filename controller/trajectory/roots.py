@@ -49,25 +49,29 @@ def _bisect_monotone(f: Callable[[float], float], lo: float, hi: float, f_lo: fl
     return 0.5 * (lo + hi)
 
 
-def first_cubic_root(c3: float, c2: float, c1: float, c0: float, t_max: float) -> float | None:
-    """The least t in [0, t_max] with c3 t^3 + c2 t^2 + c1 t + c0 = 0, or None.
+def first_cubic_root(c3: float, c2: float, c1: float, c0: float, t_max: float,
+                     t_min: float = 0.0, touch: float = 0.0) -> float | None:  # fmt: skip
+    """The least t in [t_min, t_max] with c3 t^3 + c2 t^2 + c1 t + c0 = 0, or None.
 
     The interval is cut at the cubic's turning points, so each piece is monotone and holds
-    at most one root; a root that only touches zero at a turning point is found there too.
+    at most one root; a root that only touches zero at a turning point is found there too,
+    to within ``touch`` (the rounding of the values that make c0, e.g. positions) or the
+    cubic's own rounding.
     """
 
     def f(t: float) -> float:
         return ((c3 * t + c2) * t + c1) * t + c0
 
-    if c0 == 0.0:
-        return 0.0
-    cuts = [t for t in quadratic_roots(3.0 * c3, 2.0 * c2, c1) if 0.0 < t < t_max]
-    points = [0.0, *cuts, t_max]
+    f_lo = f(t_min)
+    if f_lo == 0.0:
+        return t_min
+    cuts = [t for t in quadratic_roots(3.0 * c3, 2.0 * c2, c1) if t_min < t < t_max]
+    points = [t_min, *cuts, t_max]
     scale = abs(c0) + abs(c1) * t_max + abs(c2) * t_max**2 + abs(c3) * t_max**3
-    f_lo = c0
+    tol = 1e-15 * scale + touch
     for lo, hi in itertools.pairwise(points):
         f_hi = f(hi)
-        if abs(f_hi) <= 1e-15 * scale:
+        if abs(f_hi) <= tol:
             return hi
         if (f_lo < 0.0) != (f_hi < 0.0):
             return _bisect_monotone(f, lo, hi, f_lo)

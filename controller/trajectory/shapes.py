@@ -68,10 +68,13 @@ def _single_limit(
         hold = max(0.0, (dv - a0s * a0s / (2.0 * jmax)) / alim)
         return [((a0s - alim) / jmax, -j), (hold, 0.0), (alim / jmax, -j)]
     peak_sq = jmax * dv + 0.5 * a0s * a0s
-    peak = math.sqrt(peak_sq) if peak_sq > 0.0 else 0.0
+    # The direction s was chosen so that the peak is at least a0s; where v_target is within
+    # rounding of the stop velocity, the square root can land an ulp below it, and a rise
+    # clamped at 0 with a fall from the rounded peak would leave a != 0 at the end.
+    peak = max(math.sqrt(peak_sq) if peak_sq > 0.0 else 0.0, a0s)
     if peak <= alim:
         # Ideal S-curve: concave then convex, no linear period (seed 5.4.1).
-        return [(max(0.0, (peak - a0s) / jmax), j), (peak / jmax, -j)]
+        return [((peak - a0s) / jmax, j), (peak / jmax, -j)]
     hold = (dv - (2.0 * alim * alim - a0s * a0s) / (2.0 * jmax)) / alim
     return [((alim - a0s) / jmax, j), (max(0.0, hold), 0.0), (alim / jmax, -j)]
 
