@@ -80,6 +80,10 @@ class Runtime:
         self.on_cycle: Callable[[int], None] | None = None  # e.g. the systemd watchdog
         # Runs between sending and receiving: the embedded drive answers the SYNC here.
         self.after_send: Callable[[int], None] | None = None
+        # The trace's clock (seconds): the wall clock, and the bus's own receive timestamps;
+        # on simulated time, the simulated clock for every frame, so a trace shows the cycle.
+        self.trace_time: Callable[[], float] = time.time
+        self.trace_receive_time: Callable[[], float] | None = None
 
     def cycle(self, now_ns: int) -> int:
         """One cycle; returns the nanoseconds spent in ``after_send`` (the embedded drive)."""
@@ -205,8 +209,8 @@ class Runtime:
                 if self.send_errors == 1 or self.send_errors % 1000 == 0:
                     log.warning("CAN send failed (%d so far): %s", self.send_errors, err)
                 continue
-            if self.trace is not None:  # as sent: Tx, on our channel, at the real time
-                msg.timestamp = time.time()
+            if self.trace is not None:  # as sent: Tx, on our channel, when it went
+                msg.timestamp = self.trace_time()
                 msg.is_rx = False
                 msg.channel = self._channel
                 self.trace.on_message_received(msg)
@@ -226,6 +230,8 @@ class Runtime:
             if msg is None:
                 return
             if trace is not None:
+                if self.trace_receive_time is not None:
+                    msg.timestamp = self.trace_receive_time()
                 trace.on_message_received(msg)
             fast = feedback.get(msg.arbitration_id)
             if (fast is not None and len(msg.data) == fast[0] and not msg.is_extended_id

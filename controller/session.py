@@ -9,6 +9,7 @@ import contextlib
 import logging
 import os
 import threading
+import time
 from types import TracebackType
 
 import can
@@ -73,6 +74,11 @@ class Session:
                 positions = sim_state.load(cfg.bus.channel) if self._keep_positions else {}
                 self.sim = SimRunner(self.sim_bus, cfg, positions)
             self.runtime = Runtime(cfg, self.bus, trace, enable)
+            if isinstance(self.clock, SimClock):  # a trace of simulated time shows its cycle
+                sim_clock = self.clock
+                start_s = time.time()
+                self.runtime.trace_time = lambda: start_s + sim_clock.now_ns() / 1e9
+                self.runtime.trace_receive_time = self.runtime.trace_time
             if self.sim is not None:
                 if isinstance(self.clock, SimClock):
                     self.clock.peers.append(self.sim.poll)  # also ticks while nobody cycles
@@ -144,8 +150,6 @@ class Session:
 
     def wait(self, done, timeout_s: float, poll_s: float = 0.01) -> bool:
         """Wait in the caller's thread while the loop thread runs (real time)."""
-        import time
-
         end = time.monotonic() + timeout_s
         while not done():
             if self.error is not None:

@@ -7,12 +7,24 @@ import sys
 import traceback
 from collections.abc import Sequence
 
-from controller.cli import check, inject, move, plan, power, scan, serve, sim, status, stop
+from controller.cli import (
+    check,
+    inject,
+    move,
+    plan,
+    power,
+    scan,
+    serve,
+    sim,
+    status,
+    stop,
+    trace,
+)
 from controller.config import ConfigError
 from controller.errors import MotionError
 from controller.trajectory import PlanningError
 
-SUBCOMMANDS = (move, stop, status, power, inject, plan, check, scan, sim, serve)
+SUBCOMMANDS = (move, stop, status, power, inject, plan, trace, check, scan, sim, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:

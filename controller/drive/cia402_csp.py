@@ -37,6 +37,8 @@ from controller.faults import FaultKind
 if TYPE_CHECKING:
     from controller.config import AxisConfig, Config
     from controller.drive.scaling import Scaling
+    from controller.trace.frames import FrameTable
+    from controller.trace.series import BusSeries
 
 RESET_TRIES = 5
 MASTER_OPERATIONAL = 0x05  # the NMT state the master's own heartbeat announces
@@ -65,6 +67,12 @@ class Cia402Bus(BusProtocol):
         return [("SYNC", 1.0, frame_length("SYNC")),
                 ("Heartbeat", cfg.loop.period_ms / cfg.bus.master_heartbeat_ms,
                  frame_length("Heartbeat"))]  # fmt: skip
+
+    @classmethod
+    def decode_trace(cls, table: FrameTable, axes: tuple[AxisConfig, ...]) -> BusSeries:
+        from controller.drive import cia402_trace
+
+        return cia402_trace.decode(table, axes)
 
     def leading_frames(self, now_ns: int) -> list[can.Message]:
         return self._sync

@@ -32,6 +32,8 @@ from controller.faults import FaultKind
 if TYPE_CHECKING:
     from controller.config import AxisConfig, Config
     from controller.drive.scaling import Scaling
+    from controller.trace.frames import FrameTable
+    from controller.trace.series import BusSeries
 
 STEP_TIMEOUT_NS = 1_000_000_000  # each bring-up step must be confirmed within this
 Steps = Generator[None, None, None]  # a sequence the cycle steps, one yield per cycle
@@ -139,6 +141,13 @@ class BusProtocol(ABC):
     @abstractmethod
     def receive(self, msg: can.Message, now_ns: int) -> Received:
         """A received frame no drive's fast path took."""
+
+    @classmethod
+    def decode_trace(cls, table: FrameTable, axes: tuple[AxisConfig, ...]) -> BusSeries:
+        """A recorded trace of this profile's drives as series (`motion trace`)."""
+        from controller.trace.frames import TraceError
+
+        raise TraceError(f"{cls.__name__} cannot decode traces")
 
     def poll(self, now_ns: int) -> None:  # noqa: B027 (most profiles have nothing to time)
         """Once per cycle after receiving: time-outs of requests in flight."""

@@ -1,0 +1,81 @@
+"""Any python-can log (.asc, .blf, .log, .csv, .trc, ...) as one table of numpy arrays.
+
+python-can's own readers parse the file (``can.LogReader`` picks one by the suffix); the
+frames then become columns, so everything after this runs vectorized. Frames keep the
+file's order (``index``): on a simulated clock many share a timestamp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+
+from controller.errors import InputError
+
+
+class TraceError(InputError):
+    """A trace that cannot be read, or holds nothing to check (exit 2)."""
+
+
+@dataclass(frozen=True)
+class FrameTable:
+    t_s: np.ndarray  # float64, as recorded
+    can_id: np.ndarray  # int64
+    extended: np.ndarray  # bool
+    length: np.ndarray  # int16: data bytes
+    data: np.ndarray  # uint8, shape (n, 8); classic CAN (longer CAN FD frames are cut)
+    usable: np.ndarray  # bool: a data frame (not remote, not an error frame)
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    def select(self, can_id: int, length: int) -> tuple[np.ndarray, np.ndarray]:
+        """(indices of the 11-bit data frames with ``can_id`` and ``length`` bytes, indices of
+        those with that id and another length: malformed)."""
+        same_id = (self.can_id == can_id) & ~self.extended & self.usable
+        good = same_id & (self.length == length)
+        return np.flatnonzero(good), np.flatnonzero(same_id & ~good)
+
+    def fields(self, rows: np.ndarray, dtype: np.dtype) -> np.ndarray:
+        """The data of ``rows`` unpacked as the structured ``dtype`` (little-endian fields)."""
+        raw = np.ascontiguousarray(self.data[rows, : dtype.itemsize])
+        return raw.view(dtype).reshape(-1)
+
+
+def read_frames(path: str | Path) -> FrameTable:
+    """The frames of the log at ``path``; TraceError naming what is wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise TraceError(f"trace {str(path)!r}: no such file")
+    t, ids, ext, lengths, usable = [], [], [], [], []
+    chunks: list[bytes] = []
+    try:
+        reader = can.LogReader(str(path))
+    except Exception as err:  # an unknown suffix, a file python-can cannot open
+        raise TraceError(f"trace {str(path)!r}: {err}") from None
+    try:
+        with reader:
+            for msg in reader:
+                t.append(msg.timestamp)
+                ids.append(msg.arbitration_id)
+                ext.append(msg.is_extended_id)
+                data = bytes(msg.data)[:8]
+                lengths.append(len(data))
+                usable.append(not (msg.is_remote_frame or msg.is_error_frame))
+                chunks.append(data.ljust(8, b"\0"))
+    except Exception as err:  # a truncated or corrupt file: python-can's parsers raise
+        raise TraceError(f"trace {str(path)!r} cannot be read past frame {len(t)}: "
+                         f"{type(err).__name__}: {err}") from None  # fmt: skip
+    if not t:
+        raise TraceError(f"trace {str(path)!r} holds no frames")
+    return FrameTable(
+        t_s=np.asarray(t, dtype=float),
+        can_id=np.asarray(ids, dtype=np.int64),
+        extended=np.asarray(ext, dtype=bool),
+        length=np.asarray(lengths, dtype=np.int16),
+        data=np.frombuffer(b"".join(chunks), dtype=np.uint8).reshape(-1, 8),
+        usable=np.asarray(usable, dtype=bool),
+    )
