@@ -328,9 +328,14 @@ def _wait_bound(ticket: Ticket) -> float:
 
 
 def raise_fault(axis: Axis, since: int = 0) -> None:
-    """Raise the axis's latest fault (raised after fault count ``since``) as the exception
-    its kind maps to (exit 3, or 4 for communication)."""
-    if axis.faults and axis.fault_count > since:
-        f = axis.faults[-1]
-        err = CommunicationError if f.communication else DriveFault
-        raise err(f"axis {axis.name}: {f.message}")
+    """Raise the faults the axis raised after fault count ``since`` as one exception: the
+    message names the first (the cause) and the last; exit 4 if any of them is a
+    communication fault, else 3."""
+    new = min(axis.fault_count - since, len(axis.faults))
+    if not axis.faults or new <= 0:
+        return
+    recent = axis.faults[-new:]
+    first, last = recent[0], recent[-1]
+    then = f"; then {last.message}" if last is not first and last.message != first.message else ""
+    err = CommunicationError if any(f.communication for f in recent) else DriveFault
+    raise err(f"axis {axis.name}: {first.message}{then}")

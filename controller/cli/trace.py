@@ -28,7 +28,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--plot", metavar="OUT", help="plot it to OUT.png or OUT.svg (matplotlib)")
     p.add_argument("--max-sync-gap-ms", type=positive_float, metavar="MS",
-                   help="a longer SYNC gap is a violation (default: 10 loop periods)")  # fmt: skip
+                   help="a longer SYNC gap is a violation (default: 5 loop periods)")  # fmt: skip
     p.set_defaults(func=_do_trace)
 
 

@@ -19,11 +19,12 @@ from controller.trace.series import AxisSeries, BusSeries, Event
 
 
 def _dtype(message: Message) -> np.dtype:
-    """A packed little-endian structured dtype of ``message``'s byte-aligned integer signals."""
+    """A packed little-endian structured dtype of ``message``'s byte-aligned integer signals
+    of 8, 16, 32 or 64 bits (others, like EMCY's 40-bit manufacturer data, are left out)."""
     names, formats, offsets = [], [], []
     for sig in message.signals:
-        if sig.byte_order != "little_endian" or sig.start % 8 or sig.length % 8:
-            raise ValueError(f"{message.name}.{sig.name} is not a byte-aligned integer")
+        if sig.byte_order != "little_endian" or sig.start % 8 or sig.length not in (8, 16, 32, 64):
+            continue
         names.append(sig.name)
         formats.append(f"<{'i' if sig.is_signed else 'u'}{sig.length // 8}")
         offsets.append(sig.start // 8)
@@ -110,6 +111,10 @@ def decode(table: FrameTable, axes: tuple[AxisConfig, ...]) -> BusSeries:
         s.events += [Event(float(table.t_s[r]), "nmt", _nmt_text(int(n["NMT_Command"]), node))
                      for r, n in zip(nmt_rows, nmt, strict=True)
                      if n["NMT_Node"] == node]  # fmt: skip
+        starts = [float(table.t_s[r]) for r, n in zip(nmt_rows, nmt, strict=True)
+                  if n["NMT_Node"] in (0, node)
+                  and n["NMT_Command"] == NmtCommand.START]  # fmt: skip
+        s.heartbeat_due_t = starts[0] if starts else None
         s.events.sort(key=lambda e: e.t_s)
         series[axis.name] = s
     # SDO traffic is known too (decoded by nobody here, but not foreign).

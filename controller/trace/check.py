@@ -14,7 +14,8 @@ Times are seconds from the trace's first frame; figures are in the axis's user u
 - **Enabling**: the setpoint latched when the drive starts following, against where it was
   the cycle before: more than a cycle's travel at vmax (or 2 counts) is a jump.
 - **SYNC**: period median, deviation p99, gaps over ``max_sync_gap_s``; **heartbeat**: silence
-  over 3 of its periods; **EMCY**: every error report.
+  over 3 of its periods, from the drive's NMT start on (its producer time is set at
+  bring-up); **EMCY**: every error report.
 
 A violation is reported once per run of consecutive offending samples: its first time, its
 worst size, how many samples.
@@ -32,7 +33,7 @@ from controller.drive.scaling import Scaling
 from controller.trace.series import AxisSeries, BusSeries
 
 REL_SLACK = 1e-6
-SYNC_GAP_PERIODS = 10  # a SYNC gap longer than this many periods is a violation by default
+SYNC_GAP_PERIODS = 5  # a SYNC gap longer than this many periods is a violation by default
 HEARTBEAT_PERIODS = 3  # silence longer than this many heartbeat periods: lost
 
 
@@ -64,6 +65,16 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
+def followed(s: AxisSeries, index: np.ndarray) -> np.ndarray:
+    """Whether the drive followed setpoints when the frames at ``index`` went by (its last
+    feedback before each said so)."""
+    last = np.searchsorted(s.actual_index, index) - 1
+    out = np.zeros(index.shape, dtype=bool)
+    ok = last >= 0
+    out[ok] = s.following[last[ok]]
+    return out
+
+
 class _AxisCheck:
     def __init__(self, s: AxisSeries, axis: AxisConfig, bus: BusSeries, period_s: float,
                  t0: float, t_end: float) -> None:  # fmt: skip
@@ -87,14 +98,7 @@ class _AxisCheck:
                 f"{f' ({b - a} samples)' if b - a > 1 else ''}"))  # fmt: skip
 
     def followed(self, index: np.ndarray) -> np.ndarray:
-        """Whether the drive followed setpoints when the frame at ``index`` went by (its last
-        feedback before it said so)."""
-        s = self.s
-        last = np.searchsorted(s.actual_index, index) - 1
-        out = np.zeros(index.shape, dtype=bool)
-        ok = last >= 0
-        out[ok] = s.following[last[ok]]
-        return out
+        return followed(self.s, index)
 
     def latched(self) -> np.ndarray:
         """For each feedback sample, the index into the setpoints of the one the drive had
@@ -211,7 +215,9 @@ class _AxisCheck:
         period_s = self.axis.heartbeat_ms / 1e3
         if not s.heartbeat_t.size:
             return {"frames": 0, "longest_gap_s": None}
-        times = np.concatenate((s.heartbeat_t, [self.t_end]))
+        due = self.t0 if s.heartbeat_due_t is None else s.heartbeat_due_t
+        beats = s.heartbeat_t[s.heartbeat_t >= due]
+        times = np.concatenate(([due], beats, [self.t_end]))
         gaps = np.diff(times)
         limit = HEARTBEAT_PERIODS * period_s
         for g in np.flatnonzero(gaps > limit):

@@ -8,6 +8,7 @@ import numpy as np
 from controller.config import Config
 from controller.errors import InputError
 from controller.trace.analysis import TraceReport
+from controller.trace.check import followed
 
 _MARKED = ("OPERATION_ENABLED", "FAULT", "QUICK_STOP_ACTIVE", "FAULT_REACTION_ACTIVE")
 
@@ -34,9 +35,11 @@ def write_plot(report: TraceReport, cfg: Config, path: str) -> None:
         if s.setpoint_counts.size:
             cmd = axis.offset + s.setpoint_counts / k
             pos.plot(s.setpoint_t - t0, cmd, label="command", linewidth=1.2)
-            if s.setpoint_counts.size > 1:
+            if s.setpoint_counts.size > 1:  # the velocity of the setpoints the drive followed
                 v = np.diff(s.setpoint_counts) / (cfg.loop.period_ms / 1e3) / k
-                vel.plot(s.setpoint_t[1:] - t0, v, label="command", linewidth=1.0)
+                f = followed(s, s.setpoint_index)
+                v[~(f[1:] & f[:-1])] = np.nan
+                vel.plot(s.setpoint_t[1:] - t0, v, label="command (followed)", linewidth=1.0)
         if s.actual_counts.size:
             pos.plot(s.actual_t - t0, axis.offset + s.actual_counts / k, label="actual",
                      linewidth=1.0, linestyle="--")  # fmt: skip

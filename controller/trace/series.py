@@ -40,6 +40,9 @@ class AxisSeries:
     drive_error_counts: np.ndarray = field(default_factory=lambda: _EMPTY_F)  # its own
     actual_velocity: np.ndarray = field(default_factory=lambda: _EMPTY_F)  # at drive_error_t
     heartbeat_t: np.ndarray = field(default_factory=lambda: _EMPTY_F)
+    # From when the drive's heartbeat is due (CiA 402: its NMT start; a drive's producer time
+    # is often set at bring-up); None: from the start of the trace.
+    heartbeat_due_t: float | None = None
     states: list[tuple[float, str]] = field(default_factory=list)  # (t, state name) changes
     events: list[Event] = field(default_factory=list)
 
