@@ -267,11 +267,16 @@ def test_an_empty_a_truncated_and_a_foreign_trace_exit_2(tmp_path: Path, capsys)
     empty.write_text("")
     code, err = _error(config, empty, capsys)
     assert code == 2 and "holds no frames" in err
-    whole = _write(tmp_path / "whole.blf", _stream(_ramp(2000)))
-    truncated = tmp_path / "truncated.blf"
-    truncated.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2 + 7])
-    code, err = _error(config, truncated, capsys)
-    assert code in (0, 2, 3) and "Traceback" not in err  # python-can may read what is whole
+    # Cut mid-frame: python-can's .log reader raises (exit 2, naming where), its .blf reader
+    # stops at the last whole frame (what is there is checked).
+    for suffix, expect in (("log", 2), ("blf", 0)):
+        whole = _write(tmp_path / f"whole.{suffix}", _stream(_ramp(2000)))
+        cut = tmp_path / f"cut.{suffix}"
+        cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2 + 7])
+        code, err = _error(config, cut, capsys)
+        assert code == expect and "Traceback" not in err, (suffix, err)
+        if expect == 2:
+            assert f"cut.{suffix}" in err and "cannot be read past frame" in err
     garbage = tmp_path / "garbage.blf"
     garbage.write_bytes(b"LOGG" + bytes(range(256)) * 4)
     code, err = _error(config, garbage, capsys)
