@@ -105,6 +105,7 @@ class Axis:
         self._reaction = _NO_REACTION
         self._ramping = False  # the drive brakes on its own quick-stop ramp
         self.identity: Identity | None = None
+        self.released = False  # see release()
         self._task: Generator[None, None, None] | None = self._bring_up()
 
     @property
@@ -494,6 +495,27 @@ class Axis:
                 self._finished(seq)
 
         return self._queue(seq, apply)
+
+    def release(self) -> None:
+        """Queue, for an orderly exit with the drive switched off: the profile's release
+        (``released`` says when it is done; a drive that may have torque is not released)."""
+
+        def apply() -> None:
+            if self._task is None and self.switched_off:
+                self._start_task(self._release())
+            else:
+                log.warning("axis %s: not released (%s)", self.name, self.state.value)
+                self.released = True
+
+        self.released = False
+        self.commands.put(apply)
+
+    def _release(self) -> Generator[None, None, None]:
+        try:
+            yield from self.drive.release()
+        except StartupError as err:  # only a warning: the drive is off already
+            log.warning("axis %s: release: %s", self.name, err)
+        self.released = True
 
     def enable(self) -> None:
         def apply() -> None:

@@ -287,6 +287,10 @@ class Machine:
             for a in axes:
                 a.disable()  # stops under control first if moving
             if self.session.wait_for(lambda: all(_off(a) for a in axes), timeout_s):
+                for a in axes:
+                    a.release()
+                if not self.session.wait_for(lambda: all(a.released for a in axes), 2.0):
+                    log.warning("drives not released within 2 s")
                 return
             log.error(
                 "drives not confirmed off within %g s: %s",

@@ -304,6 +304,22 @@ def test_every_way_out_of_the_machine_switches_the_drives_off(error: BaseExcepti
         assert max_setpoint_step(rec.frames, node)[1] <= VMAX_STEP_COUNTS
 
 
+def test_an_orderly_exit_stops_the_drives_watching_the_master() -> None:
+    # Else a real drive's heartbeat consumer (0x1016) times out once this process is gone,
+    # and it faults: the next command would find it in FAULT.
+    cfg = make_multi_config({"name": "x", "node_id": 1}, {"name": "y", "node_id": 2})
+    session = Session(cfg, clock=SimClock(), enable=False)
+    with session, Machine(session) as m:
+        m.start()
+        m.enable()
+        m.wait(m.move_sync({"x": 10.0, "y": -10.0}))
+        assert session.sim is not None
+        drives = list(session.sim.drives.values())
+        assert all(d.od[(0x1016, 1)].value == 127 << 16 | 300 for d in drives)
+    assert all(d.od[(0x1016, 1)].value == 0 for d in drives)
+    assert all(not a.powered and a.released for a in session.runtime.axes.values())
+
+
 def test_with_the_loop_dead_the_drives_are_told_directly() -> None:
     rec = Recorder()
     with _session(rec) as s:

@@ -164,6 +164,13 @@ class Cia402Drive(DriveProtocol):
         yield from self.startup.configure(self.scaling)
         self.configured = True
 
+    def release(self) -> Steps:
+        """0x1016:01 = 0: the drive stops watching the master's heartbeat, which ends with
+        this process (a drive whose consumer times out raises EMCY 0x8130 and often faults,
+        so the next command would find it in FAULT). Bring-up writes it again."""
+        if self.configured:
+            yield from self.startup.write(0x1016, 1, 0, 4, optional=True)
+
     # -- power ---------------------------------------------------------------------------------
 
     def request(self, power: Power) -> None:

@@ -186,6 +186,11 @@ class DriveProtocol(ABC):
     def configure(self) -> Steps:
         """Set the drive up for cyclic operation and start its cyclic exchange."""
 
+    def release(self) -> Steps:
+        """On an orderly exit, the drive switched off: undo what would fault it once the
+        controller is gone (CiA 402: its watch on the master's heartbeat)."""
+        yield from ()
+
     # -- power ---------------------------------------------------------------------------------
 
     @abstractmethod
