@@ -211,13 +211,14 @@ def test_the_controller_brings_up_and_moves_a_canopen_local_node() -> None:
             # canopen's thread applies the last setpoints a cycle or two later.
             assert session.wait_for(lambda: local.position == 20_000, 2.0), local.position
             assert session.wait_for(lambda: axis.position == pytest.approx(20.0), 2.0)
+            assert local.node.sdo[0x1016][1].raw == 127 << 16 | 300  # it watches our heartbeat
         # canopen reads back the mapping our controller wrote from the DBC.
         assert [v.index for v in local.node.tpdo[1].map] == [0x6041, 0x6064]
         assert [v.index for v in local.node.tpdo[2].map] == [0x606C, 0x60F4]
         assert [v.index for v in local.node.rpdo[1].map] == [0x607A, 0x60B1]
         assert [v.index for v in local.node.rpdo[2].map] == [0x6040]
         assert not local.node.tpdo[3].enabled and not local.node.rpdo[4].enabled
-        assert local.node.sdo[0x1016][1].raw == 127 << 16 | 300  # it watches our heartbeat
+        assert local.node.sdo[0x1016][1].raw == 0  # released on the way out: no watch left
         assert local.controlwords[-1] == 0x06 and local.state == "RTSO"  # switched off
     finally:
         network.disconnect()
