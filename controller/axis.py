@@ -53,6 +53,7 @@ class AxisState(Enum):
     QUICK_STOP = "QUICK_STOP"  # the drive's own quick-stop ramp
     DISABLING = "DISABLING"  # switching the drive off, until it confirms it
     DISABLED = "DISABLED"  # the drive has no torque (confirmed); position known
+    HOMING = "HOMING"  # the drive's own homing (CiA 402 mode 6); the setpoint tracks it
     FAULT = "FAULT"  # a fault was raised; its reaction stops and switches the drive off
 
 
@@ -106,6 +107,7 @@ class Axis:
         self._ramping = False  # the drive brakes on its own quick-stop ramp
         self.identity: Identity | None = None
         self.released = False  # see release()
+        self.homed = False  # homed since this controller started, and the drive kept it
         self._task: Generator[None, None, None] | None = self._bring_up()
 
     @property
@@ -129,6 +131,10 @@ class Axis:
 
     def update(self, now_ns: int) -> None:
         self.now_ns = now_ns
+        if self.homed and self.feedback.position_lost:
+            self.homed = False
+            log.warning("axis %s: the drive lost its position (rebooted, or an encoder fault): "
+                        "no longer homed", self.name)  # fmt: skip
         if self._task is not None:
             self._step_task()
         if self.supervisor.watching:
@@ -243,6 +249,7 @@ class Axis:
 
     def _enable(self) -> Generator[None, None, None]:
         self._track_actual()  # the setpoint starts where the motor is
+        yield from self.drive.prepare_enable()
         deadline = self.now_ns + 3 * STEP_TIMEOUT_NS
         while True:
             self.drive.request(Power.ENABLE)
@@ -376,6 +383,9 @@ class Axis:
         if self.state not in ENABLED_STATES:
             hint = "; run `motion enable`" if self.state is AxisState.DISABLED else ""
             raise DriveFault(f"axis {self.name} is {self.state.value}, not enabled{hint}")
+        if self.cfg.require_homing and not self.homed:
+            raise InputError(f"axis {self.name} is not homed (axis.require_homing): run "
+                             "`motion home` first")  # fmt: skip
 
     def check_target(self, target: float) -> None:
         lo, hi = self.cfg.soft_limits
@@ -455,7 +465,9 @@ class Axis:
 
     def _apply_stop(self, seq: int, quick: bool) -> None:
         self._take_charge(seq)
-        if self.state in ENABLED_STATES and self._task is None:
+        if self.state is AxisState.HOMING:  # the drive's own motion: its quick stop, then off
+            self._start_task(self._switch_off(seq, quick=True))
+        elif self.state in ENABLED_STATES and self._task is None:
             if quick:
                 self.state = AxisState.QUICK_STOP
                 self._start_task(self._switch_off(seq, quick=True))
@@ -469,7 +481,9 @@ class Axis:
 
     def _switch_off(self, seq: int, quick: bool = False) -> Generator[None, None, None]:
         """Stop (jerk-limited, or ``quick``: the drive's quick stop), then switch off."""
-        if self._enabled_ns is not None and self.feedback.following:
+        if self.state is AxisState.HOMING and self.feedback.powered:
+            yield from self._quick_stop()  # the drive moves by itself: its own quick stop
+        elif self._enabled_ns is not None and self.feedback.following:
             if quick:
                 yield from self._quick_stop()
             elif self.traj is not None or self._cmd[1] != 0.0:
@@ -495,6 +509,44 @@ class Axis:
                 self._finished(seq)
 
         return self._queue(seq, apply)
+
+    def home(self, method: int | None = None) -> int:
+        """Queue a homing by the drive's own ``method`` (default: ``axis.homing.method``);
+        returns its command number. The axis must be enabled and standing."""
+        if self.state == AxisState.FAULT:
+            raise DriveFault(f"axis {self.name} is in fault: {self.faults[-1].message}; "
+                             "run `motion reset`")  # fmt: skip
+        if self.state not in ENABLED_STATES:
+            raise DriveFault(f"axis {self.name} is {self.state.value}, not enabled")
+        if self.moving:
+            raise DriveFault(f"axis {self.name} is moving: stop it before homing")
+        method = self.cfg.homing.method if method is None else method
+        seq = new_command_seq()
+
+        def apply() -> None:
+            if self.can_start() and not self.moving:
+                self._take_charge(seq)
+                self.ledger.applied(seq)
+                self.state = AxisState.HOMING
+                self._start_task(self._home(seq, method))
+            else:
+                self.refuse(seq, f"axis {self.name} is {self.state.value}")
+
+        return self._queue(seq, apply)
+
+    def _home(self, seq: int, method: int) -> Generator[None, None, None]:
+        h = self.cfg.homing
+        self._enabled_ns = None  # the drive moves by itself: the setpoint tracks it
+        self.traj = None
+        self.homed = False
+        log.info("axis %s: homing by method %d", self.name, method)
+        yield from self.drive.home(method, h.speed_search, h.speed_zero, h.acceleration,
+                                   h.offset, round(h.timeout_s * 1e9))  # fmt: skip
+        self.feedback.position_lost = False
+        self.homed = True
+        yield from self._enable()  # back to following setpoints, from where it stands now
+        log.info("axis %s: homed, at %.6f %s", self.name, self.cmd.p, self.cfg.unit)
+        self._finished(seq)
 
     def release(self) -> None:
         """Queue, for an orderly exit with the drive switched off: the profile's release
@@ -586,7 +638,7 @@ class Axis:
 
     @property
     def moving(self) -> bool:
-        return self.traj is not None or self._ramping
+        return self.traj is not None or self._ramping or self.state is AxisState.HOMING
 
     @property
     def powered(self) -> bool:
@@ -606,6 +658,7 @@ class Axis:
             "protocol": self.cfg.protocol,
             "state": self.feedback.state_name,
             "axis_state": self.state.value,
+            "homed": self.homed,
             "position": self.position,
             "commanded_position": self.cmd.p,
             "velocity": self.scaling.velocity(self.feedback.velocity_counts),

@@ -52,6 +52,22 @@ class ServiceConfig:
     enable_at_start: bool = False  # motiond enables the drives once up (else: `motion enable`)
 
 
+HOMING_METHODS = (*range(-128, 0), *range(1, 38))  # CiA 402 (negative: the vendor's)
+
+
+@dataclass(frozen=True)
+class HomingConfig:
+    """CiA 402 homing (mode 6) of one axis: the drive's own search, in user units."""
+
+    method: int = 37  # 37: the current position is home (no motion)
+    speed_search: float = 10.0  # units/s, looking for the switch (0x6099:01)
+    speed_zero: float = 1.0  # units/s, for the edge or the index pulse (0x6099:02)
+    acceleration: float = 100.0  # units/s^2 (0x609A)
+    offset: float = 0.0  # the position of home, units (0x607C)
+    timeout_s: float = 60.0
+    sequence: int = 0  # `motion home`: lower numbers first, equal ones together
+
+
 @dataclass(frozen=True)
 class AxisConfig:
     name: str = "x"
@@ -72,6 +88,8 @@ class AxisConfig:
     pdo_mapping: str = "dbc"  # "dbc": write the DBC's PDO mapping; "drive": verify it only
     expect: tuple[tuple[str, int], ...] = ()  # identity (0x1018) the drive must have
     eds: str | None = None  # its EDS/DCF: what bring-up writes is checked against it at load
+    homing: HomingConfig = field(default_factory=HomingConfig)
+    require_homing: bool = False  # moves and jogs refused until the axis is homed
 
     @property
     def limits(self) -> Limits:
@@ -109,6 +127,12 @@ class SimulatorConfig:
     quick_stop_decel: float = 2e6  # counts/s^2, the drive's own stop ramp
     watchdog_periods: int = 100  # SYNC periods without SYNC before the drive faults (0x8250)
     premapped: bool = False  # boot with the DBC's PDO mapping instead of CiA 402's predefined
+    # The machine around the motor, in counts of the drive's own (power-up) frame.
+    home_switch: int = 0  # the home switch is active at and above this position
+    negative_limit: int = -1_100_000  # limit switches: active at and beyond them
+    positive_limit: int = 1_100_000
+    index_pulse_counts: int = 4096  # the encoder's index pulse every this many counts
+    homing_travel_counts: int = 2_500_000  # a search this long without its switch: error
 
 
 @dataclass(frozen=True)
@@ -247,7 +271,7 @@ def _service(raw: Any) -> ServiceConfig:
 _AXIS_KEYS = {
     "name", "node_id", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
     "jmax", "soft_limits", "following_error", "heartbeat_ms", "sdo_writes", "pdo_mapping",
-    "expect", "eds", "protocol",
+    "expect", "eds", "protocol", "homing", "require_homing",
 }  # fmt: skip
 IDENTITY = {"vendor_id": 1, "product_code": 2, "revision": 3, "serial": 4}  # 0x1018 sub
 
@@ -303,12 +327,31 @@ def _axis(i: int, raw: Any) -> AxisConfig:
                             ("dbc", "drive")),
         expect=_expect(f"{k}.expect", t.get("expect", {})),
         eds=None if t.get("eds") is None else _string(f"{k}.eds", t.get("eds")),
+        homing=_homing(f"{k}.homing", t.get("homing", {})),
+        require_homing=_boolean(f"{k}.require_homing",
+                                t.get("require_homing", d.require_homing)),
     )  # fmt: skip
     try:
         axis.limits  # noqa: B018 (the planner must be able to use them as a set)
     except PlanningError as err:
         raise ConfigError(f"{k} vmax/amax/dmax/jmax: {err}") from None
     return axis
+
+
+def _homing(key: str, raw: Any) -> HomingConfig:
+    d = HomingConfig()
+    speeds = ("speed_search", "speed_zero", "acceleration", "timeout_s")
+    t = _table(key, raw, {"method", "offset", "sequence", *speeds})
+    method = _integer(f"{key}.method", t.get("method", d.method), -128, 37)
+    if method not in HOMING_METHODS:
+        raise ConfigError(f"{key}.method must be a CiA 402 homing method (1..37, or negative "
+                          f"for the drive's own), got {method!r}")  # fmt: skip
+    return HomingConfig(
+        method=method,
+        offset=_number(f"{key}.offset", t.get("offset", d.offset)),
+        sequence=_integer(f"{key}.sequence", t.get("sequence", d.sequence), 0, 1000),
+        **{n: _number(f"{key}.{n}", t.get(n, getattr(d, n)), positive=True) for n in speeds},
+    )
 
 
 def _choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
@@ -350,7 +393,15 @@ def _sdo_write(key: str, w: Any) -> tuple[int, int, int, int]:
 def _simulator(raw: Any) -> SimulatorConfig:
     d = SimulatorConfig()
     numbers = ("kp", "kv", "velocity_bandwidth_hz", "accel_limit", "friction", "quick_stop_decel")
-    t = _table("simulator", raw, {"enabled", "watchdog_periods", "premapped", *numbers})
+    counts = (
+        "home_switch",
+        "negative_limit",
+        "positive_limit",
+        "index_pulse_counts",
+        "homing_travel_counts",
+    )
+    t = _table("simulator", raw, {"enabled", "watchdog_periods", "premapped", *numbers,
+                                  *counts})  # fmt: skip
     values: dict[str, Any] = {
         name: _number(f"simulator.{name}", t.get(name, getattr(d, name)),
                       positive=name not in ("kv", "friction"), minimum=0.0)
@@ -362,6 +413,10 @@ def _simulator(raw: Any) -> SimulatorConfig:
         watchdog_periods=_integer(
             "simulator.watchdog_periods", t.get("watchdog_periods", d.watchdog_periods), 2, 1000
         ),
+        **{
+            n: _integer(f"simulator.{n}", t.get(n, getattr(d, n)), -(2**31), 2**31 - 1)
+            for n in counts
+        },
         **values,
     )
 

@@ -21,6 +21,7 @@ class FaultKind(Enum):
     EMCY = "emcy"
     SETPOINT_REFUSED = "setpoint_refused"  # the guard stopped a setpoint outside the limits
     INTERNAL = "internal"  # an error inside the controller's own cycle
+    HOMING = "homing"  # the drive's homing failed, timed out, or cannot be done
 
     @property
     def communication(self) -> bool:

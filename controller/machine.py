@@ -25,6 +25,7 @@ from types import TracebackType
 from typing import Any
 
 from controller.axis import Axis, AxisState, group_outcome
+from controller.config import AxisConfig
 from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.session import Session, merge_reports
 from controller.trajectory import Limits, State, plan_move, plan_sync, sync_mode
@@ -41,7 +42,7 @@ OFF_TIMEOUT_S = 10.0  # switching off: a fault's quick stop may take QUICK_STOP_
 class Ticket:
     """A command the machine took: what waiting for it and reporting on it need."""
 
-    kind: str  # "move", "jog", "stop"
+    kind: str  # "move", "move_sync", "jog", "stop", "home"
     seq: int
     axes: tuple[str, ...]
     targets: dict[str, float | None]
@@ -65,6 +66,8 @@ class Ticket:
         else:
             given.update(axes=list(self.axes), targets=self.targets, kind="move",
                          faults_before=self.faults_before, sync=self.extra.get("sync"))  # fmt: skip
+        if "method" in self.extra:
+            given["method"] = self.extra["method"]
         return given
 
 
@@ -181,6 +184,42 @@ class Machine:
         a = self.session.axis(name)
         limits = self.check_jog(name, velocity, overrides)
         return self._ticket("jog", (a,), {a.name: None}, None, lambda: a.jog(velocity, limits))
+
+    def home(self, name: str, method: int | None = None) -> Ticket:
+        """Start homing one axis (the drive's own method); wait on the ticket."""
+        a = self.session.axis(name)
+        ticket = self._ticket("home", (a,), {a.name: None}, None, lambda: a.home(method))
+        ticket.extra["method"] = a.cfg.homing.method if method is None else method
+        return ticket
+
+    def home_all(self, names: list[str] | None = None, method: int | None = None,
+                 timeout_s: float | None = None) -> list[tuple[Ticket, str]]:  # fmt: skip
+        """Home the axes (all by default) in ``homing.sequence`` order: equal numbers
+        together, lower first (as LinuxCNC's HOME_SEQUENCE). Stops at the first group that
+        does not end "done"; returns (ticket, outcome) for each axis that homed or tried."""
+        done: list[tuple[Ticket, str]] = []
+        for group in homing_groups([a.cfg for a in self._axes(names)]):
+            tickets = [self.home(n, method) for n in group]
+            for t in tickets:
+                limit = (
+                    timeout_s
+                    if timeout_s is not None
+                    else (self.session.axis(t.axes[0]).cfg.homing.timeout_s + STOP_TIMEOUT_S)
+                )
+                done.append((t, self.wait(t, limit)))  # fmt: skip
+            if any(o != "done" for _, o in done):
+                break
+        return done
+
+    def home_report(self, ticket: Ticket, outcome: str) -> dict:
+        a = self.session.axis(ticket.axes[0])
+        ended = a.ended(ticket.seq)
+        end_ns = self.session.clock.now_ns() if ended is None else ended[2]
+        return {"axis": a.name, "method": ticket.extra.get("method"), "outcome": outcome,
+                "homed": a.homed, "position": a.position,
+                "offset": a.cfg.homing.offset, "unit": a.cfg.unit,
+                "duration_s": round((end_ns - ticket.given_ns) / 1e9, 6),
+                "faults": [f.as_dict() for f in a.faults]}  # fmt: skip
 
     def stop(self, names: list[str] | None = None, quick: bool = False) -> list[Ticket]:
         return [self._ticket("stop", (a,), {a.name: None}, None, _stopper(a, quick))
@@ -324,6 +363,12 @@ def _stopper(axis: Axis, quick: bool) -> Callable[[], int]:
 
 def _off(a: Axis) -> bool:
     return a.switched_off
+
+
+def homing_groups(axes: list[AxisConfig]) -> list[list[str]]:
+    """Axis names grouped by ``homing.sequence``, lowest first."""
+    numbers = sorted({a.homing.sequence for a in axes})
+    return [[a.name for a in axes if a.homing.sequence == n] for n in numbers]
 
 
 def _wait_bound(ticket: Ticket) -> float:

@@ -33,6 +33,8 @@ from controller.drive.cia402 import (
 from controller.drive.nmt import NmtCommand, NmtState
 from controller.drive.wire import Frame
 from sim import od as od_mod
+from sim.homing import SUPPORTED as HOMING_METHODS
+from sim.homing import HomingRun, on_limit_switch
 from sim.od import Entry, Pdo
 from sim.servo import Servo
 
@@ -42,6 +44,12 @@ FAULTS = ("heartbeat_loss", "feedback_loss", "stall", "emcy", "clear")
 INT32 = (-(2**31), 2**31 - 1)
 _SETPOINT_OBJECTS = ((0x607A, 0), (0x60B1, 0))
 _LIVE_POWER = (PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE)
+CSP, HOMING = 8, 6  # modes of operation (0x6060)
+# Statusword bits: 11 internal limit active; in homing mode 12 attained, 13 homing error.
+STATUS_INTERNAL_LIMIT = 0x0800
+STATUS_HOMING_ATTAINED = 0x1000
+STATUS_HOMING_ERROR = 0x2000
+LIMIT_SWITCH_EMCY = 0xFF01  # a limit switch hit outside homing (manufacturer-specific)
 
 
 class VirtualDrive:
@@ -76,6 +84,12 @@ class VirtualDrive:
         self._booted = False
         self._period_s: float | None = None  # see period_s
         self._segment: dict | None = None  # a segmented SDO transfer under way
+        # Homing: the switches are in the power-up frame ("physical" counts); homing moves the
+        # frame the drive reports in: physical = reported + origin.
+        self.origin = 0.0
+        self._homing: HomingRun | None = None
+        self._homing_attained = False
+        self._homing_error = False
         self._compile()
 
     # -- the dictionary and its PDOs ---------------------------------------------------------
@@ -242,6 +256,7 @@ class VirtualDrive:
 
     def _on_controlword(self, controlword: int, now_ns: int) -> None:
         rising_reset = bool(controlword & 0x80 and not self.controlword & 0x80)
+        rising_start = bool(controlword & 0x10 and not self.controlword & 0x10)
         self.controlword = controlword
         self.od[(0x6040, 0)].value = controlword
         if self.state == PowerState.FAULT:
@@ -256,6 +271,7 @@ class VirtualDrive:
             return
         new = TRANSITIONS.get((self.state, command))
         if new is None:
+            self._on_homing_bit(controlword, rising_start)
             return
         if new == PowerState.OPERATION_ENABLED:
             # Enabling takes over the present position: the motor must not jump.
@@ -265,7 +281,48 @@ class VirtualDrive:
             self._fresh_setpoint = False
             self._last_sync_ns = now_ns
         self.state = new
+        if new != PowerState.OPERATION_ENABLED:
+            self._homing = None  # leaving operation ends a homing under way (not attained)
         self._refresh_live()
+
+    def _on_homing_bit(self, controlword: int, rising: bool) -> None:
+        """Bit 4 in homing mode: its rising edge starts the homing, clearing it halts one."""
+        if self.od[(0x6060, 0)].value != HOMING or self.state != PowerState.OPERATION_ENABLED:
+            return
+        if rising:
+            method = self.od[(0x6098, 0)].value
+            self._homing_attained = self._homing_error = False
+            if method not in HOMING_METHODS:
+                self._homing, self._homing_error = None, True
+                return
+            self._homing = HomingRun(self.cfg, method, self.od[(0x6099, 1)].value,
+                                     self.od[(0x6099, 2)].value, self.od[(0x609A, 0)].value,
+                                     self.physical_position)  # fmt: skip
+        elif not controlword & 0x10 and self._homing is not None:
+            self._homing.halt()
+
+    @property
+    def physical_position(self) -> float:
+        return self.servo.position + self.origin
+
+    def _finish_homing(self, run: HomingRun) -> None:
+        self._homing = None
+        if run.halted:
+            log.info("virtual drive %d: homing halted", self.node)
+            return
+        if run.error is not None or run.home is None:
+            log.info("virtual drive %d: homing error: %s", self.node, run.error)
+            self._homing_error = True
+            return
+        new_origin = run.home - self.od[(0x607C, 0)].value  # home reads as the home offset
+        shift = self.origin - new_origin
+        self.servo.position += shift
+        self._target += shift
+        self._prev_target += shift
+        self.origin = new_origin
+        self._homing_attained = True
+        log.info("virtual drive %d: homed by method %d at %d (physical)", self.node, run.method,
+                 round(run.home))  # fmt: skip
 
     def _fault_persists(self) -> bool:
         return "emcy" in self.faults
@@ -275,6 +332,7 @@ class VirtualDrive:
             return
         log.info("virtual drive %d faults: 0x%04X %s", self.node, code, why)
         self.state = PowerState.FAULT
+        self._homing = None
         self.fault_code = code
         register = 0x01 | (0x08 if code == 0x4310 else 0) | (0x10 if code >> 8 == 0x81 else 0)
         self.od[(0x1001, 0)].value = register
@@ -286,7 +344,17 @@ class VirtualDrive:
 
     def statusword(self) -> int:
         word = STATUS_BITS.get(self.state, 0) | STATUS_REMOTE
-        if self.state == PowerState.OPERATION_ENABLED:
+        if on_limit_switch(self.cfg, self.physical_position):
+            word |= STATUS_INTERNAL_LIMIT
+        if self.state == PowerState.OPERATION_ENABLED and self.od[(0x6060, 0)].value == HOMING:
+            running = self._homing is not None and not self._homing.done
+            if not running:
+                word |= STATUS_TARGET_REACHED
+            if self._homing_attained:
+                word |= STATUS_HOMING_ATTAINED
+            if self._homing_error:
+                word |= STATUS_HOMING_ERROR
+        elif self.state == PowerState.OPERATION_ENABLED:
             if abs(self._target - self.servo.position) <= self.od[(0x6065, 0)].value:
                 word |= STATUS_TARGET_REACHED
             if self._fe_since_ns is not None:
@@ -306,8 +374,10 @@ class VirtualDrive:
                 self._apply(pdo, values, now_ns)
             self._pending.clear()
         self._step_physics(self.period_s, setpoint=True)
-        if self.state == PowerState.OPERATION_ENABLED and self.od[(0x6060, 0)].value == 8:
+        if self.state == PowerState.OPERATION_ENABLED and self.od[(0x6060, 0)].value == CSP:
             self._check_following_error(now_ns)
+            if on_limit_switch(self.cfg, self.physical_position):
+                self._fault(LIMIT_SWITCH_EMCY, "limit switch hit")
         self._refresh_live()
         if "feedback_loss" in self.faults:
             return
@@ -352,7 +422,7 @@ class VirtualDrive:
 
     def _step_physics(self, dt: float, setpoint: bool) -> None:
         """One period of the motor; ``setpoint``: a SYNC latched the setpoint objects."""
-        csp = self.od[(0x6060, 0)].value == 8
+        csp = self.od[(0x6060, 0)].value == CSP
         if self.state == PowerState.OPERATION_ENABLED and csp:
             self._prev_target = self._target
             if setpoint and self._fresh_setpoint:
@@ -366,6 +436,13 @@ class VirtualDrive:
         elif self.state in (PowerState.QUICK_STOP_ACTIVE, PowerState.FAULT):
             self.servo.brake(self.cfg.quick_stop_decel, dt)
             self._target = self._prev_target = self.servo.position
+        elif self.state == PowerState.OPERATION_ENABLED and self._homing is not None:
+            run = self._homing
+            self._prev_target = self._target
+            self._target = run.step(self.physical_position, dt) - self.origin
+            self.servo.follow(self._prev_target, self._target, run.velocity, dt)
+            if run.done:
+                self._finish_homing(run)
         elif self.state == PowerState.OPERATION_ENABLED:
             self.servo.hold(self._target, dt)
         else:  # power stage off: the motor coasts to a stop on friction

@@ -23,13 +23,16 @@ NAMES = {
     0x6066: "Following error time out", 0x606C: "Velocity actual value",
     0x607A: "Target position", 0x607D: "Software position limit", 0x60B1: "Velocity offset",
     0x60C2: "Interpolation time period", 0x60F4: "Following error actual value",
-    0x60FF: "Target velocity", 0x6502: "Supported drive modes",
+    0x60FF: "Target velocity", 0x6502: "Supported drive modes", 0x607C: "Home offset",
+    0x6098: "Homing method", 0x6099: "Homing speeds", 0x609A: "Homing acceleration",
+    0x60E3: "Supported homing methods",
 }  # fmt: skip
 SUB_NAMES = {
     0x1016: {1: "Consumer heartbeat time 1"},
     0x1018: {1: "Vendor-ID", 2: "Product code", 3: "Revision number", 4: "Serial number"},
     0x607D: {1: "Min position limit", 2: "Max position limit"},
     0x60C2: {1: "Interpolation time period value", 2: "Interpolation time index"},
+    0x6099: {1: "Speed during search for switch", 2: "Speed during search for zero"},
 }
 _TYPES = {(1, False): 0x0005, (2, False): 0x0006, (4, False): 0x0007, (1, True): 0x0002,
           (2, True): 0x0003, (4, True): 0x0004}  # fmt: skip

@@ -13,13 +13,14 @@ import struct
 from dataclasses import dataclass, field
 
 from controller.drive.pdo import INVALID, pdo_layouts
+from sim.homing import SUPPORTED as HOMING_METHODS
 
 VENDOR_ID = 0x0000_05A1  # the identity the virtual drive reports (0x1018)
 PRODUCT_CODE = 0x0000_0402
 REVISION = 0x0001_0000
 DEVICE_NAME = b"virtual CiA 402 drive"
 DEVICE_TYPE = 0x0002_0192  # CiA 402, servo drive
-SUPPORTED_MODES = 0x0000_0080  # 0x6502: cyclic synchronous position
+SUPPORTED_MODES = 0x0000_00A0  # 0x6502: cyclic synchronous position (bit 7), homing (bit 5)
 
 # Abort codes of the PDO rules (CiA 301).
 NOT_MAPPABLE = 0x0604_0041
@@ -117,6 +118,14 @@ def dictionary(node: int, premapped: bool = False) -> dict[tuple[int, int], Entr
         (0x60F4, 0): _i32(0, access="ro", mappable=True),  # following error actual value
         (0x60FF, 0): _i32(0, mappable=True),  # target velocity
         (0x6502, 0): _u32(SUPPORTED_MODES, access="ro"),  # supported drive modes
+        (0x607C, 0): _i32(0),  # home offset, counts
+        (0x6098, 0): _i8(0, lo=-128, hi=127),  # homing method
+        (0x6099, 0): _u8(2, access="ro"),
+        (0x6099, 1): _u32(10_000),  # homing speed searching for the switch, counts/s
+        (0x6099, 2): _u32(1_000),  # homing speed searching for zero (edge, index), counts/s
+        (0x609A, 0): _u32(100_000),  # homing acceleration, counts/s^2
+        (0x60E3, 0): _u8(len(HOMING_METHODS), access="ro"),  # supported homing methods
+        **{(0x60E3, k + 1): _i8(m, access="ro") for k, m in enumerate(HOMING_METHODS)},
     }
     for k, (base, entries) in enumerate(PREDEFINED_RPDOS):
         _pdo(od, 0x1400 + k, 0x1600 + k, base + node, 0xFF, entries, tpdo=False)

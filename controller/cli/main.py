@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from controller.cli import (
     check,
+    home,
     inject,
     move,
     plan,
@@ -24,7 +25,7 @@ from controller.config import ConfigError
 from controller.errors import MotionError
 from controller.trajectory import PlanningError
 
-SUBCOMMANDS = (move, stop, status, power, inject, plan, trace, check, scan, sim, serve)
+SUBCOMMANDS = (move, stop, home, status, power, inject, plan, trace, check, scan, sim, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -26,7 +26,8 @@ def format_status(status: dict) -> str:
         unit = a.get("unit", "")
         line = (
             f"{a['name']:<6} {a['state']:<22} {a.get('axis_state', ''):<9} "
-            f"pos {pos:>12} {unit}  v {vel:>10} {unit}/s{'  moving' if a['moving'] else ''}"
+            f"pos {pos:>12} {unit}  v {vel:>10} {unit}/s{'  homed' if a.get('homed') else ''}"
+            f"{'  moving' if a['moving'] else ''}"
         )
         lines.append(line)
         lines += [f"       fault {f['code']}: {f['message']}" for f in a["faults"]]

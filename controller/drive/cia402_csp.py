@@ -42,6 +42,10 @@ if TYPE_CHECKING:
 
 RESET_TRIES = 5
 MASTER_OPERATIONAL = 0x05  # the NMT state the master's own heartbeat announces
+CSP, HOMING = 8, 6  # modes of operation (0x6060)
+HOMING_START = 0x10  # controlword bit 4 in homing mode: its rising edge starts the homing
+# Statusword bits in homing mode (CiA 402): 10 target reached, 12 attained, 13 error.
+HOMING_REACHED, HOMING_ATTAINED, HOMING_ERROR = 0x0400, 0x1000, 0x2000
 
 _OPERATION_ENABLED = PowerState.OPERATION_ENABLED
 _QUICK_STOP_ACTIVE = PowerState.QUICK_STOP_ACTIVE
@@ -137,6 +141,7 @@ class Cia402Drive(DriveProtocol):
         self.view = DriveView(self.node)
         self.controlword = 0
         self.sent_controlword: int | None = None  # the last one that went out (RPDO2)
+        self._mode = CSP  # what bring-up and homing last wrote to 0x6060
         self._setpoint: tuple[int, int] | None = None  # next RPDO1 (counts, counts/s)
         self._encode_rpdo1 = self.wire.encoder("RPDO1", self.node)
         self.outbox: list[can.Message] = []  # bring-up frames (SDO, NMT) for the next cycle
@@ -163,6 +168,97 @@ class Cia402Drive(DriveProtocol):
     def configure(self) -> Steps:
         yield from self.startup.configure(self.scaling)
         self.configured = True
+
+    # -- homing ------------------------------------------------------------------------------
+
+    def home(self, method: int, speed_search: float, speed_zero: float, acceleration: float,
+             offset: float, timeout_ns: int) -> Steps:  # fmt: skip
+        """CiA 402 homing: the method checked against 0x60E3 (if the drive lists its
+        methods), out of operation for the mode change (some drives refuse it while enabled),
+        0x6060 = 6 confirmed by 0x6061, the parameters, enable, a rising edge of controlword
+        bit 4, then statusword bit 12 (attained) with 10 (reached), or 13 (error)."""
+        supported = yield from self._homing_methods()
+        if supported is not None and method not in supported:
+            raise StartupError(FaultKind.HOMING, f"homing method {method} is not supported by "
+                               f"node {self.node} (it lists {', '.join(map(str, supported))}); "
+                               "nothing moved")  # fmt: skip
+        k = abs(self.scaling.counts_per_unit)
+        yield from self._set_mode(HOMING)
+        for index, sub, value, size in (
+            (0x6098, 0, method, 1),
+            (0x6099, 1, round(speed_search * k), 4),
+            (0x6099, 2, round(speed_zero * k), 4),
+            (0x609A, 0, round(acceleration * k), 4),
+            (0x607C, 0, self.scaling.position_counts(offset), 4),
+        ):
+            yield from self.startup.write(index, sub, value, size)
+        yield from self._until(lambda: self._power_up(), "OPERATION_ENABLED for homing")
+        self.controlword = int(Command.ENABLE_OPERATION) | HOMING_START
+        deadline = self.now_ns() + timeout_ns
+        yield  # the edge goes out with the next cycle
+        while True:
+            word = self.view.statusword or 0
+            if word & HOMING_ERROR or not self.view.following:
+                why = "homing error (statusword bit 13)" if word & HOMING_ERROR else (
+                    f"the drive left OPERATION_ENABLED ({self.view.state_name})")  # fmt: skip
+                break
+            if word & HOMING_ATTAINED and word & HOMING_REACHED:
+                self.controlword = int(Command.ENABLE_OPERATION)
+                return
+            if self.now_ns() > deadline:
+                why = f"not attained within {timeout_ns / 1e9:g} s"
+                break
+            yield
+        self.controlword = int(Command.ENABLE_OPERATION)  # bit 4 cleared: the homing halts
+        deadline = self.now_ns() + STEP_TIMEOUT_NS
+        while (self.view.following and not (self.view.statusword or 0) & HOMING_REACHED
+               and self.now_ns() < deadline):  # fmt: skip
+            yield  # the drive brakes its own motion to a stop
+        where = self.view.position_counts
+        shown = "unknown" if where is None else f"{self.scaling.position(where):.6g}"
+        raise StartupError(FaultKind.HOMING, f"homing method {method} failed: {why}; statusword "
+                           f"0x{word:04X}, at {shown} {self.cfg.unit}")  # fmt: skip
+
+    def prepare_enable(self) -> Steps:
+        if self._mode != CSP:  # homing left the drive in mode 6
+            yield from self._set_mode(CSP)
+
+    def _set_mode(self, mode: int) -> Steps:
+        """Out of operation (disable operation, or the enable path up to SWITCHED_ON), the
+        mode written and confirmed by 0x6061."""
+        if self.view.state in (PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE):
+            self.controlword = int(Command.SWITCH_ON)  # 5: disable operation
+            yield from self._until(lambda: not self.view.following, "SWITCHED_ON for a mode change")
+        self._mode = mode
+        yield from self.startup.write(0x6060, 0, mode, 1)
+        shown = yield from self.startup.read(0x6061, 0, signed=True)
+        if shown != mode:
+            raise StartupError(FaultKind.HOMING, f"node {self.node} shows mode {shown} "
+                               f"(0x6061) after 0x6060 = {mode}")  # fmt: skip
+
+    def _power_up(self) -> bool:
+        """One step of the enable path; True once it follows (OPERATION_ENABLED)."""
+        self.request(Power.ENABLE)
+        return self.view.following
+
+    def _homing_methods(self) -> Generator[None, None, list[int] | None]:
+        count = yield from self.startup.read(0x60E3, 0, optional=True)
+        if count is None:
+            return None  # the drive does not list them: it will say so itself
+        methods = []
+        for sub in range(1, count + 1):
+            m = yield from self.startup.read(0x60E3, sub, signed=True)
+            assert m is not None
+            methods.append(m)
+        return methods
+
+    def _until(self, done: Callable[[], bool], what: str) -> Steps:
+        deadline = self.now_ns() + STEP_TIMEOUT_NS
+        while not done():
+            if self.now_ns() > deadline:
+                raise StartupError(FaultKind.HOMING, f"drive node {self.node}: {what}: no "
+                                   f"reply within 1 s (now {self.view.state_name})")  # fmt: skip
+            yield
 
     def release(self) -> Steps:
         """0x1016:01 = 0: the drive stops watching the master's heartbeat, which ends with

@@ -54,9 +54,12 @@ class DriveView(Feedback):
             self.last_heartbeat_ns = now_ns
             if self.nmt_state == 0:
                 self.booted = True
+                self.position_lost = True  # a boot-up: the drive was powered up or reset
         elif name == "EMCY":
             code = sig["ErrorCode"]
             if code >> 8 == 0:
                 self.emergencies.clear()  # 0x00xx: "error reset or no error" (CiA 301)
             else:
                 self.emergency(code, sig["ErrorRegister"], emcy_text(code), now_ns)
+                if code >> 8 == 0x73:  # 0x73xx: a position sensor fault
+                    self.position_lost = True

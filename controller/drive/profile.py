@@ -89,6 +89,7 @@ class Feedback:
     emcy_count: int = 0  # every error report ever received: a new one is never missed
     last_emergency: Emergency | None = None  # kept after the drive clears it
     bad_feedback: str | None = None  # why the last feedback frame of the wrong shape was bad
+    position_lost: bool = False  # the drive rebooted or its encoder failed (homing is gone)
     # The power stage, as the profile reads the drive's state: plain attributes (the cycle
     # tests them every time).
     following: bool = False  # it follows setpoints now
@@ -185,6 +186,18 @@ class DriveProtocol(ABC):
     @abstractmethod
     def configure(self) -> Steps:
         """Set the drive up for cyclic operation and start its cyclic exchange."""
+
+    def home(self, method: int, speed_search: float, speed_zero: float, acceleration: float,
+             offset: float, timeout_ns: int) -> Steps:  # fmt: skip
+        """Home the drive by its own ``method`` (speeds and acceleration in user units, the
+        home position reads ``offset``); StartupError(FaultKind.HOMING) if it cannot. The
+        axis tracks the actual position meanwhile and enables again after."""
+        raise StartupError(FaultKind.HOMING, f"{type(self).__name__} drives cannot home")
+        yield  # a generator, like every sequence
+
+    def prepare_enable(self) -> Steps:
+        """Before the enable path: undo what a sequence left (CiA 402: homing's mode)."""
+        yield from ()
 
     def release(self) -> Steps:
         """On an orderly exit, the drive switched off: undo what would fault it once the

@@ -103,6 +103,14 @@ def _targets(value: Any) -> dict[str, float]:
     return {_name(k): _number(v) for k, v in value.items()}
 
 
+def _method(value: Any) -> int:
+    from controller.config import HOMING_METHODS
+
+    if isinstance(value, bool) or not isinstance(value, int) or value not in HOMING_METHODS:
+        raise TypeError("a CiA 402 homing method (1..37, or negative for the drive's own)")
+    return value
+
+
 LIMIT_FIELDS = {"vmax": _positive, "amax": _positive, "dmax": _positive, "jmax": _positive}
 
 
@@ -119,6 +127,7 @@ OPS: dict[str, tuple[dict, dict]] = {
     "move": ({}, {**MOVE_FIELDS, **LIMIT_FIELDS}),
     "jog": ({"velocity": _number}, {"axis": _name, **LIMIT_FIELDS}),
     "stop": ({}, {"axis": _name, "quick": _boolean}),
+    "home": ({}, {"axis": _name, "method": _method}),
     "quickstop": ({}, {"axis": _name}),
     "enable": ({}, {"axis": _name}),
     "disable": ({}, {"axis": _name}),

@@ -31,6 +31,10 @@ class Client:
         self._file = self.sock.makefile("rb")
         self._ids = itertools.count(1)
 
+    def wait_up_to(self, seconds: float) -> None:
+        """How long a reply may take from now on (a long command: homing)."""
+        self.sock.settimeout(seconds)
+
     @classmethod
     def if_running(cls, path: str) -> Client | None:
         """A connection if a service listens on ``path``; None if there is none."""

@@ -15,6 +15,7 @@ from typing import Any
 
 from controller.axis import command_outcome, group_outcome
 from controller.errors import CommunicationError, DriveFault, InputError
+from controller.machine import homing_groups
 from controller.service.api import Request
 from controller.service.link import LoopLink
 from controller.session import merge_reports
@@ -103,6 +104,39 @@ class Operations:
                                      velocity=req.get("velocity"),
                                      limits={n: req.get(n) for n in LIMITS})  # fmt: skip
         return self._remember(given)
+
+    async def op_home(self, req: Request) -> dict:
+        """Home the axes (all by default) in homing.sequence order, each group together;
+        stops at the first group that does not end "done"."""
+        names = self._names(req)
+        cfg = self.link.cfg
+        reports = []
+        for group in homing_groups([cfg.axis(n) for n in names]):
+            given = await self.link.call("home", axes=group, method=req.get("method"))
+            for g in given:
+                self._remember(g)
+            for g in given:
+                limit = cfg.axis(g["axis"]).homing.timeout_s + STOP_TIMEOUT_S
+                outcome = await self._wait_one(g, limit)
+                reports.append(await self.link.call("home_report", given=g, outcome=outcome))
+            if any(r["outcome"] != "done" for r in reports):
+                break
+        outcomes = [r["outcome"] for r in reports]
+        return {"outcome": group_outcome(outcomes) or "timeout", "axes": reports}
+
+    async def _wait_one(self, given: dict, timeout_s: float) -> str:
+        """The outcome of one single-axis command, once decided and the axis stands."""
+        seq, name, before = given["seq"], given["axis"], given["faults_before"]
+
+        def decided(s: dict) -> bool:
+            outcome = command_outcome(seq, before, s["axes"][name])
+            return outcome is not None and not s["axes"][name]["moving"]
+
+        if not await self._until(decided, timeout_s):
+            return "timeout"
+        outcome = command_outcome(seq, before, self._snapshot()["axes"][name])
+        assert outcome is not None
+        return outcome
 
     async def op_stop(self, req: Request, quick: bool | None = None) -> dict:
         quick = req.get("quick", False) if quick is None else quick

@@ -32,7 +32,7 @@ from controller.axis import Axis, AxisState
 from controller.config import Config
 from controller.errors import DriveFault, InputError, MotionError
 from controller.loop import RT_PRIORITY, enable_realtime
-from controller.machine import Machine
+from controller.machine import Machine, Ticket
 from controller.service.api import error_code_of
 from controller.session import Session
 from controller.trajectory import PlanningError
@@ -155,6 +155,16 @@ class Worker:
     def do_jog(self, axis: str | None, velocity: float, limits: dict | None = None) -> dict:
         name = self.session.axis(axis).name
         return self.machine.jog(name, velocity, limits).as_given()
+
+    def do_home(self, axes: list[str], method: int | None = None) -> list[dict]:
+        """Start homing these axes together (the service orders the groups)."""
+        return [self.machine.home(self.session.axis(n).name, method).as_given() for n in axes]
+
+    def do_home_report(self, given: dict, outcome: str) -> dict:
+        ticket = Ticket("home", given["seq"], (given["axis"],), {given["axis"]: None}, None,
+                        {given["axis"]: given["faults_before"]}, given_ns=given["given_ns"],
+                        extra={"method": given.get("method")})  # fmt: skip
+        return self.machine.home_report(ticket, outcome)
 
     def do_stop(self, axis: str | None, quick: bool = False) -> list[dict]:
         names = [a.name for a in self._axes(axis)]

@@ -1,0 +1,98 @@
+"""`motion home [--axis A] [--method N] [--json]`: CiA 402 homing, by the drive itself.
+
+Every axis by default, in `homing.sequence` order (equal numbers together, lower first).
+Through motiond when it runs (the axes stay enabled and homed there); else direct mode: the
+drives are brought up, homed and switched off again (the drive keeps its homed position while
+powered; this controller's `homed` lasts as long as the command). Exit 3 when a homing fails
+or times out: the drive stopped and switched off, the message naming method, bits, position.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+from controller import config as config_mod
+from controller.cli.common import service_client
+from controller.cli.move import Interrupted, _signals_interrupt
+from controller.config import HOMING_METHODS, Config
+from controller.errors import CommunicationError, DriveFault
+from controller.machine import Machine
+from controller.session import Session
+
+
+def _method(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a homing method: {text!r}") from None
+    if value not in HOMING_METHODS:
+        raise argparse.ArgumentTypeError(f"{value} is not a CiA 402 homing method (1..37, or "
+                                         "negative for the drive's own)")  # fmt: skip
+    return value
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("home", help="home the axes (CiA 402 homing mode)")
+    p.add_argument("--axis", help="only this axis (default: every axis, in homing.sequence)")
+    p.add_argument("--method", type=_method, help="homing method (default: axis.homing.method)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=_do_home)
+
+
+def _do_home(args: argparse.Namespace) -> int:
+    cfg = config_mod.load(args.config)
+    names = [cfg.axis(args.axis).name] if args.axis else [a.name for a in cfg.axes]
+    client = service_client(cfg)
+    if client is not None:
+        with client:
+            client.wait_up_to(sum(cfg.axis(n).homing.timeout_s for n in names) + 60.0)
+            result = client.call("home", axis=args.axis, method=args.method)
+    else:
+        result = _home_direct(cfg, names, args.method)
+    _print(result, args.json)
+    return _exit(result)
+
+
+def _home_direct(cfg: Config, names: list[str], method: int | None) -> dict:
+    cfg = Config(cfg.bus, cfg.loop, cfg.service, tuple(cfg.axis(n) for n in names),
+                 cfg.simulator, cfg.source)  # fmt: skip
+    try:
+        with (_signals_interrupt(), Session(cfg, enable=False) as session,
+              Machine(session) as machine):  # fmt: skip
+            machine.start()
+            machine.enable(names)
+            done = machine.home_all(names, method)
+            reports = [machine.home_report(t, o) for t, o in done]
+    except Interrupted as err:
+        print(f"error: interrupted ({signal.Signals(err.signum).name}): the homing was "
+              "stopped, drives switched off", file=sys.stderr)  # fmt: skip
+        raise SystemExit(128 + err.signum) from None
+    outcomes = [r["outcome"] for r in reports]
+    return {"outcome": "done" if all(o == "done" for o in outcomes) else next(
+        o for o in outcomes if o != "done"), "axes": reports}  # fmt: skip
+
+
+def _print(result: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    for r in result["axes"]:
+        where = "?" if r["position"] is None else f"{r['position']:.6g}"
+        if r["outcome"] == "done":
+            print(f"{r['axis']}: homed by method {r['method']} in {r['duration_s']:.3f} s, "
+                  f"at {where} {r['unit']} (home = {r['offset']:g} {r['unit']})")  # fmt: skip
+        else:
+            print(f"{r['axis']}: homing by method {r['method']} {r['outcome']} after "
+                  f"{r['duration_s']:.3f} s, at {where} {r['unit']}")  # fmt: skip
+
+
+def _exit(result: dict) -> int:
+    for r in result["axes"]:
+        if r["outcome"] != "done":
+            fault = r["faults"][-1]["message"] if r["faults"] else r["outcome"]
+            err = CommunicationError if r["outcome"] == "timeout" else DriveFault
+            raise err(f"axis {r['axis']}: {fault}")
+    return 0
