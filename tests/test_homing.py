@@ -137,6 +137,16 @@ def test_a_homing_error_and_a_timeout_fault_and_end_disabled() -> None:
         assert "homing method 19 failed" in fault.message and "statusword 0x" in fault.message
         assert "bit 13" in fault.message and " mm" in fault.message
         assert s.run_until(lambda: ax.switched_off, 2.0) and not ax.powered
+    # No switch within the travel (and no limit switch to stop it): a homing error too.
+    cfg = _config({"homing": {"method": 19}}, home_switch=5_000_000, negative_limit=-10**8,
+                  positive_limit=10**8, homing_travel_counts=60_000)  # fmt: skip
+    with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
+        m.start()
+        m.enable()
+        assert _run_homing(s, m) == "fault"
+        drive = s.sim.drives["x"]  # type: ignore[union-attr]
+        assert 60_000 < drive.physical_position < 80_000  # it searched its travel, then stopped
+        assert s.run_until(lambda: s.axis().switched_off, 2.0)
     # Too slow for its time-out: the drive halts its own motion, then it is switched off.
     cfg = _config({"homing": {"method": 19, "speed_search": 1.0, "timeout_s": 1.0}})
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
