@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from controller.trajectory import roots
+from controller.trajectory.poly import A_DUST, evaluate
 
 # Positions carry this relative rounding (a few ulp): a turning point within it of a queried
 # position touches it.
@@ -33,19 +34,10 @@ class Segment(NamedTuple):
 def advance(
     p: float, v: float, a: float, j: float, t: float, a_dust: float = 0.0
 ) -> tuple[float, float, float]:
-    """The state after ``t`` seconds at constant jerk ``j`` (seed eqs. 5.7-5.9, 5.11-5.13).
-
-    An end acceleration within ``a_dust`` of zero is taken as zero: a piece planned to end at
-    a = 0 leaves rounding dust that a long cruise after it would integrate into a position error.
-    """
-    a_end = a + t * j
-    if abs(a_end) <= a_dust:
-        a_end = 0.0
-    return (
-        p + t * (v + t * (a / 2.0 + t * j / 6.0)),
-        v + t * (a + t * j / 2.0),
-        a_end,
-    )
+    """The state after ``t`` seconds at constant jerk ``j``; an end acceleration within
+    ``a_dust`` of zero is taken as zero (see poly.A_DUST)."""
+    p, v, a_end = evaluate(p, v, a, j, t)
+    return p, v, 0.0 if abs(a_end) <= a_dust else a_end
 
 
 class Trajectory:
@@ -73,7 +65,7 @@ class Trajectory:
         from the integrated state only by rounding. ``a_scale`` is the acceleration limit, the
         scale of that rounding.
         """
-        a_dust = 1e-12 * a_scale
+        a_dust = A_DUST * a_scale
         p, v, a = start
         segments: list[Segment] = []
         t0: list[float] = []
@@ -122,16 +114,9 @@ class Trajectory:
             s = self.segments[0]
             return (s.p, s.v, s.a, 0.0)
         i = bisect.bisect_right(self._t0, t) - 1
-        dt = t - self._t0[i]
         j = self._j[i]
-        a = self._a[i]
-        v = self._v[i]
-        return (
-            self._p[i] + dt * (v + dt * (a / 2.0 + dt * j / 6.0)),
-            v + dt * (a + dt * j / 2.0),
-            a + dt * j,
-            j,
-        )
+        p, v, a = evaluate(self._p[i], self._v[i], self._a[i], j, t - self._t0[i])
+        return (p, v, a, j)
 
     def sample(self, ts: np.ndarray) -> np.ndarray:
         """Vectorized ``at``: an array of shape (4, len(ts)) holding p, v, a, j."""
@@ -150,16 +135,13 @@ class Trajectory:
         a0 = np.array([*self._a, 0.0])
         j0 = np.array([*self._j, 0.0])
         idx = np.searchsorted(t0, ts, side="right") - 1
-        before = idx < 0
-        idx = np.clip(idx, 0, None)
-        dt = np.where(before, 0.0, ts - t0[idx])
-        jerk = np.where(before, 0.0, j0[idx])
-        acc = a0[idx]
-        vel = v0[idx]
-        out[0] = p0[idx] + dt * (vel + dt * (acc / 2.0 + dt * jerk / 6.0))
-        out[1] = vel + dt * (acc + dt * jerk / 2.0)
-        out[2] = acc + dt * jerk
+        np.maximum(idx, 0, out=idx)  # before the start: the first segment at dt = 0
+        dt = ts - t0[idx]
+        np.maximum(dt, 0.0, out=dt)
+        jerk = j0[idx]
+        out[0], out[1], out[2] = evaluate(p0[idx], v0[idx], a0[idx], jerk, dt)
         out[3] = jerk
+        out[3][ts < 0.0] = 0.0
         return out
 
     def time_at_position(self, p: float, after: float = 0.0) -> float | None:

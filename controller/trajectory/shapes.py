@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 
+from controller.trajectory.poly import A_DUST, evaluate
+
 Pieces = list[tuple[float, float]]  # (duration, jerk) per constant-jerk piece
 
 
@@ -147,10 +149,9 @@ def _falls_before_zero(pieces: Pieces, u0: float, a0s: float, s: float) -> bool:
 def integrate(pieces: Pieces, p: float, v: float, a: float) -> tuple[float, float, float]:
     """The state after running ``pieces`` from (p, v, a), in normalized units (amax = 1)."""
     for t, j in pieces:
-        p += t * (v + t * (a / 2.0 + t * j / 6.0))
-        v += t * (a + t * j / 2.0)
-        a_end = a + t * j
-        a = 0.0 if abs(a_end) <= 1e-12 else a_end  # rounding dust (amax = 1), see profile.advance
+        p, v, a = evaluate(p, v, a, j, t)
+        if abs(a) <= A_DUST:  # rounding dust (amax = 1), see poly.A_DUST
+            a = 0.0
     return p, v, a
 
 
