@@ -416,6 +416,70 @@ def test_the_audits_edge_cases_end_exactly_in_ruckigs_time(start, target, lim) -
     assert traj.duration == pytest.approx(oracle, rel=1e-6)
 
 
+def _end_of(traj) -> tuple[float, float, float]:
+    """The end state as the last segment itself integrates (not the pinned one)."""
+    s = traj.segments[-1]
+    t = s.duration
+    return (s.p + t * (s.v + t * (s.a / 2 + t * s.jerk / 6)), s.v + t * (s.a + t * s.jerk / 2),
+            s.a + t * s.jerk)  # fmt: skip
+
+
+def _within_limits(traj, lim: Limits) -> None:
+    _p, v, a, j = traj.sample(np.linspace(0.0, traj.duration, 4001))
+    assert np.max(np.abs(v)) <= lim.vmax * (1 + 1e-9)
+    assert np.max(np.abs(a)) <= max(lim.amax, lim.decel) * (1 + 1e-9)
+    assert np.max(np.abs(j)) <= lim.jmax * (1 + 1e-9)
+
+
+def test_arriving_moving_matches_ruckig_and_ends_exactly() -> None:
+    rng = np.random.default_rng(7)
+    oracle = Oracle()
+    for _ in range(2000):
+        lim = _random_limits(rng)
+        start = _inside_start(rng, lim)
+        start = State(rng.uniform(-5, 5), start.v, start.a)
+        target = start.p + rng.uniform(-5, 5) * rng.choice([1.0, 0.1, 0.01])
+        vt = rng.uniform(-1, 1) * lim.vmax * 0.999
+        traj = plan_move(start, target, lim, target_velocity=vt)
+        p, v, a = _end_of(traj)
+        assert abs(p - target) <= 1e-9 * max(1.0, abs(target))
+        assert abs(v - vt) <= 1e-9 * lim.vmax and abs(a) <= 1e-9 * lim.amax
+        assert traj.at(traj.duration + 1.0)[:2] == (pytest.approx(target + vt), vt)
+        _within_limits(traj, lim)
+        expected = oracle.move([(start.p, start.v, start.a)], [target], [lim],
+                               target_velocities=[vt])  # fmt: skip
+        assert traj.duration == pytest.approx(expected, rel=1e-6)
+
+
+def test_minimum_duration_stretches_the_move_to_exactly_that() -> None:
+    rng = np.random.default_rng(8)
+    for _ in range(500):
+        lim = _random_limits(rng)
+        start = _inside_start(rng, lim)
+        target = start.p + rng.uniform(-5, 5)
+        fastest = plan_move(start, target, lim).duration
+        wanted = fastest * rng.uniform(1.001, 3.0)
+        traj = plan_move(start, target, lim, minimum_duration=wanted)
+        assert traj.duration == pytest.approx(wanted, rel=1e-9)
+        check_profile(traj, lim, target=target)
+        assert plan_move(start, target, lim, minimum_duration=fastest / 2).duration == fastest
+
+
+def test_target_state_arguments_are_checked() -> None:
+    lim = Limits(1.0, 1.0, 1.0)
+    with pytest.raises(PlanningError, match=r"target_velocity 2\.0 exceeds vmax 1\.0"):
+        plan_move(State(), 1.0, lim, target_velocity=2.0)
+    with pytest.raises(PlanningError, match=r"target_acceleration 0\.5: only 0 is supported"):
+        plan_move(State(), 1.0, lim, target_acceleration=0.5)
+    for bad in (math.nan, math.inf):
+        with pytest.raises(PlanningError, match="target_velocity"):
+            plan_move(State(), 1.0, lim, target_velocity=bad)
+        with pytest.raises(PlanningError, match="minimum_duration"):
+            plan_move(State(), 1.0, lim, minimum_duration=bad)
+    with pytest.raises(PlanningError, match=r"minimum_duration -1\.0"):
+        plan_move(State(), 1.0, lim, minimum_duration=-1.0)
+
+
 def test_time_at_position_finds_turning_points_and_every_crossing() -> None:
     # The issue's case: a start moving away from the target turns at t = 0.2476 s; its
     # position there is touched, not crossed (Ruckig gives 0.2476169206761999).

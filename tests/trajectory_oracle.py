@@ -40,6 +40,8 @@ class Oracle:
         limits: list[Limits],
         forward: list[bool] | None = None,
         phase: bool = False,
+        target_velocities: list[float] | None = None,
+        minimum_duration: float | None = None,
     ) -> float:
         self.inp.control_interface = ControlInterface.Position
         self.inp.synchronization = Synchronization.Phase if phase else Synchronization.Time
@@ -47,7 +49,8 @@ class Oracle:
         self.inp.current_velocity = [s[1] for s in starts]
         self.inp.current_acceleration = [s[2] for s in starts]
         self.inp.target_position = list(targets)
-        self.inp.target_velocity = [0.0] * self.dofs
+        self.inp.target_velocity = target_velocities or [0.0] * self.dofs
+        self.inp.minimum_duration = minimum_duration
         self.inp.target_acceleration = [0.0] * self.dofs
         self._limits(limits, forward or [True] * self.dofs)
         return self._calculate()

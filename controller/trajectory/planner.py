@@ -20,6 +20,7 @@ whether the user works in metres or in drive counts.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 
@@ -38,6 +39,8 @@ _MIN_PIECE = 1e-13
 # The end is exact to this, relative to the positions (DESIGN.md; see _illinois).
 _END_TOL = 1e-10
 _ROOT_ITERATIONS = 200
+# A move arriving moving: the push is scanned at this many points for its first landing.
+_LANDING_SCAN = 48
 # The longest plan accepted (about 116 days): beyond it the limits, not the distance, are
 # what is wrong (vmax 1e-300 mm/s would plan a move of 1e301 s).
 MAX_DURATION_S = 1e7
@@ -91,14 +94,15 @@ def _check_limits(limits: object) -> Limits:
 class _MoveSolver:
     """The least-time move over distance ``d`` from (v0, a0), in normalized units."""
 
-    __slots__ = ("a", "brake", "d", "dmax", "p_scale", "v", "vmax")
+    __slots__ = ("a", "brake", "d", "dmax", "p_scale", "v", "v_end", "vmax")
 
     def __init__(self, v0: float, a0: float, d: float, vmax: float, dmax: float,
-                 p_scale: float = 0.0) -> None:  # fmt: skip
+                 p_scale: float = 0.0, v_end: float = 0.0) -> None:  # fmt: skip
         """``p_scale``: the size of the start and target positions (the end's precision is
-        relative to them)."""
+        relative to them); ``v_end``: the velocity at the target (a = 0 there)."""
         self.vmax, self.dmax = vmax, dmax
         self.p_scale = p_scale
+        self.v_end = v_end
         self.brake = self._brake(v0, a0)
         p, self.v, self.a = integrate(self.brake, 0.0, v0, a0)
         self.d = d - p
@@ -116,13 +120,15 @@ class _MoveSolver:
             pieces += transition(v, a, math.copysign(self.vmax, v_stop), 1.0, 1.0, self.dmax)[:-1]
         return pieces
 
-    def to_rest(self, v: float, a: float) -> Pieces:
-        return transition(v, a, 0.0, 1.0, 1.0, self.dmax)
+    def to_end(self, v: float, a: float) -> Pieces:
+        """The least-time transition to the end velocity (rest, for a plain move)."""
+        return transition(v, a, self.v_end, 1.0, 1.0, self.dmax)
 
     def cruise_move(self, vp: float) -> Pieces | None:
-        """Transition to (vp, 0), cruise, transition to rest; None if the cruise would be < 0."""
+        """Transition to (vp, 0), cruise, transition to the end; None if the cruise would be
+        shorter than 0."""
         first = transition(self.v, self.a, vp, 1.0, 1.0, self.dmax)
-        second = self.to_rest(vp, 0.0)
+        second = self.to_end(vp, 0.0)
         dist = integrate(first, 0.0, self.v, self.a)[0] + integrate(second, 0.0, vp, 0.0)[0]
         cruise = (self.d - dist) / vp
         if cruise < 0.0:
@@ -130,15 +136,16 @@ class _MoveSolver:
         return [*self.brake, *first, (cruise, 0.0), *second]
 
     def pushed(self, push: Pieces, tau: float) -> tuple[float, Pieces]:
-        """Distance and pieces of pushing for ``tau`` then stopping."""
+        """Distance and pieces of pushing for ``tau`` then the transition to the end."""
         head = _truncate(push, tau)
         p, v, a = integrate(head, 0.0, self.v, self.a)
-        tail = self.to_rest(v, a)
+        tail = self.to_end(v, a)
         return p + integrate(tail, 0.0, v, a)[0], head + tail
 
     def direction(self) -> float:
-        """+1 or -1: the way to push; 0 when a plain stop lands on the target."""
-        stop = self.to_rest(self.v, self.a)
+        """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on
+        the target."""
+        stop = self.to_end(self.v, self.a)
         stop_d = integrate(stop, 0.0, self.v, self.a)[0]
         error = stop_d - self.d
         # Positions are known to their rounding: a stop that lands within it of the target
@@ -150,16 +157,13 @@ class _MoveSolver:
     def solve(self) -> Pieces:
         sign = self.direction()
         if sign == 0.0:
-            return [*self.brake, *self.to_rest(self.v, self.a)]
+            return [*self.brake, *self.to_end(self.v, self.a)]
+        if self.v_end != 0.0:
+            return self._solve_to_velocity(sign)
         cruise = self.cruise_move(sign * self.vmax)
         if cruise is not None:
             return cruise
-        # Push at full jerk (then at the limit) for tau, up to where the stop would pass vmax:
-        # the transition to vmax without its last piece, the one that takes the push back.
-        # (Right after a brake, the transition can be a lone release toward vmax: all push.)
-        push = transition(self.v, self.a, sign * self.vmax, 1.0, 1.0, self.dmax)
-        if push and push[-1][1] * sign < 0.0:
-            push = push[:-1]
+        push = self._push(sign)
         tau = _illinois(
             lambda t: self.pushed(push, t)[0] - self.d,
             0.0,
@@ -167,6 +171,53 @@ class _MoveSolver:
             max(abs(self.d), self.p_scale),
         )
         return [*self.brake, *self.pushed(push, tau)[1]]
+
+    def _push(self, sign: float) -> Pieces:
+        """Push at full jerk (then at the limit) in direction ``sign``, up to where the
+        transition to the end would pass vmax: the transition to vmax without its last
+        piece, the one that takes the push back. (Right after a brake, the transition can
+        be a lone release toward vmax: all push.)"""
+        push = transition(self.v, self.a, sign * self.vmax, 1.0, 1.0, self.dmax)
+        if push and push[-1][1] * sign < 0.0:
+            push = push[:-1]
+        return push
+
+    def _solve_to_velocity(self, sign: float) -> Pieces:
+        """Arriving moving, the distance is not monotone in the push: several pushes (in
+        either direction) may land on the target. The least time of the cruise forms and of
+        the first landing push in each direction."""
+        candidates = []
+        for s in (sign, -sign):
+            cruise = self.cruise_move(s * self.vmax)
+            if cruise is not None:
+                candidates.append(cruise)
+            landing = self._first_landing(self._push(s))
+            if landing is not None:
+                candidates.append([*self.brake, *landing])
+        if not candidates:  # cannot happen: the cruise toward the target always lands
+            raise PlanningError("no profile reaches the target at the target velocity")
+        return min(candidates, key=duration)
+
+    def _first_landing(self, push: Pieces) -> Pieces | None:
+        """The pieces of the shortest push that, followed by the transition to the end,
+        lands on the target (None if none does): the first sign change of the distance
+        error over the push, scanned, then solved."""
+        scale = max(abs(self.d), self.p_scale)
+
+        def f(t: float) -> float:
+            return self.pushed(push, t)[0] - self.d
+
+        total = duration(push)
+        ts = [total * k / _LANDING_SCAN for k in range(_LANDING_SCAN + 1)]
+        f_prev = f(0.0)
+        for lo, hi in itertools.pairwise(ts):
+            f_hi = f(hi)
+            if (f_prev < 0.0) != (f_hi < 0.0) or f_prev == 0.0:
+                tau = _illinois(f, lo, hi, scale)
+                if abs(f(tau)) <= _END_TOL * max(scale, 1e-300) * 10.0:
+                    return self.pushed(push, tau)[1]
+            f_prev = f_hi
+        return None
 
 
 def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float) -> float:
@@ -209,13 +260,14 @@ def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float)
     return x
 
 
-def _solver(start: State, target: float, limits: Limits) -> tuple[_Normalized, _MoveSolver]:
+def _solver(start: State, target: float, limits: Limits,
+            v_end: float = 0.0) -> tuple[_Normalized, _MoveSolver]:  # fmt: skip
     n = _normalized(start, limits)
     d = (target - start.p) / n.p
     if not math.isfinite(d):
         raise PlanningError(f"target {target!r} is too far from {start.p!r} for these limits")
     p_scale = max(abs(start.p), abs(target)) / n.p
-    return n, _MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax, p_scale)
+    return n, _MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax, p_scale, v_end / n.v)
 
 
 def _normalized(start: State, limits: Limits) -> _Normalized:
@@ -238,25 +290,44 @@ def _bounded(traj: Trajectory) -> Trajectory:
     return traj
 
 
-def plan_move(start: State, target: float, limits: Limits) -> Trajectory:
-    """The least-time trajectory from ``start`` to rest at ``target``.
+def plan_move(start: State, target: float, limits: Limits, target_velocity: float = 0.0,
+              target_acceleration: float = 0.0,
+              minimum_duration: float | None = None) -> Trajectory:  # fmt: skip
+    """The least-time trajectory from ``start`` to ``target``, arriving at ``target_velocity``
+    with a = 0 (after the end it goes on at that velocity); ``minimum_duration``: take at
+    least this long (by a slower cruise).
 
     >>> traj = plan_move(State(0.0), 10.0, Limits(vmax=2.0, amax=1.0, jmax=1.0))
     >>> round(traj.duration, 6)
     8.0
+    >>> fly = plan_move(State(0.0), 10.0, Limits(2.0, 1.0, 1.0), target_velocity=1.0)
+    >>> round(fly.at(fly.duration)[1], 9), round(fly.at(fly.duration)[0], 9)
+    (1.0, 10.0)
     """
     start = _check_state(start)
     target = check_number("target", target)
     limits = _check_limits(limits)
-    if target == start.p and start.v == 0.0 and start.a == 0.0:
-        return Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0, a_scale=limits.amax)
-    n, solver = _solver(start, target, limits)
-    pieces = n.to_user(solver.solve())
-    return _bounded(
-        Trajectory(
-            (start.p, start.v, start.a), pieces, end_p=target, end_v=0.0, a_scale=limits.amax
-        )
-    )
+    v_end = check_number("target_velocity", target_velocity)
+    if abs(v_end) > limits.vmax:
+        raise PlanningError(f"target_velocity {v_end!r} exceeds vmax {limits.vmax!r}")
+    if check_number("target_acceleration", target_acceleration) != 0.0:
+        raise PlanningError(f"target_acceleration {target_acceleration!r}: only 0 is supported "
+                            "(a target state with a = 0)")  # fmt: skip
+    if target == start.p and start.v == v_end == 0.0 and start.a == 0.0:
+        traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0, a_scale=limits.amax)
+    else:
+        n, solver = _solver(start, target, limits, v_end)
+        pieces = n.to_user(solver.solve())
+        traj = _bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
+                                   end_v=v_end, a_scale=limits.amax))  # fmt: skip
+    if minimum_duration is None:
+        return traj
+    wanted = check_number("minimum_duration", minimum_duration)
+    if not 0.0 <= wanted <= MAX_DURATION_S:
+        raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
+    if wanted <= traj.duration:
+        return traj
+    return _stretched(start, target, limits, wanted, v_end)
 
 
 def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
@@ -280,13 +351,15 @@ def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
     )
 
 
-def _stretched(start: State, target: float, limits: Limits, total_s: float) -> Trajectory:
+def _stretched(start: State, target: float, limits: Limits, total_s: float,
+               v_end: float = 0.0) -> Trajectory:  # fmt: skip
     """A move to ``target`` that takes ``total_s`` (>= its least time), by a slower cruise.
 
     Lowering the cruise speed lengthens the move continuously. Where no cruise speed gives
-    exactly ``total_s`` (a move that is nearly a plain stop), the axis arrives early and rests.
+    exactly ``total_s`` (a move that is nearly a plain stop), the axis arrives early and rests
+    (a move that must arrive moving cannot: refused).
     """
-    n, solver = _solver(start, target, limits)
+    n, solver = _solver(start, target, limits, v_end)
     origin = (start.p, start.v, start.a)
     want = total_s / n.t
     sign = solver.direction()
@@ -306,10 +379,13 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float) -> T
             if hi - lo <= 1e-15 * hi:
                 break
     if best is None or duration(best) - want > 1e-9 * want:
+        if v_end != 0.0:
+            raise PlanningError(f"no cruise speed makes this move take {total_s:.6g} s and "
+                                f"arrive at {v_end:g}/s")  # fmt: skip
         best = solver.solve()
         best.append((want - duration(best), 0.0))
     return _bounded(
-        Trajectory(origin, n.to_user(best), end_p=target, end_v=0.0, a_scale=limits.amax)
+        Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=limits.amax)
     )
 
 
