@@ -41,7 +41,12 @@ class SetpointGuard:
         self._vmax = limits.vmax * k
         self._amax = limits.amax * k
         self._dmax = limits.decel * k
-        self._da = limits.jmax * t * k + REL_SLACK * max(limits.amax, limits.decel)
+        # Rounding scales with the accelerations a plan can reach, not with an amax set huge
+        # to mean "none" (planner.reachable: at most twice sqrt(jmax * 2 vmax) from rest).
+        a_scale = min(
+            max(limits.amax, limits.decel), 4.0 * (2.0 * limits.jmax * limits.vmax) ** 0.5
+        )
+        self._da = limits.jmax * t * k + REL_SLACK * a_scale
         self._dv = limits.jmax * t * t / 4.0 * k + REL_SLACK * limits.vmax * t
         self._dp = limits.jmax * t**3 / 12.0 * k + p_slack
         self._half_t = 0.5 * t

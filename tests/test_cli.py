@@ -130,7 +130,7 @@ def test_bad_input_exits_2_and_sends_nothing(args, message, tmp_path: Path) -> N
         ("[bus]\ninterface = 'nonsense'\n[[axis]]\n", "not a python-can interface"),
         ("[bus]\ninterface = 'socketcan'\n[[axis]]\n", "simulator.enabled"),
         ("[[axis]]\ndmax = 1e-9\n", "axis[0] vmax/amax/dmax/jmax"),
-        ("[[axis]]\namax = 1e12\n", "axis[0] vmax/amax/dmax/jmax"),
+        ("[[axis]]\namax = 1e12\ndmax = 1.0\n", "axis[0] vmax/amax/dmax/jmax"),
     ],
 )
 def test_broken_config_exits_2_naming_the_key(text: str, message: str, tmp_path: Path) -> None:

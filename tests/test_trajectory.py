@@ -480,6 +480,34 @@ def test_target_state_arguments_are_checked() -> None:
         plan_move(State(), 1.0, lim, minimum_duration=-1.0)
 
 
+@pytest.mark.parametrize(("huge", "value"), [("vmax", 1e9), ("amax", 1e12), ("amax", 1e40),
+                                              ("jmax", 1e9)])  # fmt: skip
+def test_one_limit_set_huge_means_none(huge: str, value: float) -> None:
+    # The case first: amax 1e12 took 2.414 s and ended at (0.697, v 0.5).
+    lim = Limits(1.0, 1e12, 1.0)
+    traj = plan_move(State(), 1.0, lim)
+    assert traj.duration == pytest.approx(3.1748021039363987, rel=1e-9)
+    check_profile(traj, lim, target=1.0)
+    rng = np.random.default_rng(hash(huge) % 2**32)
+    oracle = Oracle()
+    checked = 0
+    while checked < 150:
+        values = dict(zip(("vmax", "amax", "jmax"), 10.0 ** rng.uniform(-1, 1, 3), strict=True))
+        values[huge] = value
+        lim = Limits(values["vmax"], values["amax"], values["jmax"])
+        v0 = rng.uniform(-1, 1) * min(lim.vmax, 10.0)
+        a0 = rng.uniform(-1, 1) * min(lim.amax, 10.0)
+        if abs(stop_velocity(v0, a0, lim.jmax)) >= lim.vmax:
+            continue
+        start, target = State(rng.uniform(-5, 5), v0, a0), rng.uniform(-5, 5)
+        traj = plan_move(start, target, lim)
+        check_profile(traj, lim, target=target, points=2001)
+        expected = oracle.move([(start.p, start.v, start.a)], [target], [lim], [target >= start.p])
+        if not math.isnan(expected):
+            assert traj.duration == pytest.approx(expected, rel=1e-6)
+        checked += 1
+
+
 def test_time_at_position_finds_turning_points_and_every_crossing() -> None:
     # The case: a start moving away from the target turns at t = 0.2476 s; its
     # position there is touched, not crossed (Ruckig gives 0.2476169206761999).
@@ -604,7 +632,6 @@ def test_hostile_limits_are_refused_or_planned_within_them(
         ((100.0, 1000.0, 10000.0, 1e-12), "dmax"),  # a zero-length move with a 10 mm step
         ((100.0, 1000.0, 1e-300), "jmax"),
         ((1e-300, 1000.0, 10000.0), "vmax"),
-        ((1.0, 1e12, 1.0), "vmax"),  # amax "none": outside the ratios this planner represents
     ],
 )
 def test_limits_the_planner_cannot_represent_are_refused_naming_the_value(limits, name) -> None:

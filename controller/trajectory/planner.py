@@ -38,6 +38,7 @@ from controller.trajectory.types import Limits, PlanningError, State, check_numb
 _MIN_PIECE = 1e-13
 # The end is exact to this, relative to the positions (DESIGN.md; see _illinois).
 _END_TOL = 1e-10
+_FLAT_MISS = 1e-6  # of the move: a plain transition missing by less is the move (direction)
 _ROOT_ITERATIONS = 200
 # A move arriving moving: the push is scanned at this many points for its first landing.
 _LANDING_SCAN = 48
@@ -148,9 +149,12 @@ class _MoveSolver:
         stop = self.to_end(self.v, self.a)
         stop_d = integrate(stop, 0.0, self.v, self.a)[0]
         error = stop_d - self.d
-        # Positions are known to their rounding: a stop that lands within it of the target
-        # is the move (a push would only be found where the distance is flat, later).
-        if abs(error) <= 1e-15 * max(abs(self.d), abs(stop_d), self.p_scale):
+        # A plain transition that lands within the end's tolerance of the target (and within
+        # a millionth of the move: a tiny move meant is still made) is the move: near it the
+        # distance is flat (it changes with the cube of the push), so a push found there
+        # would land no better and take longer.
+        size = max(abs(self.d), abs(stop_d))
+        if abs(error) <= min(_END_TOL * max(size, self.p_scale), _FLAT_MISS * size):
             return 0.0
         return 1.0 if error < 0.0 else -1.0
 
@@ -271,13 +275,32 @@ def _solver(start: State, target: float, limits: Limits,
 
 
 def _normalized(start: State, limits: Limits) -> _Normalized:
-    """The planner's units for ``limits``; refuses a start state far beyond them."""
+    """The planner's units for ``limits`` (an acceleration limit that cannot bind brought
+    down, see ``reachable``); refuses a start state far beyond them."""
+    if abs(start.a) > _MAX_START_RATIO * max(limits.amax, limits.decel):
+        raise PlanningError(f"start acceleration {start.a!r} is far beyond amax {limits.amax!r}")
+    limits = reachable(limits, start)
     n = _Normalized(limits)
     if abs(start.v) > _MAX_START_RATIO * max(limits.vmax, n.v):
         raise PlanningError(f"start velocity {start.v!r} is far beyond vmax {limits.vmax!r}")
-    if abs(start.a) > _MAX_START_RATIO * max(limits.amax, limits.decel):
-        raise PlanningError(f"start acceleration {start.a!r} is far beyond amax {limits.amax!r}")
     return n
+
+
+def reachable(limits: Limits, start: State) -> Limits:
+    """``limits`` with amax or dmax far above any acceleration a plan from ``start`` can
+    reach ("no limit", say 1e12) brought down to a bound it never passes: the same plan, in
+    numbers the planner can use. A transition's peak acceleration is at most
+    sqrt(jmax * dv + a0**2), dv at most |v0| + vmax (+ a0**2 / 2 jmax); the bound doubles that.
+
+    >>> reachable(Limits(1.0, 1e12, 1.0), State()).amax
+    4.0
+    """
+    a0 = abs(start.a)
+    span = limits.vmax + max(abs(start.v), limits.vmax)
+    bound = 2.0 * (math.sqrt(limits.jmax * span) + a0)
+    if limits.amax <= bound and limits.decel <= bound:
+        return limits
+    return Limits(limits.vmax, min(limits.amax, bound), limits.jmax, min(limits.decel, bound))
 
 
 def _bounded(traj: Trajectory) -> Trajectory:
@@ -314,12 +337,12 @@ def plan_move(start: State, target: float, limits: Limits, target_velocity: floa
         raise PlanningError(f"target_acceleration {target_acceleration!r}: only 0 is supported "
                             "(a target state with a = 0)")  # fmt: skip
     if target == start.p and start.v == v_end == 0.0 and start.a == 0.0:
-        traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0, a_scale=limits.amax)
+        traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0)
     else:
         n, solver = _solver(start, target, limits, v_end)
         pieces = n.to_user(solver.solve())
         traj = _bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
-                                   end_v=v_end, a_scale=limits.amax))  # fmt: skip
+                                   end_v=v_end, a_scale=n.a))  # fmt: skip
     if minimum_duration is None:
         return traj
     wanted = check_number("minimum_duration", minimum_duration)
@@ -345,9 +368,7 @@ def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
     n = _normalized(start, limits)
     pieces = transition(start.v / n.v, start.a / n.a, velocity / n.v, 1.0, 1.0, n.dmax)
     return _bounded(
-        Trajectory(
-            (start.p, start.v, start.a), n.to_user(pieces), end_v=velocity, a_scale=limits.amax
-        )
+        Trajectory((start.p, start.v, start.a), n.to_user(pieces), end_v=velocity, a_scale=n.a)
     )
 
 
@@ -384,9 +405,7 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
                                 f"arrive at {v_end:g}/s")  # fmt: skip
         best = solver.solve()
         best.append((want - duration(best), 0.0))
-    return _bounded(
-        Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=limits.amax)
-    )
+    return _bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a))
 
 
 SYNC_MODES = ("phase", "time")
@@ -460,7 +479,7 @@ def _phase_sync(
                 [(t, j * di) for t, j in pieces],
                 end_p=target,
                 end_v=0.0,
-                a_scale=lim.amax,
+                a_scale=reachable(lim, s).amax,
             )
         )
         for s, target, di, lim in zip(starts, targets, d, limits, strict=True)

@@ -15,7 +15,9 @@ class PlanningError(ValueError):
 # in tests/test_trajectory.py run them to their edges). The planner works in units where
 # amax = jmax = 1; in those units vmax is vmax * jmax / amax**2 and dmax is dmax / amax.
 LIMIT_RANGE = (1e-100, 1e100)  # each limit alone: its cube stays a normal float
-VMAX_RATIO_RANGE = (1e-12, 1e12)  # vmax * jmax / amax**2
+# vmax * jmax / amax**2: below 1 amax is never reached; the planner brings such an amax
+# down to what a plan can reach (planner.reachable), so "no limit" (1e12 and more) works.
+VMAX_RATIO_RANGE = (1e-100, 1e12)
 DMAX_RATIO_RANGE = (1e-6, 1e6)  # dmax / amax
 
 
