@@ -9,10 +9,11 @@ not run.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import struct
 import tomllib
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Iterator
 
 import can
 import pytest
@@ -232,7 +233,10 @@ soft_limits = [-100, 100]
 """
 
 
-def _session(cfg: Config, motor_node: int = 2) -> tuple[Session, FloatMotor, list[can.Message]]:
+@contextlib.contextmanager
+def _session(cfg: Config, motor_node: int = 2) -> Iterator[tuple[Session, FloatMotor, list]]:
+    """A session on simulated time with the float32 motor answering in its cycle, and every
+    frame the controller sent or received in ``sent``."""
     s = Session(cfg, clock=SimClock())
     motor_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
     motor = FloatMotor(motor_bus, motor_node)
@@ -247,7 +251,11 @@ def _session(cfg: Config, motor_node: int = 2) -> tuple[Session, FloatMotor, lis
     s.runtime.after_send = after_send
     s.runtime.trace = type("Rec", (can.Listener,), {"on_message_received":
                                                     lambda self, m: sent.append(m)})()  # fmt: skip
-    return s, motor, sent
+    try:
+        yield s, motor, sent
+    finally:
+        s.close()
+        motor_bus.shutdown()
 
 
 def test_unknown_protocol_is_refused_naming_the_known_ones() -> None:
@@ -257,8 +265,7 @@ def test_unknown_protocol_is_refused_naming_the_known_ones() -> None:
 
 def test_a_float32_profile_without_sync_moves_stops_and_switches_off(float_profile) -> None:
     cfg = _config("[simulator]\nenabled = false\n" + FLOAT_AXIS)
-    s, motor, sent = _session(cfg)
-    try:
+    with _session(cfg) as (s, motor, sent):
         ax = s.axis("y")
         assert s.run_until(lambda: ax.state is AxisState.READY, 5.0), ax.faults
         assert ax.status()["state"] == "CLOSED_LOOP_CONTROL"
@@ -277,15 +284,11 @@ def test_a_float32_profile_without_sync_moves_stops_and_switches_off(float_profi
         off = ax.disable()
         assert s.run_until(lambda: ax.outcome(off, 0) == "done", 5.0)
         assert motor.state == IDLE and ax.state is AxisState.DISABLED and ax.switched_off
-    finally:
-        s.close()
-        motor.bus.shutdown()
 
 
 def test_a_fault_of_the_float32_drive_stops_the_axis_and_reset_clears_it(float_profile) -> None:
     cfg = _config("[simulator]\nenabled = false\n" + FLOAT_AXIS)
-    s, motor, _sent = _session(cfg)
-    try:
+    with _session(cfg) as (s, motor, _sent):
         ax = s.axis("y")
         assert s.run_until(lambda: ax.state is AxisState.READY, 5.0)
         seq = ax.move(80.0)
@@ -298,15 +301,11 @@ def test_a_fault_of_the_float32_drive_stops_the_axis_and_reset_clears_it(float_p
         ax.reset()
         assert s.run_until(lambda: ax.state is AxisState.READY, 5.0), ax.faults
         assert not ax.faults and motor.state == CLOSED_LOOP
-    finally:
-        s.close()
-        motor.bus.shutdown()
 
 
 def test_cia402_and_float32_axes_share_a_bus_and_a_coordinated_move(float_profile) -> None:
     cfg = _config('[[axis]]\nname = "x"\nnode_id = 1\n' + FLOAT_AXIS)
-    s, motor, sent = _session(cfg)
-    try:
+    with _session(cfg) as (s, motor, sent):
         with Machine(s) as m:
             m.start()
             ticket = m.move_sync({"x": 20.0, "y": -10.0})
@@ -319,6 +318,3 @@ def test_cia402_and_float32_axes_share_a_bus_and_a_coordinated_move(float_profil
         assert motor.state == IDLE  # the machine switched both off on the way out
         assert s.axis("x").switched_off and s.axis("y").switched_off
         assert any(m.arbitration_id == 0x080 for m in sent)  # the CiA 402 axis has its SYNC
-    finally:
-        s.close()
-        motor.bus.shutdown()
