@@ -581,16 +581,18 @@ class Axis:
 
         self.commands.put(apply)
 
-    def reset(self) -> None:
-        """Clear faults: let the fault's reaction finish, reset the drive's fault, then
-        enable again."""
+    def reset(self, enable: bool = True) -> None:
+        """Clear faults: let a fault's reaction finish, reset the drive's fault, then enable
+        again (``enable=False``: leave it switched off, DISABLED)."""
 
         def apply() -> None:
-            self._start_task(self._reset(self._task))
+            reaction = self._task if self.state is AxisState.FAULT else None
+            self._start_task(self._reset(reaction, enable))
 
         self.commands.put(apply)
 
-    def _reset(self, reaction: Generator[None, None, None] | None) -> Generator[None, None, None]:
+    def _reset(self, reaction: Generator[None, None, None] | None,
+               enable: bool) -> Generator[None, None, None]:  # fmt: skip
         if reaction is not None:
             yield from reaction  # a fault's stop runs to its end first
         self.state = AxisState.STARTING
@@ -599,8 +601,10 @@ class Axis:
         self.faults.clear()
         self._reaction = _NO_REACTION
         self.supervisor.acknowledge_errors()
-        self._go = True
-        if self.drive.configured:
+        self._go = enable
+        if not enable:
+            self.state = AxisState.DISABLED
+        elif self.drive.configured:
             yield from self._enable()
         else:
             yield from self._bring_up()
@@ -644,6 +648,11 @@ class Axis:
     def powered(self) -> bool:
         """Whether the drive may have torque (as it last reported)."""
         return self.feedback.powered
+
+    @property
+    def busy(self) -> bool:
+        """A sequence (bring-up, enabling, a stop, a reset, homing) is under way."""
+        return self._task is not None
 
     @property
     def switched_off(self) -> bool:

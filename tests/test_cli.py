@@ -155,10 +155,14 @@ def test_service_commands_without_a_service_exit_4(tmp_path: Path) -> None:
     config = tmp_path / "config.toml"
     config.write_text((ROOT / "config.toml").read_text().replace(
         "/run/motiond/motiond.sock", str(tmp_path / "none.sock")))  # fmt: skip
-    for args in (["status"], ["stop"], ["enable"], ["reset"], ["inject", "emcy"]):
+    for args in (["status"], ["stop"], ["enable"], ["inject", "emcy"]):
         r = motion("--config", str(config), *args)
         assert r.returncode == 4, (args, r.stderr)
         assert "needs motiond" in r.stderr
+    # `reset` runs by itself: it clears what it finds (nothing here) and leaves them off.
+    r = motion("--config", str(config), "reset", env_extra={"MOTION_STATE_DIR": str(tmp_path)})
+    assert r.returncode == 0, r.stderr
+    assert "DISABLED" in r.stdout and "fault" not in r.stdout
 
 
 def test_sdo_writes_as_the_readme_shows_them(tmp_path: Path) -> None:

@@ -330,3 +330,24 @@ def test_with_the_loop_dead_the_drives_are_told_directly() -> None:
         assert _controlwords(rec)[-1] == 0x02  # the drive stops on its own quick-stop ramp
         s.sim.poll(s.clock.now_ns())  # type: ignore[union-attr]
         assert s.sim.drives["x"].state == PowerState.QUICK_STOP_ACTIVE  # type: ignore[union-attr]
+
+
+def test_a_drive_found_in_fault_is_reset_over_sdo_and_left_off() -> None:
+    # Direct mode's `motion reset`: the drive faulted while no controller ran (the fault
+    # persists in it), so it must be cleared before anything is configured.
+    session = Session(make_multi_config({"name": "x"}), clock=SimClock(), enable=False)
+    with session, Machine(session) as m:
+        assert session.sim is not None
+        session.sim.poll(session.clock.now_ns())  # it boots
+        session.sim.drives["x"]._fault(0x8611, "left over")
+        m.start()
+        ax = session.axis("x")
+        assert ax.state is AxisState.DISABLED and ax.feedback.faulted  # seen at identify
+        with pytest.raises(DriveFault, match="is in FAULT; run `motion reset`"):
+            m.enable()
+        ax.reset(enable=False)
+        assert session.run_until(lambda: not ax.busy, 2.0)
+        assert ax.state is AxisState.DISABLED and not ax.faults
+        assert session.sim.drives["x"].state is PowerState.SWITCH_ON_DISABLED
+        m.enable()  # and now it comes up
+        assert ax.state is AxisState.READY

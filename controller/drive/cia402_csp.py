@@ -14,7 +14,14 @@ from typing import TYPE_CHECKING
 
 import can
 
-from controller.drive.cia402 import ENABLE_PATH, POWERED, SWITCHED_OFF, Command, PowerState
+from controller.drive.cia402 import (
+    ENABLE_PATH,
+    POWERED,
+    SWITCHED_OFF,
+    Command,
+    PowerState,
+    decode_statusword,
+)
 from controller.drive.nmt import nmt_state_name
 from controller.drive.node import DriveView
 from controller.drive.profile import (
@@ -163,7 +170,17 @@ class Cia402Drive(DriveProtocol):
     # -- bring-up ------------------------------------------------------------------------------
 
     def identify(self) -> Generator[None, None, Identity]:
-        return (yield from self.startup.identify())
+        ident = yield from self.startup.identify()
+        word = ident.device.get("statusword")
+        # A drive found in FAULT says so before anything is configured (`motion reset` can
+        # clear it over SDO); any other state waits for its TPDO1.
+        if (
+            word is not None
+            and self.view.statusword is None
+            and decode_statusword(word) is (PowerState.FAULT)
+        ):
+            self.view.set_statusword(word)
+        return ident
 
     def configure(self) -> Steps:
         yield from self.startup.configure(self.scaling)
@@ -287,8 +304,12 @@ class Cia402Drive(DriveProtocol):
             self.controlword = int(Command.SHUTDOWN)
 
     def reset_fault(self) -> Steps:
-        """A rising edge of controlword bit 7, confirmed by the statusword; retried."""
+        """A rising edge of controlword bit 7, confirmed by the statusword; retried. Before
+        the cyclic exchange runs (a drive found in FAULT at start-up), over SDO."""
         self.power = Power.OFF
+        if not self.configured:
+            yield from self._reset_fault_by_sdo()
+            return
         for _ in range(RESET_TRIES):
             if self.view.state is not PowerState.FAULT:
                 return
@@ -301,6 +322,18 @@ class Cia402Drive(DriveProtocol):
         if self.view.state is PowerState.FAULT:
             raise StartupError(FaultKind.STARTUP, f"drive node {self.node} stays in FAULT "
                                f"after {RESET_TRIES} resets")  # fmt: skip
+
+    def _reset_fault_by_sdo(self) -> Steps:
+        for _ in range(RESET_TRIES):
+            word = yield from self.startup.read(0x6041, 0)
+            assert word is not None
+            self.view.set_statusword(word)
+            if self.view.state is not PowerState.FAULT:
+                return
+            yield from self.startup.write(0x6040, 0, int(Command.DISABLE_VOLTAGE), 2)
+            yield from self.startup.write(0x6040, 0, int(Command.FAULT_RESET), 2)
+        raise StartupError(FaultKind.STARTUP, f"drive node {self.node} stays in FAULT after "
+                           f"{RESET_TRIES} resets")  # fmt: skip
 
     # -- setpoints and frames ------------------------------------------------------------------
 

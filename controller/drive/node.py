@@ -31,14 +31,18 @@ class DriveView(Feedback):
     # (signals in the order of wire.CYCLIC_SIGNALS).
     def on_tpdo1(self, statusword: int, position_counts: int, now_ns: int) -> None:
         if statusword != self.statusword:
-            self.statusword = statusword
-            state = self.state = decode_statusword(statusword)
-            self.following = state is _OPERATION_ENABLED
-            self.powered = state in POWERED
-            self.faulted = state is PowerState.FAULT
-            self.state_name = state.value
+            self.set_statusword(statusword)
         self.position_counts = position_counts
         self.last_feedback_ns = now_ns
+
+    def set_statusword(self, statusword: int) -> None:
+        """A new statusword (TPDO1, or read over SDO): the power state it says."""
+        self.statusword = statusword
+        state = self.state = decode_statusword(statusword)
+        self.following = state is _OPERATION_ENABLED
+        self.powered = state in POWERED
+        self.faulted = state is PowerState.FAULT
+        self.state_name = state.value
 
     def on_tpdo2(self, velocity_counts: int, following_error_counts: int, now_ns: int) -> None:
         self.velocity_counts = velocity_counts

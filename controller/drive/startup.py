@@ -97,6 +97,7 @@ class DriveStartup:
                                    f"0x{want:08X}")  # fmt: skip
         position = yield from self.read(0x6064, 0, signed=True)
         assert position is not None
+        device["statusword"] = yield from self.read(0x6041, 0)  # its power state: a FAULT?
         return Identity(position, device)
 
     # -- 2. configure ------------------------------------------------------------------------
