@@ -63,6 +63,12 @@ class Oracle:
             return math.nan
         return float(self.out.duration) if result in _OK else math.nan
 
+    def end_positions(self) -> list[float]:
+        """Where Ruckig's last trajectory ends (it plans to absolute tolerances: in tiny units
+        it may end short of the target and so look faster)."""
+        positions, _, _ = self.out.at_time(self.out.duration)
+        return [float(p) for p in positions]
+
     def straight(self, starts: list[float], targets: list[float], points: int = 50) -> bool:
         """Whether Ruckig's last trajectory is the straight segment (a phase-synchronized
         one; where phase synchronization is not possible Ruckig falls back to time)."""

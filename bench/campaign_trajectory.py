@@ -1,0 +1,183 @@
+"""A large seeded campaign of the planner against Ruckig (the suite runs a smaller one).
+
+    python bench/campaign_trajectory.py [--cases 1000000] [--seed 1] [--processes 2]
+
+Families, each drawn over limit ratios from 1e-6 to 1e9 (vmax*jmax/amax^2 and amax/jmax
+spanning those, one limit sometimes set huge to mean "none"): a move from a state strictly
+inside the limits (symmetric, and per-direction asymmetric where the move does not reverse);
+the same arriving at a target velocity; a replan from a state sampled on a plan. Every
+trajectory must end at its target state as its own segments integrate (1e-9 relative), keep
+its limits (1e-9, sampled densely), and take Ruckig's time to 1e-6 (where Ruckig finds one;
+never slower). Reports counts per family and the worst cases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from controller.trajectory import Limits, PlanningError, State, plan_move
+from controller.trajectory.shapes import stop_velocity
+from tests.trajectory_oracle import Oracle
+
+FAMILIES = ("inside", "asymmetric", "target_velocity", "replan")
+
+
+def _limits(rng: np.random.Generator, asymmetric: bool) -> Limits:
+    amax = 10.0 ** rng.uniform(-3, 3)
+    jmax = amax / 10.0 ** rng.uniform(-3, 3)  # amax/jmax: the time to reach amax
+    vmax = 10.0 ** rng.uniform(-6, 9) * amax * amax / jmax  # vmax*jmax/amax^2 1e-6..1e9
+    if rng.random() < 0.05:
+        amax = 1e12 * amax  # "no limit"
+    dmax = amax * 10.0 ** rng.uniform(-1.5, 1.5) if asymmetric else None
+    return Limits(vmax, amax, jmax, dmax)
+
+
+def _start(rng: np.random.Generator, lim: Limits) -> State | None:
+    a_cap = min(lim.amax, lim.decel, 4.0 * math.sqrt(2.0 * lim.jmax * lim.vmax))
+    v0 = rng.uniform(-1, 1) * lim.vmax
+    a0 = rng.uniform(-1, 1) * a_cap * 0.999
+    if abs(stop_velocity(v0, a0, lim.jmax)) >= 0.999 * lim.vmax:
+        return None
+    return State(rng.uniform(-10, 10), v0, a0)  # the position: scaled to the move
+
+
+def _end_ok(traj, target: float, vt: float, lim: Limits) -> bool:
+    s = traj.segments[-1]
+    t = s.duration
+    p = s.p + t * (s.v + t * (s.a / 2 + t * s.jerk / 6))
+    v = s.v + t * (s.a + t * s.jerk / 2)
+    a = s.a + t * s.jerk
+    scale = max(1.0, abs(target), *(abs(x.p) for x in traj.segments))
+    return (abs(p - target) <= 1e-9 * scale and abs(v - vt) <= 1e-9 * lim.vmax
+            and abs(a) <= 1e-9 * lim.amax)  # fmt: skip
+
+
+def _limits_ok(traj, lim: Limits) -> bool:
+    _p, v, a, j = traj.sample(np.linspace(0.0, traj.duration, 2001))
+    speeding = a * v > 0
+    return bool(np.max(np.abs(v)) <= lim.vmax * (1 + 1e-9)
+                and np.all(np.abs(a[speeding]) <= lim.amax * (1 + 1e-9))
+                and np.all(np.abs(a[~speeding]) <= lim.decel * (1 + 1e-9) + 1e-12 * lim.amax)
+                and np.max(np.abs(j)) <= lim.jmax * (1 + 1e-9))  # fmt: skip
+
+
+def run(args: tuple[int, int, int]) -> dict:
+    seed, family_index, cases = args
+    family = FAMILIES[family_index]
+    rng = np.random.default_rng([seed, family_index])
+    oracle = Oracle()
+    out = {"family": family, "cases": 0, "refused": 0, "end": 0, "limits": 0, "slower": 0,
+           "faster": 0, "oracle_none": 0, "oracle_inexact": 0, "reverses": 0, "worst": [],
+           "why": {}}  # fmt: skip
+    while out["cases"] < cases:
+        try:
+            lim = _limits(rng, family == "asymmetric")
+        except PlanningError:
+            continue
+        start = _start(rng, lim)
+        if start is None:
+            continue
+        # Distances from a hundredth of the shapes' own scale to 100 times it, positions of
+        # the same size (a move far below the positions' rounding means nothing).
+        scale = (lim.vmax * lim.vmax / lim.amax + lim.amax**3 / lim.jmax**2) * 10.0 ** rng.uniform(
+            -2, 2
+        )
+        start = State(start.p * scale, start.v, start.a)
+        target = start.p + rng.uniform(-1, 1) * scale
+        vt = rng.uniform(-1, 1) * lim.vmax * 0.999 if family == "target_velocity" else 0.0
+        forward = target >= start.p
+        if family == "asymmetric" and (start.v * (1 if forward else -1) < 0
+                                       or stop_velocity(start.v, start.a, lim.jmax)
+                                       * (1 if forward else -1) < 0):  # fmt: skip
+            continue  # a reversal: Ruckig's per-sign limits are not ours
+        out["cases"] += 1
+        try:
+            traj = plan_move(start, target, lim, target_velocity=vt)
+            if family == "replan":
+                p, v, a, _ = traj.at(rng.uniform(0, traj.duration))
+                start = State(p, v, a)
+                traj = plan_move(start, target, lim)
+        except PlanningError as err:
+            out["refused"] += 1
+            why = " ".join(str(err).split()[:3])
+            out["why"][why] = out["why"].get(why, 0) + 1
+            continue
+        if not _end_ok(traj, target, vt, lim):
+            out["end"] += 1
+        if not _limits_ok(traj, lim):
+            out["limits"] += 1
+        if family == "asymmetric":
+            v = traj.sample(np.linspace(0.0, traj.duration, 501))[1]
+            if np.any(v * (1 if forward else -1) < -1e-12 * lim.vmax):
+                out["reverses"] += 1  # it overshoots and comes back: per-sign limits differ
+                continue
+        expected = oracle.move([(start.p, start.v, start.a)], [target], [lim], [forward],
+                               target_velocities=[vt])  # fmt: skip
+        if math.isnan(expected):
+            out["oracle_none"] += 1
+            continue
+        miss = abs(oracle.end_positions()[0] - target)
+        if miss > 1e-9 * max(abs(target - start.p), abs(target)):
+            out["oracle_inexact"] += 1  # Ruckig ends off the target: its time is no oracle
+            continue
+        rel = traj.duration / expected - 1.0 if expected > 0.0 else traj.duration
+        if rel > 1e-6:
+            out["slower"] += 1
+        elif rel < -1e-6:
+            out["faster"] += 1
+        if abs(rel) > 1e-6:
+            out["worst"].append((rel, repr(start), target, vt, repr(lim)))
+    out["worst"] = sorted(out["worst"], key=lambda w: -abs(w[0]))[:3]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=1_000_000)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--processes", type=int, default=2)
+    args = ap.parse_args()
+    per = args.cases // len(FAMILIES)
+    jobs = [(args.seed * 1000 + k, i, per // 10) for i in range(len(FAMILIES)) for k in range(10)]
+    with multiprocessing.Pool(args.processes) as pool:
+        results = pool.map(run, jobs)
+    print("| family | cases | refused | end off | limit passed | slower than Ruckig | faster | "
+          "Ruckig found none | Ruckig off its target |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    for family in FAMILIES:
+        rs = [r for r in results if r["family"] == family]
+        keys = (
+            "cases",
+            "refused",
+            "end",
+            "limits",
+            "slower",
+            "faster",
+            "oracle_none",
+            "oracle_inexact",
+        )
+        total = {k: sum(r[k] for r in rs) for k in keys}
+        print(f"| {family} | {total['cases']} | {total['refused']} | {total['end']} | "
+              f"{total['limits']} | {total['slower']} | {total['faster']} | "
+              f"{total['oracle_none']} | {total['oracle_inexact']} |")  # fmt: skip
+        whys: dict[str, int] = {}
+        for r in rs:
+            for k, n in r["why"].items():
+                whys[k] = whys.get(k, 0) + n
+        if whys:
+            print(f"    refused: {whys}")
+        for r in rs:
+            for w in r["worst"][:1]:
+                print(f"    worst: {w}")
+
+
+if __name__ == "__main__":
+    main()
