@@ -31,12 +31,15 @@ def _do_check(args: argparse.Namespace) -> int:
             {
                 "name": a.name,
                 "node_id": a.node_id,
+                "protocol": a.protocol,
                 "unit": a.unit,
                 "vmax": a.vmax,
                 "amax": a.amax,
                 "dmax": a.dmax,
                 "jmax": a.jmax,
                 "soft_limits": list(a.soft_limits),
+                "homing_method": a.homing.method,
+                "require_homing": a.require_homing,
             }
             for a in cfg.axes
         ],
@@ -54,9 +57,11 @@ def _do_check(args: argparse.Namespace) -> int:
           f"embedded simulator {'on' if cfg.simulator.enabled else 'off'}")  # fmt: skip
     for a in cfg.axes:
         print(
-            f"axis {a.name}: node {a.node_id}, {a.counts_per_unit:g} counts/{a.unit}, "
+            f"axis {a.name}: node {a.node_id} ({a.protocol}), {a.counts_per_unit:g} "
+            f"counts/{a.unit}, "
             f"vmax {a.vmax:g} amax {a.amax:g} dmax {a.dmax:g} jmax {a.jmax:g}, "
-            f"soft limits [{a.soft_limits[0]:g}, {a.soft_limits[1]:g}] {a.unit}"
+            f"soft limits [{a.soft_limits[0]:g}, {a.soft_limits[1]:g}] {a.unit}, homing "
+            f"method {a.homing.method}{' (required)' if a.require_homing else ''}"
         )
     print(f"bus load: {load.percent:.1f}% of {cfg.bus.bitrate} bit/s at {cfg.loop.period_ms:g} ms "
           f"({load.bits_per_cycle:.0f} bits per cycle, worst case with bit stuffing: "
