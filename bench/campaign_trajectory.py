@@ -1,5 +1,8 @@
 """A large seeded campaign of the planner against Ruckig (the suite runs a smaller one).
 
+The worst cases printed are the slowest against Ruckig if any is slower, else the largest
+differences either way.
+
     python bench/campaign_trajectory.py [--cases 1000000] [--seed 1] [--processes 2]
 
 Families, each drawn over limit ratios from 1e-6 to 1e9 (vmax*jmax/amax^2 and amax/jmax
@@ -135,7 +138,8 @@ def run(args: tuple[int, int, int]) -> dict:
             out["faster"] += 1
         if abs(rel) > 1e-6:
             out["worst"].append((rel, repr(start), target, vt, repr(lim)))
-    out["worst"] = sorted(out["worst"], key=lambda w: -abs(w[0]))[:3]
+    slowest = sorted((w for w in out["worst"] if w[0] > 0), key=lambda w: -w[0])[:3]
+    out["worst"] = slowest or sorted(out["worst"], key=lambda w: -abs(w[0]))[:3]
     return out
 
 
@@ -144,9 +148,15 @@ def main() -> None:
     ap.add_argument("--cases", type=int, default=1_000_000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--processes", type=int, default=2)
+    ap.add_argument("--family", choices=FAMILIES, help="only this family")
     args = ap.parse_args()
     per = args.cases // len(FAMILIES)
-    jobs = [(args.seed * 1000 + k, i, per // 10) for i in range(len(FAMILIES)) for k in range(10)]
+    jobs = [
+        (args.seed * 1000 + k, i, per // 10)
+        for i in range(len(FAMILIES))
+        for k in range(10)
+        if args.family in (None, FAMILIES[i])
+    ]
     with multiprocessing.Pool(args.processes) as pool:
         results = pool.map(run, jobs)
     print("| family | cases | refused | end off | limit passed | slower than Ruckig | faster | "
@@ -154,6 +164,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for family in FAMILIES:
         rs = [r for r in results if r["family"] == family]
+        if not rs:
+            continue
         keys = (
             "cases",
             "refused",

@@ -39,6 +39,7 @@ _MIN_PIECE = 1e-13
 # The end is exact to this, relative to the positions (DESIGN.md; see _illinois).
 _END_TOL = 1e-10
 _FLAT_MISS = 1e-6  # of the move: a plain transition missing by less is the move (direction)
+_POSITION_ULPS = 64  # or by less than this many units in the last place of the positions
 _ROOT_ITERATIONS = 200
 # A move arriving moving: the push is scanned at this many points for its first landing.
 _LANDING_SCAN = 48
@@ -154,7 +155,9 @@ class _MoveSolver:
         # distance is flat (it changes with the cube of the push), so a push found there
         # would land no better and take longer.
         size = max(abs(self.d), abs(stop_d))
-        if abs(error) <= min(_END_TOL * max(size, self.p_scale), _FLAT_MISS * size):
+        rounding = _POSITION_ULPS * 2.0**-52 * self.p_scale  # what the positions can say
+        if abs(error) <= min(_END_TOL * max(size, self.p_scale),
+                             max(_FLAT_MISS * size, rounding)):  # fmt: skip
             return 0.0
         return 1.0 if error < 0.0 else -1.0
 
