@@ -72,7 +72,8 @@ class Session:
                 # simulated time (tests) always starts them fresh.
                 self._keep_positions = not isinstance(self.clock, SimClock)
                 positions = sim_state.load(cfg.bus.channel) if self._keep_positions else {}
-                self.sim = SimRunner(self.sim_bus, cfg, positions)
+                origins = sim_state.load_origins(cfg.bus.channel) if self._keep_positions else {}
+                self.sim = SimRunner(self.sim_bus, cfg, positions, origins)
             self.runtime = Runtime(cfg, self.bus, trace, enable)
             if isinstance(self.clock, SimClock):  # a trace of simulated time shows its cycle
                 sim_clock = self.clock
@@ -231,7 +232,7 @@ class Session:
         if self.sim is not None:
             self.sim.stop()
             if self._keep_positions:
-                sim_state.save(self.cfg.bus.channel, self.sim.positions())
+                sim_state.save(self.cfg.bus.channel, self.sim.positions(), self.sim.origins())
             self.sim = None
         for bus in (self.sim_bus, getattr(self, "bus", None)):
             if bus is not None:

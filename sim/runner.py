@@ -22,9 +22,14 @@ class SimRunner:
     """
 
     def __init__(
-        self, bus: can.BusABC, cfg: Config, positions: dict[int, int] | None = None
+        self,
+        bus: can.BusABC,
+        cfg: Config,
+        positions: dict[int, int] | None = None,
+        origins: dict[int, float] | None = None,
     ) -> None:
-        """``positions``: node -> counts where each motor stands (0 when not given)."""
+        """``positions``: node -> counts where each motor stands (0 when not given);
+        ``origins``: node -> the homed frame of a drive that was homed."""
         self.bus = bus
         positions = positions or {}
         self.drives = {
@@ -33,6 +38,8 @@ class SimRunner:
             for axis in cfg.axes
             if axis.protocol == "cia402"
         }  # fmt: skip
+        for drive in self.drives.values():
+            drive.origin = (origins or {}).get(drive.node, 0.0)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.clock: Callable[[], int] = time.monotonic_ns
@@ -40,6 +47,10 @@ class SimRunner:
     def positions(self) -> dict[int, int]:
         """node -> counts where each motor stands now."""
         return {d.node: d.position_counts for d in self.drives.values()}
+
+    def origins(self) -> dict[int, float]:
+        """node -> the homed frame's origin (0.0: never homed)."""
+        return {d.node: d.origin for d in self.drives.values()}
 
     def poll(self, now_ns: int) -> None:
         for drive in self.drives.values():

@@ -3,7 +3,9 @@ commands: a motor does not forget where it is, so `motion move 50` then `motion 
 --relative` ends at 60.
 
 One small JSON file per bus channel, in ``$MOTION_STATE_DIR`` (else
-``$XDG_STATE_HOME/motion``, else ``~/.local/state/motion``): ``{"<node>": counts}``. A missing
+``$XDG_STATE_HOME/motion``, else ``~/.local/state/motion``): ``{"<node>": counts}`` and, for
+drives that were homed, ``"origins": {"<node>": counts}`` (where the homed frame's 0 is in
+the frame of the switches; a real drive keeps its homed position while powered). A missing
 or unreadable file means drives that start fresh at 0 (and the log says so); a file that
 cannot be written is logged, never fatal.
 """
@@ -36,7 +38,7 @@ def load(channel: str) -> dict[int, int]:
     path = state_path(channel)
     try:
         raw = json.loads(path.read_text())
-        positions = {int(node): int(counts) for node, counts in raw.items()}
+        positions = {int(node): int(counts) for node, counts in raw.items() if node != "origins"}
     except FileNotFoundError:
         log.warning("virtual drives start fresh at 0 counts (no saved state in %s)", path)
         return {}
@@ -46,12 +48,24 @@ def load(channel: str) -> dict[int, int]:
     return positions
 
 
-def save(channel: str, positions: dict[int, int]) -> None:
+def load_origins(channel: str) -> dict[int, float]:
+    """node -> the homed frame's origin, for the drives that were homed (see the module)."""
+    try:
+        raw = json.loads(state_path(channel).read_text())
+        return {int(node): float(o) for node, o in raw.get("origins", {}).items()}
+    except (OSError, ValueError, TypeError, AttributeError):
+        return {}
+
+
+def save(channel: str, positions: dict[int, int], origins: dict[int, float] | None = None) -> None:
     path = state_path(channel)
+    data: dict = {str(n): c for n, c in sorted(positions.items())}
+    if origins:
+        data["origins"] = {str(n): o for n, o in sorted(origins.items()) if o}
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps({str(n): c for n, c in sorted(positions.items())}))
+        tmp.write_text(json.dumps(data))
         tmp.replace(path)  # atomic: a crash mid-write leaves the old state
     except OSError as err:
         log.warning("could not save the virtual drives' positions to %s: %s", path, err)

@@ -259,3 +259,29 @@ def test_motion_home_in_direct_mode_exits_3_on_a_homing_error(tmp_path: Path) ->
     assert r.returncode == 3, r.stderr
     assert "homing method 21 failed" in r.stderr and "limit switch" not in r.stdout
     assert "x: homing by method 21 fault" in r.stdout
+
+
+def test_the_embedded_drive_keeps_its_homed_frame_between_direct_commands(tmp_path: Path) -> None:
+    # A real drive keeps its homed position while powered; the embedded one, between the
+    # commands of direct mode, keeps it in its state file beside where the motor stands.
+    config = tmp_path / "config.toml"
+    config.write_text(
+        (Path(__file__).parent.parent / "config.toml").read_text()
+        .replace('channel = "motion0"', f'channel = "home-keep-{tmp_path.name}"')
+        .replace("[simulator]", "[axis.homing]\nmethod = 19\nspeed_search = 50.0\n"
+                 f"speed_zero = 5.0\nacceleration = 500.0\noffset = 3.0\n\n[simulator]\n"
+                 f"home_switch = {SWITCH}")
+    )  # fmt: skip
+    env = {**os.environ, "MOTION_STATE_DIR": str(tmp_path)}
+
+    def motion(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "controller.cli.main", "--config",
+                               str(config), *args], capture_output=True, text=True,
+                              timeout=60, env=env)  # fmt: skip
+
+    assert motion("home").returncode == 0
+    r = motion("move", "3.0", "--json")  # the offset: home, in the homed frame
+    assert r.returncode == 0, r.stderr
+    (state,) = tmp_path.glob("virtual-drives-*.json")
+    saved = json.loads(state.read_text())
+    assert abs(saved["1"] + saved["origins"]["1"] - SWITCH) <= 1  # on the switch, physically
