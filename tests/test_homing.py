@@ -244,33 +244,14 @@ def test_a_limit_switch_outside_homing_faults_the_drive() -> None:
         assert ax.position is not None and 150.0 <= ax.position < 180.0
 
 
-def test_motion_home_in_direct_mode_exits_3_on_a_homing_error(tmp_path: Path) -> None:
+def _direct(tmp_path: Path, homing: str, simulator: str):
+    """`motion ...` in direct mode (its own process) with the default config, this homing and
+    these simulator keys, its state in ``tmp_path``."""
     config = tmp_path / "config.toml"
     config.write_text(
         (Path(__file__).parent.parent / "config.toml").read_text()
-        .replace('channel = "motion0"', f'channel = "home-direct-{tmp_path.name}"')
-        .replace("[simulator]", "[axis.homing]\nmethod = 21\nspeed_search = 400.0\n"
-                 "acceleration = 4000.0\n\n[simulator]\nhome_switch = -2000000\n"
-                 "negative_limit = -150000")
-    )  # fmt: skip
-    r = subprocess.run([sys.executable, "-m", "controller.cli.main", "--config", str(config),
-                        "home"], capture_output=True, text=True, timeout=60,
-                       env={**os.environ, "MOTION_STATE_DIR": str(tmp_path)})  # fmt: skip
-    assert r.returncode == 3, r.stderr
-    assert "homing method 21 failed" in r.stderr and "limit switch" not in r.stdout
-    assert "x: homing by method 21 fault" in r.stdout
-
-
-def test_the_embedded_drive_keeps_its_homed_frame_between_direct_commands(tmp_path: Path) -> None:
-    # A real drive keeps its homed position while powered; the embedded one, between the
-    # commands of direct mode, keeps it in its state file beside where the motor stands.
-    config = tmp_path / "config.toml"
-    config.write_text(
-        (Path(__file__).parent.parent / "config.toml").read_text()
-        .replace('channel = "motion0"', f'channel = "home-keep-{tmp_path.name}"')
-        .replace("[simulator]", "[axis.homing]\nmethod = 19\nspeed_search = 50.0\n"
-                 f"speed_zero = 5.0\nacceleration = 500.0\noffset = 3.0\n\n[simulator]\n"
-                 f"home_switch = {SWITCH}")
+        .replace('channel = "motion0"', f'channel = "home-{tmp_path.name}"')
+        .replace("[simulator]", f"[axis.homing]\n{homing}\n\n[simulator]\n{simulator}")
     )  # fmt: skip
     env = {**os.environ, "MOTION_STATE_DIR": str(tmp_path)}
 
@@ -279,6 +260,23 @@ def test_the_embedded_drive_keeps_its_homed_frame_between_direct_commands(tmp_pa
                                str(config), *args], capture_output=True, text=True,
                               timeout=60, env=env)  # fmt: skip
 
+    return motion
+
+
+def test_motion_home_in_direct_mode_exits_3_on_a_homing_error(tmp_path: Path) -> None:
+    motion = _direct(tmp_path, "method = 21\nspeed_search = 400.0\nacceleration = 4000.0",
+                     "home_switch = -2000000\nnegative_limit = -150000")  # fmt: skip
+    r = motion("home")
+    assert r.returncode == 3, r.stderr
+    assert "homing method 21 failed" in r.stderr and "limit switch" not in r.stdout
+    assert "x: homing by method 21 fault" in r.stdout
+
+
+def test_the_embedded_drive_keeps_its_homed_frame_between_direct_commands(tmp_path: Path) -> None:
+    # A real drive keeps its homed position while powered; the embedded one, between the
+    # commands of direct mode, keeps it in its state file beside where the motor stands.
+    motion = _direct(tmp_path, "method = 19\nspeed_search = 50.0\nspeed_zero = 5.0\n"
+                     "acceleration = 500.0\noffset = 3.0", f"home_switch = {SWITCH}")  # fmt: skip
     assert motion("home").returncode == 0
     r = motion("move", "3.0", "--json")  # the offset: home, in the homed frame
     assert r.returncode == 0, r.stderr
