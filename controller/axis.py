@@ -438,7 +438,8 @@ class Axis:
         self.ledger.refuse(seq, why, self._cmd[0], self.now_ns)
 
     def _take_charge(self, seq: int) -> None:
-        self.ledger.take_charge(seq, self._cmd[0], self.now_ns)
+        """Command ``seq``'s cycle came: it decides the motion from now on."""
+        self.ledger.start(seq, self._cmd[0], self.now_ns)
 
     def _finished(self, seq: int) -> None:
         self.ledger.finished(seq, self._cmd[0], self.now_ns)
@@ -450,7 +451,6 @@ class Axis:
         self.state = AxisState.MOVING
         self._take_charge(seq)
         self.supervisor.max_following_error = 0.0
-        self.ledger.applied(seq)
 
     def stop_now(self) -> int:
         """A jerk-limited stop, inside the cycle (e.g. another axis of the move faulted)."""
@@ -477,7 +477,6 @@ class Axis:
                 self.state = AxisState.STOPPING
         else:  # nothing to stop (or a sequence that stops by itself is under way)
             self._finished(seq)
-        self.ledger.applied(seq)
 
     def _switch_off(self, seq: int, quick: bool = False) -> Generator[None, None, None]:
         """Stop (jerk-limited, or ``quick``: the drive's quick stop), then switch off."""
@@ -500,7 +499,6 @@ class Axis:
 
         def apply() -> None:
             self._take_charge(seq)
-            self.ledger.applied(seq)
             if self.state is not _FAULT and (self.state is not AxisState.DISABLED
                                              or self.feedback.powered):  # fmt: skip
                 self._go = False
@@ -526,7 +524,6 @@ class Axis:
         def apply() -> None:
             if self.can_start() and not self.moving:
                 self._take_charge(seq)
-                self.ledger.applied(seq)
                 self.state = AxisState.HOMING
                 self._start_task(self._home(seq, method))
             else:

@@ -144,6 +144,11 @@ class Config:
     simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
     source: str = "built-in default"
 
+    def only(self, names: list[str]) -> Config:
+        """This config with only the axes ``names`` (a command that drives some of them)."""
+        return Config(self.bus, self.loop, self.service, tuple(self.axis(n) for n in names),
+                      self.simulator, self.source)  # fmt: skip
+
     def axis(self, name: str | None) -> AxisConfig:
         """The axis called ``name``, or the first axis when ``name`` is None."""
         if name is None:

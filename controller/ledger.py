@@ -59,36 +59,38 @@ class CommandLedger:
         self._ended: dict[int, tuple[str, float, int]] = {}  # seq -> (outcome, position, ns)
         self._publish()
 
-    def end(self, seq: int, outcome: str, position: float, now_ns: int) -> None:
+    # Each public change publishes once, at its end: the cycle applies commands, and every
+    # publication copies the ledger.
+
+    def _end(self, seq: int, outcome: str, position: float, now_ns: int) -> None:
         """Record how command ``seq`` ended (the first word counts), with where the axis was
         commanded then."""
         if seq and seq not in self._ended:
             self._ended[seq] = (outcome, position, now_ns)
             while len(self._ended) > LEDGER_SIZE:
                 del self._ended[next(iter(self._ended))]
-        self._publish()
 
-    def take_charge(self, seq: int, position: float, now_ns: int) -> None:
-        """``seq`` decides the motion from now on; the one before it is superseded."""
+    def start(self, seq: int, position: float, now_ns: int) -> None:
+        """``seq``'s cycle came (applied) and it decides the motion from now on; the one
+        before it is superseded."""
         if self.active_seq != seq:
-            self.end(self.active_seq, "superseded", position, now_ns)
+            self._end(self.active_seq, "superseded", position, now_ns)
         self.active_seq = seq
-        self._publish()
-
-    def applied(self, seq: int) -> None:
         self.applied_seq = max(self.applied_seq, seq)
         self._publish()
 
     def finished(self, seq: int, position: float, now_ns: int) -> None:
         """``seq`` ran to its end."""
         self.finished_seq = seq
-        self.end(seq, "done", position, now_ns)
+        self._end(seq, "done", position, now_ns)
+        self._publish()
 
     def refuse(self, seq: int, why: str, position: float, now_ns: int) -> None:
         self.refused_seq = seq
         self.refused_why = why
-        self.end(seq, "refused", position, now_ns)
-        self.applied(seq)
+        self._end(seq, "refused", position, now_ns)
+        self.applied_seq = max(self.applied_seq, seq)
+        self._publish()
 
     def count_fault(self) -> None:
         self.fault_count += 1
@@ -97,7 +99,7 @@ class CommandLedger:
     def faulted(self, position: float, now_ns: int) -> None:
         """A fault (counted already) ends the command in charge: whatever was commanded is
         over."""
-        self.end(self.active_seq, "fault", position, now_ns)
+        self._end(self.active_seq, "fault", position, now_ns)
         self.active_seq = new_command_seq()
         self._publish()
 

@@ -18,7 +18,7 @@ import can
 
 from controller.axis import Axis, QueuedCommand, group_outcome, new_command_seq
 from controller.config import Config, ConfigError
-from controller.drive.profile import BusProtocol, FastHandler, Received
+from controller.drive.profile import BusProtocol, FastHandler, Received, is_data_frame
 from controller.drive.registry import profile_class
 from controller.errors import InputError
 from controller.faults import Fault, FaultKind
@@ -234,8 +234,7 @@ class Runtime:
                     msg.timestamp = self.trace_receive_time()
                 trace.on_message_received(msg)
             fast = feedback.get(msg.arbitration_id)
-            if (fast is not None and len(msg.data) == fast[0] and not msg.is_extended_id
-                    and not msg.is_remote_frame and not msg.is_error_frame):  # fmt: skip
+            if fast is not None and is_data_frame(msg, fast[0]):
                 fast[2](*fast[1](msg.data), now_ns)
                 continue
             received = Received.FOREIGN

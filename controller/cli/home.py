@@ -57,8 +57,7 @@ def _do_home(args: argparse.Namespace) -> int:
 
 
 def _home_direct(cfg: Config, names: list[str], method: int | None) -> dict:
-    cfg = Config(cfg.bus, cfg.loop, cfg.service, tuple(cfg.axis(n) for n in names),
-                 cfg.simulator, cfg.source)  # fmt: skip
+    cfg = cfg.only(names)
     try:
         with (_signals_interrupt(), Session(cfg, enable=False) as session,
               Machine(session) as machine):  # fmt: skip

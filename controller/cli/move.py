@@ -357,8 +357,7 @@ def _run_direct(
     must before anything is enabled; then enable, ``give`` the command and wait. Every way
     out stops the axes under control and switches the drives off (``Machine``)."""
     check_bus_load(cfg)  # every configured drive may be on the bus, not just these
-    cfg = Config(cfg.bus, cfg.loop, cfg.service, tuple(cfg.axis(n) for n in names),
-                 cfg.simulator, cfg.source)  # fmt: skip
+    cfg = cfg.only(names)
     unit = cfg.axis(names[0]).unit
     progress = _Progress(not args.json)
     interrupted: KeyboardInterrupt | None = None

@@ -43,8 +43,7 @@ def _do_power(args: argparse.Namespace) -> int:
 
 def _reset_direct(cfg: Config, axis: str | None) -> int:
     names = [cfg.axis(axis).name] if axis else [a.name for a in cfg.axes]
-    cfg = Config(cfg.bus, cfg.loop, cfg.service, tuple(cfg.axis(n) for n in names),
-                 cfg.simulator, cfg.source)  # fmt: skip
+    cfg = cfg.only(names)
     with Session(cfg, enable=False) as session, Machine(session) as machine:
         machine.start()
         axes = list(session.runtime.axes.values())

@@ -44,6 +44,13 @@ FastHandler = tuple[int, Callable[[bytes | bytearray], tuple], Callable[..., Non
 CyclicFrame = tuple[str, float, int]
 
 
+def is_data_frame(msg: can.Message, length: int) -> bool:
+    """An 11-bit data frame of ``length`` bytes: what a fast path may unpack as it is (the
+    rest goes to ``BusProtocol.receive``, which names what is wrong)."""
+    return (len(msg.data) == length and not msg.is_extended_id and not msg.is_remote_frame
+            and not msg.is_error_frame)  # fmt: skip
+
+
 class Power(Enum):
     """What the axis asks of the drive's power stage; the profile makes it the drive's own
     command, by the path the drive's state needs."""

@@ -110,13 +110,6 @@ class Frame(can.Message):
         return frame
 
 
-def is_data_frame(msg: can.Message, length: int) -> bool:
-    """An 11-bit data frame of ``length`` bytes: what a fast path may unpack as it is (the
-    rest goes through ``Wire.decode``, which names what is wrong)."""
-    return (len(msg.data) == length and not msg.is_extended_id and not msg.is_remote_frame
-            and not msg.is_error_frame)  # fmt: skip
-
-
 @dataclass(frozen=True)
 class _Frame:
     """One message for one node, worked out once: what encode and decode need, flat."""
