@@ -23,7 +23,14 @@ from enum import Enum
 import can
 
 from controller.config import AxisConfig, Config
-from controller.drive.profile import STEP_TIMEOUT_NS, BusProtocol, Identity, Power, StartupError
+from controller.drive.profile import (
+    STEP_TIMEOUT_NS,
+    BusProtocol,
+    Identity,
+    Power,
+    StartupError,
+    wait_until,
+)
 from controller.drive.registry import profile_class
 from controller.drive.scaling import Scaling
 from controller.errors import DriveFault, InputError
@@ -214,18 +221,6 @@ class Axis:
 
     # -- bring-up --------------------------------------------------------------------------------
 
-    def _wait(self, done: Callable[[], bool], what: str) -> Generator[None, None, None]:
-        deadline = self.now_ns + STEP_TIMEOUT_NS
-        while not done():
-            if self.now_ns > deadline:
-                bad = self.feedback.bad_feedback
-                raise StartupError(
-                    FaultKind.STARTUP_NO_REPLY,
-                    f"{what}: no reply within 1 s from node {self.node}"
-                    + (f" ({bad})" if bad else ""),
-                )
-            yield
-
     def _bring_up(self) -> Generator[None, None, None]:
         """Identify the drive and read where the motor is (nothing written); then, once
         allowed, configure it, start its cyclic exchange and enable it."""
@@ -242,8 +237,14 @@ class Axis:
         self.state = AxisState.STARTING
         yield from self.drive.configure()
         feedback = self.drive.feedback
-        yield from self._wait(lambda: feedback.last_feedback_ns is not None,
-                              f"first {feedback.feedback_frame}")  # fmt: skip
+
+        def no_reply() -> StartupError:
+            bad = f" ({feedback.bad_feedback})" if feedback.bad_feedback else ""
+            return StartupError(FaultKind.STARTUP_NO_REPLY, f"first {feedback.feedback_frame}: "
+                                f"no reply within 1 s from node {self.node}{bad}")  # fmt: skip
+
+        yield from wait_until(lambda: feedback.last_feedback_ns is not None,
+                              lambda: self.now_ns, no_reply)  # fmt: skip
         self.supervisor.watch(self.now_ns)
         yield from self._enable()
 

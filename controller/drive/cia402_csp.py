@@ -35,6 +35,7 @@ from controller.drive.profile import (
     Received,
     StartupError,
     Steps,
+    wait_until,
 )
 from controller.drive.sdo import SdoClient
 from controller.drive.startup import DriveStartup
@@ -270,12 +271,9 @@ class Cia402Drive(DriveProtocol):
         return methods
 
     def _until(self, done: Callable[[], bool], what: str) -> Steps:
-        deadline = self.now_ns() + STEP_TIMEOUT_NS
-        while not done():
-            if self.now_ns() > deadline:
-                raise StartupError(FaultKind.HOMING, f"drive node {self.node}: {what}: no "
-                                   f"reply within 1 s (now {self.view.state_name})")  # fmt: skip
-            yield
+        return wait_until(done, self.now_ns, lambda: StartupError(
+            FaultKind.HOMING, f"drive node {self.node}: {what}: no reply within 1 s (now "
+            f"{self.view.state_name})"))  # fmt: skip
 
     def release(self) -> Steps:
         """0x1016:01 = 0: the drive stops watching the master's heartbeat, which ends with

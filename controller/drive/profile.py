@@ -74,6 +74,17 @@ class StartupError(Exception):
         self.kind = kind
 
 
+def wait_until(done: Callable[[], bool], now_ns: Callable[[], int],
+               fail: Callable[[], StartupError],
+               timeout_ns: int = STEP_TIMEOUT_NS) -> Steps:  # fmt: skip
+    """Yield once per cycle until ``done()``; raise ``fail()`` after ``timeout_ns``."""
+    deadline = now_ns() + timeout_ns
+    while not done():
+        if now_ns() > deadline:
+            raise fail()
+        yield
+
+
 @dataclass
 class Emergency:
     code: int

@@ -35,5 +35,5 @@ def analyse(path: str | Path, cfg: Config, axis_names: list[str] | None = None,
         raise TraceError(f"trace {str(path)!r}: {len(table)} frames, none of them the cyclic "
                          f"frames of node {nodes} (the configured axes): wrong config, or "
                          "another bus?")  # fmt: skip
-    summary = check(table.t_s, table.length, table.extended, bus, cfg, axes, max_sync_gap_s)
+    summary = check(table, bus, cfg, axes, max_sync_gap_s)
     return TraceReport(str(path), table, bus, summary)

@@ -30,6 +30,7 @@ import numpy as np
 from controller.busload import frame_bits
 from controller.config import AxisConfig, Config
 from controller.drive.scaling import Scaling
+from controller.trace.frames import FrameTable
 from controller.trace.series import AxisSeries, BusSeries
 
 REL_SLACK = 1e-6
@@ -97,9 +98,6 @@ class _AxisCheck:
                 int(b - a), f"{what} {size[worst]:.6g} {unit} exceeds {lim:.6g} {unit}"
                 f"{f' ({b - a} samples)' if b - a > 1 else ''}"))  # fmt: skip
 
-    def followed(self, index: np.ndarray) -> np.ndarray:
-        return followed(self.s, index)
-
     def latched(self) -> np.ndarray:
         """For each feedback sample, the index into the setpoints of the one the drive had
         latched (-1: none yet)."""
@@ -116,7 +114,7 @@ class _AxisCheck:
         p = s.setpoint_counts
         if p.size < 2:
             return {}
-        follow = self.followed(s.setpoint_index)
+        follow = followed(s, s.setpoint_index)
         pair = follow[1:] & follow[:-1]
         t = s.setpoint_t[1:]
         v = np.diff(p) / T  # counts/s
@@ -183,7 +181,7 @@ class _AxisCheck:
                               "following error (command - actual)")  # fmt: skip
             self._check_enables(latched)
         if s.drive_error_counts.size:
-            follow = self.followed(s.drive_error_index)
+            follow = followed(s, s.drive_error_index)
             err = s.drive_error_counts[follow] / k
             out["drive"] = _stats(err)
             self._violate("following_error", s.drive_error_t[follow], np.abs(err),
@@ -257,16 +255,17 @@ class _AxisCheck:
         }
 
 
-def check(table_t_s: np.ndarray, lengths: np.ndarray, extended: np.ndarray, bus: BusSeries,
-          cfg: Config, axes: tuple[AxisConfig, ...],
+def check(table: FrameTable, bus: BusSeries, cfg: Config, axes: tuple[AxisConfig, ...],
           max_sync_gap_s: float | None = None) -> dict:  # fmt: skip
     """The report of a decoded trace: ``{"ok", "duration_s", "frames", "bus_load_percent",
     "sync", "axes", "violations"}``."""
     T = cfg.loop.period_ms / 1e3
-    t0, t_end = float(table_t_s.min()), float(table_t_s.max())
+    t0, t_end = float(table.t_s.min()), float(table.t_s.max())
     duration = t_end - t0
     per_length = np.array([frame_bits(n) for n in range(9)])
-    bits = float(per_length[np.clip(lengths, 0, 8)].sum() + 20 * np.count_nonzero(extended))
+    bits = float(
+        per_length[np.clip(table.length, 0, 8)].sum() + 20 * np.count_nonzero(table.extended)
+    )
     violations: list[Violation] = []
     sync: dict | None = None
     if bus.cycle_t.size >= 2:
@@ -292,7 +291,7 @@ def check(table_t_s: np.ndarray, lengths: np.ndarray, extended: np.ndarray, bus:
     return {
         "ok": not violations,
         "duration_s": duration,
-        "frames": int(table_t_s.size),
+        "frames": int(table.t_s.size),
         "decoded_frames": bus.known,
         "malformed_frames": bus.malformed,
         "bus_load_percent": None if duration <= 0 else 100.0 * bits / (duration * cfg.bus.bitrate),
