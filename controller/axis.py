@@ -68,6 +68,7 @@ class AxisState(Enum):
 # attribute lookup costs more than the identity tests of a tuple.
 ENABLED_STATES = (AxisState.READY, AxisState.MOVING, AxisState.STOPPING)
 _FAULT = AxisState.FAULT
+_HOMING = AxisState.HOMING
 _ENABLE = Power.ENABLE
 
 # Fault reactions, in escalating order.
@@ -174,7 +175,7 @@ class Axis:
         """Evaluate the trajectory for the next setpoint, one period after the last one."""
         fb = self.feedback
         if self.drive.power is not _ENABLE or not fb.following or self._enabled_ns is None:
-            if fb.following and self.drive.setpoint is not None:
+            if fb.following and self.drive.setpoint is not None and self.state is not _HOMING:
                 # Told to stop following, but it may follow still: hold the last setpoint.
                 self.drive.hold()
                 self.traj = None

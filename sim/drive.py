@@ -87,6 +87,7 @@ class VirtualDrive:
         # Homing: the switches are in the power-up frame ("physical" counts); homing moves the
         # frame the drive reports in: physical = reported + origin.
         self.origin = 0.0
+        self._on_limit = False  # on a limit switch at the last SYNC
         self._homing: HomingRun | None = None
         self._homing_attained = False
         self._homing_error = False
@@ -301,6 +302,14 @@ class VirtualDrive:
         elif not controlword & 0x10 and self._homing is not None:
             self._homing.halt()
 
+    def _onto_limit_switch(self) -> bool:
+        """Whether the motor came onto a limit switch since the last SYNC (standing on one,
+        say after a reset, or leaving it, is allowed: the way off must stay open)."""
+        on = on_limit_switch(self.cfg, self.physical_position)
+        entered = on and not self._on_limit
+        self._on_limit = on
+        return entered
+
     @property
     def physical_position(self) -> float:
         return self.servo.position + self.origin
@@ -376,8 +385,10 @@ class VirtualDrive:
         self._step_physics(self.period_s, setpoint=True)
         if self.state == PowerState.OPERATION_ENABLED and self.od[(0x6060, 0)].value == CSP:
             self._check_following_error(now_ns)
-            if on_limit_switch(self.cfg, self.physical_position):
+            if self._onto_limit_switch():
                 self._fault(LIMIT_SWITCH_EMCY, "limit switch hit")
+        else:
+            self._on_limit = on_limit_switch(self.cfg, self.physical_position)
         self._refresh_live()
         if "feedback_loss" in self.faults:
             return

@@ -242,6 +242,10 @@ def test_a_limit_switch_outside_homing_faults_the_drive() -> None:
         assert any("EMCY 0xFF01" in f.message for f in ax.faults)
         assert ax.drive.view.statusword & 0x0800  # type: ignore[attr-defined]  # bit 11
         assert ax.position is not None and 150.0 <= ax.position < 180.0
+        # Standing on it, the way off stays open: reset, enable, move back.
+        ax.reset()
+        assert s.run_until(lambda: ax.state is AxisState.READY, 5.0), ax.faults
+        assert m.wait(m.move("x", 0.0)) == "done"
 
 
 def _direct(tmp_path: Path, homing: str, simulator: str):

@@ -16,7 +16,7 @@ import sys
 
 from controller import config as config_mod
 from controller.cli.common import service_client
-from controller.cli.move import Interrupted, _signals_interrupt
+from controller.cli.move import Interrupted, _signals_interrupt, open_trace
 from controller.config import HOMING_METHODS, Config
 from controller.errors import CommunicationError, DriveFault
 from controller.machine import Machine
@@ -39,6 +39,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--axis", help="only this axis (default: every axis, in homing.sequence)")
     p.add_argument("--method", type=_method, help="homing method (default: axis.homing.method)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--trace", metavar="FILE", help="record every frame via can.Logger "
+                   "(direct mode; `motion trace FILE` reads it back)")  # fmt: skip
     p.set_defaults(func=_do_home)
 
 
@@ -47,19 +49,24 @@ def _do_home(args: argparse.Namespace) -> int:
     names = [cfg.axis(args.axis).name] if args.axis else [a.name for a in cfg.axes]
     client = service_client(cfg)
     if client is not None:
+        if args.trace:
+            print("warning: --trace records frames in direct mode only; the service owns the "
+                  "bus", file=sys.stderr)  # fmt: skip
         with client:
             client.wait_up_to(sum(cfg.axis(n).homing.timeout_s for n in names) + 60.0)
             result = client.call("home", axis=args.axis, method=args.method)
     else:
-        result = _home_direct(cfg, names, args.method)
+        result = _home_direct(cfg, names, args.method, args.trace)
     _print(result, args.json)
     return _exit(result)
 
 
-def _home_direct(cfg: Config, names: list[str], method: int | None) -> dict:
+def _home_direct(cfg: Config, names: list[str], method: int | None,
+                 trace_path: str | None) -> dict:  # fmt: skip
     cfg = cfg.only(names)
     try:
-        with (_signals_interrupt(), Session(cfg, enable=False) as session,
+        with (_signals_interrupt(), open_trace(trace_path) as trace,
+              Session(cfg, trace=trace, enable=False) as session,
               Machine(session) as machine):  # fmt: skip
             machine.start()
             machine.enable(names)

@@ -68,7 +68,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _trace(path: str | None):
+def open_trace(path: str | None):
     if not path:
         return nullcontext(None)
     try:
@@ -364,7 +364,7 @@ def _run_direct(
     ticket: Ticket | None = None
     with (
         _signals_interrupt(),
-        _trace(args.trace) as trace,
+        open_trace(args.trace) as trace,
         Session(cfg, trace=trace, enable=False) as session,
         Machine(session) as machine,
     ):
