@@ -24,13 +24,16 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 
+from controller.trajectory.poly import evaluate
 from controller.trajectory.profile import Trajectory
 from controller.trajectory.shapes import (
     Pieces,
     duration,
+    extent_slope,
     integrate,
     stop_velocity,
     transition,
+    transition_extent,
 )
 from controller.trajectory.types import Limits, PlanningError, State, check_number
 
@@ -65,7 +68,16 @@ class _Normalized:
         self.dmax = limits.decel / limits.amax
 
     def to_user(self, pieces: Pieces) -> Pieces:
-        return [(t * self.t, j * self.j) for t, j in pieces if t > _MIN_PIECE]
+        """``pieces`` in user units, rounding noise dropped and pieces of one jerk joined."""
+        out: Pieces = []
+        for t, j in pieces:
+            if t <= _MIN_PIECE:
+                continue
+            if out and out[-1][1] == j * self.j:
+                out[-1] = (out[-1][0] + t * self.t, j * self.j)
+            else:
+                out.append((t * self.t, j * self.j))
+        return out
 
 
 def _truncate(pieces: Pieces, tau: float) -> Pieces:
@@ -126,29 +138,47 @@ class _MoveSolver:
         """The least-time transition to the end velocity (rest, for a plain move)."""
         return transition(v, a, self.v_end, 1.0, 1.0, self.dmax)
 
+    def _to_end_distance(self, v: float, a: float) -> float:
+        return transition_extent(v, a, self.v_end, 1.0, 1.0, self.dmax)[0]
+
+    def cruise_time(self, vp: float) -> float:
+        """How long ``cruise_move(vp)`` takes (after the brake), its cruise allowed to be
+        shorter than 0 so that the time is continuous in vp (a root search's function)."""
+        d1, t1, _ = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)
+        d2, t2, _ = transition_extent(vp, 0.0, self.v_end, 1.0, 1.0, self.dmax)
+        return t1 + t2 + (self.d - d1 - d2) / vp
+
     def cruise_move(self, vp: float) -> Pieces | None:
         """Transition to (vp, 0), cruise, transition to the end; None if the cruise would be
         shorter than 0."""
-        first = transition(self.v, self.a, vp, 1.0, 1.0, self.dmax)
-        second = self.to_end(vp, 0.0)
-        dist = integrate(first, 0.0, self.v, self.a)[0] + integrate(second, 0.0, vp, 0.0)[0]
-        cruise = (self.d - dist) / vp
+        dist = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)[0]
+        cruise = (self.d - dist - self._to_end_distance(vp, 0.0)) / vp
         if cruise < 0.0:
             return None
-        return [*self.brake, *first, (cruise, 0.0), *second]
+        first = transition(self.v, self.a, vp, 1.0, 1.0, self.dmax)
+        return [*self.brake, *first, (cruise, 0.0), *self.to_end(vp, 0.0)]
 
-    def pushed(self, push: Pieces, tau: float) -> tuple[float, Pieces]:
-        """Distance and pieces of pushing for ``tau`` then the transition to the end."""
+    def pushed(self, push: Pieces, tau: float) -> Pieces:
+        """Pushing for ``tau`` then the transition to the end."""
         head = _truncate(push, tau)
-        p, v, a = integrate(head, 0.0, self.v, self.a)
-        tail = self.to_end(v, a)
-        return p + integrate(tail, 0.0, v, a)[0], head + tail
+        _, v, a = integrate(head, 0.0, self.v, self.a)
+        return head + self.to_end(v, a)
+
+    def pushed_miss(self, push: Pieces, tau: float) -> float:
+        """How far ``pushed(push, tau)`` ends from the target (its distance minus d)."""
+        p, v, a = 0.0, self.v, self.a
+        for t, j in push:
+            step = min(t, tau)
+            p, v, a = evaluate(p, v, a, j, step)
+            tau -= step
+            if tau <= 0.0:
+                break
+        return p + self._to_end_distance(v, a) - self.d
 
     def direction(self) -> float:
         """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on
         the target."""
-        stop = self.to_end(self.v, self.a)
-        stop_d = integrate(stop, 0.0, self.v, self.a)[0]
+        stop_d = self._to_end_distance(self.v, self.a)
         error = stop_d - self.d
         # A plain transition that lands within the end's tolerance of the target (and within
         # a millionth of the move: a tiny move meant is still made) is the move: near it the
@@ -170,14 +200,70 @@ class _MoveSolver:
         cruise = self.cruise_move(sign * self.vmax)
         if cruise is not None:
             return cruise
+        peaked = self._peaked_move(sign)
+        if peaked is not None:
+            return peaked
         push = self._push(sign)
         tau = _illinois(
-            lambda t: self.pushed(push, t)[0] - self.d,
+            lambda t: self.pushed_miss(push, t),
             0.0,
             duration(push),
             max(abs(self.d), self.p_scale),
         )
-        return [*self.brake, *self.pushed(push, tau)[1]]
+        return [*self.brake, *self.pushed(push, tau)]
+
+    def _peaked_move(self, sign: float) -> Pieces | None:
+        """The move that peaks at a speed below vmax, where it turns from the transition to
+        that speed straight into the stop: the peak speed solved by Newton's method on the
+        distance (closed-form slope, ``extent_slope``), kept inside a shrinking bracket. A
+        last cruise, shorter than rounding, takes up what is left, so the move ends on
+        the target by construction. None where the peak form cannot land on the target:
+        an axis already slowing toward the target, whose stop undershoots but whose
+        slowest peak overshoots (the push takes that case)."""
+        v_stop = stop_velocity(self.v, self.a, 1.0)
+        scale = max(abs(self.d), self.p_scale)
+        tol = 1e-15 * scale
+
+        def miss(speed: float) -> tuple[float, float]:
+            """(distance missed, its slope) peaking at ``speed`` in direction ``sign``."""
+            d1, _, peak1 = transition_extent(self.v, self.a, sign * speed, 1.0, 1.0, self.dmax)
+            d2, _, peak2 = transition_extent(sign * speed, 0.0, 0.0, 1.0, 1.0, self.dmax)
+            if peak1 <= 0.0 or peak2 <= 0.0:
+                return sign * (d1 + d2 - self.d), math.inf
+            return sign * (d1 + d2 - self.d), (extent_slope(speed, peak1, 1.0)
+                                                + extent_slope(speed, peak2, 1.0))  # fmt: skip
+
+        lo, hi = max(0.0, sign * v_stop), self.vmax
+        f_lo = miss(lo)[0]
+        if f_lo > tol:
+            return None
+        # A first guess as for a move from rest over what the slowest peak leaves: a peak
+        # speed u from rest and back covers 2 u**1.5.
+        speed = min(lo + (0.5 * abs(f_lo)) ** (2.0 / 3.0), hi)
+        for _ in range(_ROOT_ITERATIONS):
+            f, slope = miss(speed)
+            if abs(f) <= tol:
+                break
+            if f < 0.0:
+                lo = speed
+            else:
+                hi = speed
+            if hi - lo <= 4e-16 * hi:
+                break
+            if slope == math.inf:  # a peak of 0 (at the bracket's low end): bisect
+                speed = 0.5 * (lo + hi)
+                continue
+            step = speed - f / slope
+            if abs(step - speed) <= 4e-16 * speed:
+                break  # rounding: what is left is below what the positions can say
+            speed = step if lo < step < hi else 0.5 * (lo + hi)
+        first = transition(self.v, self.a, sign * speed, 1.0, 1.0, self.dmax)
+        second = self.to_end(sign * speed, 0.0)
+        dist = (
+            integrate(first, 0.0, self.v, self.a)[0] + integrate(second, 0.0, sign * speed, 0.0)[0]
+        )
+        cruise = (self.d - dist) / (sign * speed) if speed > 0.0 else 0.0
+        return [*self.brake, *first, (max(cruise, 0.0), 0.0), *second]
 
     def _push(self, sign: float) -> Pieces:
         """Push at full jerk (then at the limit) in direction ``sign``, up to where the
@@ -212,7 +298,7 @@ class _MoveSolver:
         scale = max(abs(self.d), self.p_scale)
 
         def f(t: float) -> float:
-            return self.pushed(push, t)[0] - self.d
+            return self.pushed_miss(push, t)
 
         total = duration(push)
         ts = [total * k / _LANDING_SCAN for k in range(_LANDING_SCAN + 1)]
@@ -222,7 +308,7 @@ class _MoveSolver:
             if (f_prev < 0.0) != (f_hi < 0.0) or f_prev == 0.0:
                 tau = _illinois(f, lo, hi, scale)
                 if abs(f(tau)) <= _END_TOL * max(scale, 1e-300) * 10.0:
-                    return self.pushed(push, tau)[1]
+                    return self.pushed(push, tau)
             f_prev = f_hi
         return None
 
@@ -316,6 +402,13 @@ def _bounded(traj: Trajectory) -> Trajectory:
     return traj
 
 
+def _move_pieces(start: State, target: float, limits: Limits,
+                 v_end: float = 0.0) -> tuple[_Normalized, Pieces]:  # fmt: skip
+    """The least-time move's pieces in user units, and the units it was planned in."""
+    n, solver = _solver(start, target, limits, v_end)
+    return n, n.to_user(solver.solve())
+
+
 def plan_move(start: State, target: float, limits: Limits, target_velocity: float = 0.0,
               target_acceleration: float = 0.0,
               minimum_duration: float | None = None) -> Trajectory:  # fmt: skip
@@ -342,8 +435,7 @@ def plan_move(start: State, target: float, limits: Limits, target_velocity: floa
     if target == start.p and start.v == v_end == 0.0 and start.a == 0.0:
         traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0)
     else:
-        n, solver = _solver(start, target, limits, v_end)
-        pieces = n.to_user(solver.solve())
+        n, pieces = _move_pieces(start, target, limits, v_end)
         traj = _bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
                                    end_v=v_end, a_scale=n.a))  # fmt: skip
     if minimum_duration is None:
@@ -389,26 +481,36 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
     sign = solver.direction()
     best: Pieces | None = None
     if sign != 0.0:
-        lo, hi = 1e-12 * solver.vmax, solver.vmax  # the move takes longer as the speed falls
-        for _ in range(_ROOT_ITERATIONS):
-            mid = 0.5 * (lo + hi)
-            pieces = solver.cruise_move(sign * mid)
-            if pieces is None or duration(pieces) < want:
-                hi = mid
-            else:
-                lo = mid
-                best = pieces
-                if duration(pieces) - want <= 1e-12 * want:
-                    break
-            if hi - lo <= 1e-15 * hi:
-                break
-    if best is None or duration(best) - want > 1e-9 * want:
+        speed = _cruise_speed(solver, sign, want - duration(solver.brake))
+        if speed is not None:
+            best = solver.cruise_move(sign * speed)
+    if best is None or abs(duration(best) - want) > 1e-9 * want:
         if v_end != 0.0:
             raise PlanningError(f"no cruise speed makes this move take {total_s:.6g} s and "
                                 f"arrive at {v_end:g}/s")  # fmt: skip
         best = solver.solve()
         best.append((want - duration(best), 0.0))
     return _bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a))
+
+
+def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None:
+    """The cruise speed (> 0, in direction ``sign``) at which ``solver``'s cruise form takes
+    ``want``, or None if none does. The time falls as the speed rises: halve the speed from
+    vmax until the move is slow enough, then solve between the two."""
+
+    def miss(speed: float) -> float:
+        return solver.cruise_time(sign * speed) - want
+
+    hi = solver.vmax
+    if miss(hi) >= 0.0:
+        return hi if solver.cruise_move(sign * hi) is not None else None
+    lo = hi
+    while miss(lo) < 0.0:
+        hi, lo = lo, 0.5 * lo
+        if lo < 1e-12 * solver.vmax:
+            return None  # no speed is slow enough: a cruise cannot make it take that long
+    speed = _illinois(miss, lo, hi, want)
+    return speed if solver.cruise_move(sign * speed) is not None else None
 
 
 SYNC_MODES = ("phase", "time")
@@ -473,8 +575,7 @@ def _phase_sync(
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
     u_limits = Limits(*(min(getattr(lim, name) / m for m, lim in moving)
                         for name in ("vmax", "amax", "jmax", "decel")))  # fmt: skip
-    u = plan_move(State(0.0), 1.0, u_limits)
-    pieces = [(seg.duration, seg.jerk) for seg in u.segments]
+    _, pieces = _move_pieces(State(0.0), 1.0, u_limits)
     return [
         _bounded(
             Trajectory(

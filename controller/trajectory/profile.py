@@ -31,15 +31,6 @@ class Segment(NamedTuple):
     a: float
 
 
-def advance(
-    p: float, v: float, a: float, j: float, t: float, a_dust: float = 0.0
-) -> tuple[float, float, float]:
-    """The state after ``t`` seconds at constant jerk ``j``; an end acceleration within
-    ``a_dust`` of zero is taken as zero (see poly.A_DUST)."""
-    p, v, a_end = evaluate(p, v, a, j, t)
-    return p, v, 0.0 if abs(a_end) <= a_dust else a_end
-
-
 class Trajectory:
     """Constant-jerk segments from ``start`` on; after the end it continues at constant velocity.
 
@@ -49,7 +40,7 @@ class Trajectory:
     1.0
     """
 
-    __slots__ = ("_a", "_end", "_j", "_p", "_t0", "_v", "duration", "segments")
+    __slots__ = ("_a", "_d", "_end", "_j", "_p", "_segments", "_t0", "_v", "duration")
 
     def __init__(
         self,
@@ -67,17 +58,28 @@ class Trajectory:
         """
         a_dust = A_DUST * a_scale
         p, v, a = start
-        segments: list[Segment] = []
-        t0: list[float] = []
         t = 0.0
+        # Flat lists, not Segment records: at() reads them every cycle, and building seven
+        # NamedTuples cost more than the rest of a plan (``segments`` builds them on demand).
+        t0: list[float] = []
+        ps: list[float] = []
+        vs: list[float] = []
+        accs: list[float] = []
+        js: list[float] = []
+        ds: list[float] = []
         for duration, jerk in pieces:
             if duration <= 0.0:
                 continue
-            segments.append(Segment(duration, jerk, p, v, a))
             t0.append(t)
+            ps.append(p)
+            vs.append(v)
+            accs.append(a)
+            js.append(jerk)
+            ds.append(duration)
             t += duration
-            p, v, a = advance(p, v, a, jerk, duration, a_dust)
-        self.segments: tuple[Segment, ...] = tuple(segments)
+            p, v, a = evaluate(p, v, a, jerk, duration)
+            if abs(a) <= a_dust:
+                a = 0.0
         self.duration: float = t
         if end_p is not None:
             p = end_p
@@ -85,18 +87,21 @@ class Trajectory:
             v = end_v
         # Every planned profile ends with a = 0; what is left is rounding.
         self._end = (p, v, 0.0)
-        self._t0 = t0
-        self._p = [s.p for s in segments]
-        self._v = [s.v for s in segments]
-        self._a = [s.a for s in segments]
-        self._j = [s.jerk for s in segments]
+        self._t0, self._p, self._v, self._a, self._j, self._d = t0, ps, vs, accs, js, ds
+        self._segments: tuple[Segment, ...] | None = None
+
+    @property
+    def segments(self) -> tuple[Segment, ...]:
+        """The constant-jerk pieces, each with the state it starts from."""
+        if self._segments is None:
+            self._segments = tuple(map(Segment, self._d, self._j, self._p, self._v, self._a))
+        return self._segments
 
     @property
     def start(self) -> tuple[float, float, float]:
         """(p, v, a) at t = 0."""
-        if self.segments:
-            s = self.segments[0]
-            return (s.p, s.v, s.a)
+        if self._d:
+            return (self._p[0], self._v[0], self._a[0])
         return self._end
 
     @property
@@ -106,13 +111,12 @@ class Trajectory:
 
     def at(self, t: float) -> tuple[float, float, float, float]:
         """(p, v, a, j) at trajectory time ``t``; the start before 0, constant velocity after."""
-        if t >= self.duration or not self.segments:
+        if t >= self.duration or not self._d:
             p, v, _ = self._end
             dt = t - self.duration if t > self.duration else 0.0
             return (p + v * dt, v, 0.0, 0.0)
         if t <= 0.0:
-            s = self.segments[0]
-            return (s.p, s.v, s.a, 0.0)
+            return (self._p[0], self._v[0], self._a[0], 0.0)
         i = bisect.bisect_right(self._t0, t) - 1
         j = self._j[i]
         p, v, a = evaluate(self._p[i], self._v[i], self._a[i], j, t - self._t0[i])
@@ -122,7 +126,7 @@ class Trajectory:
         """Vectorized ``at``: an array of shape (4, len(ts)) holding p, v, a, j."""
         ts = np.asarray(ts, dtype=float)
         out = np.empty((4, ts.size))
-        if not self.segments:
+        if not self._d:
             p, v, _ = self._end
             out[0] = p + v * np.maximum(ts, 0.0)
             out[1] = v

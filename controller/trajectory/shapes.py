@@ -46,29 +46,72 @@ def peak_limit(
     return min(amax, dmax)  # through v = 0 (with amax != dmax, _through_zero takes it)
 
 
+def _dispatch(
+    v0: float, a0: float, v_target: float, jmax: float, amax: float, dmax: float
+) -> tuple[float, float]:
+    """The direction ``s`` of the transition and its one acceleration limit, or 0.0 for the
+    limit where it passes through v = 0 under two (``_through_zero``)."""
+    v_stop = stop_velocity(v0, a0, jmax)
+    s = 1.0 if v_target >= v_stop else -1.0
+    if amax != dmax and _push_from(v0, a0, s, v_stop) < 0.0 < s * v_target:
+        return s, 0.0
+    return s, peak_limit(v0, a0, v_target, s, amax, dmax, v_stop)
+
+
 def transition(
     v0: float, a0: float, v_target: float, jmax: float, amax: float, dmax: float
 ) -> Pieces:
     """The least-time pieces from (v0, a0) to (v_target, 0)."""
-    v_stop = stop_velocity(v0, a0, jmax)
-    s = 1.0 if v_target >= v_stop else -1.0
-    if amax != dmax and _push_from(v0, a0, s, v_stop) < 0.0 < s * v_target:
+    s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax)
+    if alim == 0.0:
         return _through_zero(v0, a0, v_target, s, jmax, amax, dmax)
-    alim = peak_limit(v0, a0, v_target, s, amax, dmax, v_stop)
     return _single_limit(v0, a0, v_target, s, jmax, alim)
 
 
-def _single_limit(
-    v0: float, a0: float, v_target: float, s: float, jmax: float, alim: float
-) -> Pieces:
-    """The least-time transition in direction ``s`` under one acceleration limit ``alim``."""
-    a0s = s * a0
-    dv = s * (v_target - v0)
+def transition_extent(
+    v0: float, a0: float, v_target: float, jmax: float, amax: float, dmax: float
+) -> tuple[float, float, float]:
+    """The distance and the duration of ``transition``, and the acceleration its last piece
+    brings to 0 (its peak; see ``extent_slope``), without building its pieces: the planner's
+    root searches ask for them many times per plan."""
+    s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax)
+    if alim == 0.0:
+        p, v, a, t_total, last = 0.0, v0, a0, 0.0, 0.0
+        for t, j in _through_zero(v0, a0, v_target, s, jmax, amax, dmax):
+            p, v, a = evaluate(p, v, a, j, t)
+            t_total += t
+            last = t
+        return p, t_total, last * jmax
+    first, first_jerk, hold, fall = _single_limit_times(s * a0, s * (v_target - v0), jmax, alim)
     j = s * jmax
+    p, v, a = evaluate(0.0, v0, a0, first_jerk * j, first)
+    if hold > 0.0:
+        p, v = p + hold * (v + 0.5 * hold * a), v + hold * a
+    return evaluate(p, v, a, -j, fall)[0], first + hold + fall, fall * jmax
+
+
+def extent_slope(speed: float, peak: float, jmax: float) -> float:
+    """How fast a transition's distance grows with its end speed (``speed``, in the frame of
+    its direction), given its ``peak`` from ``transition_extent``; for a transition from
+    rest, also with its start speed. Only the last rise-hold-fall depends on the end speed:
+    a higher end raises its peak (no hold) or lengthens its hold, which gives, either way,
+    (speed + peak**2 / (2 jmax)) / peak."""
+    return (speed + peak * peak / (2.0 * jmax)) / peak
+
+
+def _single_limit_times(
+    a0s: float, dv: float, jmax: float, alim: float
+) -> tuple[float, float, float, float]:
+    """The least-time transition under one acceleration limit ``alim``, in the frame of its
+    direction (start push ``a0s``, speed change ``dv``): (first, its jerk sign, hold, fall).
+
+    The first piece raises the push to its peak (or, from above the limit, brings it down
+    to the limit), the hold keeps it there, the fall brings it to 0 at full jerk.
+    """
     if a0s > alim:
         # Already accelerating harder than allowed: down to the limit first, at full jerk.
         hold = max(0.0, (dv - a0s * a0s / (2.0 * jmax)) / alim)
-        return [((a0s - alim) / jmax, -j), (hold, 0.0), (alim / jmax, -j)]
+        return (a0s - alim) / jmax, -1.0, hold, alim / jmax
     peak_sq = jmax * dv + 0.5 * a0s * a0s
     # The direction s was chosen so that the peak is at least a0s; where v_target is within
     # rounding of the stop velocity, the square root can land an ulp below it, and a rise
@@ -76,9 +119,20 @@ def _single_limit(
     peak = max(math.sqrt(peak_sq) if peak_sq > 0.0 else 0.0, a0s)
     if peak <= alim:
         # Ideal S-curve: concave then convex, no linear period (seed 5.4.1).
-        return [((peak - a0s) / jmax, j), (peak / jmax, -j)]
+        return (peak - a0s) / jmax, 1.0, 0.0, peak / jmax
     hold = (dv - (2.0 * alim * alim - a0s * a0s) / (2.0 * jmax)) / alim
-    return [((alim - a0s) / jmax, j), (max(0.0, hold), 0.0), (alim / jmax, -j)]
+    return (alim - a0s) / jmax, 1.0, max(0.0, hold), alim / jmax
+
+
+def _single_limit(
+    v0: float, a0: float, v_target: float, s: float, jmax: float, alim: float
+) -> Pieces:
+    """The least-time transition in direction ``s`` under one acceleration limit ``alim``."""
+    first, first_jerk, hold, fall = _single_limit_times(s * a0, s * (v_target - v0), jmax, alim)
+    j = s * jmax
+    if hold == 0.0 and first_jerk > 0.0:
+        return [(first, j), (fall, -j)]
+    return [(first, first_jerk * j), (hold, 0.0), (fall, -j)]
 
 
 def _through_zero(
