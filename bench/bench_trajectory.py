@@ -11,10 +11,10 @@ import sys
 import time
 
 import numpy as np
-from ruckig import InputParameter, Ruckig
+from ruckig import InputParameter, Ruckig, Synchronization
 from ruckig import Trajectory as RuckigTrajectory
 
-from controller.trajectory import Limits, State, plan_move
+from controller.trajectory import Limits, State, plan_move, plan_sync
 
 
 def _times(fn, inputs) -> np.ndarray:
@@ -48,9 +48,11 @@ def main(n: int = 20_000) -> None:
     at_theirs = _times(out.at_time, ts)
     grid = np.linspace(0, traj.duration, 10_000)
     sample = _times(lambda _: traj.sample(grid), range(200))
+    rows = [("plan_move", ours, theirs), ("at(t)", at_ours, at_theirs)]
+    rows += _sync_rows(rng, n // 5)
     print("| operation | ours median | ours p99 | Ruckig median | Ruckig p99 | ratio (median) |")
     print("|---|---|---|---|---|---|")
-    for name, a, b in [("plan_move", ours, theirs), ("at(t)", at_ours, at_theirs)]:
+    for name, a, b in rows:
         print(f"| {name} | {np.median(a):.1f} us | {np.percentile(a, 99):.1f} us | "
               f"{np.median(b):.2f} us | {np.percentile(b, 99):.2f} us | "
               f"{np.median(a) / np.median(b):.0f}x |")  # fmt: skip
@@ -58,6 +60,38 @@ def main(n: int = 20_000) -> None:
         f"| sample(10,000 points) | {np.median(sample):.0f} us | "
         f"{np.percentile(sample, 99):.0f} us | | | |"
     )
+
+
+def _sync_rows(rng: np.random.Generator, n: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """plan_sync for 3 axes against Ruckig's 3-DoF calculate: phase from rest (a straight
+    line), time from moving starts (the faster axes stretched)."""
+    lim = Limits(vmax=1.0, amax=2.0, jmax=10.0)
+    otg, inp, out = Ruckig(3), InputParameter(3), RuckigTrajectory(3)
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1.0] * 3, [2.0] * 3, [10.0] * 3
+    rows = []
+    for name, sync, moving in (("phase", Synchronization.Phase, False),
+                               ("time", Synchronization.Time, True)):  # fmt: skip
+        cases = []
+        for _ in range(n):
+            v = rng.uniform(-0.9, 0.9, 3) if moving else np.zeros(3)
+            a = rng.uniform(-1, 1, 3) if moving else np.zeros(3)
+            targets = [float(x) for x in rng.normal(size=3) * 3]
+            cases.append(
+                ([State(0.0, float(vi), float(ai)) for vi, ai in zip(v, a, strict=True)], targets)
+            )
+        inp.synchronization = sync
+
+        def ruckig_sync(c) -> None:
+            inp.current_position = [0.0] * 3
+            inp.current_velocity = [s.v for s in c[0]]
+            inp.current_acceleration = [s.a for s in c[0]]
+            inp.target_position = c[1]
+            otg.calculate(inp, out)
+
+        label = f"plan_sync, 3 axes, {name}" + (" (moving starts)" if moving else " (from rest)")
+        rows.append((label, _times(lambda c, mode=name: plan_sync(c[0], c[1], lim, mode), cases),
+                     _times(ruckig_sync, cases)))  # fmt: skip
+    return rows
 
 
 if __name__ == "__main__":

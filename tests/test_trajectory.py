@@ -289,6 +289,42 @@ def test_transition_through_zero_uses_each_limit_where_it_applies() -> None:
     assert faster > 5_000  # the passes through v = 0 with amax != dmax
 
 
+def test_closed_form_extents_agree_with_the_pieces_they_stand_for() -> None:
+    """The root searches measure transitions without building them: distance, duration and
+    peak as the pieces integrate, the slope of the distance as its finite difference, and
+    the transition from or to rest in closed form."""
+    rng = np.random.default_rng(20261215)
+    checked = 0
+    for _ in range(5_000):
+        amax = 1.0
+        dmax = float(rng.choice([1.0, 10.0 ** rng.uniform(-1, 1)]))
+        v0, vt = (float(x) for x in rng.uniform(-3, 3, 2))
+        a0 = float(rng.uniform(-1, 1)) * min(amax, dmax)
+        pieces = transition(v0, a0, vt, 1.0, amax, dmax)
+        p, v, a = 0.0, v0, a0
+        for t, j in pieces:
+            p, v, a = p + t * (v + t * (a / 2 + t * j / 6)), v + t * (a + t * j / 2), a + t * j
+        dist, took, peak = shapes.transition_extent(v0, a0, vt, 1.0, amax, dmax)
+        assert dist == pytest.approx(p, rel=1e-12, abs=1e-12)
+        assert took == pytest.approx(duration(pieces), rel=1e-12, abs=1e-12)
+        assert peak == pytest.approx(pieces[-1][0], rel=1e-12, abs=1e-12)  # jmax 1
+        if peak > 1e-2:
+            h = 1e-6
+            above = shapes.transition_extent(v0, a0, vt + h, 1.0, amax, dmax)[0]
+            below = shapes.transition_extent(v0, a0, vt - h, 1.0, amax, dmax)[0]
+            s = 1.0 if vt >= stop_velocity(v0, a0, 1.0) else -1.0
+            slope = shapes.extent_slope(s * vt, peak, 1.0)
+            if abs(above - 2 * dist + below) < 1e-9:  # no shape change inside the difference
+                assert slope == pytest.approx((above - below) / (2 * h), rel=1e-5, abs=1e-6)
+                checked += 1
+        speed = abs(vt)
+        rest = shapes.rest_transition(speed, 1.0, dmax)
+        stop = shapes.transition_extent(speed, 0.0, 0.0, 1.0, amax, dmax)
+        assert rest[0] == pytest.approx(stop[0], rel=1e-12, abs=1e-15)
+        assert rest[1] == pytest.approx(stop[2], rel=1e-12, abs=1e-15)
+    assert checked > 3_000
+
+
 def _jerk_signs(traj) -> str:
     return "".join("+" if s.jerk > 0 else "-" if s.jerk < 0 else "0" for s in traj.segments)
 

@@ -31,6 +31,7 @@ from controller.trajectory.shapes import (
     duration,
     extent_slope,
     integrate,
+    rest_transition,
     stop_velocity,
     transition,
     transition_extent,
@@ -108,7 +109,7 @@ def _check_limits(limits: object) -> Limits:
 class _MoveSolver:
     """The least-time move over distance ``d`` from (v0, a0), in normalized units."""
 
-    __slots__ = ("a", "brake", "d", "dmax", "p_scale", "v", "v_end", "vmax")
+    __slots__ = ("a", "brake", "d", "dmax", "p_scale", "stop_d", "v", "v_end", "vmax")
 
     def __init__(self, v0: float, a0: float, d: float, vmax: float, dmax: float,
                  p_scale: float = 0.0, v_end: float = 0.0) -> None:  # fmt: skip
@@ -118,6 +119,7 @@ class _MoveSolver:
         self.p_scale = p_scale
         self.v_end = v_end
         self.brake = self._brake(v0, a0)
+        self.stop_d = math.nan  # the plain stop's distance, once direction() has measured it
         p, self.v, self.a = integrate(self.brake, 0.0, v0, a0)
         self.d = d - p
 
@@ -139,22 +141,35 @@ class _MoveSolver:
         return transition(v, a, self.v_end, 1.0, 1.0, self.dmax)
 
     def _to_end_distance(self, v: float, a: float) -> float:
+        if a == 0.0 and self.v_end == 0.0:  # a stop from a cruise: in closed form
+            return math.copysign(rest_transition(abs(v), 1.0, self.dmax)[0], v)
         return transition_extent(v, a, self.v_end, 1.0, 1.0, self.dmax)[0]
 
-    def cruise_time(self, vp: float) -> float:
+    def cruise_time(self, vp: float) -> tuple[float, float]:
         """How long ``cruise_move(vp)`` takes (after the brake), its cruise allowed to be
-        shorter than 0 so that the time is continuous in vp (a root search's function)."""
-        d1, t1, _ = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)
-        d2, t2, _ = transition_extent(vp, 0.0, self.v_end, 1.0, 1.0, self.dmax)
-        return t1 + t2 + (self.d - d1 - d2) / vp
+        shorter than 0 so that the time is continuous in vp, and the time's slope in |vp|
+        (a root search's function).
 
-    def cruise_move(self, vp: float) -> Pieces | None:
+        The slope in closed form: raising the speed shortens the cruise and lengthens each
+        transition, which nets -(peak1 / 2 + peak2 / 2 + cruise) / |vp| (``extent_slope``,
+        and a transition's time grows by 1 / peak per unit of speed). The transition to the
+        end is measured run backwards (from the end velocity to vp, amax and dmax swapped:
+        the same time and distance), so that its peak is the one next to the cruise.
+        """
+        d1, t1, peak1 = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)
+        d2, t2, peak2 = transition_extent(self.v_end, 0.0, vp, 1.0, self.dmax, 1.0)
+        cruise = (self.d - d1 - d2) / vp
+        return t1 + t2 + cruise, -(0.5 * (peak1 + peak2) + cruise) / abs(vp)
+
+    def cruise_move(self, vp: float, rounding: bool = False) -> Pieces | None:
         """Transition to (vp, 0), cruise, transition to the end; None if the cruise would be
-        shorter than 0."""
+        shorter than 0 (``rounding``: it can be only by rounding, take it as 0)."""
         dist = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)[0]
-        cruise = (self.d - dist - self._to_end_distance(vp, 0.0)) / vp
+        cruise = (self.d - dist - self._to_end_distance(vp, 0.0)) / vp if vp != 0.0 else 0.0
         if cruise < 0.0:
-            return None
+            if not rounding:
+                return None
+            cruise = 0.0
         first = transition(self.v, self.a, vp, 1.0, 1.0, self.dmax)
         return [*self.brake, *first, (cruise, 0.0), *self.to_end(vp, 0.0)]
 
@@ -178,7 +193,7 @@ class _MoveSolver:
     def direction(self) -> float:
         """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on
         the target."""
-        stop_d = self._to_end_distance(self.v, self.a)
+        self.stop_d = stop_d = self._to_end_distance(self.v, self.a)
         error = stop_d - self.d
         # A plain transition that lands within the end's tolerance of the target (and within
         # a millionth of the move: a tiny move meant is still made) is the move: near it the
@@ -227,16 +242,20 @@ class _MoveSolver:
         def miss(speed: float) -> tuple[float, float]:
             """(distance missed, its slope) peaking at ``speed`` in direction ``sign``."""
             d1, _, peak1 = transition_extent(self.v, self.a, sign * speed, 1.0, 1.0, self.dmax)
-            d2, _, peak2 = transition_extent(sign * speed, 0.0, 0.0, 1.0, 1.0, self.dmax)
+            d2, peak2 = rest_transition(speed, 1.0, self.dmax)
+            f = sign * d1 + d2 - sign * self.d
             if peak1 <= 0.0 or peak2 <= 0.0:
-                return sign * (d1 + d2 - self.d), math.inf
-            return sign * (d1 + d2 - self.d), (extent_slope(speed, peak1, 1.0)
-                                                + extent_slope(speed, peak2, 1.0))  # fmt: skip
+                return f, math.inf
+            return f, extent_slope(speed, peak1, 1.0) + extent_slope(speed, peak2, 1.0)
 
         lo, hi = max(0.0, sign * v_stop), self.vmax
-        f_lo = miss(lo)[0]
-        if f_lo > tol:
-            return None
+        if sign * self.a >= 0.0 or sign * v_stop <= 0.0:
+            # The slowest peak is the plain stop (direction() measured it short of the target).
+            f_lo = sign * (self.stop_d - self.d)
+        else:
+            f_lo = miss(lo)[0]
+            if f_lo > tol:
+                return None
         # A first guess as for a move from rest over what the slowest peak leaves: a peak
         # speed u from rest and back covers 2 u**1.5.
         speed = min(lo + (0.5 * abs(f_lo)) ** (2.0 / 3.0), hi)
@@ -257,13 +276,7 @@ class _MoveSolver:
             if abs(step - speed) <= 4e-16 * speed:
                 break  # rounding: what is left is below what the positions can say
             speed = step if lo < step < hi else 0.5 * (lo + hi)
-        first = transition(self.v, self.a, sign * speed, 1.0, 1.0, self.dmax)
-        second = self.to_end(sign * speed, 0.0)
-        dist = (
-            integrate(first, 0.0, self.v, self.a)[0] + integrate(second, 0.0, sign * speed, 0.0)[0]
-        )
-        cruise = (self.d - dist) / (sign * speed) if speed > 0.0 else 0.0
-        return [*self.brake, *first, (max(cruise, 0.0), 0.0), *second]
+        return self.cruise_move(sign * speed, rounding=True)
 
     def _push(self, sign: float) -> Pieces:
         """Push at full jerk (then at the limit) in direction ``sign``, up to where the
@@ -496,20 +509,35 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
 def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None:
     """The cruise speed (> 0, in direction ``sign``) at which ``solver``'s cruise form takes
     ``want``, or None if none does. The time falls as the speed rises: halve the speed from
-    vmax until the move is slow enough, then solve between the two."""
+    vmax until the move is slow enough, then Newton's method from there (the time is convex
+    in the speed, so the steps approach from below), kept inside the bracket."""
 
-    def miss(speed: float) -> float:
-        return solver.cruise_time(sign * speed) - want
+    def miss(speed: float) -> tuple[float, float]:
+        took, slope = solver.cruise_time(sign * speed)
+        return took - want, slope
 
     hi = solver.vmax
-    if miss(hi) >= 0.0:
+    if miss(hi)[0] >= 0.0:
         return hi if solver.cruise_move(sign * hi) is not None else None
     lo = hi
-    while miss(lo) < 0.0:
+    while (found := miss(lo))[0] < 0.0:
         hi, lo = lo, 0.5 * lo
         if lo < 1e-12 * solver.vmax:
             return None  # no speed is slow enough: a cruise cannot make it take that long
-    speed = _illinois(miss, lo, hi, want)
+    speed, (f, slope) = lo, found
+    tol = 1e-13 * want
+    for _ in range(_ROOT_ITERATIONS):
+        if abs(f) <= tol:
+            break
+        if f > 0.0:
+            lo = speed
+        else:
+            hi = speed
+        step = speed - f / slope if slope < 0.0 else 0.5 * (lo + hi)
+        speed = step if lo < step < hi else 0.5 * (lo + hi)
+        if hi - lo <= 4e-16 * hi:
+            break
+        f, slope = miss(speed)
     return speed if solver.cruise_move(sign * speed) is not None else None
 
 

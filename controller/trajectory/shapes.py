@@ -90,6 +90,17 @@ def transition_extent(
     return evaluate(p, v, a, -j, fall)[0], first + hold + fall, fall * jmax
 
 
+def rest_transition(speed: float, jmax: float, alim: float) -> tuple[float, float]:
+    """(distance, peak acceleration) of the least-time transition between rest and
+    ``speed`` (>= 0) under the limit ``alim``, either way (symmetric: a stop is a start run
+    backwards): peak sqrt(jmax speed) or the limit, taking peak / jmax + speed / peak at
+    the mean speed speed / 2."""
+    peak = min(math.sqrt(jmax * speed), alim)
+    if peak == 0.0:
+        return 0.0, 0.0
+    return 0.5 * speed * (peak / jmax + speed / peak), peak
+
+
 def extent_slope(speed: float, peak: float, jmax: float) -> float:
     """How fast a transition's distance grows with its end speed (``speed``, in the frame of
     its direction), given its ``peak`` from ``transition_extent``; for a transition from
