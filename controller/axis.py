@@ -552,7 +552,9 @@ class Axis:
         (``released`` says when it is done; a drive that may have torque is not released)."""
 
         def apply() -> None:
-            if self._task is None and self.switched_off:
+            if not self.drive.configured:  # nothing written to it: nothing to take back
+                self.released = True
+            elif self._task is None and self.switched_off:
                 self._start_task(self._release())
             else:
                 log.warning("axis %s: not released (%s)", self.name, self.state.value)

@@ -92,6 +92,11 @@ def test_a_command_that_ends_leaves_the_drive_off(args, code, controlled, tmp_pa
     _check_trace(trace, controlled=controlled)
     if not controlled:
         assert not controlwords(read(trace)) and "soft limits" in err  # nothing was enabled
+        # Only read: no SDO download (client command specifier 1) reached the drive, and
+        # the user is told the reason alone (no warning about a release nothing needed).
+        downloads = [m for m in read(trace) if m.arbitration_id == 0x601 and m.data[0] >> 5 == 1]
+        assert not downloads, downloads
+        assert "release" not in err, err
 
 
 def test_a_fault_after_enabling_leaves_the_drive_off(tmp_path: Path) -> None:
