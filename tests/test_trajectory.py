@@ -505,8 +505,14 @@ def test_target_state_arguments_are_checked() -> None:
     lim = Limits(1.0, 1.0, 1.0)
     with pytest.raises(PlanningError, match=r"target_velocity 2\.0 exceeds vmax 1\.0"):
         plan_move(State(), 1.0, lim, target_velocity=2.0)
-    with pytest.raises(PlanningError, match=r"target_acceleration 0\.5: only 0 is supported"):
-        plan_move(State(), 1.0, lim, target_acceleration=0.5)
+    with pytest.raises(PlanningError, match=r"target_acceleration 1\.5 exceeds 1\.0"):
+        plan_move(State(), 1.0, lim, target_acceleration=1.5)
+    with pytest.raises(PlanningError, match=r"from 1\.125, beyond vmax 1\.0"):
+        plan_move(State(), 1.0, lim, target_velocity=1.0, target_acceleration=-0.5)
+    with pytest.raises(PlanningError, match="minimum_duration with a target_acceleration"):
+        plan_move(State(), 1.0, lim, target_acceleration=0.5, minimum_duration=100.0)
+    with pytest.raises(PlanningError, match="target_acceleration"):
+        plan_move(State(), 1.0, lim, target_acceleration=math.nan)
     for bad in (math.nan, math.inf):
         with pytest.raises(PlanningError, match="target_velocity"):
             plan_move(State(), 1.0, lim, target_velocity=bad)

@@ -33,6 +33,7 @@ from controller.trajectory.shapes import (
     integrate,
     rest_transition,
     stop_velocity,
+    to_moving,
     transition,
     transition_extent,
 )
@@ -109,15 +110,17 @@ def _check_limits(limits: object) -> Limits:
 class _MoveSolver:
     """The least-time move over distance ``d`` from (v0, a0), in normalized units."""
 
-    __slots__ = ("a", "brake", "d", "dmax", "p_scale", "stop_d", "v", "v_end", "vmax")
+    __slots__ = ("a", "a_end", "brake", "d", "dmax", "p_scale", "stop_d", "v", "v_end", "vmax")
 
     def __init__(self, v0: float, a0: float, d: float, vmax: float, dmax: float,
-                 p_scale: float = 0.0, v_end: float = 0.0) -> None:  # fmt: skip
+                 p_scale: float = 0.0, v_end: float = 0.0,
+                 a_end: float = 0.0) -> None:  # fmt: skip
         """``p_scale``: the size of the start and target positions (the end's precision is
-        relative to them); ``v_end``: the velocity at the target (a = 0 there)."""
+        relative to them); ``v_end`` and ``a_end``: the state at the target."""
         self.vmax, self.dmax = vmax, dmax
         self.p_scale = p_scale
         self.v_end = v_end
+        self.a_end = a_end
         self.brake = self._brake(v0, a0)
         self.stop_d = math.nan  # the plain stop's distance, once direction() has measured it
         p, self.v, self.a = integrate(self.brake, 0.0, v0, a0)
@@ -137,13 +140,13 @@ class _MoveSolver:
         return pieces
 
     def to_end(self, v: float, a: float) -> Pieces:
-        """The least-time transition to the end velocity (rest, for a plain move)."""
-        return transition(v, a, self.v_end, 1.0, 1.0, self.dmax)
+        """The least-time transition to the end state (rest, for a plain move)."""
+        return transition(v, a, self.v_end, 1.0, 1.0, self.dmax, self.a_end)
 
     def _to_end_distance(self, v: float, a: float) -> float:
-        if a == 0.0 and self.v_end == 0.0:  # a stop from a cruise: in closed form
+        if a == 0.0 and self.v_end == 0.0 and self.a_end == 0.0:  # a stop from a cruise
             return math.copysign(rest_transition(abs(v), 1.0, self.dmax)[0], v)
-        return transition_extent(v, a, self.v_end, 1.0, 1.0, self.dmax)[0]
+        return transition_extent(v, a, self.v_end, 1.0, 1.0, self.dmax, self.a_end)[0]
 
     def cruise_time(self, vp: float) -> tuple[float, float]:
         """How long ``cruise_move(vp)`` takes (after the brake), its cruise allowed to be
@@ -173,14 +176,28 @@ class _MoveSolver:
         first = transition(self.v, self.a, vp, 1.0, 1.0, self.dmax)
         return [*self.brake, *first, (cruise, 0.0), *self.to_end(vp, 0.0)]
 
-    def pushed(self, push: Pieces, tau: float) -> Pieces:
-        """Pushing for ``tau`` then the transition to the end."""
+    def _end_shaped(self, v: float, a: float, shape: float) -> Pieces | None:
+        """The transition to the end state: the least-time one (``shape`` 0), or the one that
+        first pushes up (+1, +2) or down (-1, -2) with a peak above 0 (1) or below it (2);
+        None if that one cannot reach the end state (see ``shapes.to_moving``: with an end
+        acceleration another one may land a move sooner)."""
+        if shape == 0.0:
+            return self.to_end(v, a)
+        return to_moving(v, a, self.v_end, self.a_end, 1.0, min(1.0, self.dmax),
+                         math.copysign(1.0, shape), abs(shape) == 2.0)  # fmt: skip
+
+    def pushed(self, push: Pieces, tau: float, shape: float = 0.0) -> Pieces:
+        """Pushing for ``tau`` then the transition to the end (of ``shape``, which the
+        caller has found to reach it)."""
         head = _truncate(push, tau)
         _, v, a = integrate(head, 0.0, self.v, self.a)
-        return head + self.to_end(v, a)
+        tail = self._end_shaped(v, a, shape)
+        assert tail is not None
+        return head + tail
 
-    def pushed_miss(self, push: Pieces, tau: float) -> float:
-        """How far ``pushed(push, tau)`` ends from the target (its distance minus d)."""
+    def pushed_miss(self, push: Pieces, tau: float, shape: float = 0.0) -> float:
+        """How far ``pushed(push, tau, shape)`` ends from the target (its distance minus d;
+        NaN where that shape cannot reach the end state)."""
         p, v, a = 0.0, self.v, self.a
         for t, j in push:
             step = min(t, tau)
@@ -188,7 +205,10 @@ class _MoveSolver:
             tau -= step
             if tau <= 0.0:
                 break
-        return p + self._to_end_distance(v, a) - self.d
+        if shape == 0.0:
+            return p + self._to_end_distance(v, a) - self.d
+        tail = self._end_shaped(v, a, shape)
+        return math.nan if tail is None else integrate(tail, p, v, a)[0] - self.d
 
     def direction(self) -> float:
         """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on
@@ -210,7 +230,7 @@ class _MoveSolver:
         sign = self.direction()
         if sign == 0.0:
             return [*self.brake, *self.to_end(self.v, self.a)]
-        if self.v_end != 0.0:
+        if self.v_end != 0.0 or self.a_end != 0.0:
             return self._solve_to_velocity(sign)
         cruise = self.cruise_move(sign * self.vmax)
         if cruise is not None:
@@ -291,39 +311,64 @@ class _MoveSolver:
     def _solve_to_velocity(self, sign: float) -> Pieces:
         """Arriving moving, the distance is not monotone in the push: several pushes (in
         either direction) may land on the target. The least time of the cruise forms and of
-        the first landing push in each direction."""
+        the first landing push in each direction (with an end acceleration, followed by
+        either shape of the transition to the end)."""
         candidates = []
+        shapes = (0.0,) if self.a_end == 0.0 else (1.0, 2.0, -1.0, -2.0)
         for s in (sign, -sign):
             cruise = self.cruise_move(s * self.vmax)
             if cruise is not None:
                 candidates.append(cruise)
-            landing = self._first_landing(self._push(s))
-            if landing is not None:
-                candidates.append([*self.brake, *landing])
+            for shape in shapes:
+                landing = self._first_landing(self._push(s), shape)
+                if landing is not None:
+                    candidates.append([*self.brake, *landing])
         if not candidates:  # cannot happen: the cruise toward the target always lands
             raise PlanningError("no profile reaches the target at the target velocity")
         return min(candidates, key=duration)
 
-    def _first_landing(self, push: Pieces) -> Pieces | None:
-        """The pieces of the shortest push that, followed by the transition to the end,
-        lands on the target (None if none does): the first sign change of the distance
-        error over the push, scanned, then solved."""
+    def _first_landing(self, push: Pieces, shape: float = 0.0) -> Pieces | None:
+        """The pieces of the shortest push that, followed by the transition to the end (of
+        ``shape``), lands on the target (None if none does): the first sign change of the
+        distance error over the push, scanned, then solved."""
         scale = max(abs(self.d), self.p_scale)
 
         def f(t: float) -> float:
-            return self.pushed_miss(push, t)
+            return self.pushed_miss(push, t, shape)
 
         total = duration(push)
-        ts = [total * k / _LANDING_SCAN for k in range(_LANDING_SCAN + 1)]
-        f_prev = f(0.0)
-        for lo, hi in itertools.pairwise(ts):
-            f_hi = f(hi)
-            if (f_prev < 0.0) != (f_hi < 0.0) or f_prev == 0.0:
+        samples = [(t, f(t)) for t in (total * k / _LANDING_SCAN for k in range(_LANDING_SCAN + 1))]
+        for (lo, f_lo), (hi, f_hi) in itertools.pairwise(_with_edges(f, samples)):
+            if math.isnan(f_lo) or math.isnan(f_hi):
+                continue
+            if (f_lo < 0.0) != (f_hi < 0.0) or f_lo == 0.0:
                 tau = _illinois(f, lo, hi, scale)
                 if abs(f(tau)) <= _END_TOL * max(scale, 1e-300) * 10.0:
-                    return self.pushed(push, tau)
-            f_prev = f_hi
+                    return self.pushed(push, tau, shape)
         return None
+
+
+def _with_edges(
+    f: Callable[[float], float], samples: list[tuple[float, float]]
+) -> list[tuple[float, float]]:
+    """``samples`` of ``f`` with, between two of which one is NaN (the end state out of
+    reach of one transition shape), the edge of where it is defined, found by bisection: a
+    landing just inside that edge would fall between the samples."""
+    out = samples[:1]
+    for (lo, f_lo), (hi, f_hi) in itertools.pairwise(samples):
+        if math.isnan(f_lo) != math.isnan(f_hi):
+            good, bad = (lo, hi) if math.isnan(f_hi) else (hi, lo)
+            for _ in range(60):
+                mid = 0.5 * (good + bad)
+                if mid in (good, bad):
+                    break
+                if math.isnan(f(mid)):
+                    bad = mid
+                else:
+                    good = mid
+            out.append((good, f(good)))
+        out.append((hi, f_hi))
+    return out
 
 
 def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float) -> float:
@@ -366,38 +411,40 @@ def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float)
     return x
 
 
-def _solver(start: State, target: float, limits: Limits,
-            v_end: float = 0.0) -> tuple[_Normalized, _MoveSolver]:  # fmt: skip
-    n = _normalized(start, limits)
+def _solver(start: State, target: float, limits: Limits, v_end: float = 0.0,
+            a_end: float = 0.0) -> tuple[_Normalized, _MoveSolver]:  # fmt: skip
+    n = _normalized(start, limits, a_end)
     d = (target - start.p) / n.p
     if not math.isfinite(d):
         raise PlanningError(f"target {target!r} is too far from {start.p!r} for these limits")
     p_scale = max(abs(start.p), abs(target)) / n.p
-    return n, _MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax, p_scale, v_end / n.v)
+    return n, _MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax, p_scale,
+                          v_end / n.v, a_end / n.a)  # fmt: skip
 
 
-def _normalized(start: State, limits: Limits) -> _Normalized:
+def _normalized(start: State, limits: Limits, a_end: float = 0.0) -> _Normalized:
     """The planner's units for ``limits`` (an acceleration limit that cannot bind brought
     down, see ``reachable``); refuses a start state far beyond them."""
     if abs(start.a) > _MAX_START_RATIO * max(limits.amax, limits.decel):
         raise PlanningError(f"start acceleration {start.a!r} is far beyond amax {limits.amax!r}")
-    limits = reachable(limits, start)
+    limits = reachable(limits, start, a_end)
     n = _Normalized(limits)
     if abs(start.v) > _MAX_START_RATIO * max(limits.vmax, n.v):
         raise PlanningError(f"start velocity {start.v!r} is far beyond vmax {limits.vmax!r}")
     return n
 
 
-def reachable(limits: Limits, start: State) -> Limits:
-    """``limits`` with amax or dmax far above any acceleration a plan from ``start`` can
-    reach ("no limit", say 1e12) brought down to a bound it never passes: the same plan, in
-    numbers the planner can use. A transition's peak acceleration is at most
-    sqrt(jmax * dv + a0**2), dv at most |v0| + vmax (+ a0**2 / 2 jmax); the bound doubles that.
+def reachable(limits: Limits, start: State, a_end: float = 0.0) -> Limits:
+    """``limits`` with amax or dmax far above any acceleration a plan from ``start`` (to a
+    target acceleration ``a_end``) can reach ("no limit", say 1e12) brought down to a bound
+    it never passes: the same plan, in numbers the planner can use. A transition's peak
+    acceleration is at most sqrt(jmax * dv + max(a0, a_end)**2), dv at most |v0| + vmax
+    (+ a0**2 / 2 jmax); the bound doubles that.
 
     >>> reachable(Limits(1.0, 1e12, 1.0), State()).amax
     4.0
     """
-    a0 = abs(start.a)
+    a0 = max(abs(start.a), abs(a_end))
     span = limits.vmax + max(abs(start.v), limits.vmax)
     bound = 2.0 * (math.sqrt(limits.jmax * span) + a0)
     if limits.amax <= bound and limits.decel <= bound:
@@ -415,19 +462,40 @@ def _bounded(traj: Trajectory) -> Trajectory:
     return traj
 
 
-def _move_pieces(start: State, target: float, limits: Limits,
-                 v_end: float = 0.0) -> tuple[_Normalized, Pieces]:  # fmt: skip
+def _move_pieces(start: State, target: float, limits: Limits, v_end: float = 0.0,
+                 a_end: float = 0.0) -> tuple[_Normalized, Pieces]:  # fmt: skip
     """The least-time move's pieces in user units, and the units it was planned in."""
-    n, solver = _solver(start, target, limits, v_end)
+    n, solver = _solver(start, target, limits, v_end, a_end)
     return n, n.to_user(solver.solve())
+
+
+def _check_target_state(v_end: float, a_end: float, limits: Limits) -> None:
+    """A target state a move can arrive in: its velocity within vmax, its acceleration
+    within the limits (the lower of amax and dmax: which one binds depends on how the axis
+    arrives), and not one that can only be reached through a speed above vmax (arriving
+    with a slowing the axis, it came from a faster speed: at least v + a**2 / 2 jmax)."""
+    if abs(v_end) > limits.vmax:
+        raise PlanningError(f"target_velocity {v_end!r} exceeds vmax {limits.vmax!r}")
+    if a_end == 0.0:
+        return
+    a_limit = min(limits.amax, limits.decel)
+    if abs(a_end) > a_limit:
+        raise PlanningError(f"target_acceleration {a_end!r} exceeds {a_limit!r} (the lower "
+                            "of amax and dmax)")  # fmt: skip
+    before = v_end - a_end * abs(a_end) / (2.0 * limits.jmax)
+    if abs(before) > limits.vmax:
+        raise PlanningError(f"target_velocity {v_end!r} with target_acceleration {a_end!r} "
+                            f"can only be reached from {before:.6g}, beyond vmax "
+                            f"{limits.vmax!r}")  # fmt: skip
 
 
 def plan_move(start: State, target: float, limits: Limits, target_velocity: float = 0.0,
               target_acceleration: float = 0.0,
               minimum_duration: float | None = None) -> Trajectory:  # fmt: skip
-    """The least-time trajectory from ``start`` to ``target``, arriving at ``target_velocity``
-    with a = 0 (after the end it goes on at that velocity); ``minimum_duration``: take at
-    least this long (by a slower cruise).
+    """The least-time trajectory from ``start`` to the state (``target``,
+    ``target_velocity``, ``target_acceleration``); after the end it goes on at that velocity
+    and acceleration. ``minimum_duration``: take at least this long (by a slower cruise;
+    with a = 0 at the target only).
 
     >>> traj = plan_move(State(0.0), 10.0, Limits(vmax=2.0, amax=1.0, jmax=1.0))
     >>> round(traj.duration, 6)
@@ -440,17 +508,14 @@ def plan_move(start: State, target: float, limits: Limits, target_velocity: floa
     target = check_number("target", target)
     limits = _check_limits(limits)
     v_end = check_number("target_velocity", target_velocity)
-    if abs(v_end) > limits.vmax:
-        raise PlanningError(f"target_velocity {v_end!r} exceeds vmax {limits.vmax!r}")
-    if check_number("target_acceleration", target_acceleration) != 0.0:
-        raise PlanningError(f"target_acceleration {target_acceleration!r}: only 0 is supported "
-                            "(a target state with a = 0)")  # fmt: skip
-    if target == start.p and start.v == v_end == 0.0 and start.a == 0.0:
+    a_end = check_number("target_acceleration", target_acceleration)
+    _check_target_state(v_end, a_end, limits)
+    if target == start.p and start.v == v_end == 0.0 and start.a == a_end == 0.0:
         traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0)
     else:
-        n, pieces = _move_pieces(start, target, limits, v_end)
+        n, pieces = _move_pieces(start, target, limits, v_end, a_end)
         traj = _bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
-                                   end_v=v_end, a_scale=n.a))  # fmt: skip
+                                   end_v=v_end, a_scale=n.a, end_a=a_end))  # fmt: skip
     if minimum_duration is None:
         return traj
     wanted = check_number("minimum_duration", minimum_duration)
@@ -458,6 +523,9 @@ def plan_move(start: State, target: float, limits: Limits, target_velocity: floa
         raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
     if wanted <= traj.duration:
         return traj
+    if a_end != 0.0:
+        raise PlanningError("minimum_duration with a target_acceleration other than 0 is not "
+                            "supported")  # fmt: skip
     return _stretched(start, target, limits, wanted, v_end)
 
 

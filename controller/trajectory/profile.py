@@ -49,12 +49,14 @@ class Trajectory:
         end_p: float | None = None,
         end_v: float | None = None,
         a_scale: float = 0.0,
+        end_a: float = 0.0,
     ) -> None:
         """Chain ``pieces`` of (duration_s, jerk) from ``start`` = (p, v, a).
 
-        ``end_p`` and ``end_v`` pin the final state exactly (the planner's target); they differ
-        from the integrated state only by rounding. ``a_scale`` is the acceleration limit, the
-        scale of that rounding.
+        ``end_p``, ``end_v`` and ``end_a`` pin the final state exactly (the planner's target);
+        they differ from the integrated state only by rounding. ``a_scale`` is the
+        acceleration limit, the scale of that rounding. After the end the trajectory goes on
+        at ``end_a`` (constant velocity when it is 0, as every move to rest).
         """
         a_dust = A_DUST * a_scale
         p, v, a = start
@@ -85,8 +87,7 @@ class Trajectory:
             p = end_p
         if end_v is not None:
             v = end_v
-        # Every planned profile ends with a = 0; what is left is rounding.
-        self._end = (p, v, 0.0)
+        self._end = (p, v, end_a)
         self._t0, self._p, self._v, self._a, self._j, self._d = t0, ps, vs, accs, js, ds
         self._segments: tuple[Segment, ...] | None = None
 
@@ -110,11 +111,12 @@ class Trajectory:
         return self._end
 
     def at(self, t: float) -> tuple[float, float, float, float]:
-        """(p, v, a, j) at trajectory time ``t``; the start before 0, constant velocity after."""
+        """(p, v, a, j) at trajectory time ``t``; the start before 0, the end acceleration
+        (0 but for a target state that has one) held after."""
         if t >= self.duration or not self._d:
-            p, v, _ = self._end
+            p, v, a = self._end
             dt = t - self.duration if t > self.duration else 0.0
-            return (p + v * dt, v, 0.0, 0.0)
+            return (p + dt * (v + 0.5 * dt * a), v + dt * a, a, 0.0)
         if t <= 0.0:
             return (self._p[0], self._v[0], self._a[0], 0.0)
         i = bisect.bisect_right(self._t0, t) - 1
@@ -136,7 +138,7 @@ class Trajectory:
         t0 = np.array([*self._t0, self.duration])
         p0 = np.array([*self._p, self._end[0]])
         v0 = np.array([*self._v, self._end[1]])
-        a0 = np.array([*self._a, 0.0])
+        a0 = np.array([*self._a, self._end[2]])
         j0 = np.array([*self._j, 0.0])
         idx = np.searchsorted(t0, ts, side="right") - 1
         np.maximum(idx, 0, out=idx)  # before the start: the first segment at dt = 0
@@ -166,8 +168,12 @@ class Trajectory:
                                        seg.duration, max(0.0, after - t0), touch)  # fmt: skip
             if t is not None:
                 return t0 + t
-        p_end, v_end, _ = self._end
+        p_end, v_end, a_end = self._end
         start = max(after, self.duration)
+        if a_end != 0.0:  # going on accelerating: a quadratic after the end
+            later = [t for t in roots.quadratic_roots(0.5 * a_end, v_end, p_end - p)
+                     if t >= start - self.duration]  # fmt: skip
+            return self.duration + later[0] if later else None
         if p_end + v_end * (start - self.duration) == p:
             return start
         if v_end != 0.0 and (p - p_end) / v_end >= start - self.duration:
@@ -182,8 +188,11 @@ class Trajectory:
             t = roots.first_quadratic_root(seg.jerk / 2.0, seg.a, seg.v - v, seg.duration)
             if t is not None:
                 return t0 + t
-        if self._end[1] == v:
+        _, v_end, a_end = self._end
+        if v_end == v:
             return self.duration
+        if a_end != 0.0 and (v - v_end) / a_end > 0.0:
+            return self.duration + (v - v_end) / a_end
         return None
 
     def __repr__(self) -> str:

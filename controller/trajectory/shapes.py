@@ -59,9 +59,19 @@ def _dispatch(
 
 
 def transition(
-    v0: float, a0: float, v_target: float, jmax: float, amax: float, dmax: float
+    v0: float,
+    a0: float,
+    v_target: float,
+    jmax: float,
+    amax: float,
+    dmax: float,
+    a_target: float = 0.0,
 ) -> Pieces:
-    """The least-time pieces from (v0, a0) to (v_target, 0)."""
+    """The least-time pieces from (v0, a0) to (v_target, a_target)."""
+    if a_target != 0.0:
+        pieces = to_moving(v0, a0, v_target, a_target, jmax, min(amax, dmax))
+        assert pieces is not None  # the least-time shape always reaches it
+        return pieces
     s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax)
     if alim == 0.0:
         return _through_zero(v0, a0, v_target, s, jmax, amax, dmax)
@@ -69,15 +79,22 @@ def transition(
 
 
 def transition_extent(
-    v0: float, a0: float, v_target: float, jmax: float, amax: float, dmax: float
+    v0: float,
+    a0: float,
+    v_target: float,
+    jmax: float,
+    amax: float,
+    dmax: float,
+    a_target: float = 0.0,
 ) -> tuple[float, float, float]:
     """The distance and the duration of ``transition``, and the acceleration its last piece
-    brings to 0 (its peak; see ``extent_slope``), without building its pieces: the planner's
-    root searches ask for them many times per plan."""
+    brings to 0 (its peak; see ``extent_slope``; for ``a_target`` != 0 the last piece's
+    length times jmax), without building its pieces: the planner's root searches ask for
+    them many times per plan."""
     s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax)
-    if alim == 0.0:
+    if alim == 0.0 or a_target != 0.0:
         p, v, a, t_total, last = 0.0, v0, a0, 0.0, 0.0
-        for t, j in _through_zero(v0, a0, v_target, s, jmax, amax, dmax):
+        for t, j in transition(v0, a0, v_target, jmax, amax, dmax, a_target):
             p, v, a = evaluate(p, v, a, j, t)
             t_total += t
             last = t
@@ -144,6 +161,66 @@ def _single_limit(
     if hold == 0.0 and first_jerk > 0.0:
         return [(first, j), (fall, -j)]
     return [(first, first_jerk * j), (hold, 0.0), (fall, -j)]
+
+
+def to_moving(
+    v0: float,
+    a0: float,
+    v1: float,
+    a1: float,
+    jmax: float,
+    alim: float,
+    shape: float = 0.0,
+    low_peak: bool = False,
+) -> Pieces | None:
+    """The least-time transition from (v0, a0) to (v1, a1) under one limit ``alim``
+    (|a1| <= alim, checked by the caller). With ``shape`` +1 or -1: the one that first
+    pushes up (+1: rise to a peak, then fall to a1) or down (-1: the mirror), with the peak
+    of the sign ``low_peak`` says; None where that one cannot reach the target state.
+
+    Straight from a0 to a1 at full jerk the velocity would reach v_direct; above it the
+    least-time transition rises first, below it it falls first. Without a hold the two
+    ramps gain (2 P**2 - a0**2 - a1**2) / (2 jmax) of speed, which fixes the peak P up to
+    its sign (held at the limit if it would pass it); a start above the limit comes down
+    to it first. Where a0 and a1 push the same way, the reachable speeds jump at v_direct
+    (just below it the push must dip through 0), and a peak of either sign may serve: a
+    move may land sooner with a transition that is not the least-time one, so the planner
+    tries them all.
+    """
+    least_time = shape == 0.0
+    if least_time:
+        v_direct = v0 + (a0 + a1) * abs(a1 - a0) / (2.0 * jmax)
+        shape = 1.0 if v1 >= v_direct else -1.0
+    j = shape * jmax
+    alpha0, alpha1, dv = shape * a0, shape * a1, shape * (v1 - v0)
+    peak_sq = jmax * dv + 0.5 * (alpha0 * alpha0 + alpha1 * alpha1)
+    if peak_sq < 0.0 and not least_time:
+        return None  # no peak gives so little speed (the least-time shape: only by rounding)
+    root = math.sqrt(peak_sq) if peak_sq > 0.0 else 0.0
+    # The peak is at least both ends; where both are below 0 a peak below 0 may serve too
+    # (the same speed gain), and the lower one is the sooner.
+    low = max(alpha0, alpha1)
+    if least_time:  # its shape always reaches the target: off only by rounding at v_direct
+        peak = -root if -root >= low else max(root, low)
+    elif low_peak:
+        if -root < low:
+            return None
+        peak = -root
+    elif root < low:
+        return None
+    else:
+        peak = root
+    if peak <= alim:
+        return [((peak - alpha0) / jmax, j), ((peak - alpha1) / jmax, -j)]
+    if alpha0 > alim:  # down to the limit first, at full jerk
+        hold = (dv - (alpha0 * alpha0 - alpha1 * alpha1) / (2.0 * jmax)) / alim
+        first = ((alpha0 - alim) / jmax, -j)
+    else:
+        hold = (dv - (2.0 * alim * alim - alpha0 * alpha0 - alpha1 * alpha1) / (2.0 * jmax)) / alim
+        first = ((alim - alpha0) / jmax, j)
+    if hold < 0.0 and not least_time:
+        return None  # the shape would need less than no time at the limit
+    return [first, (max(0.0, hold), 0.0), ((alim - alpha1) / jmax, -j)]
 
 
 def _through_zero(
