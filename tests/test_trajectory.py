@@ -487,6 +487,38 @@ def test_arriving_moving_matches_ruckig_and_ends_exactly() -> None:
         assert traj.duration == pytest.approx(expected, rel=1e-6)
 
 
+def test_arriving_accelerating_matches_ruckig_and_ends_exactly() -> None:
+    """A target state with an acceleration of its own: Ruckig's least time, the end state as
+    the segments integrate, every limit held, and the end acceleration held after the end
+    (as Ruckig does)."""
+    rng = np.random.default_rng(8)
+    oracle = Oracle()
+    compared = 0
+    for _ in range(600):
+        lim = _random_limits(rng)
+        lim = Limits(lim.vmax, lim.amax, lim.jmax)  # Ruckig's limits: one per sign
+        start = _inside_start(rng, lim)
+        target = start.p + _distance(rng)
+        at = rng.uniform(-1, 1) * lim.amax * 0.999
+        vt = rng.uniform(-1, 1) * lim.vmax
+        if abs(vt - at * abs(at) / (2 * lim.jmax)) > lim.vmax * 0.999:
+            continue  # reachable only through a speed above vmax: refused (checked below)
+        traj = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at)
+        p, v, a = _end_of(traj)
+        assert abs(p - target) <= 1e-9 * max(1.0, abs(target), abs(start.p))
+        assert abs(v - vt) <= 1e-9 * lim.vmax and abs(a - at) <= 1e-9 * lim.amax
+        after = traj.at(traj.duration + 1.0)
+        assert after[1] == pytest.approx(vt + at) and after[2] == at
+        _within_limits(traj, lim)
+        expected = oracle.move([(start.p, start.v, start.a)], [target], [lim],
+                               target_velocities=[vt], target_accelerations=[at])  # fmt: skip
+        if not math.isnan(expected):
+            assert traj.duration <= expected * (1 + 1e-6), (start, target, vt, at, lim)
+            assert traj.duration == pytest.approx(expected, rel=1e-6)
+            compared += 1
+    assert compared > 400
+
+
 def test_minimum_duration_stretches_the_move_to_exactly_that() -> None:
     rng = np.random.default_rng(8)
     for _ in range(500):

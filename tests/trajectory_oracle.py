@@ -42,6 +42,7 @@ class Oracle:
         phase: bool = False,
         target_velocities: list[float] | None = None,
         minimum_duration: float | None = None,
+        target_accelerations: list[float] | None = None,
     ) -> float:
         self.inp.control_interface = ControlInterface.Position
         self.inp.synchronization = Synchronization.Phase if phase else Synchronization.Time
@@ -51,7 +52,7 @@ class Oracle:
         self.inp.target_position = list(targets)
         self.inp.target_velocity = target_velocities or [0.0] * self.dofs
         self.inp.minimum_duration = minimum_duration
-        self.inp.target_acceleration = [0.0] * self.dofs
+        self.inp.target_acceleration = target_accelerations or [0.0] * self.dofs
         self._limits(limits, forward or [True] * self.dofs)
         return self._calculate()
 

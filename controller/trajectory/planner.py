@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 
 from controller.trajectory.poly import evaluate
 from controller.trajectory.profile import Trajectory
+from controller.trajectory.roots import first_quadratic_root, quadratic_roots
 from controller.trajectory.shapes import (
     Pieces,
     duration,
@@ -208,7 +209,9 @@ class _MoveSolver:
         if shape == 0.0:
             return p + self._to_end_distance(v, a) - self.d
         tail = self._end_shaped(v, a, shape)
-        return math.nan if tail is None else integrate(tail, p, v, a)[0] - self.d
+        if tail is None or _peak_speed(tail, v, a) > self.vmax * (1.0 + 1e-12):
+            return math.nan
+        return integrate(tail, p, v, a)[0] - self.d
 
     def direction(self) -> float:
         """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on
@@ -308,6 +311,26 @@ class _MoveSolver:
             push = push[:-1]
         return push
 
+    def _push_on(self, sign: float) -> Pieces:
+        """The push for a target with an acceleration of its own: on past where a stop
+        would pass vmax (the move ends before it stops), at full jerk to the limit and held
+        there until the speed reaches vmax. ``pushed_miss`` refuses (NaN) a transition to
+        the end that would pass vmax."""
+        push = self._push(sign)
+        _, v, a = integrate(push, 0.0, self.v, self.a)
+        limit = 1.0 if sign * v >= 0.0 else min(1.0, self.dmax)
+        if sign * a < limit:
+            ramp = limit - sign * a
+            # Where the speed would reach vmax on the ramp: s v + s a t + t**2 / 2 = vmax.
+            room = self.vmax - sign * v
+            reach = first_quadratic_root(0.5, sign * a, -room, ramp) if room > 0.0 else 0.0
+            if reach is not None:
+                return [*push, (reach, sign)]
+            push = [*push, (ramp, sign)]
+            _, v, a = integrate(push[-1:], 0.0, v, a)
+        hold = (self.vmax - sign * v) / limit
+        return [*push, (max(0.0, hold), 0.0)]
+
     def _solve_to_velocity(self, sign: float) -> Pieces:
         """Arriving moving, the distance is not monotone in the push: several pushes (in
         either direction) may land on the target. The least time of the cruise forms and of
@@ -319,33 +342,86 @@ class _MoveSolver:
             cruise = self.cruise_move(s * self.vmax)
             if cruise is not None:
                 candidates.append(cruise)
+            push = self._push(s) if self.a_end == 0.0 else self._push_on(s)
             for shape in shapes:
-                landing = self._first_landing(self._push(s), shape)
-                if landing is not None:
-                    candidates.append([*self.brake, *landing])
+                candidates += [[*self.brake, *landing] for landing in self._landings(push, shape)]
         if not candidates:  # cannot happen: the cruise toward the target always lands
             raise PlanningError("no profile reaches the target at the target velocity")
         return min(candidates, key=duration)
 
-    def _first_landing(self, push: Pieces, shape: float = 0.0) -> Pieces | None:
-        """The pieces of the shortest push that, followed by the transition to the end (of
-        ``shape``), lands on the target (None if none does): the first sign change of the
-        distance error over the push, scanned, then solved."""
+    def _shape_breaks(self, push: Pieces) -> list[float]:
+        """Push times where a shape of the transition to the end state can appear or vanish
+        (``shapes.to_moving``): where the squared peak it needs, X = s (v_end - v) + (a**2 +
+        a_end**2) / 2 (s the shape's sign; a quadratic in the push time on each piece),
+        passes 0, a_end**2 or a**2, and where a passes 0 or +-a_end."""
+        breaks = []
+        t_start, v, a, a_end = 0.0, self.v, self.a, self.a_end
+        for t, j in push:
+            local = []
+            for s in (1.0, -1.0):
+                c0 = s * (self.v_end - v) + 0.5 * (a * a + a_end * a_end)
+                c1, c2 = a * j - s * a, 0.5 * (j * j - s * j)
+                for level in (0.0, a_end * a_end):
+                    local += quadratic_roots(c2, c1, c0 - level)
+                # X = a**2: s (v_end - v) + (a_end**2 - a**2) / 2 = 0.
+                local += quadratic_roots(
+                    -0.5 * (s * j + j * j),
+                    -s * a - a * j,
+                    s * (self.v_end - v) + 0.5 * (a_end * a_end - a * a),
+                )
+            if j != 0.0:
+                local += [(x - a) / j for x in (0.0, a_end, -a_end)]
+            breaks += [t_start + b for b in local if 0.0 < b < t]
+            v, a = v + t * (a + 0.5 * t * j), a + t * j
+            t_start += t
+        return breaks
+
+    def _landings(self, push: Pieces, shape: float = 0.0) -> list[Pieces]:
+        """The pieces of every push that, followed by the transition to the end (of
+        ``shape``), lands on the target: each sign change of the distance error over the
+        push, scanned, then solved. (The shortest push is the sooner one when the end is
+        at a = 0; with an end acceleration a longer push can land sooner.)"""
         scale = max(abs(self.d), self.p_scale)
 
         def f(t: float) -> float:
             return self.pushed_miss(push, t, shape)
 
         total = duration(push)
-        samples = [(t, f(t)) for t in (total * k / _LANDING_SCAN for k in range(_LANDING_SCAN + 1))]
+        ts = [total * k / _LANDING_SCAN for k in range(_LANDING_SCAN + 1)]
+        if shape != 0.0:  # a shape may reach the end state on a window narrower than a step
+            ts = _between(sorted({*ts, *self._shape_breaks(push)}))
+        samples = [(t, f(t)) for t in ts]
+        landings = []
         for (lo, f_lo), (hi, f_hi) in itertools.pairwise(_with_edges(f, samples)):
             if math.isnan(f_lo) or math.isnan(f_hi):
                 continue
             if (f_lo < 0.0) != (f_hi < 0.0) or f_lo == 0.0:
                 tau = _illinois(f, lo, hi, scale)
                 if abs(f(tau)) <= _END_TOL * max(scale, 1e-300) * 10.0:
-                    return self.pushed(push, tau, shape)
-        return None
+                    landings.append(self.pushed(push, tau, shape))
+                    if self.a_end == 0.0:
+                        break
+        return landings
+
+
+def _between(ts: list[float]) -> list[float]:
+    """``ts`` (ascending) with the midpoint of each gap added."""
+    out = ts[:1]
+    for lo, hi in itertools.pairwise(ts):
+        out += [0.5 * (lo + hi), hi]
+    return out
+
+
+def _peak_speed(pieces: Pieces, v: float, a: float) -> float:
+    """The highest |v| along ``pieces`` from (v, a): at their ends, or where a piece's
+    acceleration passes 0."""
+    top = abs(v)
+    for t, j in pieces:
+        if j != 0.0 and 0.0 < -a / j < t:
+            top = max(top, abs(v - 0.5 * a * a / j))
+        v, a = v + t * (a + 0.5 * t * j), a + t * j
+        top = max(top, abs(v))
+    return top
 
 
 def _with_edges(
