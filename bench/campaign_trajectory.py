@@ -30,7 +30,7 @@ from controller.trajectory import Limits, PlanningError, State, plan_move
 from controller.trajectory.shapes import stop_velocity
 from tests.trajectory_oracle import Oracle
 
-FAMILIES = ("inside", "asymmetric", "target_velocity", "replan")
+FAMILIES = ("inside", "asymmetric", "target_velocity", "target_acceleration", "replan")
 
 
 def _limits(rng: np.random.Generator, asymmetric: bool) -> Limits:
@@ -52,7 +52,7 @@ def _start(rng: np.random.Generator, lim: Limits) -> State | None:
     return State(rng.uniform(-10, 10), v0, a0)  # the position: scaled to the move
 
 
-def _end_ok(traj, target: float, vt: float, lim: Limits) -> bool:
+def _end_ok(traj, target: float, vt: float, lim: Limits, at: float = 0.0) -> bool:
     s = traj.segments[-1]
     t = s.duration
     p = s.p + t * (s.v + t * (s.a / 2 + t * s.jerk / 6))
@@ -60,7 +60,7 @@ def _end_ok(traj, target: float, vt: float, lim: Limits) -> bool:
     a = s.a + t * s.jerk
     scale = max(1.0, abs(target), *(abs(x.p) for x in traj.segments))
     return (abs(p - target) <= 1e-9 * scale and abs(v - vt) <= 1e-9 * lim.vmax
-            and abs(a) <= 1e-9 * lim.amax)  # fmt: skip
+            and abs(a - at) <= 1e-9 * lim.amax)  # fmt: skip
 
 
 def _limits_ok(traj, lim: Limits) -> bool:
@@ -95,7 +95,15 @@ def run(args: tuple[int, int, int]) -> dict:
         )
         start = State(start.p * scale, start.v, start.a)
         target = start.p + rng.uniform(-1, 1) * scale
-        vt = rng.uniform(-1, 1) * lim.vmax * 0.999 if family == "target_velocity" else 0.0
+        moving = family in ("target_velocity", "target_acceleration")
+        vt = rng.uniform(-1, 1) * lim.vmax * 0.999 if moving else 0.0
+        at = 0.0
+        if family == "target_acceleration":
+            if lim.decel != lim.amax:
+                lim = Limits(lim.vmax, lim.amax, lim.jmax)  # Ruckig's: one per sign
+            at = rng.uniform(-1, 1) * lim.amax * 0.999
+            if abs(vt - at * abs(at) / (2.0 * lim.jmax)) > 0.999 * lim.vmax:
+                continue  # reachable only through a speed above vmax: refused
         forward = target >= start.p
         if family == "asymmetric" and (start.v * (1 if forward else -1) < 0
                                        or stop_velocity(start.v, start.a, lim.jmax)
@@ -103,7 +111,7 @@ def run(args: tuple[int, int, int]) -> dict:
             continue  # a reversal: Ruckig's per-sign limits are not ours
         out["cases"] += 1
         try:
-            traj = plan_move(start, target, lim, target_velocity=vt)
+            traj = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at)
             if family == "replan":
                 p, v, a, _ = traj.at(rng.uniform(0, traj.duration))
                 start = State(p, v, a)
@@ -113,7 +121,7 @@ def run(args: tuple[int, int, int]) -> dict:
             why = " ".join(str(err).split()[:3])
             out["why"][why] = out["why"].get(why, 0) + 1
             continue
-        if not _end_ok(traj, target, vt, lim):
+        if not _end_ok(traj, target, vt, lim, at):
             out["end"] += 1
         if not _limits_ok(traj, lim):
             out["limits"] += 1
@@ -123,7 +131,7 @@ def run(args: tuple[int, int, int]) -> dict:
                 out["reverses"] += 1  # it overshoots and comes back: per-sign limits differ
                 continue
         expected = oracle.move([(start.p, start.v, start.a)], [target], [lim], [forward],
-                               target_velocities=[vt])  # fmt: skip
+                               target_velocities=[vt], target_accelerations=[at])  # fmt: skip
         if math.isnan(expected):
             out["oracle_none"] += 1
             continue

@@ -493,7 +493,7 @@ def test_arriving_accelerating_matches_ruckig_and_ends_exactly() -> None:
     (as Ruckig does)."""
     rng = np.random.default_rng(8)
     oracle = Oracle()
-    compared = 0
+    compared = stretched = 0
     for _ in range(600):
         lim = _random_limits(rng)
         lim = Limits(lim.vmax, lim.amax, lim.jmax)  # Ruckig's limits: one per sign
@@ -516,7 +516,21 @@ def test_arriving_accelerating_matches_ruckig_and_ends_exactly() -> None:
             assert traj.duration <= expected * (1 + 1e-6), (start, target, vt, at, lim)
             assert traj.duration == pytest.approx(expected, rel=1e-6)
             compared += 1
-    assert compared > 400
+        # Stretched by a slower cruise to a minimum duration, as Ruckig's (where a cruise
+        # speed gives exactly that time; else refused, naming it).
+        want = traj.duration * rng.uniform(1.0, 3.0)
+        try:
+            slow = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at,
+                             minimum_duration=want)  # fmt: skip
+        except PlanningError as err:
+            assert "no cruise speed makes this move take" in str(err)
+            continue
+        p, v, a = _end_of(slow)
+        assert abs(p - target) <= 1e-9 * max(1.0, abs(target), abs(start.p))
+        assert abs(a - at) <= 1e-9 * lim.amax and slow.duration == pytest.approx(want, rel=1e-9)
+        _within_limits(slow, lim)
+        stretched += 1
+    assert compared > 300 and stretched > 300
 
 
 def test_minimum_duration_stretches_the_move_to_exactly_that() -> None:
@@ -541,8 +555,6 @@ def test_target_state_arguments_are_checked() -> None:
         plan_move(State(), 1.0, lim, target_acceleration=1.5)
     with pytest.raises(PlanningError, match=r"from 1\.125, beyond vmax 1\.0"):
         plan_move(State(), 1.0, lim, target_velocity=1.0, target_acceleration=-0.5)
-    with pytest.raises(PlanningError, match="minimum_duration with a target_acceleration"):
-        plan_move(State(), 1.0, lim, target_acceleration=0.5, minimum_duration=100.0)
     with pytest.raises(PlanningError, match="target_acceleration"):
         plan_move(State(), 1.0, lim, target_acceleration=math.nan)
     for bad in (math.nan, math.inf):

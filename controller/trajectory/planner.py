@@ -161,7 +161,11 @@ class _MoveSolver:
         the same time and distance), so that its peak is the one next to the cruise.
         """
         d1, t1, peak1 = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)
-        d2, t2, peak2 = transition_extent(self.v_end, 0.0, vp, 1.0, self.dmax, 1.0)
+        if self.a_end == 0.0:
+            d2, t2, peak2 = transition_extent(self.v_end, 0.0, vp, 1.0, self.dmax, 1.0)
+        else:  # backwards in time a is the same, v and jerk turn: mirrored, (v_end, -a_end)
+            low = min(1.0, self.dmax)  # the one limit of a transition to a moving end
+            d2, t2, peak2 = transition_extent(self.v_end, -self.a_end, vp, 1.0, low, low)
         cruise = (self.d - d1 - d2) / vp
         return t1 + t2 + cruise, -(0.5 * (peak1 + peak2) + cruise) / abs(vp)
 
@@ -599,10 +603,7 @@ def plan_move(start: State, target: float, limits: Limits, target_velocity: floa
         raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
     if wanted <= traj.duration:
         return traj
-    if a_end != 0.0:
-        raise PlanningError("minimum_duration with a target_acceleration other than 0 is not "
-                            "supported")  # fmt: skip
-    return _stretched(start, target, limits, wanted, v_end)
+    return _stretched(start, target, limits, wanted, v_end, a_end)
 
 
 def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
@@ -625,14 +626,14 @@ def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
 
 
 def _stretched(start: State, target: float, limits: Limits, total_s: float,
-               v_end: float = 0.0) -> Trajectory:  # fmt: skip
+               v_end: float = 0.0, a_end: float = 0.0) -> Trajectory:  # fmt: skip
     """A move to ``target`` that takes ``total_s`` (>= its least time), by a slower cruise.
 
     Lowering the cruise speed lengthens the move continuously. Where no cruise speed gives
     exactly ``total_s`` (a move that is nearly a plain stop), the axis arrives early and rests
     (a move that must arrive moving cannot: refused).
     """
-    n, solver = _solver(start, target, limits, v_end)
+    n, solver = _solver(start, target, limits, v_end, a_end)
     origin = (start.p, start.v, start.a)
     want = total_s / n.t
     sign = solver.direction()
@@ -642,12 +643,13 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
         if speed is not None:
             best = solver.cruise_move(sign * speed)
     if best is None or abs(duration(best) - want) > 1e-9 * want:
-        if v_end != 0.0:
+        if v_end != 0.0 or a_end != 0.0:
             raise PlanningError(f"no cruise speed makes this move take {total_s:.6g} s and "
-                                f"arrive at {v_end:g}/s")  # fmt: skip
+                                f"arrive at {v_end:g}/s, {a_end:g}/s^2")  # fmt: skip
         best = solver.solve()
         best.append((want - duration(best), 0.0))
-    return _bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a))
+    return _bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a,
+                               end_a=a_end))  # fmt: skip
 
 
 def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None:
