@@ -779,6 +779,41 @@ def test_phase_sync_from_rest_is_a_straight_line_in_ruckigs_time() -> None:
         assert compared > 100  # Ruckig finds a line for most of them
 
 
+def test_phase_sync_replanned_along_the_line_stays_on_it() -> None:
+    """A coordinated move replanned from a state on a straight-line move (the axes moving
+    along the line), to a new point on the same line: phase-synchronized again, still on
+    the line, in Ruckig's phase-synchronized time."""
+    rng = np.random.default_rng(2027)
+    oracle = Oracle(3)
+    compared = 0
+    for _ in range(200):
+        limits = [_random_limits(rng) for _ in range(3)]
+        starts = [State(float(rng.normal() * 5)) for _ in range(3)]
+        d = np.array([_distance(rng) for _ in range(3)])
+        first = plan_sync(starts, [s.p + di for s, di in zip(starts, d, strict=True)], limits)
+        t = rng.uniform(0.0, first[0].duration)
+        moving = [State(*traj.at(t)[:3]) for traj in first]
+        scale = rng.choice([-0.5, 0.3, 1.0, 2.0])  # back, short, the same end, beyond it
+        targets = [s.p + scale * di for s, di in zip(starts, d, strict=True)]
+        assert sync_mode(moving, "phase", targets) == "phase"
+        trajs = plan_sync(moving, targets, limits)
+        assert len({round(tr.duration, 9) for tr in trajs}) == 1
+        ts = np.linspace(0.0, trajs[0].duration, 401)
+        path = np.array([tr.sample(ts)[0] for tr in trajs]).T - [s.p for s in starts]
+        off = np.max(np.linalg.norm(path - np.outer(path @ d / (d @ d), d), axis=1))
+        assert off <= 1e-9 * float(np.linalg.norm(d)), off  # on the line, to 1e-9
+        for traj, lim, target in zip(trajs, limits, targets, strict=True):
+            check_profile(traj, lim, target=target, points=401)
+        theirs = oracle.move([(s.p, s.v, s.a) for s in moving], targets, limits, phase=True)
+        if not math.isnan(theirs) and oracle.straight([s.p for s in moving], targets):
+            assert trajs[0].duration == pytest.approx(theirs, rel=1e-6)
+            compared += 1
+    assert compared > 40  # from a moving state Ruckig often keeps to time synchronization
+    # Off the line (one axis moving across it): time synchronization.
+    across = [State(0.0, 0.5), State(0.0, 0.0)]
+    assert sync_mode(across, "phase", [0.0, 4.0]) == "time"
+
+
 def test_phase_sync_needs_rest_and_time_sync_is_the_fallback() -> None:
     lim = Limits(1.0, 1.0, 1.0)
     moving = [State(0.0, 0.5), State(0.0)]

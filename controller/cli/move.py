@@ -46,8 +46,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         "coordinated move (all start and arrive together)")  # fmt: skip
     p.add_argument("--relative", action="store_true", help="TARGET is relative to the position")
     p.add_argument("--sync", choices=("phase", "time"), default="phase",
-                   help="coordinated moves: phase (from rest, a straight line; the default) or "
-                        "time (each axis its own profile, arriving together)")  # fmt: skip
+                   help="coordinated moves: phase (a straight line, from rest or moving "
+                        "along it; the default) or time (each axis its own profile, arriving "
+                        "together)")  # fmt: skip
     add_limit_options(p)
     _common(p)
     p.set_defaults(func=_do_move)

@@ -690,14 +690,45 @@ def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None
 SYNC_MODES = ("phase", "time")
 
 
-def sync_mode(starts: Sequence[State], sync: str = "phase") -> str:
+# Start velocities and accelerations along the line to within this (relative): a replan
+# from a state on a straight-line move is on it to rounding.
+_ON_LINE = 1e-12
+
+
+def sync_mode(starts: Sequence[State], sync: str = "phase",
+              targets: Sequence[float] | None = None) -> str:  # fmt: skip
     """The synchronization ``plan_sync`` gives these starts: "phase" (one normalized profile,
-    a straight line) needs every axis at rest; otherwise "time" (each axis its own profile,
-    all arriving together)."""
+    a straight line) needs every axis at rest, or (given the ``targets``) moving along the
+    line to them; otherwise "time" (each axis its own profile, all arriving together)."""
     if sync not in SYNC_MODES:
         raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)}, got {sync!r}")
-    at_rest = all(_check_state(s).v == 0.0 and _check_state(s).a == 0.0 for s in starts)
-    return "phase" if sync == "phase" and at_rest else "time"
+    if sync != "phase":
+        return "time"
+    states = [_check_state(s) for s in starts]
+    if all(s.v == 0.0 and s.a == 0.0 for s in states):
+        return "phase"
+    if targets is None or len(targets) != len(states):
+        return "time"
+    return "phase" if _along_line(states, list(targets)) is not None else "time"
+
+
+def _along_line(states: list[State], targets: list[float]) -> tuple[float, float] | None:
+    """(u_v, u_a) if every axis moves along the line to the targets, v_i = d_i u_v and
+    a_i = d_i u_a with d_i = target_i - p_i (an axis that does not move stands still)."""
+    d = [t - s.p for s, t in zip(states, targets, strict=True)]
+    lead = max(range(len(d)), key=lambda i: abs(d[i]))
+    if d[lead] == 0.0:
+        return None
+    u_v, u_a = states[lead].v / d[lead], states[lead].a / d[lead]
+    v_scale = max(abs(s.v) for s in states)
+    a_scale = max(abs(s.a) for s in states)
+    for s, di, target in zip(states, d, targets, strict=True):
+        # d_i carries the rounding of the positions it is the difference of.
+        rounding = _POSITION_ULPS * 2.0**-52 * max(abs(s.p), abs(target), abs(di))
+        if (abs(s.v - di * u_v) > _ON_LINE * v_scale + rounding * abs(u_v)
+                or abs(s.a - di * u_a) > _ON_LINE * a_scale + rounding * abs(u_a)):  # fmt: skip
+            return None
+    return u_v, u_a
 
 
 def plan_sync(
@@ -709,9 +740,10 @@ def plan_sync(
     """Moves for several axes that start together and arrive together at the earliest time.
 
     ``limits`` is one Limits for all axes or one per axis; each axis keeps its own.
-    ``sync="phase"`` (from rest): every axis follows one normalized profile, so the path is
-    the straight segment from start to target; ``"time"`` (and phase from a moving start,
-    see ``sync_mode``): the faster axes are stretched by a slower cruise.
+    ``sync="phase"`` (from rest, or moving along the line to the targets): every axis
+    follows one normalized profile, so the path is the straight segment from start to
+    target; ``"time"`` (and phase from a start moving off the line, see ``sync_mode``): the
+    faster axes are stretched by a slower cruise.
 
     >>> x, y = plan_sync([State(0.0), State(0.0)], [3.0, 4.0], Limits(1.0, 1.0, 1.0))
     >>> [round(p / x.at(1.0)[0], 9) for p in (x.at(1.0)[0], y.at(1.0)[0])]
@@ -724,7 +756,7 @@ def plan_sync(
         raise PlanningError(f"{len(starts)} axes but {len(per_axis)} limits")
     states = [_check_state(s) for s in starts]
     ends = [check_number("target", t) for t in targets]
-    if sync_mode(states, sync) == "phase":
+    if sync_mode(states, sync, ends) == "phase":
         return _phase_sync(states, ends, [_check_limits(lim) for lim in per_axis])
     fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
     total_s = max((t.duration for t in fastest), default=0.0)
@@ -740,20 +772,22 @@ def plan_sync(
 def _phase_sync(
     starts: list[State], targets: list[float], limits: list[Limits]
 ) -> list[Trajectory]:
-    """Straight-line moves from rest: axis i at p_i + d_i u(t), with u going from 0 to 1 under
-    the tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
-    for every axis, so amax and dmax map one to one)."""
+    """Straight-line moves: axis i at p_i + d_i u(t), with u going from 0 to 1 under the
+    tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
+    for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
+    along the line: see ``sync_mode``)."""
     d = [t - s.p for s, t in zip(starts, targets, strict=True)]
     moving = [(abs(di), lim) for di, lim in zip(d, limits, strict=True) if di != 0.0]
     if not moving:
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
     u_limits = Limits(*(min(getattr(lim, name) / m for m, lim in moving)
                         for name in ("vmax", "amax", "jmax", "decel")))  # fmt: skip
-    _, pieces = _move_pieces(State(0.0), 1.0, u_limits)
+    u_v, u_a = _along_line(starts, targets) or (0.0, 0.0)
+    _, pieces = _move_pieces(State(0.0, u_v, u_a), 1.0, u_limits)
     return [
         _bounded(
             Trajectory(
-                (s.p, 0.0, 0.0),
+                (s.p, s.v, s.a),
                 [(t, j * di) for t, j in pieces],
                 end_p=target,
                 end_v=0.0,
