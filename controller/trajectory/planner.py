@@ -638,10 +638,14 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
     want = total_s / n.t
     sign = solver.direction()
     best: Pieces | None = None
-    if sign != 0.0:
-        speed = _cruise_speed(solver, sign, want - duration(solver.brake))
+    # Toward the target first; arriving moving, a cruise the other way (out and back) may be
+    # the one that can take that long.
+    for s in (sign, -sign) if sign != 0.0 else ():
+        speed = _cruise_speed(solver, s, want - duration(solver.brake))
         if speed is not None:
-            best = solver.cruise_move(sign * speed)
+            best = solver.cruise_move(s * speed)
+            if best is not None and abs(duration(best) - want) <= 1e-9 * want:
+                break
     if best is None or abs(duration(best) - want) > 1e-9 * want:
         if v_end != 0.0 or a_end != 0.0:
             raise PlanningError(f"no cruise speed makes this move take {total_s:.6g} s and "
