@@ -202,7 +202,8 @@ class _MoveSolver:
 
     def pushed_miss(self, push: Pieces, tau: float, shape: float = 0.0) -> float:
         """How far ``pushed(push, tau, shape)`` ends from the target (its distance minus d;
-        NaN where that shape cannot reach the end state)."""
+        NaN where that shape cannot reach the end state; whether it passes vmax on the way
+        is for the landing to check, so that the miss is continuous across that edge)."""
         p, v, a = 0.0, self.v, self.a
         for t, j in push:
             step = min(t, tau)
@@ -213,9 +214,7 @@ class _MoveSolver:
         if shape == 0.0:
             return p + self._to_end_distance(v, a) - self.d
         tail = self._end_shaped(v, a, shape)
-        if tail is None or _peak_speed(tail, v, a) > self.vmax * (1.0 + 1e-12):
-            return math.nan
-        return integrate(tail, p, v, a)[0] - self.d
+        return math.nan if tail is None else integrate(tail, p, v, a)[0] - self.d
 
     def direction(self) -> float:
         """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on
@@ -318,8 +317,8 @@ class _MoveSolver:
     def _push_on(self, sign: float) -> Pieces:
         """The push for a target with an acceleration of its own: on past where a stop
         would pass vmax (the move ends before it stops), at full jerk to the limit and held
-        there until the speed reaches vmax. ``pushed_miss`` refuses (NaN) a transition to
-        the end that would pass vmax."""
+        there until the speed reaches vmax. A landing whose transition to the end would
+        pass vmax is refused (``_landings``)."""
         push = self._push(sign)
         _, v, a = integrate(push, 0.0, self.v, self.a)
         limit = 1.0 if sign * v >= 0.0 else min(1.0, self.dmax)
@@ -402,7 +401,10 @@ class _MoveSolver:
             if (f_lo < 0.0) != (f_hi < 0.0) or f_lo == 0.0:
                 tau = _illinois(f, lo, hi, scale)
                 if abs(f(tau)) <= _END_TOL * max(scale, 1e-300) * 10.0:
-                    landings.append(self.pushed(push, tau, shape))
+                    pieces = self.pushed(push, tau, shape)
+                    if _peak_speed(pieces, self.v, self.a) > self.vmax * (1.0 + 1e-12):
+                        continue  # lands, but passes vmax on the way
+                    landings.append(pieces)
                     if self.a_end == 0.0:
                         break
         return landings
