@@ -70,6 +70,11 @@ class _Normalized:
         self.vmax = limits.vmax / self.v
         self.dmax = limits.decel / limits.amax
 
+    @property
+    def holds(self) -> tuple[float, float]:
+        """The accelerations a hold keeps, in user units: amax and dmax."""
+        return (self.a, self.a * self.dmax)
+
     def to_user(self, pieces: Pieces) -> Pieces:
         """``pieces`` in user units, rounding noise dropped and pieces of one jerk joined."""
         out: Pieces = []
@@ -395,14 +400,20 @@ class _MoveSolver:
             ts = _between(sorted({*ts, *self._shape_breaks(push)}))
         samples = [(t, f(t)) for t in ts]
         landings = []
+        # vmax, or where a start beyond it (braked back inside) is and reaches anyway
+        speed_bound = max(self.vmax, abs(self.v), abs(stop_velocity(self.v, self.a, 1.0)))
+        speed_bound *= 1.0 + 1e-12
         for (lo, f_lo), (hi, f_hi) in itertools.pairwise(_with_edges(f, samples)):
             if math.isnan(f_lo) or math.isnan(f_hi):
                 continue
             if (f_lo < 0.0) != (f_hi < 0.0) or f_lo == 0.0:
                 tau = _illinois(f, lo, hi, scale)
-                if abs(f(tau)) <= _END_TOL * max(scale, 1e-300) * 10.0:
+                # The end is as exact as the positions the move passes through: a move that
+                # runs far out and back lands to the rounding of how far it ran.
+                ran = abs(integrate(_truncate(push, tau), 0.0, self.v, self.a)[0])
+                if abs(f(tau)) <= _END_TOL * max(10.0 * scale, ran, 1e-300):
                     pieces = self.pushed(push, tau, shape)
-                    if _peak_speed(pieces, self.v, self.a) > self.vmax * (1.0 + 1e-12):
+                    if _peak_speed(pieces, self.v, self.a) > speed_bound:
                         continue  # lands, but passes vmax on the way
                     landings.append(pieces)
                     if self.a_end == 0.0:
@@ -597,7 +608,8 @@ def plan_move(start: State, target: float, limits: Limits, target_velocity: floa
     else:
         n, pieces = _move_pieces(start, target, limits, v_end, a_end)
         traj = _bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
-                                   end_v=v_end, a_scale=n.a, end_a=a_end))  # fmt: skip
+                                   end_v=v_end, a_scale=n.a, end_a=a_end,
+                                   holds=n.holds))  # fmt: skip
     if minimum_duration is None:
         return traj
     wanted = check_number("minimum_duration", minimum_duration)
@@ -623,7 +635,13 @@ def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
     n = _normalized(start, limits)
     pieces = transition(start.v / n.v, start.a / n.a, velocity / n.v, 1.0, 1.0, n.dmax)
     return _bounded(
-        Trajectory((start.p, start.v, start.a), n.to_user(pieces), end_v=velocity, a_scale=n.a)
+        Trajectory(
+            (start.p, start.v, start.a),
+            n.to_user(pieces),
+            end_v=velocity,
+            a_scale=n.a,
+            holds=n.holds,
+        )
     )
 
 
@@ -655,7 +673,7 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
         best = solver.solve()
         best.append((want - duration(best), 0.0))
     return _bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a,
-                               end_a=a_end))  # fmt: skip
+                               end_a=a_end, holds=n.holds))  # fmt: skip
 
 
 def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None:

@@ -50,15 +50,20 @@ class Trajectory:
         end_v: float | None = None,
         a_scale: float = 0.0,
         end_a: float = 0.0,
+        holds: tuple[float, ...] = (),
     ) -> None:
         """Chain ``pieces`` of (duration_s, jerk) from ``start`` = (p, v, a).
 
         ``end_p``, ``end_v`` and ``end_a`` pin the final state exactly (the planner's target);
         they differ from the integrated state only by rounding. ``a_scale`` is the
         acceleration limit, the scale of that rounding. After the end the trajectory goes on
-        at ``end_a`` (constant velocity when it is 0, as every move to rest).
+        at ``end_a`` (constant velocity when it is 0, as every move to rest). ``holds``: the
+        accelerations (> 0) a piece without jerk holds, the limits: an acceleration a ramp
+        leaves within rounding of one is taken as it (a long hold would integrate the
+        rounding of a ramp from a far larger acceleration).
         """
         a_dust = A_DUST * a_scale
+        hold_dust = A_DUST * max(holds, default=0.0)  # a ramp from the largest leaves that
         p, v, a = start
         t = 0.0
         # Flat lists, not Segment records: at() reads them every cycle, and building seven
@@ -72,6 +77,10 @@ class Trajectory:
         for duration, jerk in pieces:
             if duration <= 0.0:
                 continue
+            if jerk == 0.0 and a != 0.0:
+                for level in holds:
+                    if abs(abs(a) - level) <= hold_dust:
+                        a = math.copysign(level, a)
             t0.append(t)
             ps.append(p)
             vs.append(v)
