@@ -533,6 +533,36 @@ def test_arriving_accelerating_matches_ruckig_and_ends_exactly() -> None:
     assert compared > 300 and stretched > 300
 
 
+# Moves arriving moving that run far out and back (a fast start away from a target almost
+# where it is, to arrive fast the other way; one braking from beyond amax): each was refused,
+# "no profile reaches the target", its landing judged against the target's distance and not
+# against how far the move ran.
+FAR_OUT_AND_BACK = [
+    (State(0.004861145801457095, 320.8343069207108, -0.07517798782597918), 0.004717136280543793,
+     -421.0083303959669, Limits(971.1724925542082, 0.1152123333120985, 0.2689751884436843)),
+    (State(0.08534091944714145, 0.18797623512291123, 1.220594828216246), 0.2944355509198259,
+     -0.03938351203074923, Limits(0.32592588885525625, 1.0592007565130015, 4.602861035211237)),
+    (State(2.069732220393747, 329.62754779439393, 0.0043956132844500855), 2.069879768443895,
+     103.65029573643986, Limits(481.88907248112497, 0.004819401737403577, 0.003088309872263827,
+                                0.008354529914777215)),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("start", "target", "vt", "lim"), FAR_OUT_AND_BACK)
+def test_moves_that_run_far_out_and_back_arriving_moving_are_planned(start, target, vt, lim):
+    traj = plan_move(start, target, lim, target_velocity=vt)
+    p, v, a = _end_of(traj)
+    ran = max(abs(s.p) for s in traj.segments)
+    assert abs(p - target) <= 1e-9 * max(1.0, abs(target), ran)
+    assert abs(v - vt) <= 1e-9 * max(lim.vmax, abs(start.v)) and abs(a) <= 1e-9 * lim.amax
+    reach = max(lim.vmax, abs(stop_velocity(start.v, start.a, lim.jmax)))
+    assert np.max(np.abs(traj.sample(np.linspace(0, traj.duration, 4001))[1])) <= reach * 1.000001
+    if lim.decel == lim.amax:  # Ruckig limits per sign, not speeding up / slowing down
+        expected = Oracle().move([(start.p, start.v, start.a)], [target], [lim],
+                                 target_velocities=[vt])  # fmt: skip
+        assert traj.duration <= expected * (1 + 1e-6)  # faster from beyond amax (#2)
+
+
 def test_minimum_duration_stretches_the_move_to_exactly_that() -> None:
     rng = np.random.default_rng(8)
     for _ in range(500):
