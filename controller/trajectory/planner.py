@@ -288,8 +288,14 @@ class _MoveSolver:
             if f_lo > tol:
                 return None
         # A first guess as for a move from rest over what the slowest peak leaves: a peak
-        # speed u from rest and back covers 2 u**1.5.
-        speed = min(lo + (0.5 * abs(f_lo)) ** (2.0 / 3.0), hi)
+        # speed u from rest and back covers 2 u**1.5, or u (1 + u) once amax = 1 is held.
+        rest = abs(f_lo)
+        extra = (
+            (0.5 * rest) ** (2.0 / 3.0)
+            if rest <= 2.0
+            else 0.5 * (math.sqrt(1.0 + 4.0 * rest) - 1.0)
+        )
+        speed = min(lo + extra, hi)
         for _ in range(_ROOT_ITERATIONS):
             f, slope = miss(speed)
             if abs(f) <= tol:
