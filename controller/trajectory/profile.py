@@ -63,7 +63,6 @@ class Trajectory:
         rounding of a ramp from a far larger acceleration).
         """
         a_dust = A_DUST * a_scale
-        hold_dust = A_DUST * max(holds, default=0.0)  # a ramp from the largest leaves that
         p, v, a = start
         t = 0.0
         # Flat lists, not Segment records: at() reads them every cycle, and building seven
@@ -77,7 +76,8 @@ class Trajectory:
         for duration, jerk in pieces:
             if duration <= 0.0:
                 continue
-            if jerk == 0.0 and a != 0.0:
+            if jerk == 0.0 and a != 0.0 and holds:
+                hold_dust = A_DUST * max(holds)  # a ramp from the largest leaves that
                 for level in holds:
                     if abs(abs(a) - level) <= hold_dust:
                         a = math.copysign(level, a)
