@@ -577,6 +577,38 @@ def test_minimum_duration_stretches_the_move_to_exactly_that() -> None:
         assert plan_move(start, target, lim, minimum_duration=fastest / 2).duration == fastest
 
 
+def test_minimum_duration_arriving_moving_takes_exactly_that() -> None:
+    """Arriving moving the axis cannot wait at the end: a cruise speed (either way; a scan of
+    the speeds where the time is not monotone in it) makes the move take exactly that long,
+    as Ruckig's; where none does it is refused, naming the time (a few in a hundred)."""
+    rng = np.random.default_rng(12)
+    oracle = Oracle()
+    planned = refused = 0
+    for _ in range(500):
+        lim = _random_limits(rng)
+        lim = Limits(lim.vmax, lim.amax, lim.jmax)
+        start = _inside_start(rng, lim)
+        target = start.p + _distance(rng)
+        vt = rng.uniform(-1, 1) * lim.vmax * 0.999
+        wanted = plan_move(start, target, lim, target_velocity=vt).duration * rng.uniform(1, 3)
+        try:
+            traj = plan_move(start, target, lim, target_velocity=vt, minimum_duration=wanted)
+        except PlanningError as err:
+            assert "no cruise speed makes this move take" in str(err)
+            refused += 1
+            continue
+        planned += 1
+        assert traj.duration == pytest.approx(wanted, rel=1e-9)
+        p, v, a = _end_of(traj)
+        assert abs(p - target) <= 1e-9 * max(1.0, abs(target), abs(start.p))
+        assert abs(v - vt) <= 1e-9 * lim.vmax and abs(a) <= 1e-9 * lim.amax
+        _within_limits(traj, lim)
+        expected = oracle.move([(start.p, start.v, start.a)], [target], [lim],
+                               target_velocities=[vt], minimum_duration=wanted)  # fmt: skip
+        assert math.isnan(expected) or traj.duration == pytest.approx(expected, rel=1e-6)
+    assert refused <= 0.05 * (planned + refused), (planned, refused)
+
+
 def test_target_state_arguments_are_checked() -> None:
     lim = Limits(1.0, 1.0, 1.0)
     with pytest.raises(PlanningError, match=r"target_velocity 2\.0 exceeds vmax 1\.0"):

@@ -684,37 +684,61 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
 
 def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None:
     """The cruise speed (> 0, in direction ``sign``) at which ``solver``'s cruise form takes
-    ``want``, or None if none does. The time falls as the speed rises: halve the speed from
-    vmax until the move is slow enough, then Newton's method from there (the time is convex
-    in the speed, so the steps approach from below), kept inside the bracket."""
+    ``want``, or None if none does. Mostly the time falls as the speed rises: halve the speed
+    from vmax until the move is slow enough, then solve between the two. Arriving moving it
+    need not (a slower cruise can mean shorter transitions), nor can every speed cruise: then
+    a scan of the speeds, for a pair that both cruise and take more and less than ``want``."""
 
     def miss(speed: float) -> tuple[float, float]:
         took, slope = solver.cruise_time(sign * speed)
         return took - want, slope
 
+    def fits(speed: float) -> bool:
+        return solver.cruise_move(sign * speed) is not None
+
     hi = solver.vmax
-    if miss(hi)[0] >= 0.0:
-        return hi if solver.cruise_move(sign * hi) is not None else None
-    lo = hi
-    while (found := miss(lo))[0] < 0.0:
-        hi, lo = lo, 0.5 * lo
-        if lo < 1e-12 * solver.vmax:
-            return None  # no speed is slow enough: a cruise cannot make it take that long
-    speed, (f, slope) = lo, found
-    tol = 1e-13 * want
+    f_hi = miss(hi)[0]
+    if f_hi >= 0.0:
+        if fits(hi):
+            return hi
+    else:
+        lo = hi
+        while miss(lo)[0] < 0.0 and lo >= 1e-12 * solver.vmax:
+            hi, lo = lo, 0.5 * lo
+        if lo >= 1e-12 * solver.vmax:
+            speed = _solve_bracketed(miss, lo, hi, 1e-13 * want)
+            if fits(speed):
+                return speed
+    speeds = [solver.vmax * 10.0 ** (-12.0 * k / _LANDING_SCAN) for k in range(_LANDING_SCAN + 1)]
+    scanned = [(u, miss(u)[0]) for u in speeds if fits(u)]
+    for (u_hi, f_a), (u_lo, f_b) in itertools.pairwise(scanned):
+        if (f_a < 0.0) != (f_b < 0.0):
+            speed = _solve_bracketed(miss, u_lo, u_hi, 1e-13 * want)
+            if fits(speed):
+                return speed
+    return None
+
+
+def _solve_bracketed(
+    miss: Callable[[float], tuple[float, float]], lo: float, hi: float, tol: float
+) -> float:
+    """A root of ``miss`` (value, slope) between ``lo`` and ``hi``, where its value changes
+    sign: Newton's method kept inside the shrinking bracket, bisection where it would leave."""
+    speed, (f, slope) = lo, miss(lo)
+    f_lo = f
     for _ in range(_ROOT_ITERATIONS):
         if abs(f) <= tol:
             break
-        if f > 0.0:
+        if (f < 0.0) == (f_lo < 0.0):
             lo = speed
         else:
             hi = speed
-        step = speed - f / slope if slope < 0.0 else 0.5 * (lo + hi)
+        step = speed - f / slope if slope != 0.0 else 0.5 * (lo + hi)
         speed = step if lo < step < hi else 0.5 * (lo + hi)
         if hi - lo <= 4e-16 * hi:
             break
         f, slope = miss(speed)
-    return speed if solver.cruise_move(sign * speed) is not None else None
+    return speed
 
 
 SYNC_MODES = ("phase", "time")
