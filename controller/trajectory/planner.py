@@ -836,7 +836,8 @@ def _phase_sync(
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
     u_limits = Limits(*(min(getattr(lim, name) / m for m, lim in moving)
                         for name in ("vmax", "amax", "jmax", "decel")))  # fmt: skip
-    u_v, u_a = _along_line(starts, targets) or (0.0, 0.0)
+    at_rest = all(s.v == 0.0 and s.a == 0.0 for s in starts)
+    u_v, u_a = (0.0, 0.0) if at_rest else _along_line(starts, targets) or (0.0, 0.0)
     _, pieces = _move_pieces(State(0.0, u_v, u_a), 1.0, u_limits)
     return [
         _bounded(
