@@ -348,8 +348,8 @@ class _MoveSolver:
     def _solve_to_velocity(self, sign: float) -> Pieces:
         """Arriving moving, the distance is not monotone in the push: several pushes (in
         either direction) may land on the target. The least time of the cruise forms and of
-        the first landing push in each direction (with an end acceleration, followed by
-        either shape of the transition to the end)."""
+        the landing pushes in each direction (with an end acceleration, followed by each
+        shape of the transition to the end)."""
         candidates = []
         shapes = (0.0,) if self.a_end == 0.0 else (1.0, 2.0, -1.0, -2.0)
         for s in (sign, -sign):
@@ -359,8 +359,9 @@ class _MoveSolver:
             push = self._push(s) if self.a_end == 0.0 else self._push_on(s)
             for shape in shapes:
                 candidates += [[*self.brake, *landing] for landing in self._landings(push, shape)]
-        if not candidates:  # cannot happen: the cruise toward the target always lands
-            raise PlanningError("no profile reaches the target at the target velocity")
+        if not candidates:  # no cruise fits and no scanned push landed (rare)
+            raise PlanningError("no profile reaches the target at the target velocity and "
+                                "acceleration")  # fmt: skip
         return min(candidates, key=duration)
 
     def _shape_breaks(self, push: Pieces) -> list[float]:
@@ -386,7 +387,7 @@ class _MoveSolver:
             if j != 0.0:
                 local += [(x - a) / j for x in (0.0, a_end, -a_end)]
             breaks += [t_start + b for b in local if 0.0 < b < t]
-            v, a = v + t * (a + 0.5 * t * j), a + t * j
+            _, v, a = evaluate(0.0, v, a, j, t)
             t_start += t
         return breaks
 
@@ -442,7 +443,7 @@ def _peak_speed(pieces: Pieces, v: float, a: float) -> float:
     for t, j in pieces:
         if j != 0.0 and 0.0 < -a / j < t:
             top = max(top, abs(v - 0.5 * a * a / j))
-        v, a = v + t * (a + 0.5 * t * j), a + t * j
+        _, v, a = evaluate(0.0, v, a, j, t)
         top = max(top, abs(v))
     return top
 

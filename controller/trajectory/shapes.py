@@ -103,7 +103,7 @@ def transition_extent(
     j = s * jmax
     p, v, a = evaluate(0.0, v0, a0, first_jerk * j, first)
     if hold > 0.0:
-        p, v = p + hold * (v + 0.5 * hold * a), v + hold * a
+        p, v, a = evaluate(p, v, a, 0.0, hold)
     return evaluate(p, v, a, -j, fall)[0], first + hold + fall, fall * jmax
 
 
