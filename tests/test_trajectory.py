@@ -759,8 +759,12 @@ def test_hostile_limits_are_refused_or_planned_within_them(
     # The end is checked to 1e-9 for moves inside the limits of at least 1e-25 of the unit
     # (below that they are rounding noise, planned as a stop).
     exact_end = not absolute and v_stop <= vmax and distance > -25.0
+    # Arriving moving and accelerating: half the start's fractions (a state inside).
+    v_t, a_t = 0.5 * v_frac * vmax, 0.5 * a_frac * min(amax, dmax)
     plans = ((lambda: plan_move(start, target, lim), target if exact_end else None),
-             (lambda: plan_velocity(start, 0.0, lim), None))  # fmt: skip
+             (lambda: plan_velocity(start, 0.0, lim), None),
+             (lambda: plan_move(start, target, lim, target_velocity=v_t, target_acceleration=a_t),
+              None))  # fmt: skip
     for plan, end in plans:
         try:
             traj = plan()
