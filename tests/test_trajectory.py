@@ -563,6 +563,18 @@ def test_moves_that_run_far_out_and_back_arriving_moving_are_planned(start, targ
         assert traj.duration <= expected * (1 + 1e-6)  # faster from beyond amax (#2)
 
 
+def test_after_an_accelerating_end_positions_and_velocities_are_found_on_the_parabola() -> None:
+    traj = plan_move(State(), 2.0, Limits(2.0, 1.0, 1.0), target_velocity=0.5,
+                     target_acceleration=0.25)  # fmt: skip
+    end = traj.duration
+    p, v, a, j = traj.at(end + 2.0)
+    assert (p, v, a, j) == (pytest.approx(2.0 + 0.5 * 2 + 0.125 * 4), pytest.approx(1.0), 0.25, 0.0)
+    assert traj.sample(np.array([end + 2.0]))[:, 0] == pytest.approx([p, v, a, 0.0])
+    t = traj.time_at_position(p, after=end)
+    assert t == pytest.approx(end + 2.0)
+    assert traj.time_at_velocity(1.0) == pytest.approx(end + 2.0)
+
+
 def test_minimum_duration_stretches_the_move_to_exactly_that() -> None:
     rng = np.random.default_rng(8)
     for _ in range(500):
