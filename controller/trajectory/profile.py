@@ -125,7 +125,8 @@ class Trajectory:
         if t >= self.duration or not self._d:
             p, v, a = self._end
             dt = t - self.duration if t > self.duration else 0.0
-            return (p + dt * (v + 0.5 * dt * a), v + dt * a, a, 0.0)
+            p, v, a = evaluate(p, v, a, 0.0, dt)
+            return (p, v, a, 0.0)
         if t <= 0.0:
             return (self._p[0], self._v[0], self._a[0], 0.0)
         i = bisect.bisect_right(self._t0, t) - 1
