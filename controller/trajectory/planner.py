@@ -703,7 +703,9 @@ def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None
         if fits(hi):
             return hi
     else:
-        lo = hi
+        # The mean speed over the move: from rest, cruising at it takes longer than want
+        # (the transitions are slower than it), so it is a low end at once, mostly.
+        lo = min(hi, abs(solver.d) / want) if solver.d != 0.0 else hi
         while miss(lo)[0] < 0.0 and lo >= 1e-12 * solver.vmax:
             hi, lo = lo, 0.5 * lo
         if lo >= 1e-12 * solver.vmax:
