@@ -174,11 +174,15 @@ class _MoveSolver:
         cruise = (self.d - d1 - d2) / vp
         return t1 + t2 + cruise, -(0.5 * (peak1 + peak2) + cruise) / abs(vp)
 
+    def cruise_length(self, vp: float) -> float:
+        """How long ``cruise_move(vp)`` cruises (below 0: the transitions alone overshoot)."""
+        dist = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)[0]
+        return (self.d - dist - self._to_end_distance(vp, 0.0)) / vp if vp != 0.0 else 0.0
+
     def cruise_move(self, vp: float, rounding: bool = False) -> Pieces | None:
         """Transition to (vp, 0), cruise, transition to the end; None if the cruise would be
         shorter than 0 (``rounding``: it can be only by rounding, take it as 0)."""
-        dist = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)[0]
-        cruise = (self.d - dist - self._to_end_distance(vp, 0.0)) / vp if vp != 0.0 else 0.0
+        cruise = self.cruise_length(vp)
         if cruise < 0.0:
             if not rounding:
                 return None
@@ -695,7 +699,7 @@ def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None
         return took - want, slope
 
     def fits(speed: float) -> bool:
-        return solver.cruise_move(sign * speed) is not None
+        return solver.cruise_length(sign * speed) >= 0.0
 
     hi = solver.vmax
     f_hi = miss(hi)[0]
