@@ -50,6 +50,7 @@ def main(n: int = 20_000) -> None:
     sample = _times(lambda _: traj.sample(grid), range(200))
     rows = [("plan_move", ours, theirs), ("at(t)", at_ours, at_theirs)]
     rows += _sync_rows(rng, n // 5)
+    rows.append(_accelerating_row(rng, n // 50))
     print("| operation | ours median | ours p99 | Ruckig median | Ruckig p99 | ratio (median) |")
     print("|---|---|---|---|---|---|")
     for name, a, b in rows:
@@ -60,6 +61,29 @@ def main(n: int = 20_000) -> None:
         f"| sample(10,000 points) | {np.median(sample):.0f} us | "
         f"{np.percentile(sample, 99):.0f} us | | | |"
     )
+
+
+def _accelerating_row(rng: np.random.Generator, n: int) -> tuple[str, np.ndarray, np.ndarray]:
+    """plan_move to a moving, accelerating target state (the library's rare path: every
+    transition shape after each push is scanned) against Ruckig on the same inputs."""
+    lim = Limits(vmax=1.0, amax=2.0, jmax=10.0)
+    cases = [
+        tuple(float(x) for x in (rng.uniform(-0.9, 0.9), rng.uniform(-1, 1), rng.normal() * 3,
+                                 rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)))
+        for _ in range(n)
+    ]  # fmt: skip
+    otg, inp, out = Ruckig(1), InputParameter(1), RuckigTrajectory(1)
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1.0], [2.0], [10.0]
+
+    def ruckig_plan(c) -> None:
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [c[0]], [c[1]]
+        inp.target_position, inp.target_velocity, inp.target_acceleration = [c[2]], [c[3]], [c[4]]
+        otg.calculate(inp, out)
+
+    def ours(c) -> None:
+        plan_move(State(0.0, c[0], c[1]), c[2], lim, target_velocity=c[3], target_acceleration=c[4])
+
+    return "plan_move to (p, v, a != 0)", _times(ours, cases), _times(ruckig_plan, cases)
 
 
 def _sync_rows(rng: np.random.Generator, n: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
