@@ -355,7 +355,8 @@ class _MoveSolver:
         the landing pushes in each direction (with an end acceleration, followed by each
         shape of the transition to the end)."""
         candidates = []
-        shapes = (0.0,) if self.a_end == 0.0 else (1.0, 2.0, -1.0, -2.0)
+        # A peak below 0 (shape +-2) needs the end acceleration against the shape's sign.
+        shapes = (0.0,) if self.a_end == 0.0 else (1.0, -1.0, 2.0 if self.a_end < 0.0 else -2.0)
         for s in (sign, -sign):
             cruise = self.cruise_move(s * self.vmax)
             if cruise is not None:
@@ -408,7 +409,7 @@ class _MoveSolver:
         total = duration(push)
         ts = [total * k / _LANDING_SCAN for k in range(_LANDING_SCAN + 1)]
         if shape != 0.0:  # a shape may reach the end state on a window narrower than a step
-            ts = _between(sorted({*ts, *self._shape_breaks(push)}))
+            ts = _around(ts, self._shape_breaks(push))
         samples = [(t, f(t)) for t in ts]
         landings = []
         # vmax, or where a start beyond it (braked back inside) is and reaches anyway
@@ -432,12 +433,19 @@ class _MoveSolver:
         return landings
 
 
-def _between(ts: list[float]) -> list[float]:
-    """``ts`` (ascending) with the midpoint of each gap added."""
-    out = ts[:1]
-    for lo, hi in itertools.pairwise(ts):
-        out += [0.5 * (lo + hi), hi]
-    return out
+def _around(ts: list[float], breaks: list[float]) -> list[float]:
+    """The times ``ts`` and ``breaks`` in order, with a point halfway to each neighbour of
+    each break: a window that opens at a break and closes before the next point is seen."""
+    merged = sorted({*ts, *breaks})
+    extra = set()
+    breaks_set = set(breaks)
+    for i, t in enumerate(merged):
+        if t in breaks_set:
+            if i > 0:
+                extra.add(0.5 * (merged[i - 1] + t))
+            if i + 1 < len(merged):
+                extra.add(0.5 * (t + merged[i + 1]))
+    return sorted({*merged, *extra})
 
 
 def _peak_speed(pieces: Pieces, v: float, a: float) -> float:
