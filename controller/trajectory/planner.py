@@ -769,21 +769,26 @@ def sync_mode(starts: Sequence[State], sync: str = "phase",
     """The synchronization ``plan_sync`` gives these starts: "phase" (one normalized profile,
     a straight line) needs every axis at rest, or (given the ``targets``) moving along the
     line to them; otherwise "time" (each axis its own profile, all arriving together)."""
-    if sync not in SYNC_MODES:
-        raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)}, got {sync!r}")
-    if sync != "phase":
+    if _check_sync(sync) != "phase":
         return "time"
     states = [_check_state(s) for s in starts]
-    if all(s.v == 0.0 and s.a == 0.0 for s in states):
-        return "phase"
-    if targets is None or len(targets) != len(states):
-        return "time"
-    return "phase" if _along_line(states, list(targets)) is not None else "time"
+    if targets is not None and len(targets) == len(states):
+        return "phase" if _phase_start(states, list(targets)) is not None else "time"
+    return "phase" if all(s.v == 0.0 and s.a == 0.0 for s in states) else "time"
 
 
-def _along_line(states: list[State], targets: list[float]) -> tuple[float, float] | None:
-    """(u_v, u_a) if every axis moves along the line to the targets, v_i = d_i u_v and
+def _check_sync(sync: str) -> str:
+    if sync not in SYNC_MODES:
+        raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)}, got {sync!r}")
+    return sync
+
+
+def _phase_start(states: list[State], targets: list[float]) -> tuple[float, float] | None:
+    """The normalized profile's start (u_v, u_a), or None if phase synchronization cannot
+    be: at rest (0, 0); moving along the line to the targets, v_i = d_i u_v and
     a_i = d_i u_a with d_i = target_i - p_i (an axis that does not move stands still)."""
+    if all(s.v == 0.0 and s.a == 0.0 for s in states):
+        return 0.0, 0.0
     d = [t - s.p for s, t in zip(states, targets, strict=True)]
     lead = max(range(len(d)), key=lambda i: abs(d[i]))
     if d[lead] == 0.0:
@@ -825,8 +830,10 @@ def plan_sync(
         raise PlanningError(f"{len(starts)} axes but {len(per_axis)} limits")
     states = [_check_state(s) for s in starts]
     ends = [check_number("target", t) for t in targets]
-    if sync_mode(states, sync, ends) == "phase":
-        return _phase_sync(states, ends, [_check_limits(lim) for lim in per_axis])
+    _check_sync(sync)
+    start = _phase_start(states, ends) if sync == "phase" else None
+    if start is not None:
+        return _phase_sync(states, ends, [_check_limits(lim) for lim in per_axis], start)
     fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
     total_s = max((t.duration for t in fastest), default=0.0)
     result = []
@@ -839,21 +846,19 @@ def plan_sync(
 
 
 def _phase_sync(
-    starts: list[State], targets: list[float], limits: list[Limits]
+    starts: list[State], targets: list[float], limits: list[Limits], u_start: tuple[float, float]
 ) -> list[Trajectory]:
     """Straight-line moves: axis i at p_i + d_i u(t), with u going from 0 to 1 under the
     tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
     for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
-    along the line: see ``sync_mode``)."""
+    along the line: ``u_start``, see ``_phase_start``)."""
     d = [t - s.p for s, t in zip(starts, targets, strict=True)]
     moving = [(abs(di), lim) for di, lim in zip(d, limits, strict=True) if di != 0.0]
     if not moving:
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
     u_limits = Limits(*(min(getattr(lim, name) / m for m, lim in moving)
                         for name in ("vmax", "amax", "jmax", "decel")))  # fmt: skip
-    at_rest = all(s.v == 0.0 and s.a == 0.0 for s in starts)
-    u_v, u_a = (0.0, 0.0) if at_rest else _along_line(starts, targets) or (0.0, 0.0)
-    _, pieces = _move_pieces(State(0.0, u_v, u_a), 1.0, u_limits)
+    _, pieces = _move_pieces(State(0.0, *u_start), 1.0, u_limits)
     return [
         _bounded(
             Trajectory(
