@@ -299,24 +299,7 @@ class _MoveSolver:
             if rest <= 2.0
             else 0.5 * (math.sqrt(1.0 + 4.0 * rest) - 1.0)
         )
-        speed = min(lo + extra, hi)
-        for _ in range(_ROOT_ITERATIONS):
-            f, slope = miss(speed)
-            if abs(f) <= tol:
-                break
-            if f < 0.0:
-                lo = speed
-            else:
-                hi = speed
-            if hi - lo <= 4e-16 * hi:
-                break
-            if slope == math.inf:  # a peak of 0 (at the bracket's low end): bisect
-                speed = 0.5 * (lo + hi)
-                continue
-            step = speed - f / slope
-            if abs(step - speed) <= 4e-16 * speed:
-                break  # rounding: what is left is below what the positions can say
-            speed = step if lo < step < hi else 0.5 * (lo + hi)
+        speed = _solve_bracketed(miss, lo, hi, tol, min(lo + extra, hi), below_at_lo=True)
         return self.cruise_move(sign * speed, rounding=True)
 
     def _push(self, sign: float) -> Pieces:
@@ -721,38 +704,49 @@ def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None
         while miss(lo)[0] < 0.0 and lo >= 1e-12 * solver.vmax:
             hi, lo = lo, 0.5 * lo
         if lo >= 1e-12 * solver.vmax:
-            speed = _solve_bracketed(miss, lo, hi, 1e-13 * want)
+            speed = _solve_bracketed(miss, lo, hi, 1e-13 * want, lo, below_at_lo=False)
             if fits(speed):
                 return speed
     speeds = [solver.vmax * 10.0 ** (-12.0 * k / _LANDING_SCAN) for k in range(_LANDING_SCAN + 1)]
     scanned = [(u, miss(u)[0]) for u in speeds if fits(u)]
     for (u_hi, f_a), (u_lo, f_b) in itertools.pairwise(scanned):
         if (f_a < 0.0) != (f_b < 0.0):
-            speed = _solve_bracketed(miss, u_lo, u_hi, 1e-13 * want)
+            speed = _solve_bracketed(miss, u_lo, u_hi, 1e-13 * want, u_lo, below_at_lo=f_b < 0.0)
             if fits(speed):
                 return speed
     return None
 
 
 def _solve_bracketed(
-    miss: Callable[[float], tuple[float, float]], lo: float, hi: float, tol: float
+    miss: Callable[[float], tuple[float, float]],
+    lo: float,
+    hi: float,
+    tol: float,
+    start: float,
+    below_at_lo: bool,
 ) -> float:
     """A root of ``miss`` (value, slope) between ``lo`` and ``hi``, where its value changes
-    sign: Newton's method kept inside the shrinking bracket, bisection where it would leave."""
-    speed, (f, slope) = lo, miss(lo)
-    f_lo = f
+    sign (``below_at_lo``: it is below 0 at ``lo``), from ``start``: Newton's method kept
+    inside the shrinking bracket, bisection where it would leave it or the slope is no
+    help (0 or infinite)."""
+    speed = start
     for _ in range(_ROOT_ITERATIONS):
+        f, slope = miss(speed)
         if abs(f) <= tol:
             break
-        if (f < 0.0) == (f_lo < 0.0):
+        if (f < 0.0) == below_at_lo:
             lo = speed
         else:
             hi = speed
-        step = speed - f / slope if slope != 0.0 else 0.5 * (lo + hi)
-        speed = step if lo < step < hi else 0.5 * (lo + hi)
         if hi - lo <= 4e-16 * hi:
             break
-        f, slope = miss(speed)
+        if slope == 0.0 or math.isinf(slope):
+            speed = 0.5 * (lo + hi)
+            continue
+        step = speed - f / slope
+        if abs(step - speed) <= 4e-16 * speed:
+            break  # rounding: what is left is below what the values can say
+        speed = step if lo < step < hi else 0.5 * (lo + hi)
     return speed
 
 
