@@ -40,7 +40,7 @@ class Trajectory:
     1.0
     """
 
-    __slots__ = ("_a", "_d", "_end", "_j", "_p", "_segments", "_t0", "_v", "duration")
+    __slots__ = ("_end", "_rows", "_segments", "_t0", "duration")
 
     def __init__(
         self,
@@ -63,33 +63,26 @@ class Trajectory:
         rounding of a ramp from a far larger acceleration).
         """
         a_dust = A_DUST * a_scale
+        hold_dust = A_DUST * max(holds) if holds else 0.0  # a ramp from the largest leaves that
         p, v, a = start
         t = 0.0
-        # Flat lists, not Segment records: at() reads them every cycle, and building seven
-        # NamedTuples cost more than the rest of a plan (``segments`` builds them on demand).
+        # Flat rows (p, v, a, jerk, duration), not Segment records: at() reads them every
+        # cycle, and building NamedTuples cost more than the rest of a plan (``segments``
+        # builds them on demand); the start times apart, for bisect.
         t0: list[float] = []
-        ps: list[float] = []
-        vs: list[float] = []
-        accs: list[float] = []
-        js: list[float] = []
-        ds: list[float] = []
+        rows: list[tuple[float, float, float, float, float]] = []
         for duration, jerk in pieces:
             if duration <= 0.0:
                 continue
             if jerk == 0.0 and a != 0.0 and holds:
-                hold_dust = A_DUST * max(holds)  # a ramp from the largest leaves that
                 for level in holds:
                     if abs(abs(a) - level) <= hold_dust:
                         a = math.copysign(level, a)
             t0.append(t)
-            ps.append(p)
-            vs.append(v)
-            accs.append(a)
-            js.append(jerk)
-            ds.append(duration)
+            rows.append((p, v, a, jerk, duration))
             t += duration
             p, v, a = evaluate(p, v, a, jerk, duration)
-            if abs(a) <= a_dust:
+            if -a_dust <= a <= a_dust:
                 a = 0.0
         self.duration: float = t
         if end_p is not None:
@@ -97,21 +90,21 @@ class Trajectory:
         if end_v is not None:
             v = end_v
         self._end = (p, v, end_a)
-        self._t0, self._p, self._v, self._a, self._j, self._d = t0, ps, vs, accs, js, ds
+        self._t0, self._rows = t0, rows
         self._segments: tuple[Segment, ...] | None = None
 
     @property
     def segments(self) -> tuple[Segment, ...]:
         """The constant-jerk pieces, each with the state it starts from."""
         if self._segments is None:
-            self._segments = tuple(map(Segment, self._d, self._j, self._p, self._v, self._a))
+            self._segments = tuple(Segment(d, j, p, v, a) for p, v, a, j, d in self._rows)
         return self._segments
 
     @property
     def start(self) -> tuple[float, float, float]:
         """(p, v, a) at t = 0."""
-        if self._d:
-            return (self._p[0], self._v[0], self._a[0])
+        if self._rows:
+            return self._rows[0][:3]
         return self._end
 
     @property
@@ -122,23 +115,24 @@ class Trajectory:
     def at(self, t: float) -> tuple[float, float, float, float]:
         """(p, v, a, j) at trajectory time ``t``; the start before 0, the end acceleration
         (0 but for a target state that has one) held after."""
-        if t >= self.duration or not self._d:
+        if t >= self.duration or not self._rows:
             p, v, a = self._end
             dt = t - self.duration if t > self.duration else 0.0
             p, v, a = evaluate(p, v, a, 0.0, dt)
             return (p, v, a, 0.0)
         if t <= 0.0:
-            return (self._p[0], self._v[0], self._a[0], 0.0)
+            p, v, a = self._rows[0][:3]
+            return (p, v, a, 0.0)
         i = bisect.bisect_right(self._t0, t) - 1
-        j = self._j[i]
-        p, v, a = evaluate(self._p[i], self._v[i], self._a[i], j, t - self._t0[i])
+        p, v, a, j, _ = self._rows[i]
+        p, v, a = evaluate(p, v, a, j, t - self._t0[i])
         return (p, v, a, j)
 
     def sample(self, ts: np.ndarray) -> np.ndarray:
         """Vectorized ``at``: an array of shape (4, len(ts)) holding p, v, a, j."""
         ts = np.asarray(ts, dtype=float)
         out = np.empty((4, ts.size))
-        if not self._d:
+        if not self._rows:
             p, v, _ = self._end
             out[0] = p + v * np.maximum(ts, 0.0)
             out[1] = v
@@ -146,10 +140,7 @@ class Trajectory:
             return out
         # Append the after-the-end state as one more jerk-free "segment" so one formula serves.
         t0 = np.array([*self._t0, self.duration])
-        p0 = np.array([*self._p, self._end[0]])
-        v0 = np.array([*self._v, self._end[1]])
-        a0 = np.array([*self._a, self._end[2]])
-        j0 = np.array([*self._j, 0.0])
+        p0, v0, a0, j0, _ = np.array([*self._rows, (*self._end, 0.0, 0.0)]).T
         idx = np.searchsorted(t0, ts, side="right") - 1
         np.maximum(idx, 0, out=idx)  # before the start: the first segment at dt = 0
         dt = ts - t0[idx]
