@@ -8,7 +8,9 @@ differences either way.
 Families, each drawn over limit ratios from 1e-6 to 1e9 (vmax*jmax/amax^2 and amax/jmax
 spanning those, one limit sometimes set huge to mean "none"): a move from a state strictly
 inside the limits (symmetric, and per-direction asymmetric where the move does not reverse);
-the same arriving at a target velocity; a replan from a state sampled on a plan. Every
+the same arriving at a target velocity (and acceleration); a replan from a state sampled on
+a plan; arriving moving with a minimum duration of 1 to 3 times the least (Ruckig's own
+minimum_duration: that time, or where none can take it the least above it). Every
 trajectory must end at its target state as its own segments integrate (1e-9 relative), keep
 its limits (1e-9, sampled densely), and take Ruckig's time to 1e-6 (where Ruckig finds one;
 never slower). Reports counts per family and the worst cases.
@@ -30,7 +32,14 @@ from controller.trajectory import Limits, PlanningError, State, plan_move
 from controller.trajectory.shapes import stop_velocity
 from tests.trajectory_oracle import Oracle
 
-FAMILIES = ("inside", "asymmetric", "target_velocity", "target_acceleration", "replan")
+FAMILIES = (
+    "inside",
+    "asymmetric",
+    "target_velocity",
+    "target_acceleration",
+    "replan",
+    "minimum_duration",
+)
 
 
 def _limits(rng: np.random.Generator, asymmetric: bool) -> Limits:
@@ -95,13 +104,13 @@ def run(args: tuple[int, int, int]) -> dict:
         )
         start = State(start.p * scale, start.v, start.a)
         target = start.p + rng.uniform(-1, 1) * scale
-        moving = family in ("target_velocity", "target_acceleration")
+        moving = family in ("target_velocity", "target_acceleration", "minimum_duration")
         vt = rng.uniform(-1, 1) * lim.vmax * 0.999 if moving else 0.0
         at = 0.0
-        if family == "target_acceleration":
+        if family in ("target_acceleration", "minimum_duration"):
             if lim.decel != lim.amax:
                 lim = Limits(lim.vmax, lim.amax, lim.jmax)  # Ruckig's: one per sign
-            at = rng.uniform(-1, 1) * lim.amax * 0.999
+            at = rng.uniform(-1, 1) * lim.amax * 0.999 if family == "target_acceleration" else 0.0
             if abs(vt - at * abs(at) / (2.0 * lim.jmax)) > 0.999 * lim.vmax:
                 continue  # reachable only through a speed above vmax: refused
         forward = target >= start.p
@@ -110,12 +119,18 @@ def run(args: tuple[int, int, int]) -> dict:
                                        * (1 if forward else -1) < 0):  # fmt: skip
             continue  # a reversal: Ruckig's per-sign limits are not ours
         out["cases"] += 1
+        wanted = None
         try:
             traj = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at)
             if family == "replan":
                 p, v, a, _ = traj.at(rng.uniform(0, traj.duration))
                 start = State(p, v, a)
                 traj = plan_move(start, target, lim)
+            if family == "minimum_duration":
+                wanted = min(traj.duration * rng.uniform(1.0, 3.0), 1e7)
+                traj = plan_move(start, target, lim, target_velocity=vt, minimum_duration=wanted)
+                if traj.duration < wanted * (1.0 - 1e-9):
+                    out["end"] += 1  # shorter than asked: counted as a wrong end
         except PlanningError as err:
             out["refused"] += 1
             why = " ".join(str(err).split()[:3])
@@ -131,7 +146,8 @@ def run(args: tuple[int, int, int]) -> dict:
                 out["reverses"] += 1  # it overshoots and comes back: per-sign limits differ
                 continue
         expected = oracle.move([(start.p, start.v, start.a)], [target], [lim], [forward],
-                               target_velocities=[vt], target_accelerations=[at])  # fmt: skip
+                               target_velocities=[vt], target_accelerations=[at],
+                               minimum_duration=wanted)  # fmt: skip
         if math.isnan(expected):
             out["oracle_none"] += 1
             continue

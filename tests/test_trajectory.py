@@ -516,19 +516,21 @@ def test_arriving_accelerating_matches_ruckig_and_ends_exactly() -> None:
             assert traj.duration <= expected * (1 + 1e-6), (start, target, vt, at, lim)
             assert traj.duration == pytest.approx(expected, rel=1e-6)
             compared += 1
-        # Stretched by a slower cruise to a minimum duration, as Ruckig's (where a cruise
-        # speed gives exactly that time; else refused, naming it).
+        # Stretched to a minimum duration (a slower cruise, else lowered limits), or where
+        # no move takes exactly that long, the least time above it: as Ruckig's.
         want = traj.duration * rng.uniform(1.0, 3.0)
-        try:
-            slow = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at,
-                             minimum_duration=want)  # fmt: skip
-        except PlanningError as err:
-            assert "no cruise speed makes this move take" in str(err)
-            continue
+        slow = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at,
+                         minimum_duration=want)  # fmt: skip
         p, v, a = _end_of(slow)
         assert abs(p - target) <= 1e-9 * max(1.0, abs(target), abs(start.p))
-        assert abs(a - at) <= 1e-9 * lim.amax and slow.duration == pytest.approx(want, rel=1e-9)
+        assert abs(v - vt) <= 1e-9 * lim.vmax and abs(a - at) <= 1e-9 * lim.amax
+        assert slow.duration >= want * (1 - 1e-9)
         _within_limits(slow, lim)
+        expected = oracle.move([(start.p, start.v, start.a)], [target], [lim],
+                               target_velocities=[vt], target_accelerations=[at],
+                               minimum_duration=want)  # fmt: skip
+        if not math.isnan(expected):
+            assert slow.duration == pytest.approx(expected, rel=1e-6), (start, target, vt, at)
         stretched += 1
     assert compared > 300 and stretched > 300
 
@@ -589,36 +591,55 @@ def test_minimum_duration_stretches_the_move_to_exactly_that() -> None:
         assert plan_move(start, target, lim, minimum_duration=fastest / 2).duration == fastest
 
 
-def test_minimum_duration_arriving_moving_takes_exactly_that() -> None:
+def test_minimum_duration_arriving_moving_takes_it_or_the_least_time_above_it() -> None:
     """Arriving moving the axis cannot wait at the end: a cruise speed (either way; a scan of
-    the speeds where the time is not monotone in it) makes the move take exactly that long,
-    as Ruckig's; where none does it is refused, naming the time (a few in a hundred)."""
+    the speeds where the time is not monotone in it), else limits lowered until the move
+    takes that long, makes it take exactly that; where no move can (some lengths are
+    blocked: slower than the least time, the move must go another way), the least time
+    above it. Both as Ruckig's (it names the same blocked lengths)."""
     rng = np.random.default_rng(12)
     oracle = Oracle()
-    planned = refused = 0
-    for _ in range(500):
+    exact = longer = 0
+    for _ in range(600):
         lim = _random_limits(rng)
         lim = Limits(lim.vmax, lim.amax, lim.jmax)
         start = _inside_start(rng, lim)
         target = start.p + _distance(rng)
         vt = rng.uniform(-1, 1) * lim.vmax * 0.999
         wanted = plan_move(start, target, lim, target_velocity=vt).duration * rng.uniform(1, 3)
-        try:
-            traj = plan_move(start, target, lim, target_velocity=vt, minimum_duration=wanted)
-        except PlanningError as err:
-            assert "no cruise speed makes this move take" in str(err)
-            refused += 1
-            continue
-        planned += 1
-        assert traj.duration == pytest.approx(wanted, rel=1e-9)
+        traj = plan_move(start, target, lim, target_velocity=vt, minimum_duration=wanted)
         p, v, a = _end_of(traj)
         assert abs(p - target) <= 1e-9 * max(1.0, abs(target), abs(start.p))
         assert abs(v - vt) <= 1e-9 * lim.vmax and abs(a) <= 1e-9 * lim.amax
         _within_limits(traj, lim)
         expected = oracle.move([(start.p, start.v, start.a)], [target], [lim],
                                target_velocities=[vt], minimum_duration=wanted)  # fmt: skip
-        assert math.isnan(expected) or traj.duration == pytest.approx(expected, rel=1e-6)
-    assert refused <= 0.05 * (planned + refused), (planned, refused)
+        if not math.isnan(expected):  # Ruckig finds none for a few
+            assert traj.duration == pytest.approx(expected, rel=1e-6), (start, target, vt, lim)
+        if traj.duration == pytest.approx(wanted, rel=1e-9):
+            exact += 1
+        else:
+            assert traj.duration > wanted
+            longer += 1
+    assert exact > 500 and longer >= 3, (exact, longer)
+
+
+def test_minimum_duration_in_a_blocked_length_takes_the_next_one_ruckig_names() -> None:
+    """Arriving moving, slower than the least time (1.69 s) no move takes 2.75 s: every
+    slower cruise overshoots or undershoots. The least that can is 14.26 s, going back
+    first, where Ruckig also goes."""
+    start = (-10.430453940435484, 0.7291073453405593, 0.020922358850481604)
+    target, vt = -9.161968745029691, 0.7427439581545735
+    lim = Limits(0.8597940163744169, 0.2566230452424711, 0.13178389517319916)
+    fastest = plan_move(State(*start), target, lim, target_velocity=vt)
+    traj = plan_move(State(*start), target, lim, target_velocity=vt, minimum_duration=2.75)
+    expected = Oracle().move([start], [target], [lim], target_velocities=[vt],
+                             minimum_duration=2.75)  # fmt: skip
+    assert fastest.duration < 2.75 and traj.duration > 14.0
+    assert traj.duration == pytest.approx(expected, rel=1e-6)
+    p, v, _ = _end_of(traj)
+    assert p == pytest.approx(target, abs=1e-9) and v == pytest.approx(vt, abs=1e-9)
+    assert traj.sample(np.linspace(0.0, traj.duration, 101))[1].min() < 0.0  # back first
 
 
 def test_target_state_arguments_are_checked() -> None:

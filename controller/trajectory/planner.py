@@ -652,8 +652,12 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
     """A move to ``target`` that takes ``total_s`` (>= its least time), by a slower cruise.
 
     Lowering the cruise speed lengthens the move continuously. Where no cruise speed gives
-    exactly ``total_s`` (a move that is nearly a plain stop), the axis arrives early and rests
-    (a move that must arrive moving cannot: refused).
+    exactly ``total_s`` (a move that is nearly a plain stop), the axis arrives early and rests.
+    A move that must arrive moving cannot rest: it is planned under lowered limits instead
+    (``_slowed``), and where no move takes exactly that long (some lengths are blocked: a
+    move arriving moving that is slower than its least time must go another way, out and
+    back, which takes far longer), it takes the least time above ``total_s`` that one can
+    (``_next_feasible``), as Ruckig does.
     """
     n, solver = _solver(start, target, limits, v_end, a_end)
     origin = (start.p, start.v, start.a)
@@ -670,12 +674,110 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
                 break
     if best is None or abs(duration(best) - want) > 1e-9 * want:
         if v_end != 0.0 or a_end != 0.0:
-            raise PlanningError(f"no cruise speed makes this move take {total_s:.6g} s and "
-                                f"arrive at {v_end:g}/s, {a_end:g}/s^2")  # fmt: skip
-        best = solver.solve()
-        best.append((want - duration(best), 0.0))
+            slowed = _slowed(start, target, limits, total_s, v_end, a_end)
+            if slowed is not None:
+                return slowed
+            best = _next_feasible(solver, want)
+            if best is None:
+                raise PlanningError(f"no move takes {total_s:.6g} s or longer and arrives at "
+                                    f"{v_end:g}/s, {a_end:g}/s^2")  # fmt: skip
+        else:
+            best = solver.solve()
+            best.append((want - duration(best), 0.0))
     return _bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a,
                                end_a=a_end, holds=n.holds))  # fmt: skip
+
+
+# How a move arriving moving is slowed (``_slowed``): each limit's factor for a lowering k.
+_LOWERINGS: tuple[Callable[[Limits, float], Limits], ...] = (
+    lambda lim, k: Limits(lim.vmax, lim.amax * k, lim.jmax, lim.decel * k),
+    lambda lim, k: Limits(lim.vmax, lim.amax, lim.jmax * k, lim.decel),
+)
+
+
+def _slowed(start: State, target: float, limits: Limits, total_s: float, v_end: float,
+            a_end: float) -> Trajectory | None:  # fmt: skip
+    """The least-time move under limits lowered (acceleration, else jerk) by the factor that
+    makes it take ``total_s``, or None where none does. Within lowered limits it is within
+    the axis's own; lowering them can only lengthen the least time, so the factor is found
+    by bisection, halved from 1 until the move is slow enough. Where the time jumps past
+    ``total_s`` at some factor (a lowered limit closes the way the move went), that
+    lowering cannot give it."""
+
+    def plan(lowering: Callable[[Limits, float], Limits], k: float) -> Trajectory | None:
+        try:
+            return plan_move(start, target, lowering(limits, k), v_end, a_end)
+        except PlanningError:  # lowered too far: a limit set or a plan out of range
+            return None
+
+    for lowering in _LOWERINGS:
+        hi, lo = 1.0, 0.5
+        slow = plan(lowering, lo)
+        while slow is not None and slow.duration < total_s and lo > 1e-12:
+            hi, lo = lo, 0.5 * lo
+            slow = plan(lowering, lo)
+        if slow is None or slow.duration < total_s:
+            continue
+        for _ in range(_ROOT_ITERATIONS):
+            if abs(slow.duration - total_s) <= 1e-10 * total_s or hi - lo <= 4e-16 * hi:
+                break
+            mid = 0.5 * (lo + hi)
+            trial = plan(lowering, mid)
+            if trial is None:
+                break
+            if trial.duration >= total_s:
+                lo, slow = mid, trial
+            else:
+                hi = mid
+        if abs(slow.duration - total_s) <= 1e-9 * total_s:
+            return slow
+    return None
+
+
+def _next_feasible(solver: _MoveSolver, want: float) -> Pieces | None:
+    """The quickest cruise form (either way) that takes at least ``want`` (normalized,
+    brake included), or None. Over each interval of speeds that can cruise the time is
+    continuous, so the least above ``want`` that is not exactly it is at an interval's end
+    (``_cruising_speeds``)."""
+    after_brake = want - duration(solver.brake)
+    took = []
+    for s in (1.0, -1.0):
+        for speed, edge in _cruising_speeds(solver, s):
+            if edge:
+                took.append((solver.cruise_time(s * speed)[0], s * speed))
+    slower = [(t, vp) for t, vp in took if t >= after_brake]
+    if not slower:
+        return None
+    return solver.cruise_move(min(slower)[1], rounding=True)
+
+
+def _cruising_speeds(solver: _MoveSolver, sign: float) -> list[tuple[float, bool]]:
+    """Speeds (> 0, from vmax down over 12 decades) at which ``solver``'s cruise form in
+    direction ``sign`` can be (cruise >= 0), each with whether it ends an interval of such
+    speeds: vmax, or where the cruise is 0 (found by bisection between scanned speeds; a
+    root of the time in between lies next to one)."""
+
+    def fits(speed: float) -> bool:
+        return solver.cruise_length(sign * speed) >= 0.0
+
+    scan = [solver.vmax * 10.0 ** (-12.0 * k / _LANDING_SCAN) for k in range(_LANDING_SCAN + 1)]
+    scanned = [(u, fits(u)) for u in scan]
+    out = [(scan[0], True)] if scanned[0][1] else []
+    for (u_a, fit_a), (u_b, fit_b) in itertools.pairwise(scanned):
+        if fit_a != fit_b:
+            good, bad = (u_a, u_b) if fit_a else (u_b, u_a)
+            for _ in range(_ROOT_ITERATIONS):
+                mid = 0.5 * (good + bad)
+                if mid in (good, bad):
+                    break
+                if fits(mid):
+                    good = mid
+                else:
+                    bad = mid
+            out.append((good, True))
+        if fit_b:
+            out.append((u_b, False))
+    return out
 
 
 def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None:
@@ -707,8 +809,7 @@ def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None
             speed = _solve_bracketed(miss, lo, hi, 1e-13 * want, lo, below_at_lo=False)
             if fits(speed):
                 return speed
-    speeds = [solver.vmax * 10.0 ** (-12.0 * k / _LANDING_SCAN) for k in range(_LANDING_SCAN + 1)]
-    scanned = [(u, miss(u)[0]) for u in speeds if fits(u)]
+    scanned = [(u, miss(u)[0]) for u, _ in _cruising_speeds(solver, sign)]
     for (u_hi, f_a), (u_lo, f_b) in itertools.pairwise(scanned):
         if (f_a < 0.0) != (f_b < 0.0):
             speed = _solve_bracketed(miss, u_lo, u_hi, 1e-13 * want, u_lo, below_at_lo=f_b < 0.0)
