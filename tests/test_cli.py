@@ -11,6 +11,8 @@ from pathlib import Path
 import can
 import pytest
 
+from controller.trajectory import IMPLEMENTATION
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -144,6 +146,7 @@ def test_config_search_order(tmp_path: Path) -> None:
     (tmp_path / "config.toml").write_text("[loop]\nperiod_ms = 1.0\n[[axis]]\n")
     r = motion("check", "--json", cwd=tmp_path, env_extra={"PYTHONPATH": str(ROOT)})
     assert json.loads(r.stdout)["loop"]["period_ms"] == 1.0
+    assert json.loads(r.stdout)["planner"] == IMPLEMENTATION  # which planner runs (native.py)
     other = tmp_path / "env.toml"
     other.write_text("[loop]\nperiod_ms = 4.0\n[[axis]]\n")
     r = motion("check", "--json", cwd=tmp_path,

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from controller import config as config_mod
+from controller import trajectory
 from controller.busload import LIMIT_PERCENT, bus_load
 
 
@@ -27,6 +28,7 @@ def _do_check(args: argparse.Namespace) -> int:
         },
         "loop": {"period_ms": cfg.loop.period_ms, "realtime": cfg.loop.realtime},
         "simulator": cfg.simulator.enabled,
+        "planner": trajectory.IMPLEMENTATION,
         "axes": [
             {
                 "name": a.name,
@@ -54,7 +56,8 @@ def _do_check(args: argparse.Namespace) -> int:
     print(f"config: {cfg.source} (valid)")
     print(f"bus: {cfg.bus.interface}:{cfg.bus.channel} at {cfg.bus.bitrate} bit/s; "
           f"loop {cfg.loop.period_ms:g} ms, realtime {cfg.loop.realtime}; "
-          f"embedded simulator {'on' if cfg.simulator.enabled else 'off'}")  # fmt: skip
+          f"embedded simulator {'on' if cfg.simulator.enabled else 'off'}; "
+          f"planner {trajectory.IMPLEMENTATION}")  # fmt: skip
     for a in cfg.axes:
         print(
             f"axis {a.name}: node {a.node_id} ({a.protocol}), {a.counts_per_unit:g} "

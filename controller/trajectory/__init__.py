@@ -1,5 +1,8 @@
 """Constant-jerk S-curve trajectories: pure math, no I/O, no clocks.
 
+The planner runs compiled (mypyc) where setup.py could build it from these very sources,
+else as the pure-Python source: ``IMPLEMENTATION`` says which (``native.py``).
+
 >>> from controller.trajectory import Limits, State, plan_move
 >>> traj = plan_move(State(p=0.0), 100.0, Limits(vmax=50.0, amax=200.0, jmax=2000.0))
 >>> p, v, a, j = traj.at(traj.duration)
@@ -7,6 +10,7 @@
 (100.0, 0.0)
 """
 
+from controller.trajectory.native import compiled_modules
 from controller.trajectory.planner import (
     SYNC_MODES,
     plan_move,
@@ -17,7 +21,17 @@ from controller.trajectory.planner import (
 from controller.trajectory.profile import Segment, Trajectory
 from controller.trajectory.types import Limits, PlanningError, State
 
+_compiled, IMPLEMENTATION = compiled_modules()
+if _compiled is not None:
+    plan_move = _compiled["planner"].plan_move
+    plan_sync = _compiled["planner"].plan_sync
+    plan_velocity = _compiled["planner"].plan_velocity
+    sync_mode = _compiled["planner"].sync_mode
+    Segment = _compiled["profile"].Segment  # type: ignore[misc]
+    Trajectory = _compiled["profile"].Trajectory  # type: ignore[misc]
+
 __all__ = [
+    "IMPLEMENTATION",
     "SYNC_MODES",
     "Limits",
     "PlanningError",

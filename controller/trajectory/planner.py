@@ -584,9 +584,14 @@ def _check_target_state(v_end: float, a_end: float, limits: Limits) -> None:
                             f"{limits.vmax!r}")  # fmt: skip
 
 
-def plan_move(start: State, target: float, limits: Limits, target_velocity: float = 0.0,
-              target_acceleration: float = 0.0,
-              minimum_duration: float | None = None) -> Trajectory:  # fmt: skip
+# The public functions take any object and check it themselves (a PlanningError naming the
+# bad value): the compiled planner (native.py) would otherwise refuse a wrong type with a
+# bare TypeError before the check could name it.
+
+
+def plan_move(start: object, target: object, limits: object, target_velocity: object = 0.0,
+              target_acceleration: object = 0.0,
+              minimum_duration: object = None) -> Trajectory:  # fmt: skip
     """The least-time trajectory from ``start`` to the state (``target``,
     ``target_velocity``, ``target_acceleration``); after the end it goes on at that velocity
     and acceleration. ``minimum_duration``: take at least this long (by a slower cruise;
@@ -599,11 +604,23 @@ def plan_move(start: State, target: float, limits: Limits, target_velocity: floa
     >>> round(fly.at(fly.duration)[1], 9), round(fly.at(fly.duration)[0], 9)
     (1.0, 10.0)
     """
-    start = _check_state(start)
-    target = check_number("target", target)
-    limits = _check_limits(limits)
-    v_end = check_number("target_velocity", target_velocity)
-    a_end = check_number("target_acceleration", target_acceleration)
+    wanted = None
+    if minimum_duration is not None:
+        wanted = check_number("minimum_duration", minimum_duration)
+        if not 0.0 <= wanted <= MAX_DURATION_S:
+            raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
+    return _plan_move(
+        _check_state(start),
+        check_number("target", target),
+        _check_limits(limits),
+        check_number("target_velocity", target_velocity),
+        check_number("target_acceleration", target_acceleration),
+        wanted,
+    )
+
+
+def _plan_move(start: State, target: float, limits: Limits, v_end: float, a_end: float,
+               wanted: float | None) -> Trajectory:  # fmt: skip
     _check_target_state(v_end, a_end, limits)
     if target == start.p and start.v == v_end == 0.0 and start.a == a_end == 0.0:
         traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0)
@@ -612,26 +629,23 @@ def plan_move(start: State, target: float, limits: Limits, target_velocity: floa
         traj = _bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
                                    end_v=v_end, a_scale=n.a, end_a=a_end,
                                    holds=n.holds))  # fmt: skip
-    if minimum_duration is None:
-        return traj
-    wanted = check_number("minimum_duration", minimum_duration)
-    if not 0.0 <= wanted <= MAX_DURATION_S:
-        raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
-    if wanted <= traj.duration:
+    if wanted is None or wanted <= traj.duration:
         return traj
     return _stretched(start, target, limits, wanted, v_end, a_end)
 
 
-def plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
+def plan_velocity(start: object, velocity: object, limits: object) -> Trajectory:
     """The least-time speed transition from ``start`` to ``velocity`` with a = 0 (jog, stop).
 
     >>> traj = plan_velocity(State(), 1.0, Limits(vmax=2.0, amax=1.0, jmax=1.0))
     >>> round(traj.duration, 6), traj.at(10.0)[1]
     (2.0, 1.0)
     """
-    start = _check_state(start)
-    velocity = check_number("velocity", velocity)
-    limits = _check_limits(limits)
+    return _plan_velocity(_check_state(start), check_number("velocity", velocity),
+                          _check_limits(limits))  # fmt: skip
+
+
+def _plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
     if abs(velocity) > limits.vmax:
         raise PlanningError(f"velocity {velocity!r} exceeds vmax {limits.vmax!r}")
     n = _normalized(start, limits)
@@ -859,7 +873,7 @@ SYNC_MODES = ("phase", "time")
 _ON_LINE = 1e-12
 
 
-def sync_mode(starts: Sequence[State], sync: str = "phase",
+def sync_mode(starts: Sequence[State], sync: object = "phase",
               targets: Sequence[float] | None = None) -> str:  # fmt: skip
     """The synchronization ``plan_sync`` gives these starts: "phase" (one normalized profile,
     a straight line) needs every axis at rest, or (given the ``targets``) moving along the
@@ -872,8 +886,8 @@ def sync_mode(starts: Sequence[State], sync: str = "phase",
     return "phase" if all(s.v == 0.0 and s.a == 0.0 for s in states) else "time"
 
 
-def _check_sync(sync: str) -> str:
-    if sync not in SYNC_MODES:
+def _check_sync(sync: object) -> str:
+    if not isinstance(sync, str) or sync not in SYNC_MODES:
         raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)}, got {sync!r}")
     return sync
 
@@ -904,7 +918,7 @@ def plan_sync(
     starts: Sequence[State],
     targets: Sequence[float],
     limits: Limits | Sequence[Limits],
-    sync: str = "phase",
+    sync: object = "phase",
 ) -> list[Trajectory]:
     """Moves for several axes that start together and arrive together at the earliest time.
 

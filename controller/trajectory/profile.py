@@ -8,13 +8,18 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from controller.trajectory import roots
+from controller.trajectory import poly as interpreted_poly  # for arrays, see poly.py
 from controller.trajectory.poly import A_DUST, evaluate
+from controller.trajectory.roots import first_cubic_root, first_quadratic_root, quadratic_roots
+
+# The polynomial for numpy arrays: the same function, from the module a compiled copy of
+# this one leaves interpreted (setup.py rewrites only dotted imports of the compiled ones).
+_evaluate_arrays: Callable[..., Any] = interpreted_poly.evaluate
 
 # Positions carry this relative rounding (a few ulp): a turning point within it of a queried
 # position touches it.
@@ -146,7 +151,7 @@ class Trajectory:
         dt = ts - t0[idx]
         np.maximum(dt, 0.0, out=dt)
         jerk = j0[idx]
-        out[0], out[1], out[2] = evaluate(p0[idx], v0[idx], a0[idx], jerk, dt)
+        out[0], out[1], out[2] = _evaluate_arrays(p0[idx], v0[idx], a0[idx], jerk, dt)
         out[3] = jerk
         out[3][ts < 0.0] = 0.0
         return out
@@ -165,14 +170,14 @@ class Trajectory:
             if t0 + seg.duration < after:
                 continue
             touch = _POSITION_ROUNDING * max(abs(seg.p), abs(p))
-            t = roots.first_cubic_root(seg.jerk / 6.0, seg.a / 2.0, seg.v, seg.p - p,
+            t = first_cubic_root(seg.jerk / 6.0, seg.a / 2.0, seg.v, seg.p - p,
                                        seg.duration, max(0.0, after - t0), touch)  # fmt: skip
             if t is not None:
                 return t0 + t
         p_end, v_end, a_end = self._end
         start = max(after, self.duration)
         if a_end != 0.0:  # going on accelerating: a quadratic after the end
-            later = [t for t in roots.quadratic_roots(0.5 * a_end, v_end, p_end - p)
+            later = [t for t in quadratic_roots(0.5 * a_end, v_end, p_end - p)
                      if t >= start - self.duration]  # fmt: skip
             return self.duration + later[0] if later else None
         if p_end + v_end * (start - self.duration) == p:
@@ -186,7 +191,7 @@ class Trajectory:
         if not math.isfinite(v):
             return None
         for t0, seg in zip(self._t0, self.segments, strict=True):
-            t = roots.first_quadratic_root(seg.jerk / 2.0, seg.a, seg.v - v, seg.duration)
+            t = first_quadratic_root(seg.jerk / 2.0, seg.a, seg.v - v, seg.duration)
             if t is not None:
                 return t0 + t
         _, v_end, a_end = self._end
