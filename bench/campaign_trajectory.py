@@ -161,7 +161,7 @@ def run(args: tuple[int, int, int]) -> dict:
         elif rel < -1e-6:
             out["faster"] += 1
         if abs(rel) > 1e-6:
-            out["worst"].append((rel, repr(start), target, vt, repr(lim)))
+            out["worst"].append((rel, repr(start), target, vt, repr(lim), wanted))
     slowest = sorted((w for w in out["worst"] if w[0] > 0), key=lambda w: -w[0])[:3]
     out["worst"] = slowest or sorted(out["worst"], key=lambda w: -abs(w[0]))[:3]
     return out
