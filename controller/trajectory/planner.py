@@ -676,17 +676,8 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
     n, solver = _solver(start, target, limits, v_end, a_end)
     origin = (start.p, start.v, start.a)
     want = total_s / n.t
-    sign = solver.direction()
-    best: Pieces | None = None
-    # Toward the target first; arriving moving, a cruise the other way (out and back) may be
-    # the one that can take that long.
-    for s in (sign, -sign) if sign != 0.0 else ():
-        speed = _cruise_speed(solver, s, want - duration(solver.brake))
-        if speed is not None:
-            best = solver.cruise_move(s * speed)
-            if best is not None and abs(duration(best) - want) <= 1e-9 * want:
-                break
-    if best is None or abs(duration(best) - want) > 1e-9 * want:
+    best = _by_cruise(solver, want)
+    if best is None:
         if v_end != 0.0 or a_end != 0.0:
             slowed = _slowed(start, target, limits, total_s, v_end, a_end)
             if slowed is not None:
@@ -700,6 +691,19 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
             best.append((want - duration(best), 0.0))
     return _bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a,
                                end_a=a_end, holds=n.holds))  # fmt: skip
+
+
+def _by_cruise(solver: _MoveSolver, want: float) -> Pieces | None:
+    """The cruise form that takes exactly ``want`` (normalized), or None: toward the target
+    first; arriving moving, a cruise the other way (out and back) may be the one."""
+    sign = solver.direction()
+    for s in (sign, -sign) if sign != 0.0 else ():
+        speed = _cruise_speed(solver, s, want - duration(solver.brake))
+        if speed is not None:
+            pieces = solver.cruise_move(s * speed)
+            if pieces is not None and abs(duration(pieces) - want) <= 1e-9 * want:
+                return pieces
+    return None
 
 
 # How a move arriving moving is slowed (``_slowed``): each limit's factor for a lowering k.
@@ -766,7 +770,8 @@ def _next_feasible(solver: _MoveSolver, want: float) -> Pieces | None:
 
 
 def _cruising_speeds(solver: _MoveSolver, sign: float) -> list[tuple[float, bool]]:
-    """Speeds (> 0, from vmax down over 12 decades) at which ``solver``'s cruise form in
+    """Speeds (> 0, from vmax down over 12 decades, and the start's and the end's own) at
+    which ``solver``'s cruise form in
     direction ``sign`` can be (cruise >= 0), each with whether it ends an interval of such
     speeds: vmax, or where the cruise is 0 (found by bisection between scanned speeds; a
     root of the time in between lies next to one)."""
@@ -775,6 +780,11 @@ def _cruising_speeds(solver: _MoveSolver, sign: float) -> list[tuple[float, bool
         return solver.cruise_length(sign * speed) >= 0.0
 
     scan = [solver.vmax * 10.0 ** (-12.0 * k / _LANDING_SCAN) for k in range(_LANDING_SCAN + 1)]
+    # Near the start's and the end's own speeds the transitions are short: the speeds that
+    # can cruise may be only a narrow window around them, between two scanned speeds.
+    own = (solver.v, stop_velocity(solver.v, solver.a, 1.0), solver.v_end)
+    scan += [sign * v for v in own if 0.0 < sign * v < solver.vmax]
+    scan.sort(reverse=True)
     scanned = [(u, fits(u)) for u in scan]
     out = [(scan[0], True)] if scanned[0][1] else []
     for (u_a, fit_a), (u_b, fit_b) in itertools.pairwise(scanned):
