@@ -38,13 +38,16 @@ def _native_extensions() -> list:
     for name in COMPILED:
         text = (PACKAGE / f"{name}.py").read_text()
         digest = hashlib.sha256(text.encode()).hexdigest()
+        # Only dotted imports are pointed at the copies: ``from controller.trajectory import
+        # poly`` keeps the interpreted module (profile.py takes it for numpy arrays).
         for other in COMPILED:
-            text = text.replace(f"controller.trajectory.{other}", f"controller.trajectory._native.{other}")
+            dotted = f"controller.trajectory.{other}"
+            text = text.replace(dotted, f"controller.trajectory._native.{other}")
         (out / f"{name}.py").write_text(f'{text}\nSOURCE_SHA256 = "{digest}"\n')
         paths.append(str(out / f"{name}.py"))
     try:
         extensions = mypycify(paths, opt_level="3")
-    except Exception as err:  # noqa: BLE001 - any failure: install the pure-Python planner
+    except Exception as err:  # any failure: install the pure-Python planner
         print(f"setup.py: the planner stays pure Python (mypyc: {err})")
         return []
     for ext in extensions:

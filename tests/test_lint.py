@@ -15,9 +15,9 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_ruff() -> None:
-    r = _run("ruff", "check", "controller", "sim", "tests", "bench")
+    r = _run("ruff", "check", "controller", "sim", "tests", "bench", "setup.py")
     assert r.returncode == 0, r.stdout + r.stderr
-    r = _run("ruff", "format", "--check", "controller", "sim", "tests", "bench")
+    r = _run("ruff", "format", "--check", "controller", "sim", "tests", "bench", "setup.py")
     assert r.returncode == 0, r.stdout + r.stderr
 
 
