@@ -452,18 +452,26 @@ def _with_edges(
     out = samples[:1]
     for (lo, f_lo), (hi, f_hi) in itertools.pairwise(samples):
         if math.isnan(f_lo) != math.isnan(f_hi):
-            good, bad = (lo, hi) if math.isnan(f_hi) else (hi, lo)
-            for _ in range(60):
-                mid = 0.5 * (good + bad)
-                if mid in (good, bad):
-                    break
-                if math.isnan(f(mid)):
-                    bad = mid
-                else:
-                    good = mid
+            good = _edge(
+                lambda t: not math.isnan(f(t)), *((lo, hi) if math.isnan(f_hi) else (hi, lo))
+            )
             out.append((good, f(good)))
         out.append((hi, f_hi))
     return out
+
+
+def _edge(inside: Callable[[float], bool], good: float, bad: float) -> float:
+    """The last point on the ``good`` side of where ``inside`` turns false between ``good``
+    (inside) and ``bad`` (not), by bisection to the last bit."""
+    for _ in range(_ROOT_ITERATIONS):
+        mid = 0.5 * (good + bad)
+        if mid in (good, bad):
+            break
+        if inside(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
 
 
 def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float) -> float:
@@ -724,7 +732,7 @@ def _slowed(start: State, target: float, limits: Limits, total_s: float, v_end: 
 
     def plan(lowering: Callable[[Limits, float], Limits], k: float) -> Trajectory | None:
         try:
-            return plan_move(start, target, lowering(limits, k), v_end, a_end)
+            return _plan_move(start, target, lowering(limits, k), v_end, a_end, None)
         except PlanningError:  # lowered too far: a limit set or a plan out of range
             return None
 
@@ -771,10 +779,9 @@ def _next_feasible(solver: _MoveSolver, want: float) -> Pieces | None:
 
 def _cruising_speeds(solver: _MoveSolver, sign: float) -> list[tuple[float, bool]]:
     """Speeds (> 0, from vmax down over 12 decades, and the start's and the end's own) at
-    which ``solver``'s cruise form in
-    direction ``sign`` can be (cruise >= 0), each with whether it ends an interval of such
-    speeds: vmax, or where the cruise is 0 (found by bisection between scanned speeds; a
-    root of the time in between lies next to one)."""
+    which ``solver``'s cruise form in direction ``sign`` can be (cruise >= 0), each with
+    whether it ends an interval of such speeds: vmax, or where the cruise is 0 (found by
+    bisection between scanned speeds; a root of the time in between lies next to one)."""
 
     def fits(speed: float) -> bool:
         return solver.cruise_length(sign * speed) >= 0.0
@@ -789,16 +796,7 @@ def _cruising_speeds(solver: _MoveSolver, sign: float) -> list[tuple[float, bool
     out = [(scan[0], True)] if scanned[0][1] else []
     for (u_a, fit_a), (u_b, fit_b) in itertools.pairwise(scanned):
         if fit_a != fit_b:
-            good, bad = (u_a, u_b) if fit_a else (u_b, u_a)
-            for _ in range(_ROOT_ITERATIONS):
-                mid = 0.5 * (good + bad)
-                if mid in (good, bad):
-                    break
-                if fits(mid):
-                    good = mid
-                else:
-                    bad = mid
-            out.append((good, True))
+            out.append((_edge(fits, *((u_a, u_b) if fit_a else (u_b, u_a))), True))
         if fit_b:
             out.append((u_b, False))
     return out
