@@ -22,6 +22,7 @@ from enum import Enum
 
 import can
 
+from controller import plans
 from controller.config import AxisConfig, Config
 from controller.drive.profile import (
     STEP_TIMEOUT_NS,
@@ -33,18 +34,19 @@ from controller.drive.profile import (
 )
 from controller.drive.registry import profile_class
 from controller.drive.scaling import Scaling
-from controller.errors import DriveFault, InputError
+from controller.errors import CommunicationError, DriveFault, InputError
 from controller.faults import Fault, FaultKind
 from controller.guard import SetpointGuard
 from controller.ledger import CommandLedger, command_outcome, group_outcome, new_command_seq
 from controller.supervision import Supervisor
-from controller.trajectory import Limits, PlanningError, State, Trajectory, plan_move, plan_velocity
+from controller.trajectory import Limits, PlanningError, State, Trajectory, plan_velocity
 
 __all__ = ["Axis", "AxisState", "QueuedCommand", "command_outcome", "group_outcome",
            "new_command_seq"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
+MAX_JOG_S = 1e6  # a timed jog (about 11 days): longer is a typo, not a plan
 QUICK_STOP_TIMEOUT_NS = 5_000_000_000  # the drive's own ramp must reach standstill within this
 STANDSTILL_CYCLES = 10  # consecutive cycles that show standstill before switching off
 STANDSTILL_FRACTION = 0.01  # of vmax: what counts as standing still
@@ -116,6 +118,7 @@ class Axis:
         self.identity: Identity | None = None
         self.released = False  # see release()
         self.homed = False  # homed since this controller started, and the drive kept it
+        self._stop_at_ns: int | None = None  # a timed jog ends here (loop time)
         self._task: Generator[None, None, None] | None = self._bring_up()
 
     @property
@@ -145,6 +148,8 @@ class Axis:
                         "no longer homed", self.name)  # fmt: skip
         if self._task is not None:
             self._step_task()
+        if self._stop_at_ns is not None and now_ns >= self._stop_at_ns:
+            self._end_timed_motion()
         if self.supervisor.watching:
             self.supervisor.check(now_ns)
             if self.state in ENABLED_STATES:  # (a fault just found has changed it)
@@ -152,6 +157,15 @@ class Axis:
         # Trajectory time advances one period per cycle: after a stall (a late, skipped cycle)
         # the profile resumes where it was instead of jumping the setpoint ahead.
         self._next_setpoint(self.cmd_ns + self.period_ns)
+
+    def _end_timed_motion(self) -> None:
+        """A jog's time is up: a jerk-limited stop ends it (its outcome "done" once it
+        stands); anything that took over since has cleared the time."""
+        self._stop_at_ns = None
+        if self.state is AxisState.MOVING and self._task is None:
+            self.traj = plan_velocity(self.cmd, 0.0, self.limits)
+            self.traj_start_ns = self.cmd_ns
+            self.state = AxisState.STOPPING
 
     def _step_task(self) -> None:
         task = self._task
@@ -200,7 +214,10 @@ class Axis:
                     self.ledger.finished(self.ledger.active_seq, p, self.now_ns)
         self.cmd_ns = at_ns
         p, v, _ = self._cmd
-        self.drive.command(p, v)
+        try:
+            self.drive.command(p, v)
+        except InputError as err:  # not representable on the wire: never sent; a stop
+            self.fault(Fault(FaultKind.SETPOINT_REFUSED, f"setpoint refused: {err}"))
 
     def _refuse_setpoint(self, why: str, at_ns: int) -> None:
         """A setpoint the guard refused never goes out: the axis faults and stops from the
@@ -254,6 +271,11 @@ class Axis:
         yield from self.drive.prepare_enable()
         deadline = self.now_ns + 3 * STEP_TIMEOUT_NS
         while True:
+            silent = self.supervisor.not_live(self.now_ns)
+            if silent is not None:  # no power without live feedback
+                self.drive.request(Power.OFF)
+                raise StartupError(FaultKind.FEEDBACK_LOST, f"drive node {self.node} not "
+                                   f"enabled: {silent}")  # fmt: skip
             self.drive.request(Power.ENABLE)
             if self.feedback.following:
                 break
@@ -302,11 +324,19 @@ class Axis:
         self._enabled_ns = None
         self.traj = None
         deadline = self.now_ns + STEP_TIMEOUT_NS
+        silent_cycles = 0
         while True:
             self.drive.request(Power.OFF)
             if not self.feedback.powered:
                 return
-            if self.now_ns > deadline:
+            if self.feedback.stale:  # it cannot confirm: the command goes out, and is said
+                silent_cycles += 1
+                if silent_cycles > 2:
+                    log.error("axis %s: drive node %d is silent: told to switch off (%s), not "
+                              "confirmed", self.name, self.node,
+                              self.drive.describe_power())  # fmt: skip
+                    return
+            elif self.now_ns > deadline:
                 self._record(Fault(FaultKind.DRIVE_FAULT, f"drive node {self.node} did not "
                                    f"switch off within 1 s (still "
                                    f"{self.feedback.state_name})"))  # fmt: skip
@@ -400,11 +430,17 @@ class Axis:
         """Queue a move to ``target``; returns its command number (see ``outcome``)."""
         self.check_target(target)
         self.check_can_move()
-        return self._plan_motion(target, limits or self.limits)
-
-    def jog(self, velocity: float, limits: Limits | None = None) -> int:
-        """Move at ``velocity`` until stopped, stopping by itself at the soft limit."""
         lim = limits or self.limits
+        return self._plan_motion(lambda start: plans.move(start, target, lim, self.cfg))
+
+    def jog(self, velocity: float, limits: Limits | None = None,
+            for_s: float | None = None) -> int:  # fmt: skip
+        """Move at ``velocity`` until stopped, stopping by itself at the soft limit, and
+        after ``for_s`` seconds (loop time, counted by the axis itself: a jog given through
+        the service ends on time whatever becomes of its client)."""
+        lim = limits or self.limits
+        if for_s is not None and not 0.0 < for_s <= MAX_JOG_S:
+            raise InputError(f"jog duration {for_s!r} s must be in 0..{MAX_JOG_S:g} s")
         if abs(velocity) > lim.vmax:
             raise InputError(
                 f"jog velocity {velocity:g} {self.cfg.unit}/s exceeds vmax {lim.vmax:g} "
@@ -413,18 +449,22 @@ class Axis:
         self.check_can_move()
         if velocity == 0.0:
             return self.stop()
-        edge = self.cfg.soft_limits[1] if velocity > 0 else self.cfg.soft_limits[0]
-        return self._plan_motion(edge, Limits(abs(velocity), lim.amax, lim.jmax, lim.dmax))
+        for_ns = None if for_s is None else round(for_s * 1e9)
+        return self._plan_motion(lambda start: plans.jog(start, velocity, lim, self.cfg),
+                                 for_ns)  # fmt: skip
 
-    def _plan_motion(self, target: float, limits: Limits) -> int:
-        """Queue a move to ``target``, planned in the cycle from the commanded state (planned
-        here once too, so that limits or a target it cannot plan are refused at once)."""
-        plan_move(self.cmd, target, limits)
+    def _plan_motion(self, plan: Callable[[State], Trajectory], for_ns: int | None = None) -> int:
+        """Queue the motion ``plan(start)`` gives, planned in the cycle from the commanded
+        state (planned here once too, so that what it cannot plan is refused at once);
+        ``for_ns``: it ends with a jerk-limited stop after this long."""
+        plan(self.cmd)
         seq = new_command_seq()
 
         def apply() -> None:
             if self.can_start():
-                self.start_trajectory(plan_move(self.cmd, target, limits), seq)
+                self.start_trajectory(plan(self.cmd), seq)
+                if for_ns is not None:
+                    self._stop_at_ns = self.now_ns + for_ns
             else:
                 self.refuse(seq, f"axis {self.name} is {self.state.value}")
 
@@ -451,6 +491,7 @@ class Axis:
         self.traj = traj
         self.traj_start_ns = self.cmd_ns
         self.state = AxisState.MOVING
+        self._stop_at_ns = None
         self._take_charge(seq)
         self.supervisor.max_following_error = 0.0
 
@@ -460,10 +501,19 @@ class Axis:
         self._apply_stop(seq, quick=False)
         return seq
 
-    def stop(self, quick: bool = False) -> int:
-        """Queue a jerk-limited stop (``quick``: the drive's quick stop, then switched off)."""
+    def stop(self, quick: bool = False, only: int | None = None) -> int:
+        """Queue a jerk-limited stop (``quick``: the drive's quick stop, then switched off);
+        ``only``: stop only if command ``only`` is still the one in charge then (a client
+        that hung up ends its own jog, not what another client started since)."""
         seq = new_command_seq()
-        return self._queue(seq, lambda: self._apply_stop(seq, quick))
+
+        def apply() -> None:
+            if only is None or self.ledger.active_seq == only:
+                self._apply_stop(seq, quick)
+            else:
+                self._finished(seq)
+
+        return self._queue(seq, apply)
 
     def _apply_stop(self, seq: int, quick: bool) -> None:
         self._take_charge(seq)
@@ -570,7 +620,20 @@ class Axis:
             log.warning("axis %s: release: %s", self.name, err)
         self.released = True
 
+    def check_live(self, what: str) -> None:
+        """Refuse ``what`` (CommunicationError, nothing changed) while a drive that runs its
+        cyclic exchange is silent: nothing is powered without live feedback."""
+        if self.drive.configured and self.supervisor.watching:
+            why = self.supervisor.not_live(self.now_ns)
+            if why is not None:
+                raise CommunicationError(f"axis {self.name}: {what} refused: {why}; the drive "
+                                         "is silent (check its power, wiring and the bus); "
+                                         "nothing was changed")  # fmt: skip
+
     def enable(self) -> None:
+        """Queue: enable the drive, holding where it stands (refused while it is silent)."""
+        self.check_live("enable")
+
         def apply() -> None:
             if self.state is AxisState.DISABLED and self._task is None:
                 self._go = True
@@ -582,20 +645,31 @@ class Axis:
 
         self.commands.put(apply)
 
-    def reset(self, enable: bool = True) -> None:
-        """Clear faults: let a fault's reaction finish, reset the drive's fault, then enable
-        again (``enable=False``: leave it switched off, DISABLED)."""
+    def reset(self, enable: bool = True) -> int:
+        """Queue: clear faults (let a fault's reaction finish, reset the drive's fault), then
+        enable again (``enable=False``: leave it switched off, DISABLED); returns its command
+        number. Refused at once, and again when its turn comes, while the drive is silent:
+        a refused reset changes nothing, then or later."""
+        self.check_live("reset")
+        seq = new_command_seq()
 
         def apply() -> None:
             reaction = self._task if self.state is AxisState.FAULT else None
-            self._start_task(self._reset(reaction, enable))
+            self._take_charge(seq)
+            self._start_task(self._reset(seq, reaction, enable))
 
-        self.commands.put(apply)
+        return self._queue(seq, apply)
 
-    def _reset(self, reaction: Generator[None, None, None] | None,
+    def _reset(self, seq: int, reaction: Generator[None, None, None] | None,
                enable: bool) -> Generator[None, None, None]:  # fmt: skip
         if reaction is not None:
             yield from reaction  # a fault's stop runs to its end first
+        if self.drive.configured and self.supervisor.watching:
+            silent = self.supervisor.not_live(self.now_ns)
+            if silent is not None:
+                self.refuse(seq, f"reset refused: {silent}; nothing was changed")
+                return
+        self.supervisor.rearm()
         self.state = AxisState.STARTING
         self._enabled_ns = None
         yield from self.drive.reset_fault()
@@ -609,6 +683,7 @@ class Axis:
             yield from self._enable()
         else:
             yield from self._bring_up()
+        self._finished(seq)
 
     # -- the ledger, for waiters ---------------------------------------------------------------
 
@@ -657,11 +732,20 @@ class Axis:
 
     @property
     def switched_off(self) -> bool:
-        """Off (or never on), and told to stay so."""
-        return not self.feedback.powered and self.drive.power is not _ENABLE and not self.moving
+        """Off (or never on), and told to stay so; for a silent drive (``off_unconfirmed``),
+        told to switch off with nobody to confirm it."""
+        fb = self.feedback
+        return ((not fb.powered or fb.stale) and self.drive.power is not _ENABLE
+                and not self.moving)  # fmt: skip
+
+    @property
+    def off_unconfirmed(self) -> bool:
+        """Told to switch off, but the drive is silent: nobody can say it did."""
+        return self.feedback.stale and self.feedback.powered
 
     def status(self) -> dict:
-        heard_ns = self.feedback.last_heartbeat_ns
+        fb = self.feedback
+        heard_ns, fed_ns = fb.last_heartbeat_ns, fb.last_feedback_ns
         return {
             "name": self.name,
             "unit": self.cfg.unit,
@@ -671,7 +755,10 @@ class Axis:
             "homed": self.homed,
             "position": self.position,
             "commanded_position": self.cmd.p,
-            "velocity": self.scaling.velocity(self.feedback.velocity_counts),
+            # A silent drive's last figures are not where it is now: marked stale.
+            "velocity": None if fb.stale else self.scaling.velocity(fb.velocity_counts),
+            "stale": fb.stale,
+            "feedback_age_ms": None if fed_ns is None else round((self.now_ns - fed_ns) / 1e6, 1),
             "moving": self.moving,
             "faults": [f.as_dict() for f in self.faults],
             **self.drive.status(),

@@ -4,6 +4,10 @@ Two masters streaming setpoints to one drive would fight each other, so whoever 
 (the service, or `motion move` in direct mode) first takes ``flock`` on a lock file named after
 the bus. The lock lives in ``$MOTION_LOCK_DIR``, else ``/run/lock``, else the temp directory,
 and goes away with the process that holds it, even on SIGKILL.
+
+The file is readable and writable by its owner and group only (``LOCK_MODE``): anyone who can
+open a file can flock it, so a world-readable lock would let any user keep motiond from
+starting by holding a shared lock on it.
 """
 
 from __future__ import annotations
@@ -34,6 +38,9 @@ def lock_path(cfg: Config) -> Path:
     return lock_dir() / f"motion-{name}.lock"
 
 
+LOCK_MODE = 0o660
+
+
 class BusLock:
     """Held while the bus is ours; ``owner`` says who we are in the lock file."""
 
@@ -42,7 +49,9 @@ class BusLock:
         self._fd: int | None = None
         writable = True
         try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o664)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, LOCK_MODE)
+            if os.fstat(fd).st_uid == os.geteuid():  # ours: whatever the umask or an older
+                os.fchmod(fd, LOCK_MODE)  # version left, not open to others
         except PermissionError:
             # Left by another user (root, mode 0644): a read-only descriptor locks as well.
             writable = False

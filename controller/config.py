@@ -18,6 +18,8 @@ from controller.trajectory import Limits, PlanningError
 
 SYSTEM_CONFIG = Path("/etc/motion/config.toml")
 INT32_MAX = 2**31 - 1
+UINT32_MAX = 2**32 - 1
+COUNTS_PER_UNIT_RANGE = (1e-6, 1e12)  # beyond these a count means nothing a drive measures
 
 
 class ConfigError(ValueError):
@@ -296,6 +298,9 @@ def _axis(i: int, raw: Any) -> AxisConfig:
     counts = _number(
         f"{k}.counts_per_unit", t.get("counts_per_unit", d.counts_per_unit), positive=True
     )
+    if not COUNTS_PER_UNIT_RANGE[0] <= counts <= COUNTS_PER_UNIT_RANGE[1]:
+        raise ConfigError(f"{k}.counts_per_unit must be in {COUNTS_PER_UNIT_RANGE[0]:g}.."
+                          f"{COUNTS_PER_UNIT_RANGE[1]:g}, got {counts!r}")  # fmt: skip
     offset = _number(f"{k}.offset", t.get("offset", d.offset))
     for bound in (lo, hi):
         if abs((bound - offset) * counts) > INT32_MAX:
@@ -340,7 +345,40 @@ def _axis(i: int, raw: Any) -> AxisConfig:
         axis.limits  # noqa: B018 (the planner must be able to use them as a set)
     except PlanningError as err:
         raise ConfigError(f"{k} vmax/amax/dmax/jmax: {err}") from None
+    _check_drive_integers(k, axis)
     return axis
+
+
+def _check_drive_integers(k: str, axis: AxisConfig) -> None:
+    """Every value that reaches the drive as an integer of counts must fit it (CiA 402 data
+    types): checked here, so a config that would overflow mid-move or mid bring-up is
+    refused at load (exit 2) instead."""
+    counts = axis.counts_per_unit
+    u = axis.unit
+    h = axis.homing
+    checks = (  # (key, value in user units, unit, counts it becomes, object, its type)
+        ("vmax", axis.vmax, f"{u}/s", axis.vmax * counts, "0x60B1 velocity offset", INT32_MAX),
+        ("following_error", axis.following_error, u, 2 * axis.following_error * counts,
+         "0x6065 following error window (twice ours)", UINT32_MAX),
+        ("homing.speed_search", h.speed_search, f"{u}/s", h.speed_search * counts,
+         "0x6099:01", UINT32_MAX),
+        ("homing.speed_zero", h.speed_zero, f"{u}/s", h.speed_zero * counts, "0x6099:02",
+         UINT32_MAX),
+        ("homing.acceleration", h.acceleration, f"{u}/s^2", h.acceleration * counts,
+         "0x609A homing acceleration", UINT32_MAX),
+        ("homing.offset", h.offset, u, abs(h.offset - axis.offset) * counts,
+         "0x607C home offset", INT32_MAX),
+    )  # fmt: skip
+    for key, value, unit, in_counts, what, top in checks:
+        if in_counts > top:
+            raise ConfigError(f"{k}.{key} {value:.6g} {unit} is {in_counts:.3g} counts at "
+                              f"counts_per_unit {counts:g}: more than {what} holds "
+                              f"({top})")  # fmt: skip
+    span_counts = (axis.soft_limits[1] - axis.soft_limits[0]) * counts
+    if span_counts < 2:
+        raise ConfigError(f"{k}.soft_limits {list(axis.soft_limits)} span {span_counts:.3g} "
+                          f"counts at counts_per_unit {counts:g}: less than the drive can "
+                          "resolve")  # fmt: skip
 
 
 def _homing(key: str, raw: Any) -> HomingConfig:

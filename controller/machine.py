@@ -24,11 +24,12 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
 
+from controller import plans
 from controller.axis import Axis, AxisState, group_outcome
 from controller.config import AxisConfig
 from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.session import Session, merge_reports
-from controller.trajectory import Limits, State, plan_move, plan_sync, sync_mode
+from controller.trajectory import Limits, State, sync_mode
 
 log = logging.getLogger(__name__)
 
@@ -93,10 +94,12 @@ class Machine:
     def enable(self, names: list[str] | None = None, timeout_s: float = ENABLE_TIMEOUT_S) -> None:
         """Enable the axes (all by default), holding where they stand; raise why not."""
         axes = self._axes(names)
-        for a in axes:
+        for a in axes:  # all checked before any is enabled: a refusal changes nothing
             if a.state is AxisState.FAULT:
                 raise DriveFault(f"axis {a.name} is in fault: {a.faults[-1].message}; "
                                  "run `motion reset`")  # fmt: skip
+            a.check_live("enable")
+        for a in axes:
             a.enable()
         self.session.wait_for(lambda: all(a.state not in _COMING_UP for a in axes), timeout_s)
         for a in axes:
@@ -130,16 +133,14 @@ class Machine:
         a = self.session.axis(name)
         limits = a.cfg.capped_limits(**(overrides or {}))
         target = self.target_of(name, target, relative)
-        return target, limits, plan_move(self._start(a), target, limits).duration
+        return target, limits, plans.move(self._start(a), target, limits, a.cfg).duration
 
     def check_jog(self, name: str, velocity: float, overrides: Mapping | None = None) -> Limits:
         """The limits of a jog, or why it is refused (it runs to the soft limit at most)."""
         a = self.session.axis(name)
         limits = a.cfg.capped_limits(**(overrides or {}))
         if velocity != 0.0 and abs(velocity) <= limits.vmax:
-            edge = a.cfg.soft_limits[1] if velocity > 0 else a.cfg.soft_limits[0]
-            jog = Limits(abs(velocity), limits.amax, limits.jmax, limits.dmax)
-            plan_move(self._start(a), edge, jog)
+            plans.jog(self._start(a), velocity, limits, a.cfg)
         return limits
 
     def _start(self, a: Axis) -> State:
@@ -168,8 +169,9 @@ class Machine:
         limits = {n: c[1] for n, c in checked.items()}
         starts = [self._start(a) for a in axes]
         mode = sync_mode(starts, sync, [absolute[a.name] for a in axes])
-        planned = plan_sync(starts, [absolute[a.name] for a in axes],
-                            [limits[a.name] for a in axes], mode)  # fmt: skip
+        planned = plans.sync(starts, [absolute[a.name] for a in axes],
+                             [limits[a.name] for a in axes], [a.cfg for a in axes],
+                             mode)  # fmt: skip
         ticket = self._ticket(
             "move_sync",
             tuple(axes),
@@ -180,10 +182,14 @@ class Machine:
         ticket.extra["sync"] = mode
         return ticket
 
-    def jog(self, name: str, velocity: float, overrides: Mapping | None = None) -> Ticket:
+    def jog(self, name: str, velocity: float, overrides: Mapping | None = None,
+            for_s: float | None = None) -> Ticket:  # fmt: skip
+        """A jog, until stopped or at the soft limit; ``for_s``: the axis itself stops it
+        after that long (the ticket then ends "done" when it stands)."""
         a = self.session.axis(name)
         limits = self.check_jog(name, velocity, overrides)
-        return self._ticket("jog", (a,), {a.name: None}, None, lambda: a.jog(velocity, limits))
+        return self._ticket("jog", (a,), {a.name: None}, for_s,
+                            lambda: a.jog(velocity, limits, for_s))  # fmt: skip
 
     def home(self, name: str, method: int | None = None) -> Ticket:
         """Start homing one axis (the drive's own method); wait on the ticket."""
@@ -221,8 +227,20 @@ class Machine:
                 "duration_s": round((end_ns - ticket.given_ns) / 1e9, 6),
                 "faults": [f.as_dict() for f in a.faults]}  # fmt: skip
 
-    def stop(self, names: list[str] | None = None, quick: bool = False) -> list[Ticket]:
-        return [self._ticket("stop", (a,), {a.name: None}, None, _stopper(a, quick))
+    def reset(self, names: list[str] | None = None, enable: bool = True) -> list[Ticket]:
+        """Clear the axes' faults (all by default) and enable them again; every axis is
+        checked first (a silent drive refuses the reset, and nothing changes)."""
+        axes = self._axes(names)
+        for a in axes:
+            a.check_live("reset")
+        return [self._ticket("reset", (a,), {a.name: None}, None, _resetter(a, enable))
+                for a in axes]  # fmt: skip
+
+    def stop(self, names: list[str] | None = None, quick: bool = False,
+             only: int | None = None) -> list[Ticket]:  # fmt: skip
+        """Stop the axes (all by default); ``only``: only where command ``only`` is still in
+        charge (see ``Axis.stop``)."""
+        return [self._ticket("stop", (a,), {a.name: None}, None, _stopper(a, quick, only))
                 for a in self._axes(names)]  # fmt: skip
 
     def _ticket(self, kind: str, axes: tuple[Axis, ...], targets: dict[str, float | None],
@@ -330,6 +348,12 @@ class Machine:
                     a.release()
                 if not self.session.wait_for(lambda: all(a.released for a in axes), 2.0):
                     log.warning("drives not released within 2 s")
+                silent = [a for a in axes if a.off_unconfirmed]
+                if silent:  # told to switch off; nobody can say they did
+                    raise CommunicationError("; ".join(
+                        f"axis {a.name}: drive node {a.node} is silent: told to switch off "
+                        f"({a.drive.describe_power()}), not confirmed"
+                        for a in silent))  # fmt: skip
                 return
             log.error(
                 "drives not confirmed off within %g s: %s",
@@ -357,8 +381,12 @@ _COMING_UP = (AxisState.STARTING, AxisState.DISABLED)
 _COMMANDING = (AxisState.READY, AxisState.MOVING, AxisState.STOPPING)
 
 
-def _stopper(axis: Axis, quick: bool) -> Callable[[], int]:
-    return lambda: axis.stop(quick)
+def _stopper(axis: Axis, quick: bool, only: int | None = None) -> Callable[[], int]:
+    return lambda: axis.stop(quick, only)
+
+
+def _resetter(axis: Axis, enable: bool) -> Callable[[], int]:
+    return lambda: axis.reset(enable)
 
 
 def _off(a: Axis) -> bool:
@@ -373,7 +401,9 @@ def homing_groups(axes: list[AxisConfig]) -> list[list[str]]:
 
 def _wait_bound(ticket: Ticket) -> float:
     """How long a command may take before something is wrong: its plan and then some."""
-    return (ticket.planned_s or 0.0) * 1.5 + STOP_TIMEOUT_S if ticket.kind != "jog" else 1e9
+    if ticket.kind == "jog" and ticket.planned_s is None:
+        return 1e9  # until stopped
+    return (ticket.planned_s or 0.0) * 1.5 + STOP_TIMEOUT_S
 
 
 def raise_fault(axis: Axis, since: int = 0) -> None:

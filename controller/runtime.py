@@ -16,13 +16,14 @@ from dataclasses import dataclass
 
 import can
 
+from controller import plans
 from controller.axis import Axis, QueuedCommand, group_outcome, new_command_seq
 from controller.config import Config, ConfigError
 from controller.drive.profile import BusProtocol, FastHandler, Received, is_data_frame
 from controller.drive.registry import profile_class
 from controller.errors import InputError
 from controller.faults import Fault, FaultKind
-from controller.trajectory import Limits, plan_sync
+from controller.trajectory import Limits
 
 log = logging.getLogger(__name__)
 
@@ -147,8 +148,9 @@ class Runtime:
         group = MoveGroup(new_command_seq(), {a.name: a.fault_count for a in members})
 
         def plan() -> list:
-            return plan_sync([a.cmd for a in members], [targets[a.name] for a in members],
-                             [limits[a.name] for a in members], sync)  # fmt: skip
+            return plans.sync([a.cmd for a in members], [targets[a.name] for a in members],
+                              [limits[a.name] for a in members], [a.cfg for a in members],
+                              sync)  # fmt: skip
 
         plan()  # refused here, at once, if it cannot be planned
 

@@ -43,6 +43,30 @@ class Supervisor:
         self._since_ns = now_ns
         self._cycles_without_feedback = 0
 
+    def rearm(self) -> None:
+        """A reset: a loss that goes on is raised again (each finding is raised once per
+        occurrence, and a reset begins a new one)."""
+        self._heartbeat_lost = False
+        self._feedback_lost = False
+
+    def not_live(self, now_ns: int) -> str | None:
+        """Why the drive's reports are not current, or None when they are: an axis may be
+        enabled and given setpoints only while its feedback and heartbeat both are (counted
+        in cycles and heartbeat periods, as ``check`` counts them)."""
+        fb = self.feedback
+        if (
+            fb.last_feedback_ns is None
+            or fb.stale
+            or (self._cycles_without_feedback >= FEEDBACK_CYCLES)
+        ):
+            since = ("none received" if fb.last_feedback_ns is None
+                     else f"none for {(now_ns - fb.last_feedback_ns) / 1e6:.0f} ms")  # fmt: skip
+            return f"no {fb.feedback_frame} from node {self.node} ({since})"
+        heard = fb.last_heartbeat_ns if fb.last_heartbeat_ns is not None else self._since_ns
+        if now_ns - heard >= self._heartbeat_timeout_ns:
+            return f"no heartbeat from node {self.node} (none for {(now_ns - heard) / 1e6:.0f} ms)"
+        return None
+
     def acknowledge_errors(self) -> None:
         """The drive's error reports so far are known (a reset or an enable cleared them)."""
         self._seen_emcy = self.feedback.emcy_count
@@ -65,6 +89,8 @@ class Supervisor:
             self._feedback_lost = False
         else:
             self._cycles_without_feedback += 1
+            if self._cycles_without_feedback >= FEEDBACK_CYCLES and not fb.stale:
+                fb.mark_stale()  # what the last frame said is not known to hold any more
             if self._cycles_without_feedback >= FEEDBACK_CYCLES and not self._feedback_lost:
                 self._feedback_lost = True
                 why = f" ({fb.bad_feedback})" if fb.bad_feedback else ""

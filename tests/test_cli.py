@@ -132,6 +132,16 @@ def test_bad_input_exits_2_and_sends_nothing(args, message, tmp_path: Path) -> N
         ("[bus]\ninterface = 'nonsense'\n[[axis]]\n", "not a python-can interface"),
         ("[bus]\ninterface = 'socketcan'\n[[axis]]\n", "simulator.enabled"),
         ("[[axis]]\ndmax = 1e-9\n", "axis[0] vmax/amax/dmax/jmax"),
+        # Integers that reach the drive must fit its data types (issue 23, item 4):
+        ("[[axis]]\ncounts_per_unit = 1e6\nvmax = 5000\n", "axis[0].vmax 5000 mm/s is 5e+09"),
+        (
+            "[[axis]]\ncounts_per_unit = 1e6\nfollowing_error = 3000\nsoft_limits = [-1, 1]\n",
+            "0x6065",
+        ),
+        ("[[axis]]\n[axis.homing]\nspeed_search = 1e300\n", "0x6099:01 holds (4294967295)"),
+        ("[[axis]]\n[axis.homing]\noffset = 1e7\n", "0x607C"),
+        ("[[axis]]\ncounts_per_unit = 1e-300\n", "axis[0].counts_per_unit must be in"),
+        ("[[axis]]\ncounts_per_unit = 1e-6\nvmax = 1e-3\n", "less than the drive can resolve"),
         ("[[axis]]\namax = 1e12\ndmax = 1.0\n", "axis[0] vmax/amax/dmax/jmax"),
     ],
 )
@@ -290,3 +300,28 @@ def test_plan_reports_the_exact_peaks() -> None:
     assert plan["peak_velocity"] == pytest.approx(100.0, rel=1e-12)
     r = motion("plan", "1", "--vmax", "1e-300")
     assert r.returncode == 2 and "vmax" in r.stderr and len(r.stderr) < 300
+
+
+def test_a_reader_that_goes_away_is_not_an_error() -> None:
+    """`motion plan 60 --json | head -1`: the reader closes the pipe; quiet, as a Unix tool
+    killed by SIGPIPE (exit 141), not an internal error."""
+    cmd = [sys.executable, "-m", "controller.cli.main", "plan", "60", "--json"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141 and err == "", err
+
+
+def test_a_missing_wire_format_is_named(tmp_path: Path, monkeypatch, capsys) -> None:
+    from controller.cli.main import main
+    from controller.drive import wire
+
+    wire.database.cache_clear()
+    monkeypatch.setattr(wire, "dbc_path", lambda: tmp_path / "cia402_csp.dbc")
+    try:
+        assert main(["check"]) == 2
+        assert "cia402_csp.dbc is missing" in capsys.readouterr().err
+    finally:
+        monkeypatch.undo()
+        wire.database.cache_clear()

@@ -23,7 +23,7 @@ from controller.clock import SimClock
 from controller.config import Config
 from controller.drive.cia402 import PowerState, decode_statusword
 from controller.drive.wire import Wire
-from controller.errors import InputError
+from controller.errors import DriveFault, InputError
 from controller.faults import FaultKind
 from controller.machine import Machine
 from controller.session import Session
@@ -185,10 +185,11 @@ def test_require_homing_refuses_moves_and_jogs_until_homed() -> None:
                 attempt()
         assert _run_homing(s, m) == "done"
         assert m.wait(m.move("x", 10.0)) == "done"
-        # A drive that reboots has lost its position: no longer homed, refused again.
+        # A drive that reboots has lost its position and its power: no longer homed, and
+        # the axis faults at its boot-up (it no longer follows), refused again.
         s.sim.drives["x"]._on_nmt(0x81, s.clock.now_ns())  # type: ignore[union-attr]
         assert s.run_until(lambda: not s.axis().homed, 1.0)
-        with pytest.raises(InputError, match="not homed"):
+        with pytest.raises(DriveFault, match=r"in fault: drive left .* \(now NOT_READY"):
             m.move("x", 0.0)
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from controller import axis as axis_mod
+from controller import plans as plans_mod
 from controller.axis import AxisState
 from controller.clock import SimClock
 from controller.drive.cia402 import POWERED, PowerState
@@ -209,6 +210,7 @@ def test_quick_stop_is_disabled_only_once_the_drive_is_off_and_stays_supervised(
         assert s.run_until(lambda: bool(ax.faults), 0.1)
         assert ax.faults[0].kind is FaultKind.FEEDBACK_LOST
         s.sim.inject("x", "clear")  # type: ignore[union-attr]
+        assert s.run_until(lambda: not ax.feedback.stale, 0.1)  # its feedback is back
         ax.reset()
         assert s.run_until(lambda: ax.state == AxisState.READY, 5.0), ax.faults
         ax.move(ax.cmd.p - 10.0)
@@ -241,7 +243,7 @@ def test_disable_stops_under_control_first_then_confirms() -> None:
 def test_a_command_that_fails_in_the_cycle_is_refused_and_the_loop_goes_on(monkeypatch) -> None:
     with _session() as s:
         ax = s.axis()
-        real = axis_mod.plan_move
+        real = plans_mod.plan_move
         calls = []
 
         def fails_in_the_cycle(*args):
@@ -250,7 +252,7 @@ def test_a_command_that_fails_in_the_cycle_is_refused_and_the_loop_goes_on(monke
                 raise ZeroDivisionError("float division by zero")
             return real(*args)
 
-        monkeypatch.setattr(axis_mod, "plan_move", fails_in_the_cycle)
+        monkeypatch.setattr(plans_mod, "plan_move", fails_in_the_cycle)
         seq = ax.move(10.0)
         s.run_until(lambda: ax.outcome(seq, 0) is not None, 1.0)
         assert ax.outcome(seq, 0) == "refused" and "ZeroDivisionError" in ax.refused_why

@@ -267,9 +267,10 @@ def test_an_empty_a_truncated_and_a_foreign_trace_exit_2(tmp_path: Path, capsys)
     empty.write_text("")
     code, err = _error(config, empty, capsys)
     assert code == 2 and "holds no frames" in err
-    # Cut mid-frame: python-can's .log reader raises (exit 2, naming where), its .blf reader
-    # stops at the last whole frame (what is there is checked).
-    for suffix, expect in (("log", 2), ("blf", 0)):
+    # Cut mid-frame: python-can's .log reader raises (exit 2, naming where); its .blf and
+    # .asc readers stop quietly at the last whole frame: what is there is checked, and the
+    # cut is a violation of its own (a truncated trace is not "within every limit").
+    for suffix, expect in (("log", 2), ("blf", 3), ("asc", 3)):
         whole = _write(tmp_path / f"whole.{suffix}", _stream(_ramp(2000)))
         cut = tmp_path / f"cut.{suffix}"
         cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2 + 7])
@@ -277,6 +278,9 @@ def test_an_empty_a_truncated_and_a_foreign_trace_exit_2(tmp_path: Path, capsys)
         assert code == expect and "Traceback" not in err, (suffix, err)
         if expect == 2:
             assert f"cut.{suffix}" in err and "cannot be read past frame" in err
+        else:
+            code, r = _trace(cut, config, capsys=capsys)
+            assert not r["ok"] and _kinds(r) == {"truncated"}, (suffix, r["violations"])
     garbage = tmp_path / "garbage.blf"
     garbage.write_bytes(b"LOGG" + bytes(range(256)) * 4)
     code, err = _error(config, garbage, capsys)

@@ -238,17 +238,17 @@ def _do_jog(args: argparse.Namespace) -> int:
         raise InputError(f"jog velocity {args.velocity:g} {axis_cfg.unit}/s exceeds vmax "
                          f"{limits.vmax:g} {axis_cfg.unit}/s")  # fmt: skip
     if args.velocity != 0.0:  # the jog's own limits must be plannable too
-        Limits(abs(args.velocity), limits.amax, limits.jmax, limits.dmax)
+        Limits(vmax=abs(args.velocity), amax=limits.amax, jmax=limits.jmax, dmax=limits.dmax)
     client = service_client(cfg)
-    if client is not None:
+    if client is not None:  # --for is kept by the service: it ends on time without us
         with client:
             given = client.call("jog", axis=axis_cfg.name, velocity=args.velocity,
-                                **_limit_fields(args))  # fmt: skip
+                                for_s=args.for_s, **_limit_fields(args))  # fmt: skip
             return _follow_via_service(client, args, axis_cfg.unit, given)
     overrides = _limit_fields(args)
 
     def give(machine: Machine) -> Ticket:
-        return machine.jog(axis_cfg.name, args.velocity, overrides)
+        return machine.jog(axis_cfg.name, args.velocity, overrides, args.for_s)
 
     def check(machine: Machine) -> None:
         machine.check_jog(axis_cfg.name, args.velocity, overrides)
@@ -279,14 +279,10 @@ def _follow_via_service(client: Client, args: argparse.Namespace, unit: str,
     progress = _Progress(not args.json)
     axis = given.get("axis")  # None for a coordinated move: a stop then stops every axis
     seq, planned = given["seq"], given.get("planned_duration_s")
-    for_s = getattr(args, "for_s", None)
     t0 = time.monotonic()
     try:
         with _signals_interrupt():
             while True:
-                if for_s is not None and time.monotonic() - t0 >= for_s:
-                    seq = client.call("stop", axis=axis)["stops"][0]["seq"]
-                    for_s = None
                 r = client.call("wait", seq=seq, timeout_s=0.1)
                 if r["done"]:
                     break
@@ -374,7 +370,7 @@ def _run_direct(
             check(machine)  # before any drive is enabled
             machine.enable(names)
             ticket = give(machine)
-            outcome, ticket = _wait(machine, ticket, getattr(args, "for_s", None), progress)
+            outcome = _wait(machine, ticket, progress)
         except KeyboardInterrupt as err:
             interrupted = err
             progress.done()
@@ -396,10 +392,8 @@ def _run_direct(
     return 0
 
 
-def _wait(machine: Machine, ticket: Ticket, for_s: float | None,
-          progress: _Progress) -> tuple[str, Ticket]:  # fmt: skip
-    """Wait for the command with progress; a jog ``for_s`` seconds long is then stopped (and
-    reported from its start to where the stop ended)."""
+def _wait(machine: Machine, ticket: Ticket, progress: _Progress) -> str:
+    """Wait for the command with progress (a jog with --for is stopped by its axis)."""
     axis = machine.session.axis(ticket.axes[0])
     t0 = time.monotonic()
 
@@ -407,18 +401,4 @@ def _wait(machine: Machine, ticket: Ticket, for_s: float | None,
         frac = (time.monotonic() - t0) / ticket.planned_s if ticket.planned_s else None
         progress.show(axis.name, axis.cfg.unit, axis.position, axis.cmd.v, frac)
 
-    if for_s is None:
-        return machine.wait(ticket, on_progress=show), ticket
-
-    def jog_ended() -> bool:
-        show(ticket)
-        return machine.outcome(ticket) is not None
-
-    machine.session.wait_for(jog_ended, for_s)
-    if machine.outcome(ticket) is not None:  # ended early: a fault, or the soft limit
-        return machine.wait(ticket), ticket
-    (stop,) = machine.stop([axis.name])
-    outcome = machine.wait(stop, on_progress=show)
-    whole = dataclasses.replace(stop, kind="jog", given_ns=ticket.given_ns,
-                                cycles0=ticket.cycles0, missed0=ticket.missed0)  # fmt: skip
-    return ("fault" if outcome == "fault" else "done"), whole
+    return machine.wait(ticket, on_progress=show)

@@ -14,6 +14,7 @@ import sys
 from controller import config as config_mod
 from controller.cli.common import positive_float
 from controller.errors import InputError
+from controller.service.api import finite
 from controller.trace.analysis import TraceReport, analyse
 
 VIOLATIONS_SHOWN = 50  # in the text output; --json has them all
@@ -44,8 +45,8 @@ def _do_trace(args: argparse.Namespace) -> int:
 
         write_plot(report, cfg, args.plot)
         print(f"wrote plot to {args.plot}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(report.summary, indent=2))
+    if args.json:  # strict JSON: a figure that is not a number (no samples) is null
+        print(json.dumps(finite(report.summary), indent=2, allow_nan=False))
     else:
         _print(report)
     return 0 if report.summary["ok"] else 3

@@ -9,6 +9,7 @@ controlword the drive's state needs.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Generator
 from typing import TYPE_CHECKING
 
@@ -38,7 +39,7 @@ from controller.drive.profile import (
     wait_until,
 )
 from controller.drive.sdo import SdoClient
-from controller.drive.startup import DriveStartup
+from controller.drive.startup import DriveStartup, soft_limit_counts
 from controller.drive.wire import MalformedFrame, Wire, frame_length
 from controller.faults import FaultKind
 
@@ -47,6 +48,8 @@ if TYPE_CHECKING:
     from controller.drive.scaling import Scaling
     from controller.trace.frames import FrameTable
     from controller.trace.series import BusSeries
+
+log = logging.getLogger(__name__)
 
 RESET_TRIES = 5
 MASTER_OPERATIONAL = 0x05  # the NMT state the master's own heartbeat announces
@@ -150,6 +153,7 @@ class Cia402Drive(DriveProtocol):
         self.controlword = 0
         self.sent_controlword: int | None = None  # the last one that went out (RPDO2)
         self._mode = CSP  # what bring-up and homing last wrote to 0x6060
+        self._limits_written: tuple[int, int] | None = None  # 0x607D:01, :02 as written
         self._setpoint: tuple[int, int] | None = None  # next RPDO1 (counts, counts/s)
         self._encode_rpdo1 = self.wire.encoder("RPDO1", self.node)
         self.outbox: list[can.Message] = []  # bring-up frames (SDO, NMT) for the next cycle
@@ -185,6 +189,7 @@ class Cia402Drive(DriveProtocol):
 
     def configure(self) -> Steps:
         yield from self.startup.configure(self.scaling)
+        self._limits_written = soft_limit_counts(self.cfg, self.scaling)
         self.configured = True
 
     # -- homing ------------------------------------------------------------------------------
@@ -240,6 +245,29 @@ class Cia402Drive(DriveProtocol):
     def prepare_enable(self) -> Steps:
         if self._mode != CSP:  # homing left the drive in mode 6
             yield from self._set_mode(CSP)
+        yield from self._cover_position()
+
+    def _cover_position(self) -> Steps:
+        """0x607D must take in where the motor stands: a drive clamps its target to its
+        software limits, so enabling outside them would pull the motor there at whatever
+        speed its loop gives. Widened to include the position until an enable finds the
+        motor inside again (the controller lets it only come back meanwhile)."""
+        counts = self.view.position_counts
+        if counts is None:
+            return
+        lo, hi = soft_limit_counts(self.cfg, self.scaling)
+        want = (min(lo, round(counts)), max(hi, round(counts)))
+        if want == self._limits_written:
+            return
+        for sub, value in ((1, want[0]), (2, want[1])):
+            if self._limits_written is None or value != self._limits_written[sub - 1]:
+                yield from self.startup.write(0x607D, sub, value, 4)
+        self._limits_written = want
+        if want != (lo, hi):
+            log.warning("axis %s: at %.6g %s, outside its soft limits %s: 0x607D widened to "
+                        "hold it there; only moves back inside are accepted", self.cfg.name,
+                        self.scaling.position(counts), self.cfg.unit,
+                        list(self.cfg.soft_limits))  # fmt: skip
 
     def _set_mode(self, mode: int) -> Steps:
         """Out of operation (disable operation, or the enable path up to SWITCHED_ON), the
@@ -298,8 +326,13 @@ class Cia402Drive(DriveProtocol):
         elif state in POWERED:  # off: from quick stop by 'disable voltage' (transition 12),
             quick = state is _QUICK_STOP_ACTIVE  # else by 'shutdown' (8)
             self.controlword = int(Command.DISABLE_VOLTAGE if quick else Command.SHUTDOWN)
+        elif self.view.stale and self.view.powered:  # silent, may have torque: 'disable
+            self.controlword = int(Command.DISABLE_VOLTAGE)  # voltage' is off from any state
         elif self.controlword not in SWITCHED_OFF:  # never leave a word that enables
             self.controlword = int(Command.SHUTDOWN)
+
+    def describe_power(self) -> str:
+        return f"controlword 0x{self.controlword:02X}"
 
     def reset_fault(self) -> Steps:
         """A rising edge of controlword bit 7, confirmed by the statusword; retried. Before

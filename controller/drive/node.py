@@ -35,8 +35,14 @@ class DriveView(Feedback):
         self.position_counts = position_counts
         self.last_feedback_ns = now_ns
 
+    def mark_stale(self) -> None:
+        super().mark_stale()
+        self.state = PowerState.UNKNOWN
+        self.statusword = None  # the next TPDO1 is decoded afresh, whatever it says
+
     def set_statusword(self, statusword: int) -> None:
         """A new statusword (TPDO1, or read over SDO): the power state it says."""
+        self.stale = False
         self.statusword = statusword
         state = self.state = decode_statusword(statusword)
         self.following = state is _OPERATION_ENABLED
@@ -56,9 +62,13 @@ class DriveView(Feedback):
         elif name == "Heartbeat":
             self.nmt_state = sig["NMT_State"]
             self.last_heartbeat_ns = now_ns
-            if self.nmt_state == 0:
-                self.booted = True
-                self.position_lost = True  # a boot-up: the drive was powered up or reset
+            if self.nmt_state == 0:  # a boot-up: the drive was powered up or reset,
+                self.booted = True  # so its power stage is off, whatever it said before
+                self.position_lost = True
+                self.statusword = None  # the next TPDO1 is decoded afresh
+                self.state = PowerState.NOT_READY_TO_SWITCH_ON  # where CiA 402 drives start
+                self.state_name = self.state.value
+                self.powered = self.following = self.faulted = False
         elif name == "EMCY":
             code = sig["ErrorCode"]
             if code >> 8 == 0:

@@ -108,6 +108,9 @@ class Feedback:
     last_emergency: Emergency | None = None  # kept after the drive clears it
     bad_feedback: str | None = None  # why the last feedback frame of the wrong shape was bad
     position_lost: bool = False  # the drive rebooted or its encoder failed (homing is gone)
+    # The cyclic feedback stopped (supervision says when): what it said is no longer known.
+    # A profile's fresh feedback clears it.
+    stale: bool = False
     # The power stage, as the profile reads the drive's state: plain attributes (the cycle
     # tests them every time).
     following: bool = False  # it follows setpoints now
@@ -121,6 +124,14 @@ class Feedback:
     def describe_state(self) -> str:
         """The drive's state for a message, with what shows it."""
         return self.state_name
+
+    def mark_stale(self) -> None:
+        """The drive stopped reporting: its state is unknown and it follows nothing the
+        controller could check. ``powered`` keeps its last value: a drive that was off
+        cannot switch itself on, and one that was on may still have torque."""
+        self.stale = True
+        self.following = False
+        self.state_name = "UNKNOWN"
 
     def emergency(self, code: int, register: int, message: str, now_ns: int) -> None:
         self.emcy_count += 1
@@ -227,6 +238,10 @@ class DriveProtocol(ABC):
     @abstractmethod
     def request(self, power: Power) -> None:
         """Ask for ``power``; called every cycle while it matters (the path may take steps)."""
+
+    def describe_power(self) -> str:
+        """The last power command, for a message (CiA 402: the controlword)."""
+        return f"power {self.power.value}"
 
     @abstractmethod
     def reset_fault(self) -> Steps:

@@ -162,7 +162,7 @@ def parameters(cfg: AxisConfig, loop: LoopConfig, bus: BusConfig,
                scaling: Scaling) -> list[tuple[int, int, int, int]]:  # fmt: skip
     """(index, subindex, value, size) of the drive's parameters."""
     value, index = interpolation_period(loop.period_ms)
-    lo, hi = sorted(scaling.position_counts(x) for x in cfg.soft_limits)
+    lo, hi = soft_limit_counts(cfg, scaling)
     fe_window = max(1, round(cfg.following_error * cfg.counts_per_unit * 2))
     consumer_ms = HEARTBEAT_CONSUMER_FACTOR * bus.master_heartbeat_ms
     return [
@@ -177,6 +177,12 @@ def parameters(cfg: AxisConfig, loop: LoopConfig, bus: BusConfig,
         (0x607D, 2, hi, 4),
         *((i, s, v, n) for i, s, n, v in cfg.sdo_writes),
     ]
+
+
+def soft_limit_counts(cfg: AxisConfig, scaling: Scaling) -> tuple[int, int]:
+    """The soft limits as the drive's software position limits (0x607D:01, :02), in counts."""
+    lo, hi = sorted(scaling.position_counts(x) for x in cfg.soft_limits)
+    return lo, hi
 
 
 def writes_of(cfg: AxisConfig, loop: LoopConfig, bus: BusConfig) -> list[tuple[int, int, int, int]]:

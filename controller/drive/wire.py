@@ -20,6 +20,8 @@ import can
 import cantools
 from cantools.database.can import Database, Message
 
+from controller.config import ConfigError
+
 BROADCAST = ("NMT", "SYNC")
 PER_NODE = ("EMCY", "TPDO1", "TPDO2", "RPDO1", "RPDO2", "SDO_Request", "SDO_Response", "Heartbeat")
 # The frames of every cycle pass their signals by position, in this order: checked against the
@@ -38,7 +40,14 @@ def dbc_path() -> Path:
 
 @cache
 def database() -> Database:
-    db = cantools.database.load_file(str(dbc_path()), strict=True)
+    path = dbc_path()
+    try:
+        db = cantools.database.load_file(str(path), strict=True)
+    except FileNotFoundError:
+        raise ConfigError(f"the wire format {path} is missing: the installation is "
+                          "incomplete (reinstall the package)") from None  # fmt: skip
+    except Exception as err:  # whatever cantools says of a broken file
+        raise ConfigError(f"the wire format {path} cannot be read: {err}") from None
     assert isinstance(db, Database)
     return db
 

@@ -125,7 +125,7 @@ MOVE_FIELDS = {"axis": _name, "target": _number, "targets": _targets, "relative"
                "sync": _sync}  # fmt: skip
 OPS: dict[str, tuple[dict, dict]] = {
     "move": ({}, {**MOVE_FIELDS, **LIMIT_FIELDS}),
-    "jog": ({"velocity": _number}, {"axis": _name, **LIMIT_FIELDS}),
+    "jog": ({"velocity": _number}, {"axis": _name, "for_s": _positive, **LIMIT_FIELDS}),
     "stop": ({}, {"axis": _name, "quick": _boolean}),
     "home": ({}, {"axis": _name, "method": _method}),
     "quickstop": ({}, {"axis": _name}),
@@ -245,18 +245,19 @@ def encode(value: Any) -> bytes:
     try:
         return json.dumps(value, allow_nan=False).encode()
     except ValueError:
-        return json.dumps(_finite(value), allow_nan=False).encode()
+        return json.dumps(finite(value), allow_nan=False).encode()
 
 
 def _line(obj: dict) -> bytes:
     return encode(obj) + b"\n"
 
 
-def _finite(value: Any) -> Any:
+def finite(value: Any) -> Any:
+    """``value`` with every float that is not finite (NaN, infinity) made None."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
+        return {k: finite(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
+        return [finite(v) for v in value]
     return value

@@ -109,6 +109,9 @@ async def _serve(cfg: Config, socket_path: str, notifier: Notifier, log_level: s
         if result is not None:
             log.info("stopped: %s", ", ".join(f"{n} {a['state']} at {a['position']:.4f}"
                                               for n, a in result["axes"].items()))  # fmt: skip
+    if result is not None and result.get("unconfirmed"):
+        log.error("%s", result["unconfirmed"])
+        return CommunicationError.exit_code
     return 0
 
 

@@ -100,10 +100,23 @@ class Operations:
         return self._remember(given)
 
     async def op_jog(self, req: Request) -> dict:
+        """A jog; ``for_s``: the axis itself stops it after that long (loop time)."""
         given = await self.link.call("jog", axis=self._axis_name(req.get("axis")),
-                                     velocity=req.get("velocity"),
+                                     velocity=req.get("velocity"), for_s=req.get("for_s"),
                                      limits={n: req.get(n) for n in LIMITS})  # fmt: skip
         return self._remember(given)
+
+    async def end_jog(self, seq: int) -> None:
+        """The client that started jog ``seq`` hung up: stop the jog under control, if it
+        is still what its axis does (a jog ends with its owner; a move does not)."""
+        given = self.commands.get(seq)
+        if given is None or not self.link.alive():
+            return
+        progress = self._snapshot()["axes"].get(given["axis"])
+        if progress is None or command_outcome(given["seq"], given["faults_before"],
+                                               progress) is not None:  # fmt: skip
+            return
+        await self.link.call("stop", axis=given["axis"], only=given["seq"])
 
     async def op_home(self, req: Request) -> dict:
         """Home the axes (all by default) in homing.sequence order, each group together;
@@ -230,9 +243,22 @@ class Operations:
         return self._snapshot()["status"]
 
     async def op_reset(self, req: Request) -> dict:
+        """Clear faults and enable again; answered once every reset has ended (a reset the
+        drive's silence refuses, at once or when its turn comes, changes nothing)."""
         names = self._names(req)
-        await self.link.call("reset", axis=req.get("axis") and names[0])
-        await self._settle(names, "reset")
+        given = await self.link.call("reset", axis=req.get("axis") and names[0])
+        for g in given:
+            self._remember(g)
+        for g in given:
+            outcome = await self._wait_one(g, STATE_TIMEOUT_S + STOP_TIMEOUT_S)
+            axis = self._snapshot()["axes"][g["axis"]]
+            if outcome == "refused":
+                raise CommunicationError(f"axis {g['axis']}: {axis['refused_why']}")
+            if outcome == "fault" and axis["fault"] is not None:
+                err = CommunicationError if axis["fault"]["communication"] else DriveFault
+                raise err(f"reset axis {g['axis']}: {axis['fault']['message']}")
+            if outcome != "done":
+                raise DriveFault(f"reset axis {g['axis']}: {outcome} (now {axis['state']})")
         return self._snapshot()["status"]
 
     async def _settle(self, names: list[str], what: str) -> None:

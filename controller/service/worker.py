@@ -30,7 +30,7 @@ import can
 
 from controller.axis import Axis, AxisState
 from controller.config import Config
-from controller.errors import DriveFault, InputError, MotionError
+from controller.errors import CommunicationError, DriveFault, InputError, MotionError
 from controller.loop import RT_PRIORITY, enable_realtime
 from controller.machine import Machine, Ticket
 from controller.service.api import error_code_of
@@ -152,9 +152,10 @@ class Worker:
         """A coordinated move of several axes (plan_sync): they start and arrive together."""
         return self.machine.move_sync(targets, limits, relative, sync).as_given()
 
-    def do_jog(self, axis: str | None, velocity: float, limits: dict | None = None) -> dict:
+    def do_jog(self, axis: str | None, velocity: float, limits: dict | None = None,
+               for_s: float | None = None) -> dict:  # fmt: skip
         name = self.session.axis(axis).name
-        return self.machine.jog(name, velocity, limits).as_given()
+        return self.machine.jog(name, velocity, limits, for_s).as_given()
 
     def do_home(self, axes: list[str], method: int | None = None) -> list[dict]:
         """Start homing these axes together (the service orders the groups)."""
@@ -166,16 +167,18 @@ class Worker:
                         extra={"method": given.get("method")})  # fmt: skip
         return self.machine.home_report(ticket, outcome)
 
-    def do_stop(self, axis: str | None, quick: bool = False) -> list[dict]:
+    def do_stop(self, axis: str | None, quick: bool = False,
+                only: int | None = None) -> list[dict]:  # fmt: skip
         names = [a.name for a in self._axes(axis)]
-        return [t.as_given() for t in self.machine.stop(names, quick)]
+        return [t.as_given() for t in self.machine.stop(names, quick, only)]
 
     def do_enable(self, axis: str | None) -> None:
         axes = self._axes(axis)
-        for a in axes:
+        for a in axes:  # all checked before any is enabled: a refusal changes nothing
             if a.state == AxisState.FAULT:
                 raise DriveFault(f"axis {a.name} is in fault: {a.faults[-1].message}; "
                                  "run `motion reset`")  # fmt: skip
+            a.check_live("enable")
         for a in axes:
             a.enable()
 
@@ -186,9 +189,9 @@ class Worker:
             a.disable()
         return [a.name for a in axes]
 
-    def do_reset(self, axis: str | None) -> None:
-        for a in self._axes(axis):
-            a.reset()
+    def do_reset(self, axis: str | None) -> list[dict]:
+        names = [a.name for a in self._axes(axis)]
+        return [t.as_given() for t in self.machine.reset(names)]
 
     def do_inject(self, axis: str | None, fault: str) -> dict:
         sim = self.session.sim
@@ -211,10 +214,15 @@ class Worker:
     def do_shutdown(self) -> dict:
         """Stop what moves under control, switch every drive off (so none faults when the
         SYNCs stop); the worker exits after replying."""
-        self.machine.shutdown()
+        unconfirmed = None
+        try:
+            self.machine.shutdown()
+        except CommunicationError as err:  # a silent drive: told to switch off, unconfirmed
+            unconfirmed = str(err)
         self.running = False
         axes = self.session.runtime.axes.values()
-        return {"axes": {a.name: {"state": a.state.value, "position": a.cmd.p} for a in axes}}
+        return {"axes": {a.name: {"state": a.state.value, "position": a.cmd.p} for a in axes},
+                "unconfirmed": unconfirmed}  # fmt: skip
 
 
 def worker_main(cfg: Config, conn: Connection, log_level: str = "INFO",

@@ -43,7 +43,7 @@ class Violation:
     t_s: float
     axis: str | None
     kind: str  # velocity, acceleration, deceleration, jerk, soft_limit, following_error,
-    # setpoint_jump_at_enable, sync_gap, heartbeat_lost, emcy
+    # setpoint_jump_at_enable, sync_gap, heartbeat_lost, emcy, truncated
     size: float
     limit: float
     unit: str
@@ -287,6 +287,10 @@ def check(table: FrameTable, bus: BusSeries, cfg: Config, axes: tuple[AxisConfig
         c = _AxisCheck(bus.axes[axis.name], axis, bus, T, t0, t_end)
         reports.append(c.run())
         violations += c.violations
+    if table.truncated is not None:  # what is missing cannot be said to be within limits
+        violations.append(Violation(duration, None, "truncated", 0.0, 0.0, "", 1,
+                                    f"the trace is truncated ({table.truncated}): only its "
+                                    f"first {len(table)} frames were checked"))  # fmt: skip
     violations.sort(key=lambda v: v.t_s)
     return {
         "ok": not violations,

@@ -28,6 +28,7 @@ class FrameTable:
     length: np.ndarray  # int16: data bytes
     data: np.ndarray  # uint8, shape (n, 8); classic CAN (longer CAN FD frames are cut)
     usable: np.ndarray  # bool: a data frame (not remote, not an error frame)
+    truncated: str | None = None  # why the file looks cut short (its writer never closed it)
 
     def __len__(self) -> int:
         return int(self.t_s.size)
@@ -43,6 +44,35 @@ class FrameTable:
         """The data of ``rows`` unpacked as the structured ``dtype`` (little-endian fields)."""
         raw = np.ascontiguousarray(self.data[rows, : dtype.itemsize])
         return raw.view(dtype).reshape(-1)
+
+
+ASC_END = b"End TriggerBlock"  # python-can's ASCWriter (and Vector's) closes a log with it
+BLF_HEADER = 144  # bytes; its file size field (at 16, u64) is written when the log closes
+
+
+def truncation(path: Path) -> str | None:
+    """Why the log at ``path`` looks cut short, or None: python-can's readers stop quietly at
+    a partial last record, so a log whose writer was killed would read as complete. An .asc
+    lacks its closing line, a .blf's header does not give its size, a line-based log (.log,
+    .csv, .trc) ends mid-line."""
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        if path.suffix.lower() == ".blf":
+            header = f.read(BLF_HEADER)
+            written = int.from_bytes(header[16:24], "little") if len(header) >= 24 else 0
+            if written != size:
+                return f"the BLF header gives {written} bytes, the file has {size}"
+            return None
+        f.seek(max(0, size - 256))
+        tail = f.read()
+    if path.suffix.lower() == ".asc":
+        lines = tail.rstrip().splitlines()
+        if not lines or ASC_END not in lines[-1]:
+            return "it does not end with 'End TriggerBlock'"
+        return None
+    if path.suffix.lower() in (".log", ".csv", ".trc") and not tail.endswith(b"\n"):
+        return "its last line is cut off"
+    return None
 
 
 def read_frames(path: str | Path) -> FrameTable:
@@ -72,6 +102,7 @@ def read_frames(path: str | Path) -> FrameTable:
     if not t:
         raise TraceError(f"trace {str(path)!r} holds no frames")
     return FrameTable(
+        truncated=truncation(path),
         t_s=np.asarray(t, dtype=float),
         can_id=np.asarray(ids, dtype=np.int64),
         extended=np.asarray(ext, dtype=bool),

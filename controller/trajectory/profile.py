@@ -117,6 +117,28 @@ class Trajectory:
         """(p, v, a) at the end of the profile."""
         return self._end
 
+    def then(self, after: Trajectory) -> Trajectory:
+        """This trajectory and then ``after``, which starts where this one ends: one chain
+        (the rows as they are, so neither is integrated again)."""
+        chained = Trajectory(self._end, [])
+        chained._t0 = [*self._t0, *(self.duration + t for t in after._t0)]
+        chained._rows = [*self._rows, *after._rows]
+        chained.duration = self.duration + after.duration
+        chained._end = after._end
+        return chained
+
+    def extent(self) -> tuple[float, float]:
+        """The lowest and the highest position the profile passes, from its start to its
+        end: each piece's ends and its turning points (where the velocity crosses 0)."""
+        lo = hi = self._end[0]
+        for p, v, a, j, d in self._rows:
+            lo, hi = min(lo, p), max(hi, p)
+            for t in quadratic_roots(0.5 * j, a, v):
+                if 0.0 < t < d:
+                    q = evaluate(p, v, a, j, t)[0]
+                    lo, hi = min(lo, q), max(hi, q)
+        return lo, hi
+
     def at(self, t: float) -> tuple[float, float, float, float]:
         """(p, v, a, j) at trajectory time ``t``; the start before 0, the end acceleration
         (0 but for a target state that has one) held after."""

@@ -1,0 +1,106 @@
+"""The plans an axis accepts: inside its configured limits from wherever it is, and inside its
+soft limits over the whole path, not only at the target.
+
+A command may lower the limits (``--dmax 10``). From a state those lower limits cannot hold
+(moving faster than the new vmax, accelerating harder than the new amax, or so hard that the
+new jerk cannot end it below the new vmax), the planner alone would brake at the command's
+jerk and run far past the axis's own limits; here the axis is first brought within them at
+its configured limits (a braking phase, as Ruckig does from states outside its limits), and
+the command's limits hold from there on. Then the whole path is checked against the soft
+limits: a move that would leave them (a moving start with a low dmax) is refused, naming
+where it would go, and nothing changes. Outside the soft limits (enabled out there), a path
+may only come back: never further out than where it starts.
+
+Units: user units and seconds, as the axis config.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from controller.config import AxisConfig
+from controller.errors import InputError
+from controller.guard import POSITION_SLACK_COUNTS
+from controller.trajectory import Limits, State, Trajectory, plan_move, plan_sync, plan_velocity
+
+REL_TOLERANCE = 1e-9  # a start this close to a limit is inside it (the planner's rounding)
+
+
+def move(start: State, target: float, limits: Limits, cfg: AxisConfig) -> Trajectory:
+    """The move from ``start`` to ``target`` under ``limits`` (the axis's own, or lower),
+    braked into them first if it must be; InputError if its path leaves the soft limits."""
+    traj = _within(start, limits, cfg, lambda s: plan_move(s, target, limits))
+    check_path(traj, start, cfg, f"move to {target:.10g} {cfg.unit}")
+    return traj
+
+
+def jog(start: State, velocity: float, limits: Limits, cfg: AxisConfig) -> Trajectory:
+    """A jog at ``velocity``: a move to the soft limit it heads for, under ``limits`` with
+    vmax = |velocity|. Refused (InputError) outside the soft limits, heading further out."""
+    lo, hi = cfg.soft_limits
+    edge = hi if velocity > 0 else lo
+    if (edge - start.p) * velocity < 0.0:
+        raise InputError(f"axis {cfg.name} is at {start.p:.6g} {cfg.unit}, outside its soft "
+                         f"limits [{lo:g}, {hi:g}] {cfg.unit}: only motion back inside is "
+                         "accepted")  # fmt: skip
+    jog_limits = Limits(vmax=abs(velocity), amax=limits.amax, jmax=limits.jmax,
+                        dmax=limits.decel)  # fmt: skip
+    traj = _within(start, jog_limits, cfg, lambda s: plan_move(s, edge, jog_limits))
+    check_path(traj, start, cfg, f"jog at {velocity:g} {cfg.unit}/s")
+    return traj
+
+
+def sync(starts: Sequence[State], targets: Sequence[float], limits: Sequence[Limits],
+         cfgs: Sequence[AxisConfig], mode: str) -> list[Trajectory]:  # fmt: skip
+    """A coordinated move (plan_sync): refused if an axis moves beyond its command's limits
+    (braking one first would break the synchronization) or a path leaves the soft limits."""
+    for start, lim, cfg in zip(starts, limits, cfgs, strict=True):
+        if outside(start, lim):
+            raise InputError(f"axis {cfg.name} moves at {start.v:.6g} {cfg.unit}/s, "
+                             f"{start.a:.6g} {cfg.unit}/s^2: beyond the limits of this "
+                             "coordinated move; stop it first, or keep its limits")  # fmt: skip
+    trajs = plan_sync(list(starts), list(targets), list(limits), mode)
+    for traj, start, target, cfg in zip(trajs, starts, targets, cfgs, strict=True):
+        check_path(traj, start, cfg, f"coordinated move to {target:.10g} {cfg.unit}")
+    return trajs
+
+
+def outside(state: State, limits: Limits) -> bool:
+    """Whether ``limits`` cannot hold from ``state``: |v| above vmax, |a| above amax (speeding
+    up) or dmax, or an acceleration that, brought to 0 at full jerk, ends above vmax."""
+    v, a = state.v, state.a
+    k = 1.0 + REL_TOLERANCE
+    a_limit = limits.amax if a * v > 0.0 else limits.decel
+    settled = v + a * abs(a) / (2.0 * limits.jmax)
+    return abs(v) > limits.vmax * k or abs(a) > a_limit * k or abs(settled) > limits.vmax * k
+
+
+def _within(start: State, limits: Limits, cfg: AxisConfig, plan) -> Trajectory:
+    """``plan(start)``, or, from a start ``limits`` cannot hold, a braking phase at the axis's
+    own limits into them (a = 0, |v| within the new vmax) and then ``plan`` from there."""
+    if not outside(start, limits):
+        return plan(start)
+    own = cfg.limits
+    v, a = start.v, start.a
+    settled = v + a * abs(a) / (2.0 * own.jmax)  # where the axis's own jerk ends a
+    v_in = max(-limits.vmax, min(limits.vmax, settled))
+    brake = plan_velocity(start, v_in, own)
+    p, v_end, _ = brake.end
+    return brake.then(plan(State(p, v_end, 0.0)))
+
+
+def check_path(traj: Trajectory, start: State, cfg: AxisConfig, what: str) -> None:
+    """InputError if ``traj`` passes outside the soft limits (from outside them: further out
+    than ``start``), naming how far it would go."""
+    lo, hi = cfg.soft_limits
+    slack = POSITION_SLACK_COUNTS / cfg.counts_per_unit
+    low, high = traj.extent()
+    allowed_lo, allowed_hi = min(lo, start.p) - slack, max(hi, start.p) + slack
+    if allowed_lo <= low and high <= allowed_hi:
+        return
+    worst = low if low < allowed_lo else high
+    moving = (f"; moving at {start.v:.6g} {cfg.unit}/s, it cannot slow down sooner under "
+              "these limits" if start.v != 0.0 else "")  # fmt: skip
+    raise InputError(f"axis {cfg.name}: {what} refused: its path reaches {worst:.6g} "
+                     f"{cfg.unit}, outside the soft limits [{lo:g}, {hi:g}] {cfg.unit}"
+                     f"{moving}; nothing changed")  # fmt: skip
