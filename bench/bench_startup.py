@@ -1,5 +1,7 @@
-"""Start-up: from the command to OPERATION_ENABLED, for 1 and 4 axes on the virtual bus, and
-the SDO round trips it takes (identify, PDO mapping written and read back, parameters).
+"""Start-up: from the command to OPERATION_ENABLED, for 1 and 4 axes on the virtual bus, for a
+fresh drive (the CiA 402 predefined mapping: PDOs to map, parameters to set) and for a drive
+an earlier run configured (``simulator.left_powered``: bring-up reads, finds it as it must
+be, and writes only the heartbeat consumer), with the SDO round trips and writes it takes.
 
     python bench/bench_startup.py [--runs 5]
 
@@ -19,23 +21,26 @@ from controller.config import Config, parse
 from controller.session import Session
 
 
-def _cfg(n_axes: int, run: int) -> Config:
+def _cfg(n_axes: int, run: int, configured: bool) -> Config:
     axes = [{"name": f"a{i}", "node_id": i + 1} for i in range(n_axes)]
-    return parse({"bus": {"channel": f"bench-startup-{n_axes}-{run}"},
-                  "loop": {"realtime": "off", "period_ms": 2.0}, "axis": axes})  # fmt: skip
+    return parse({"bus": {"channel": f"bench-startup-{n_axes}-{run}-{configured}"},
+                  "loop": {"realtime": "off", "period_ms": 2.0},
+                  "simulator": {"left_powered": configured}, "axis": axes})  # fmt: skip
 
 
-def run(n_axes: int, runs: int) -> dict:
-    wall, trips = [], 0
+def run(n_axes: int, runs: int, configured: bool) -> dict:
+    wall, trips, writes = [], 0, 0
     for k in range(runs):
         t0 = time.monotonic()
-        with Session(_cfg(n_axes, k)) as s:
+        with Session(_cfg(n_axes, k, configured)) as s:
             axes = s.runtime.axes.values()
             s.start()
             assert s.wait(lambda axes=axes: all(a.state.value == "READY" for a in axes), 20.0)
             wall.append(time.monotonic() - t0)
             trips = max(a.drive.startup.round_trips for a in axes)  # type: ignore[attr-defined]
-    return {"wall_s": statistics.median(wall), "round_trips": trips, "floor_s": trips * 0.002}
+            writes = max(a.drive.startup.writes for a in axes)  # type: ignore[attr-defined]
+    return {"wall_s": statistics.median(wall), "round_trips": trips, "writes": writes,
+            "floor_s": trips * 0.002}  # fmt: skip
 
 
 def main() -> None:
@@ -44,16 +49,16 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)  # 4 axes at 2 ms warn of the bus load
     print(
-        "| axes | command -> OPERATION_ENABLED (median) | SDO round trips per drive "
-        "| floor: one round trip per 2 ms cycle |"
+        "| axes | drive | command -> OPERATION_ENABLED (median) | SDO round trips per drive "
+        "| of them writes | floor: one round trip per 2 ms cycle |"
     )
-    print("|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     for n in (1, 4):
-        r = run(n, args.runs)
-        print(
-            f"| {n} | {r['wall_s'] * 1e3:.0f} ms | {r['round_trips']} | "
-            f"{r['floor_s'] * 1e3:.0f} ms |"
-        )
+        for configured in (False, True):
+            r = run(n, args.runs, configured)
+            kind = "configured by an earlier run" if configured else "fresh"
+            print(f"| {n} | {kind} | {r['wall_s'] * 1e3:.0f} ms | {r['round_trips']} | "
+                  f"{r['writes']} | {r['floor_s'] * 1e3:.0f} ms |")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -111,12 +111,21 @@ class Axis:
         self._cmd = (0.0, 0.0, 0.0)  # commanded (p, v, a) at cmd_ns, user units: see cmd
         self.cmd_ns = 0
         self.moves_done = 0
+        # A motion whose plan has ended waits here until the drive is there: (command, target,
+        # deadline_ns, in the window since_ns or None), see _settle().
+        self._arriving: tuple[int, float, int, int | None] | None = None
+        self._window_counts = cfg.window * cfg.counts_per_unit
+        self._window_ns = round(cfg.position_window_ms * 1e6)
+        self._settle_ns = round(cfg.settle_s * 1e9)
+        self._sent: tuple[float, ...] = (0, 0, 0, 0)  # the last setpoints (counts), newest: our
+        # following error, which allows the drive a delay of a few cycles
         self._go = enable  # bring-up may go past reading the position
         self._enabled_ns: int | None = None  # when the drive followed (commanding since)
         self._reaction = _NO_REACTION
         self._ramping = False  # the drive brakes on its own quick-stop ramp
         self.identity: Identity | None = None
         self.released = False  # see release()
+        self.release_error: str | None = None  # why the last release failed
         self.homed = False  # homed since this controller started, and the drive kept it
         self._stop_at_ns: int | None = None  # a timed jog ends here (loop time)
         self._task: Generator[None, None, None] | None = self._bring_up()
@@ -150,10 +159,12 @@ class Axis:
             self._step_task()
         if self._stop_at_ns is not None and now_ns >= self._stop_at_ns:
             self._end_timed_motion()
+        if self._arriving is not None:
+            self._settle()
         if self.supervisor.watching:
             self.supervisor.check(now_ns)
             if self.state in ENABLED_STATES:  # (a fault just found has changed it)
-                self.supervisor.check_following()
+                self.supervisor.check_following(self._sent)
         # Trajectory time advances one period per cycle: after a stall (a late, skipped cycle)
         # the profile resumes where it was instead of jumping the setpoint ahead.
         self._next_setpoint(self.cmd_ns + self.period_ns)
@@ -207,17 +218,54 @@ class Axis:
             self._cmd = (p, v, a)
             if traj_t >= traj.duration:
                 self.traj = None
-                # A move or stop ends here; a sequence's stop (disable, a fault) goes on.
+                # A move or stop ends here (once the drive is there, _settle); a sequence's
+                # stop (disable, a fault) goes on.
                 if self._task is None and self.state in (AxisState.MOVING, AxisState.STOPPING):
                     self.state = AxisState.READY
-                    self.moves_done += 1
-                    self.ledger.finished(self.ledger.active_seq, p, self.now_ns)
+                    self._arriving = (self.ledger.active_seq, p, self.now_ns + self._settle_ns,
+                                      None)  # fmt: skip
         self.cmd_ns = at_ns
         p, v, _ = self._cmd
         try:
             self.drive.command(p, v)
         except InputError as err:  # not representable on the wire: never sent; a stop
             self.fault(Fault(FaultKind.SETPOINT_REFUSED, f"setpoint refused: {err}"))
+            return
+        sent = self.drive.setpoint
+        if sent is not None:
+            s = self._sent
+            self._sent = (sent[0], s[0], s[1], s[2])
+
+    def _settle(self) -> None:
+        """A motion whose plan has ended is done once the drive's position has stayed within
+        the position window of its end for position_window_ms (CiA 402 0x6067 / 0x6068), or
+        when settle_s runs out: then it is done but not there, and says how far off."""
+        assert self._arriving is not None
+        seq, target, deadline_ns, since_ns = self._arriving
+        if self.ledger.active_seq != seq or self.state is not AxisState.READY:
+            self._arriving = None  # another command, or a fault, took over
+            return
+        counts = self.feedback.position_counts
+        actual = None if counts is None else self.scaling.position(counts)
+        off_counts = None if actual is None else abs(actual - target) * self.cfg.counts_per_unit
+        inside = (off_counts is not None and not self.feedback.stale
+                  and off_counts <= self._window_counts)  # fmt: skip
+        now = self.now_ns
+        if inside and since_ns is None:
+            self._arriving = (seq, target, deadline_ns, now)
+            since_ns = now
+        elif not inside:
+            self._arriving = (seq, target, deadline_ns, None)
+            since_ns = None
+        if since_ns is not None and now - since_ns >= self._window_ns:
+            reached = True
+        elif now >= deadline_ns:
+            reached = False
+        else:
+            return
+        self._arriving = None
+        self.moves_done += 1
+        self.ledger.finished(seq, target, now, arrival=(actual, reached))
 
     def _refuse_setpoint(self, why: str, at_ns: int) -> None:
         """A setpoint the guard refused never goes out: the axis faults and stops from the
@@ -236,6 +284,7 @@ class Axis:
             self.cmd_ns = self.now_ns + self.period_ns
             self.traj = None
             self.drive.track_actual()
+            self._sent = (counts, counts, counts, counts)  # a stream starts where it stands
 
     # -- bring-up --------------------------------------------------------------------------------
 
@@ -492,6 +541,7 @@ class Axis:
         self.traj_start_ns = self.cmd_ns
         self.state = AxisState.MOVING
         self._stop_at_ns = None
+        self._arriving = None
         self._take_charge(seq)
         self.supervisor.max_following_error = 0.0
 
@@ -616,8 +666,9 @@ class Axis:
     def _release(self) -> Generator[None, None, None]:
         try:
             yield from self.drive.release()
-        except StartupError as err:  # only a warning: the drive is off already
-            log.warning("axis %s: release: %s", self.name, err)
+        except StartupError as err:  # the drive is off, but will fault once we are gone
+            log.error("axis %s: release failed: %s", self.name, err)
+            self.release_error = str(err)
         self.released = True
 
     def check_live(self, what: str) -> None:

@@ -85,6 +85,12 @@ class AxisConfig:
     jmax: float = 10000.0
     soft_limits: tuple[float, float] = (-1000.0, 1000.0)
     following_error: float = 1.0  # user units
+    # A move has reached its target when the drive's position stays within this of it for
+    # position_window_ms (CiA 402 0x6067 / 0x6068 semantics); None: following_error / 10.
+    position_window: float | None = None
+    position_window_ms: float = 10.0
+    settle_s: float = 2.0  # how long a move may take to settle in the window after its plan
+    mode: str = "auto"  # "auto" | "csp" | "ip": cyclic synchronous or interpolated position
     heartbeat_ms: int = 100
     sdo_writes: tuple[tuple[int, int, int, int], ...] = ()  # (index, subindex, size, value)
     pdo_mapping: str = "dbc"  # "dbc": write the DBC's PDO mapping; "drive": verify it only
@@ -95,7 +101,12 @@ class AxisConfig:
 
     @property
     def limits(self) -> Limits:
-        return Limits(self.vmax, self.amax, self.jmax, self.dmax)
+        return Limits(vmax=self.vmax, amax=self.amax, jmax=self.jmax, dmax=self.dmax)
+
+    @property
+    def window(self) -> float:
+        """The position window in user units (see ``position_window``)."""
+        return self.following_error / 10 if self.position_window is None else self.position_window
 
     def capped_limits(self, **overrides: float | None) -> Limits:
         """The axis limits with per-move ``vmax/amax/dmax/jmax`` overrides, which may lower
@@ -129,6 +140,10 @@ class SimulatorConfig:
     quick_stop_decel: float = 2e6  # counts/s^2, the drive's own stop ramp
     watchdog_periods: int = 100  # SYNC periods without SYNC before the drive faults (0x8250)
     premapped: bool = False  # boot with the DBC's PDO mapping instead of CiA 402's predefined
+    # Found as an earlier run left it (the drive was not power-cycled): mapped as the DBC
+    # maps, watching the master, operational and sending feedback, switched off.
+    left_powered: bool = False
+    drive_modes: tuple[str, ...] = ("csp", "ip")  # what its 0x6502 lists (and homing)
     # The machine around the motor, in counts of the drive's own (power-up) frame.
     home_switch: int = 0  # the home switch is active at and above this position
     negative_limit: int = -1_100_000  # limit switches: active at and beyond them
@@ -145,6 +160,13 @@ class Config:
     axes: tuple[AxisConfig, ...] = (AxisConfig(),)
     simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
     source: str = "built-in default"
+
+    @property
+    def base_dir(self) -> Path:
+        """Where relative paths in the config (``axis.eds``) are found: beside its file."""
+        if self.source in ("<dict>", "built-in default"):
+            return Path.cwd()
+        return Path(self.source).parent
 
     def only(self, names: list[str]) -> Config:
         """This config with only the axes ``names`` (a command that drives some of them)."""
@@ -278,8 +300,10 @@ def _service(raw: Any) -> ServiceConfig:
 _AXIS_KEYS = {
     "name", "node_id", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
     "jmax", "soft_limits", "following_error", "heartbeat_ms", "sdo_writes", "pdo_mapping",
-    "expect", "eds", "protocol", "homing", "require_homing",
+    "expect", "eds", "protocol", "homing", "require_homing", "position_window",
+    "position_window_ms", "settle_s", "mode",
 }  # fmt: skip
+MODES = ("auto", "csp", "ip")
 IDENTITY = {"vendor_id": 1, "product_code": 2, "revision": 3, "serial": 4}  # 0x1018 sub
 
 
@@ -332,6 +356,13 @@ def _axis(i: int, raw: Any) -> AxisConfig:
         heartbeat_ms=_integer(
             f"{k}.heartbeat_ms", t.get("heartbeat_ms", d.heartbeat_ms), 10, 10_000
         ),
+        position_window=None if t.get("position_window") is None else _number(
+            f"{k}.position_window", t.get("position_window"), positive=True),
+        position_window_ms=_number(f"{k}.position_window_ms",
+                                   t.get("position_window_ms", d.position_window_ms),
+                                   minimum=0.0),
+        settle_s=_number(f"{k}.settle_s", t.get("settle_s", d.settle_s), positive=True),
+        mode=_choice(f"{k}.mode", t.get("mode", d.mode), MODES),
         sdo_writes=tuple(writes),
         pdo_mapping=_choice(f"{k}.pdo_mapping", t.get("pdo_mapping", d.pdo_mapping),
                             ("dbc", "drive")),
@@ -346,6 +377,13 @@ def _axis(i: int, raw: Any) -> AxisConfig:
     except PlanningError as err:
         raise ConfigError(f"{k} vmax/amax/dmax/jmax: {err}") from None
     _check_drive_integers(k, axis)
+    if axis.window > axis.following_error:
+        raise ConfigError(f"{k}.position_window {axis.window:g} {axis.unit} is larger than "
+                          f"following_error {axis.following_error:g} {axis.unit}: a drive "
+                          "that far off has faulted before it could arrive")  # fmt: skip
+    if axis.settle_s > 3600 or axis.position_window_ms > 60_000:
+        raise ConfigError(f"{k}.settle_s must be <= 3600 and position_window_ms <= 60000, got "
+                          f"{axis.settle_s:g} and {axis.position_window_ms:g}")  # fmt: skip
     return axis
 
 
@@ -443,8 +481,12 @@ def _simulator(raw: Any) -> SimulatorConfig:
         "index_pulse_counts",
         "homing_travel_counts",
     )
-    t = _table("simulator", raw, {"enabled", "watchdog_periods", "premapped", *numbers,
-                                  *counts})  # fmt: skip
+    t = _table("simulator", raw, {"enabled", "watchdog_periods", "premapped", "left_powered",
+                                  "drive_modes", *numbers, *counts})  # fmt: skip
+    modes = t.get("drive_modes", list(d.drive_modes))
+    if (not isinstance(modes, list) or not modes
+            or any(m not in ("csp", "ip") for m in modes)):  # fmt: skip
+        raise ConfigError(f'simulator.drive_modes must be a list of "csp" and "ip", got {modes!r}')
     values: dict[str, Any] = {
         name: _number(f"simulator.{name}", t.get(name, getattr(d, name)),
                       positive=name not in ("kv", "friction"), minimum=0.0)
@@ -453,6 +495,8 @@ def _simulator(raw: Any) -> SimulatorConfig:
     return SimulatorConfig(
         enabled=_boolean("simulator.enabled", t.get("enabled", d.enabled)),
         premapped=_boolean("simulator.premapped", t.get("premapped", d.premapped)),
+        left_powered=_boolean("simulator.left_powered", t.get("left_powered", d.left_powered)),
+        drive_modes=tuple(dict.fromkeys(modes)),
         watchdog_periods=_integer(
             "simulator.watchdog_periods", t.get("watchdog_periods", d.watchdog_periods), 2, 1000
         ),
@@ -493,12 +537,8 @@ def parse(raw: dict[str, Any], source: str = "<dict>") -> Config:
                 "controller's own (its heartbeat): give one of them another id"
             )
     cfg = Config(bus, loop, service, axes, simulator, source)
-    base = Path(source).parent if source != "<dict>" else Path.cwd()
-    for i, a in enumerate(axes):
-        if a.eds is not None:
-            from controller.drive.eds import check_axis  # imports canopen only when asked
-
-            check_axis(f"axis[{i}].eds", base / a.eds, a, loop, bus)
+    # axis.eds is read where it is used (bring-up, `motion check`): a file that does not fit
+    # never blocks a read-only command.
     if cfg.simulator.enabled and cfg.bus.interface != "virtual":
         raise ConfigError(
             f'simulator.enabled = true needs bus.interface = "virtual" (got '

@@ -57,6 +57,8 @@ class CommandLedger:
         self.refused_why = ""  # and why
         self.applied_seq = 0  # the highest one whose cycle came (applied or refused)
         self._ended: dict[int, tuple[str, float, int]] = {}  # seq -> (outcome, position, ns)
+        # seq -> (the drive's position then, within the position window): a motion's arrival
+        self._arrivals: dict[int, tuple[float | None, bool]] = {}
         self._publish()
 
     # Each public change publishes once, at its end: the cycle applies commands, and every
@@ -79,11 +81,21 @@ class CommandLedger:
         self.applied_seq = max(self.applied_seq, seq)
         self._publish()
 
-    def finished(self, seq: int, position: float, now_ns: int) -> None:
-        """``seq`` ran to its end."""
+    def finished(self, seq: int, position: float, now_ns: int,
+                 arrival: tuple[float | None, bool] | None = None) -> None:  # fmt: skip
+        """``seq`` ran to its end; ``arrival``: where the drive then was, and whether that is
+        within the position window of ``position``."""
         self.finished_seq = seq
         self._end(seq, "done", position, now_ns)
+        if arrival is not None and seq:
+            self._arrivals[seq] = arrival
+            while len(self._arrivals) > LEDGER_SIZE:
+                del self._arrivals[next(iter(self._arrivals))]
         self._publish()
+
+    def arrival(self, seq: int) -> tuple[float | None, bool] | None:
+        """(the drive's position, within the window) when motion ``seq`` was done, or None."""
+        return self._arrivals.get(seq)
 
     def refuse(self, seq: int, why: str, position: float, now_ns: int) -> None:
         self.refused_seq = seq

@@ -280,11 +280,7 @@ class Machine:
             raise CommunicationError(f"{ticket.kind} did not end within {limit:.0f} s")
         outcome = self.outcome(ticket)
         assert outcome is not None
-        # Let the drives settle on the last setpoint before reporting where they are.
-        axes = [self.session.axis(n) for n in ticket.axes]
-        self.session.wait_for(lambda: all(a.feedback.following_error_counts == 0 or a.faults
-                                          for a in axes), 0.2)  # fmt: skip
-        return outcome
+        return outcome  # (a motion is done once its drive is there: Axis._settle)
 
     def report(self, ticket: Ticket, outcome: str | None = None) -> dict:
         """The report of ``ticket`` (`motion move --json`, DESIGN.md); several axes merged."""
@@ -348,6 +344,12 @@ class Machine:
                     a.release()
                 if not self.session.wait_for(lambda: all(a.released for a in axes), 2.0):
                     log.warning("drives not released within 2 s")
+                failed = [a for a in axes if a.release_error]
+                if failed:  # off, but each will fault when our heartbeat stops: said
+                    raise CommunicationError("; ".join(
+                        f"axis {a.name}: switched off, but its release failed ({a.release_error})"
+                        "; it will raise a heartbeat fault now that the controller is gone"
+                        for a in failed))  # fmt: skip
                 silent = [a for a in axes if a.off_unconfirmed]
                 if silent:  # told to switch off; nobody can say they did
                     raise CommunicationError("; ".join(

@@ -63,15 +63,9 @@ class Runtime:
         # The cyclic feedback, every cycle from every axis, goes straight into the drive's
         # feedback (the general decode builds a dict per frame): id -> (length, unpack, apply).
         self._feedback: dict[int, FastHandler] = {}
-        owners: dict[int, str] = {}
+        self._build_feedback()
         for a in self.axes.values():
-            for frame_id, handler in a.drive.fast_feedback().items():
-                if frame_id in owners:
-                    raise ConfigError(f"axes {owners[frame_id]} and {a.name} both receive "
-                                      f"frame 0x{frame_id:03X}: check their node_id and "
-                                      "protocol")  # fmt: skip
-                owners[frame_id] = a.name
-                self._feedback[frame_id] = handler
+            a.drive.on_layout = self._build_feedback  # bring-up found its layout
         self._channel = cfg.bus.channel
         self.malformed_frames = 0
         self.foreign_frames = 0
@@ -85,6 +79,20 @@ class Runtime:
         # on simulated time, the simulated clock for every frame, so a trace shows the cycle.
         self.trace_time: Callable[[], float] = time.time
         self.trace_receive_time: Callable[[], float] | None = None
+
+    def _build_feedback(self) -> None:
+        """The fast path's table, from every drive's cyclic feedback frames as they are now."""
+        table: dict[int, FastHandler] = {}
+        owners: dict[int, str] = {}
+        for a in self.axes.values():
+            for frame_id, handler in a.drive.fast_feedback().items():
+                if frame_id in owners:
+                    raise ConfigError(f"axes {owners[frame_id]} and {a.name} both receive "
+                                      f"frame 0x{frame_id:03X}: check their node_id and "
+                                      "protocol")  # fmt: skip
+                owners[frame_id] = a.name
+                table[frame_id] = handler
+        self._feedback = table
 
     def cycle(self, now_ns: int) -> int:
         """One cycle; returns the nanoseconds spent in ``after_send`` (the embedded drive)."""

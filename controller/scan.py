@@ -2,7 +2,9 @@
 
 It listens for heartbeats and boot-ups, asks every node id 1..127 for its device type
 (0x1000) all at once, then reads the identity (0x1018) and name (0x1008, segmented) of those
-that answered. It only reads: no node is started, mapped or enabled.
+that answered, and of CiA 402 drives the modes they offer (0x6502) and their factor group
+(0x608F, 0x6091, 0x6092: a drive that scales its positions). It only reads: no node is
+started, mapped or enabled.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import can
 
 from controller.drive.nmt import nmt_state_name
 from controller.drive.sdo import SdoClient, Transfer
+from controller.drive.startup import CIA402, FACTOR_GROUP
 from controller.drive.wire import MalformedFrame, Wire
 
 NODE_IDS = range(1, 128)
@@ -34,6 +37,13 @@ class Node:
     revision: int | None = None
     serial: int | None = None
     name: str | None = None
+    supported_modes: int | None = None  # 0x6502 of a CiA 402 drive
+    factor_group: dict[str, int] | None = None  # what of 0x608F / 0x6091 / 0x6092 it has
+
+    @property
+    def scales(self) -> bool:
+        """Its factor group is not 1:1: its positions are not encoder increments."""
+        return any(v != 1 for v in (self.factor_group or {}).values())
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -77,6 +87,13 @@ def scan(bus: can.BusABC, exclude: frozenset[int] = frozenset(),
         for n, t in ask(found, index, sub).items():
             text = t.data.rstrip(b"\0").decode(errors="replace")
             setattr(nodes[n], name, text if name == "name" else t.result)
+    drives = [n for n in found if (nodes[n].device_type or 0) & 0xFFFF == CIA402]
+    for n, t in ask(drives, 0x6502, 0).items():
+        nodes[n].supported_modes = t.result
+    for what, index, sub in FACTOR_GROUP:
+        for n, t in ask(drives, index, sub).items():
+            if t.result is not None:
+                nodes[n].factor_group = {**(nodes[n].factor_group or {}), what: t.result}
     return [nodes[n] for n in sorted(nodes)]
 
 

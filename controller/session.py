@@ -195,21 +195,29 @@ class Session:
                given_ns: int | None = None) -> dict:  # fmt: skip
         """The report of command ``seq`` on ``axis`` (`motion move --json`, DESIGN.md): where
         it ended (from the command ledger: where the axis was commanded when it ended, not
-        now), whether it reached ``target`` (None for a jog), how long it ran."""
+        now), whether the drive reached ``target`` (its position within the position window
+        when the move was done; None for a jog), how far off it is if not, how long it ran."""
         stats = self.loop.stats
         ended = axis.ended(seq) if seq else None
         final = axis.cmd.p if ended is None else ended[1]
         end_ns = self.clock.now_ns() if ended is None else ended[2]
         half_count = 0.5 / axis.cfg.counts_per_unit
+        arrival = axis.ledger.arrival(seq) if seq else None
+        actual = axis.position if arrival is None or arrival[0] is None else arrival[0]
+        planned_there = (ended is not None and ended[0] == "done" and target is not None
+                         and abs(final - target) <= half_count)  # fmt: skip
+        reached = planned_there and arrival is not None and arrival[1]
+        off_by = None
+        if target is not None and not reached and actual is not None:
+            off_by = actual - target
         return {
             "axis": axis.name,
             "target": target,
             "final_position": final,
-            "actual_position": axis.position,
-            "reached": ended is not None
-            and ended[0] == "done"
-            and target is not None
-            and abs(final - target) <= half_count,
+            "actual_position": actual,
+            "reached": reached,
+            "off_by": off_by,
+            "position_window": axis.cfg.window,
             "ran_s": None if given_ns is None else round((end_ns - given_ns) / 1e9, 6),
             "planned_duration_s": planned_s,
             "cycles": stats.cycles - cycles0,
@@ -253,11 +261,14 @@ class Session:
 def merge_reports(reports: list[dict]) -> dict:
     """One report for a coordinated move: per-axis values become maps by axis name; what the
     loop measured is the same for all."""
-    per_axis = ("target", "final_position", "actual_position", "max_following_error", "reached")
+    per_axis = ("target", "final_position", "actual_position", "max_following_error", "reached",
+                "off_by")  # fmt: skip
     merged = dict(reports[0])
     merged.pop("axis", None)
     merged["axes"] = [r["axis"] for r in reports]
     for key in per_axis:
         merged[key] = {r["axis"]: r[key] for r in reports}
+    merged["reached_axes"] = merged["reached"]  # "reached" itself: all of them (the caller)
+    merged["reached"] = all(r["reached"] for r in reports)
     merged["faults"] = [{**f, "axis": r["axis"]} for r in reports for f in r["faults"]]
     return merged

@@ -102,19 +102,27 @@ class Supervisor:
             self._seen_emcy = fb.emcy_count
             self.raise_fault(Fault(FaultKind.EMCY, f"EMCY 0x{e.code:04X}: {e.message}"))
 
-    def check_following(self) -> None:
-        """While commanding motion: the drive follows, within the following-error limit."""
+    def check_following(self, sent: tuple[float, ...]) -> None:
+        """While commanding motion: the drive follows, within the following-error limit, by
+        its own figure (0x60F4, where it sends it) and by ours: the position actual against
+        the setpoints ``sent`` (newest first), the nearest of them, which allows the drive a
+        delay of a cycle or more (a drive whose position does not follow grows it anyway)."""
         fb = self.feedback
         if not fb.following:
             what = "drive fault" if fb.faulted else f"drive left {fb.following_state}"
             self.raise_fault(Fault(FaultKind.DRIVE_FAULT,
                                    f"{what} (now {fb.describe_state()})"))  # fmt: skip
             return
-        fe = abs(self.scaling.distance(fb.following_error_counts))
+        actual = fb.position_counts
+        own = 0.0 if actual is None else min(abs(s - actual) for s in sent)
+        theirs = abs(fb.following_error_counts)
+        fe = abs(self.scaling.distance(max(own, theirs)))
         if fe > self.max_following_error:
             self.max_following_error = fe
         if fe > self.cfg.following_error:
+            whose = ("setpoint - position actual" if own >= theirs
+                     else "the drive's 0x60F4")  # fmt: skip
             self.raise_fault(Fault(FaultKind.FOLLOWING_ERROR,
-                                   f"following error {fe:.6g} {self.cfg.unit} exceeds the "
-                                   f"limit {self.cfg.following_error:g} "
+                                   f"following error {fe:.6g} {self.cfg.unit} ({whose}) "
+                                   f"exceeds the limit {self.cfg.following_error:g} "
                                    f"{self.cfg.unit}"))  # fmt: skip

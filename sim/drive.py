@@ -1,4 +1,5 @@
-"""A virtual CiA 402 drive (CSP) that speaks CANopen on any python-can bus, as a real one does.
+"""A virtual CiA 402 drive (CSP and IP) that speaks CANopen on any python-can bus, as a real one
+does.
 
 It boots pre-operational with the CiA 402 predefined PDO mapping (``sim.od``), so a master
 must map the PDOs it wants; it serves its dictionary over SDO (expedited and segmented, with
@@ -8,7 +9,10 @@ shared with the master); synchronous RPDOs take effect at the next SYNC (with or
 counter byte), event-driven ones at once; TPDOs go out as their transmission type says. It
 protects itself: a SYNC watchdog (EMCY 0x8250), a heartbeat consumer watching the master
 (0x1016, EMCY 0x8130), a following-error window (0x8611) and software limits. No EMCY is
-sent while STOPPED. Faults are injected for tests and rehearsals.
+sent while STOPPED. Interpolated position mode (7) takes its target from 0x60C1:01 while
+controlword bit 4 is set (statusword bit 12). ``left_powered`` boots it as an earlier run
+left it (the DBC's mapping, watching the master, operational, switched off). Faults are
+injected for tests and rehearsals.
 
 Time comes from ``now_ns`` arguments, so it runs on a wall clock or on simulated time.
 """
@@ -40,13 +44,16 @@ from sim.servo import Servo
 
 log = logging.getLogger(__name__)
 
-FAULTS = ("heartbeat_loss", "feedback_loss", "stall", "emcy", "clear")
+FAULTS = ("heartbeat_loss", "feedback_loss", "stall", "emcy", "freeze", "clear")
 INT32 = (-(2**31), 2**31 - 1)
-_SETPOINT_OBJECTS = ((0x607A, 0), (0x60B1, 0))
+_SETPOINT_OBJECTS = ((0x607A, 0), (0x60B1, 0), (0x60C1, 1))
 _LIVE_POWER = (PowerState.OPERATION_ENABLED, PowerState.QUICK_STOP_ACTIVE)
-CSP, HOMING = 8, 6  # modes of operation (0x6060)
-# Statusword bits: 11 internal limit active; in homing mode 12 attained, 13 homing error.
+CSP, IP, HOMING = 8, 7, 6  # modes of operation (0x6060)
+IP_ENABLE = 0x10  # controlword bit 4 in IP mode: interpolation on
+# Statusword bits: 11 internal limit active; in homing mode 12 attained, 13 homing error; in
+# IP mode 12 interpolation active.
 STATUS_INTERNAL_LIMIT = 0x0800
+STATUS_IP_ACTIVE = 0x1000
 STATUS_HOMING_ATTAINED = 0x1000
 STATUS_HOMING_ERROR = 0x2000
 LIMIT_SWITCH_EMCY = 0xFF01  # a limit switch hit outside homing (manufacturer-specific)
@@ -60,8 +67,10 @@ class VirtualDrive:
         self.bus = bus
         self.node = node_id
         self.cfg = cfg or SimulatorConfig()
+        self.left_powered = self.cfg.left_powered
         self.premapped = self.cfg.premapped if premapped is None else premapped
-        self.od = od_mod.dictionary(node_id, self.premapped)
+        self.premapped = self.premapped or self.left_powered
+        self.od = od_mod.dictionary(node_id, self.premapped, self.cfg.drive_modes)
         self.servo = Servo(self.cfg, float(start_position))
         self.nmt = NmtState.BOOT_UP
         self.state = PowerState.NOT_READY_TO_SWITCH_ON
@@ -101,7 +110,7 @@ class VirtualDrive:
         self._period_s = None
         self._rpdos = {p.cob_id: p for p in od_mod.compile_pdos(self.od, tpdo=False)}
         self._tpdos = od_mod.compile_pdos(self.od, tpdo=True)
-        self._sync_id = 0x080
+        self._sync_id = self.od[(0x1005, 0)].value & 0x7FF
         self._sdo_id = 0x600 + self.node
         self._nmt_id = 0x000
         self._heartbeat_watch = self.od[(0x1016, 1)].value
@@ -221,26 +230,44 @@ class VirtualDrive:
     # -- NMT ---------------------------------------------------------------------------------
 
     def _boot(self, now_ns: int) -> None:
+        if self.left_powered:  # found as an earlier run left it: no boot-up, no reset
+            self.left_powered = False
+            self._left_as_configured(now_ns)
+            return
         self.nmt = NmtState.BOOT_UP
         self._send(0x700 + self.node, bytes([int(NmtState.BOOT_UP)]))
         self.nmt = NmtState.PRE_OPERATIONAL
         self.state = PowerState.SWITCH_ON_DISABLED
         self._last_heartbeat_ns = now_ns
 
+    def _left_as_configured(self, now_ns: int) -> None:
+        """As a master that configured the drive left it: mapped (premapped), in CSP at the
+        loop's usual period, its heartbeat on and watching the master (who is gone, so no
+        watch runs until it is heard), operational, switched off (READY_TO_SWITCH_ON)."""
+        od = self.od
+        od[(0x6060, 0)].value = CSP
+        od[(0x1006, 0)].value = 2000
+        od[(0x1017, 0)].value = 100
+        od[(0x1016, 1)].value = 127 << 16 | 300
+        self._compile()
+        self.nmt = NmtState.OPERATIONAL
+        self.state = PowerState.READY_TO_SWITCH_ON
+        self._last_heartbeat_ns = now_ns
+
     def _on_nmt(self, command: int, now_ns: int) -> None:
         if command == NmtCommand.START:
             self.nmt = NmtState.OPERATIONAL
         elif command == NmtCommand.STOP:
+            self.nmt = NmtState.STOPPED  # first: a stopped node sends no EMCY (CiA 301)
             if self.state in _LIVE_POWER:
                 self._fault(0x8130, "stopped by NMT while enabled")
-            self.nmt = NmtState.STOPPED
         elif command == NmtCommand.PRE_OPERATIONAL:
             self.nmt = NmtState.PRE_OPERATIONAL
             self._pending.clear()
         elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
             # Reset node restores the whole dictionary, reset communication only 0x1000-0x1FFF;
             # either way the drive reboots with its power stage off (the motor stays put).
-            defaults = od_mod.dictionary(self.node, self.premapped)
+            defaults = od_mod.dictionary(self.node, self.premapped, self.cfg.drive_modes)
             for key, entry in defaults.items():
                 if command == NmtCommand.RESET_NODE or key[0] < 0x2000:
                     self.od[key] = entry
@@ -368,7 +395,17 @@ class VirtualDrive:
                 word |= STATUS_TARGET_REACHED
             if self._fe_since_ns is not None:
                 word |= STATUS_FOLLOWING_ERROR
+            if self._interpolating():
+                word |= STATUS_IP_ACTIVE
         return word
+
+    def _interpolating(self) -> bool:
+        """In IP mode with the interpolation on (controlword bit 4)."""
+        return self.od[(0x6060, 0)].value == IP and bool(self.controlword & IP_ENABLE)
+
+    def _cyclic(self) -> bool:
+        """Following cyclic setpoints: CSP, or IP with the interpolation on."""
+        return self.od[(0x6060, 0)].value == CSP or self._interpolating()
 
     # -- SYNC: the cyclic exchange -------------------------------------------------------------
 
@@ -383,7 +420,7 @@ class VirtualDrive:
                 self._apply(pdo, values, now_ns)
             self._pending.clear()
         self._step_physics(self.period_s, setpoint=True)
-        if self.state == PowerState.OPERATION_ENABLED and self.od[(0x6060, 0)].value == CSP:
+        if self.state == PowerState.OPERATION_ENABLED and self._cyclic():
             self._check_following_error(now_ns)
             if self._onto_limit_switch():
                 self._fault(LIMIT_SWITCH_EMCY, "limit switch hit")
@@ -433,12 +470,16 @@ class VirtualDrive:
 
     def _step_physics(self, dt: float, setpoint: bool) -> None:
         """One period of the motor; ``setpoint``: a SYNC latched the setpoint objects."""
-        csp = self.od[(0x6060, 0)].value == CSP
-        if self.state == PowerState.OPERATION_ENABLED and csp:
+        cyclic = self._cyclic()
+        if self.state == PowerState.OPERATION_ENABLED and cyclic and "freeze" in self.faults:
+            self._prev_target = self._target = self.servo.position  # takes nothing, reports
+            self._fresh_setpoint = False  # no error: a drive in another mode would do so
+        elif self.state == PowerState.OPERATION_ENABLED and cyclic:
             self._prev_target = self._target
             if setpoint and self._fresh_setpoint:
                 lo, hi = self.od[(0x607D, 1)].value, self.od[(0x607D, 2)].value
-                self._target = float(min(max(self.od[(0x607A, 0)].value, lo), hi))
+                source = (0x60C1, 1) if self._interpolating() else (0x607A, 0)
+                self._target = float(min(max(self.od[source].value, lo), hi))
                 self._velocity_ff = float(self.od[(0x60B1, 0)].value)
                 self._fresh_setpoint = False
             else:  # no new setpoint: hold the last one (real drives extrapolate or hold)
@@ -580,7 +621,9 @@ class VirtualDrive:
     # -- fault injection -----------------------------------------------------------------------
 
     def inject(self, fault: str) -> None:
-        """Rehearse a failure: heartbeat_loss, feedback_loss, stall, emcy, or clear them all."""
+        """Rehearse a failure: heartbeat_loss, feedback_loss, stall, emcy, freeze (the drive
+        takes no setpoint and says nothing of it, as one left in another mode), or clear
+        them all."""
         if fault not in FAULTS:
             raise ValueError(f"unknown fault {fault!r} (known: {', '.join(FAULTS)})")
         if fault == "clear":

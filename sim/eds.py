@@ -14,7 +14,8 @@ from collections import defaultdict
 from sim import od as od_mod
 
 NAMES = {
-    0x1000: "Device type", 0x1001: "Error register", 0x1006: "Communication cycle period",
+    0x1000: "Device type", 0x1001: "Error register", 0x1005: "COB-ID SYNC message",
+    0x1006: "Communication cycle period",
     0x1008: "Manufacturer device name", 0x1016: "Consumer heartbeat time",
     0x1017: "Producer heartbeat time", 0x1018: "Identity object",
     0x1019: "Synchronous counter overflow value", 0x6040: "Controlword",
@@ -22,7 +23,8 @@ NAMES = {
     0x6064: "Position actual value", 0x6065: "Following error window",
     0x6066: "Following error time out", 0x606C: "Velocity actual value",
     0x607A: "Target position", 0x607D: "Software position limit", 0x60B1: "Velocity offset",
-    0x60C2: "Interpolation time period", 0x60F4: "Following error actual value",
+    0x60C1: "Interpolation data record", 0x60C2: "Interpolation time period",
+    0x60F4: "Following error actual value",
     0x60FF: "Target velocity", 0x6502: "Supported drive modes", 0x607C: "Home offset",
     0x6098: "Homing method", 0x6099: "Homing speeds", 0x609A: "Homing acceleration",
     0x60E3: "Supported homing methods",
@@ -31,6 +33,7 @@ SUB_NAMES = {
     0x1016: {1: "Consumer heartbeat time 1"},
     0x1018: {1: "Vendor-ID", 2: "Product code", 3: "Revision number", 4: "Serial number"},
     0x607D: {1: "Min position limit", 2: "Max position limit"},
+    0x60C1: {1: "Interpolation data record setpoint 1"},
     0x60C2: {1: "Interpolation time period value", 2: "Interpolation time index"},
     0x6099: {1: "Speed during search for switch", 2: "Speed during search for zero"},
 }

@@ -20,7 +20,9 @@ PRODUCT_CODE = 0x0000_0402
 REVISION = 0x0001_0000
 DEVICE_NAME = b"virtual CiA 402 drive"
 DEVICE_TYPE = 0x0002_0192  # CiA 402, servo drive
-SUPPORTED_MODES = 0x0000_00A0  # 0x6502: cyclic synchronous position (bit 7), homing (bit 5)
+# 0x6502: cyclic synchronous position (bit 7), interpolated position (bit 6), homing (bit 5)
+MODE_BITS = {"csp": 0x80, "ip": 0x40}
+HOMING_BIT = 0x20
 
 # Abort codes of the PDO rules (CiA 301).
 NOT_MAPPABLE = 0x0604_0041
@@ -84,10 +86,20 @@ PREDEFINED_TPDOS = (
 )
 
 
-def dictionary(node: int, premapped: bool = False) -> dict[tuple[int, int], Entry]:
+def supported_modes(modes: tuple[str, ...] = ("csp", "ip")) -> int:
+    """0x6502 for a drive offering ``modes`` (and homing)."""
+    bits = HOMING_BIT
+    for m in modes:
+        bits |= MODE_BITS[m]
+    return bits
+
+
+def dictionary(node: int, premapped: bool = False,
+               modes: tuple[str, ...] = ("csp", "ip")) -> dict[tuple[int, int], Entry]:  # fmt: skip
     od: dict[tuple[int, int], Entry] = {
         (0x1000, 0): _u32(DEVICE_TYPE, access="const"),
         (0x1001, 0): _u8(0, access="ro", mappable=True),  # error register
+        (0x1005, 0): _u32(0x80),  # COB-ID SYNC (it consumes SYNC: bit 30 clear)
         (0x1006, 0): _u32(0),  # communication cycle period, us
         (0x1008, 0): Entry(0, len(DEVICE_NAME), access="const", text=DEVICE_NAME),
         (0x1016, 0): _u8(1, access="ro"),  # consumer heartbeat: one producer watched
@@ -112,12 +124,14 @@ def dictionary(node: int, premapped: bool = False) -> dict[tuple[int, int], Entr
         (0x607D, 1): _i32(-(2**31)),  # min software position limit
         (0x607D, 2): _i32(2**31 - 1),  # max software position limit
         (0x60B1, 0): _i32(0, mappable=True),  # velocity offset
+        (0x60C1, 0): _u8(1, access="ro"),
+        (0x60C1, 1): _i32(0, mappable=True),  # interpolation data record: the IP target
         (0x60C2, 0): _u8(2, access="ro"),
         (0x60C2, 1): _u8(2),  # interpolation time period value
         (0x60C2, 2): _i8(-3, lo=-6, hi=0),  # interpolation time index
         (0x60F4, 0): _i32(0, access="ro", mappable=True),  # following error actual value
         (0x60FF, 0): _i32(0, mappable=True),  # target velocity
-        (0x6502, 0): _u32(SUPPORTED_MODES, access="ro"),  # supported drive modes
+        (0x6502, 0): _u32(supported_modes(modes), access="ro"),  # supported drive modes
         (0x607C, 0): _i32(0),  # home offset, counts
         (0x6098, 0): _i8(0, lo=-128, hi=127),  # homing method
         (0x6099, 0): _u8(2, access="ro"),

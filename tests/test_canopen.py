@@ -7,8 +7,6 @@ the predefined mapping (the virtual drive's EDS)."""
 from __future__ import annotations
 
 import itertools
-import threading
-import time
 from pathlib import Path
 
 import can
@@ -22,6 +20,7 @@ from controller.session import Session
 from sim import od as od_mod
 from sim.eds import eds_text
 from sim.runner import SimRunner
+from tests.foreign_drive import ForeignDrive
 
 ROOT = Path(__file__).resolve().parents[1]
 EDS = ROOT / "sim" / "virtual_drive.eds"
@@ -119,80 +118,14 @@ def test_canopen_reads_remaps_and_drives_the_virtual_drive(virtual_drive) -> Non
         network.sync.stop()
 
 
-# The local drive's state machine: (state, controlword & 0x8F) -> state, and its statuswords.
-LOCAL_TRANSITIONS = {("SOD", 0x06): "RTSO", ("RTSO", 0x07): "SO", ("SO", 0x0F): "OE",
-                     ("RTSO", 0x0F): "SO", ("OE", 0x07): "SO", ("OE", 0x06): "RTSO",
-                     ("SO", 0x06): "RTSO", ("OE", 0x02): "QS", ("QS", 0x00): "SOD",
-                     ("OE", 0x00): "SOD", ("RTSO", 0x00): "SOD", ("SO", 0x00): "SOD"}  # fmt: skip
-LOCAL_STATUS = {"SOD": 0x0240, "RTSO": 0x0231, "SO": 0x0233, "OE": 0x0237, "QS": 0x0217}
-
-
-class LocalDrive:
-    """A CiA 402 drive made of canopen's LocalNode (its SDO server, NMT slave, heartbeat and
-    PDO packing) and a few lines of drive: the state machine and an ideal position loop."""
-
-    def __init__(self, network: canopen.Network, node_id: int, position: int) -> None:
-        self.node = canopen.LocalNode(node_id, str(EDS))
-        network.add_node(self.node)
-        network.subscribe(0x80, self._on_sync)
-        self.state = "SOD"
-        self.position = self.target = position
-        self.controlwords: list[int] = []
-        self._pdos_ready = False
-        self._lock = threading.Lock()
-        self._publish()
-
-    def _set(self, index: int, value: int, size: int, signed: bool = False) -> None:
-        self.node.set_data(index, 0, value.to_bytes(size, "little", signed=signed))
-
-    def _publish(self) -> None:
-        self._set(0x6041, LOCAL_STATUS[self.state], 2)
-        self._set(0x6064, self.position, 4, signed=True)
-        self._set(0x606C, 0, 4, signed=True)
-        self._set(0x60F4, self.target - self.position if self.state == "OE" else 0, 4, True)
-
-    def _start_pdos(self) -> None:
-        """At NMT start: the PDOs as the master mapped them (canopen reads them back)."""
-        self.node.rpdo.read()
-        self.node.tpdo.read()
-        for rpdo in self.node.rpdo.values():
-            if rpdo.enabled:
-                rpdo.add_callback(self._on_rpdo)
-        self._pdos_ready = True
-
-    def _on_rpdo(self, pdo) -> None:
-        with self._lock:
-            for var in pdo.map:
-                if var.index == 0x6040:
-                    self.controlwords.append(var.raw)
-                    self.state = LOCAL_TRANSITIONS.get((self.state, var.raw & 0x8F), self.state)
-                    if self.state == "OE" and self.controlwords[-2:-1] != [0x0F]:
-                        self.target = self.position  # enabling takes over the position
-                elif var.index == 0x607A and self.state == "OE":
-                    self.target = var.raw
-
-    def _on_sync(self, _can_id, _data, _timestamp) -> None:
-        if self.node.nmt.state != "OPERATIONAL":
-            return
-        if not self._pdos_ready:
-            self._start_pdos()
-        with self._lock:
-            if self.state == "OE":
-                self.position = self.target  # an ideal position loop
-            self._publish()
-            for tpdo in self.node.tpdo.values():
-                if tpdo.enabled and tpdo.trans_type <= 240:
-                    for var in tpdo.map:
-                        var.raw = self.node.sdo[var.index][var.subindex].raw \
-                            if var.subindex else self.node.sdo[var.index].raw  # fmt: skip
-                    tpdo.transmit()
-
-
 def test_the_controller_brings_up_and_moves_a_canopen_local_node() -> None:
+    """Our controller against canopen's LocalNode holding the virtual drive's EDS (the
+    foreign-drive emulator of tests/foreign_drive.py): read, remapped, verified, enabled,
+    moved, switched off and released; canopen reads back what was written."""
     channel = f"canopen-local-{next(_channels)}"
     network = canopen.Network()
     network.connect(interface="virtual", channel=channel, receive_own_messages=False)
-    local = LocalDrive(network, 1, position=12_345)
+    local = ForeignDrive(network, 1, EDS, position=12_345)
     # A long period: canopen's node answers from a thread of its own, not within the cycle.
     cfg = parse({"bus": {"channel": channel}, "loop": {"realtime": "off", "period_ms": 10.0},
                  "simulator": {"enabled": False},
@@ -208,11 +141,12 @@ def test_the_controller_brings_up_and_moves_a_canopen_local_node() -> None:
             machine.enable()
             ticket = machine.move("x", 20.0)
             assert machine.wait(ticket, timeout_s=20.0) == "done"
-            # canopen's thread applies the last setpoints a cycle or two later.
             assert session.wait_for(lambda: local.position == 20_000, 2.0), local.position
             assert session.wait_for(lambda: axis.position == pytest.approx(20.0), 2.0)
             assert local.node.sdo[0x1016][1].raw == 127 << 16 | 300  # it watches our heartbeat
         # canopen reads back the mapping our controller wrote from the DBC.
+        local.node.tpdo.read()
+        local.node.rpdo.read()
         assert [v.index for v in local.node.tpdo[1].map] == [0x6041, 0x6064]
         assert [v.index for v in local.node.tpdo[2].map] == [0x606C, 0x60F4]
         assert [v.index for v in local.node.rpdo[1].map] == [0x607A, 0x60B1]
@@ -221,8 +155,8 @@ def test_the_controller_brings_up_and_moves_a_canopen_local_node() -> None:
         assert local.node.sdo[0x1016][1].raw == 0  # released on the way out: no watch left
         assert local.controlwords[-1] == 0x06 and local.state == "RTSO"  # switched off
     finally:
+        local.close()
         network.disconnect()
-        time.sleep(0)  # let canopen's notifier thread end
 
 
 def test_scan_finds_every_node_and_only_reads() -> None:

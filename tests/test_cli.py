@@ -204,7 +204,8 @@ def test_scan_lists_the_embedded_drives_and_says_when_none_answers(tmp_path: Pat
     ("edit", "extra", "message"),
     [
         (None, "", None),  # the virtual drive's own EDS takes everything bring-up writes
-        (("[1016sub1]", "[1016sub9]"), "", "0x1016:01 does not exist"),
+        # An optional object it lacks is said, not refused (issue 24):
+        (("[1016sub1]", "[1016sub9]"), "", "note: node 1 has no heartbeat consumer (0x1016)"),
         (("[6065]\nParameterName=Following error window\nObjectType=0x7\nDataType=0x0007\n"
           "AccessType=rw", "[6065]\nParameterName=Following error window\nObjectType=0x7\n"
           "DataType=0x0007\nAccessType=ro"), "", "0x6065:00 (Following error window) is "
@@ -226,8 +227,11 @@ def test_axis_eds_checks_what_bring_up_writes(edit, extra, message, tmp_path: Pa
     r = motion("--config", str(config), "check")
     if message is None:
         assert r.returncode == 0, r.stderr
-    else:
-        assert r.returncode == 2 and "axis[0].eds: drive.eds: " in r.stderr, r.stderr
+        assert "drive (drive.eds): mode 8 (cyclic synchronous position)" in r.stdout
+    elif message.startswith("note:"):
+        assert r.returncode == 0 and message in r.stdout, r.stdout + r.stderr
+    else:  # every problem at once, each naming the file and the object
+        assert r.returncode == 2 and "axis x: drive.eds: " in r.stderr, r.stderr
         assert message in r.stderr, r.stderr
 
 

@@ -8,6 +8,9 @@ import json
 from controller import config as config_mod
 from controller import trajectory
 from controller.busload import LIMIT_PERCENT, bus_load
+from controller.drive.eds import EdsReport, check_axis
+from controller.drive.layout import default_layout
+from controller.drive.startup import MODE_NAMES
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -19,6 +22,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def _do_check(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
     load = bus_load(cfg)
+    drives = {a.name: check_axis(a, cfg) for a in cfg.axes if a.protocol == "cia402"}
+    problems = [f"axis {n}: {p}" for n, r in drives.items() if r for p in r.problems]
     info = {
         "config": cfg.source,
         "bus": {
@@ -42,6 +47,7 @@ def _do_check(args: argparse.Namespace) -> int:
                 "soft_limits": list(a.soft_limits),
                 "homing_method": a.homing.method,
                 "require_homing": a.require_homing,
+                **_drive_info(drives.get(a.name), cfg.loop.tpdo2_every, a.protocol),
             }
             for a in cfg.axes
         ],
@@ -51,8 +57,9 @@ def _do_check(args: argparse.Namespace) -> int:
     }
     refused = load.percent > LIMIT_PERCENT and cfg.bus.interface != "virtual"
     if args.json:
+        info["problems"] = problems
         print(json.dumps(info, indent=2))
-        return 2 if refused else 0
+        return 2 if refused or problems else 0
     print(f"config: {cfg.source} (valid)")
     print(f"bus: {cfg.bus.interface}:{cfg.bus.channel} at {cfg.bus.bitrate} bit/s; "
           f"loop {cfg.loop.period_ms:g} ms, realtime {cfg.loop.realtime}; "
@@ -66,6 +73,13 @@ def _do_check(args: argparse.Namespace) -> int:
             f"soft limits [{a.soft_limits[0]:g}, {a.soft_limits[1]:g}] {a.unit}, homing "
             f"method {a.homing.method}{' (required)' if a.require_homing else ''}"
         )
+        drive = _drive_info(drives.get(a.name), cfg.loop.tpdo2_every, a.protocol)
+        if drive:
+            print(f"  drive ({drive['dictionary']}): mode {drive['mode']}")
+            for line in drive["layout"]:
+                print(f"    {line}")
+            for note in drive["notes"]:
+                print(f"  note: {note}")
     print(f"bus load: {load.percent:.1f}% of {cfg.bus.bitrate} bit/s at {cfg.loop.period_ms:g} ms "
           f"({load.bits_per_cycle:.0f} bits per cycle, worst case with bit stuffing: "
           + ", ".join(f"{n:g} x {f} {b}" for f, n, b in load.frames) + ")")  # fmt: skip
@@ -76,4 +90,22 @@ def _do_check(args: argparse.Namespace) -> int:
             f"{'error' if refused else 'warning'}: {load.verdict}"
             f"{where if load.percent > LIMIT_PERCENT else ''}"
         )
+    if problems:  # every one at once
+        raise config_mod.ConfigError("bring-up would fail:\n  " + "\n  ".join(problems))
     return 2 if refused else 0
+
+
+def _drive_info(report: EdsReport | None, tpdo2_every: int, protocol: str) -> dict:
+    """What bring-up would do to a CiA 402 drive: by its file (``axis.eds``), else the DBC's
+    layout, checked against the drive itself at bring-up."""
+    if protocol != "cia402":
+        return {}
+    if report is None:
+        return {"dictionary": "none (axis.eds unset): learnt from the drive at bring-up",
+                "mode": "auto: cyclic synchronous position where 0x6502 lists it, else "
+                        "interpolated position",
+                "layout": default_layout(8, tpdo2_every).describe(), "notes": []}  # fmt: skip
+    mode = "none" if report.mode is None else f"{report.mode} ({MODE_NAMES[report.mode]})"
+    lines = [] if report.layout is None else report.layout.describe()
+    return {"dictionary": report.source, "mode": mode, "layout": lines,
+            "notes": list(dict.fromkeys(report.notes)), "problems": report.problems}  # fmt: skip

@@ -106,18 +106,19 @@ def _print_report(report: dict, unit: str, as_json: bool) -> None:
         print(json.dumps(report, indent=2))
         return
     if "axes" in report:  # a coordinated move: one line per axis
-        per_axis = ("target", "final_position", "actual_position", "max_following_error")
-        single = {k: v for k, v in report.items() if k != "axes"}
-        for name in report["axes"]:
-            _print_report({**single, "axis": name, **{k: report[k][name] for k in per_axis}},
-                          unit, False)  # fmt: skip
+        for one in _per_axis(report):
+            _print_report(one, unit, False)
         return
     actual, target, final = report["actual_position"], report["target"], report["final_position"]
     outcome = report.get("outcome", "done")
+    off_by = report.get("off_by")
     if report.get("reached"):
         where = f"at {final:.6g} {unit}"
     elif target is None:  # a jog
         where = f"stopped at {final:.6g} {unit}" + ("" if outcome == "done" else f" ({outcome})")
+    elif outcome == "done" and off_by is not None:  # planned there, the drive is not
+        where = (f"NOT at the target {target:.6g} {unit}: the drive is {abs(off_by):.6g} {unit} "
+                 f"off (position window {report.get('position_window', 0):g} {unit})")  # fmt: skip
     else:
         where = f"stopped at {final:.6g} {unit}, not at the target {target:.6g} ({outcome})"
     ran, planned = report.get("ran_s"), report.get("planned_duration_s")
@@ -128,6 +129,27 @@ def _print_report(report: dict, unit: str, as_json: bool) -> None:
           f" {when}, {report['cycles']} cycles, {report['missed_deadlines']} missed, lateness "
           f"p99 {report['lateness_us']['p99']} us, max following error "
           f"{report['max_following_error']:.4g} {unit}")  # fmt: skip
+
+
+def missed_target(report: dict) -> str | None:
+    """Why a move that ran to its end is not done: the drive is not at the target (its
+    position outside the window when the move settled), or None."""
+    if "axes" in report:
+        misses = [missed_target(one) for one in _per_axis(report)]
+        return "; ".join(m for m in misses if m) or None
+    if report.get("target") is None or report.get("reached") or report.get("off_by") is None:
+        return None
+    return (f"axis {report['axis']}: the drive is {abs(report['off_by']):.6g} off the target "
+            f"{report['target']:.6g} (position window {report.get('position_window', 0):g}) "
+            "when the move ended: it did not get there")  # fmt: skip
+
+
+def _per_axis(report: dict) -> list[dict]:
+    """A coordinated move's report as one report per axis."""
+    per_axis = ("target", "final_position", "actual_position", "max_following_error", "off_by")
+    single = {k: v for k, v in report.items() if k != "axes"}
+    return [{**single, "axis": n, **{k: report[k][n] for k in per_axis},
+             "reached": report["reached_axes"][n]} for n in report["axes"]]  # fmt: skip
 
 
 def _fault_error(axis_name: str, fault: dict) -> Exception:
@@ -312,6 +334,9 @@ def _follow_via_service(client: Client, args: argparse.Namespace, unit: str,
     if r["outcome"] in ("superseded", "refused"):
         what = f"axis {axis}: the {given['kind']}" if axis else "the coordinated move"
         raise DriveFault(f"{what} was {r['outcome']} by another command")
+    missed = missed_target(report)
+    if missed is not None:
+        raise DriveFault(missed)
     return 0
 
 
@@ -389,6 +414,9 @@ def _run_direct(
         return 128 + signum
     if outcome != "done":
         machine.raise_outcome(ticket, outcome)
+    missed = missed_target(report)
+    if missed is not None:
+        raise DriveFault(missed)
     return 0
 
 

@@ -7,6 +7,7 @@ import json
 
 from controller import config as config_mod
 from controller.buslock import BusLock
+from controller.drive.startup import factor_text, supported_modes_text
 from controller.errors import CommunicationError
 from controller.scan import scan
 from controller.session import open_bus
@@ -49,6 +50,12 @@ def _do_scan(args: argparse.Namespace) -> int:
                 f"node {n.node_id:3d}  {n.nmt_state or '?':<16} {kind}  {ident}  "
                 f"{n.name or ''}".rstrip()
             )
+            if n.supported_modes is not None:
+                print(f"          modes: {supported_modes_text(n.supported_modes)}")
+            if n.factor_group:
+                print(f"          factor group: {factor_text(dict(n.factor_group))}"
+                      + (" (not 1:1: its positions are in its own units, set "
+                         "counts_per_unit for them)" if n.scales else ""))  # fmt: skip
     if not nodes:
         raise CommunicationError(f"no node answered on {cfg.bus.interface}:{cfg.bus.channel} "
                                  "(check the bitrate, the wiring, the termination and the "

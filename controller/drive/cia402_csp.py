@@ -1,10 +1,15 @@
-"""The CiA 402 cyclic-synchronous-position profile: the first drive profile (see profile.py).
+"""The CiA 402 position profile: the first drive profile (see profile.py), in cyclic
+synchronous position (CSP) or, where the drive has no CSP, interpolated position (IP) mode.
 
-Frames from the DBC (``wire.py``): every cycle SYNC, then RPDO1 (target position, velocity
-offset) to each drive, RPDO2 (controlword) only when it changes; TPDO1 (statusword, position)
-and TPDO2 (velocity, following error) come back. Bring-up is CiA 301's order (``startup.py``);
-the power state machine is CiA 402's (``cia402.py``), a power request becoming the
-controlword the drive's state needs.
+Every cycle SYNC, then each drive's setpoint PDO (target, velocity offset), and its
+controlword when it changes (or with every setpoint where the drive's PDOs make them share
+one); its statusword, position and more come back. Which object travels in which PDO is the
+drive's layout (``layout.py``): the DBC's by default, else what the drive can map. The other
+frames come from the DBC (``wire.py``). Bring-up is CiA 301's order, planned from the drive's
+dictionary (``startup.py``); PDOs go out only once the drive is operational. The power state
+machine is CiA 402's (``cia402.py``), a power request becoming the controlword the drive's
+state needs; in IP mode controlword bit 4 enables the interpolation and statusword bit 12
+shows it.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ from controller.drive.cia402 import (
     PowerState,
     decode_statusword,
 )
+from controller.drive.dictionary import DictionaryError
+from controller.drive.layout import IP, CyclicCodec, Layout, Role, default_layout
 from controller.drive.nmt import nmt_state_name
 from controller.drive.node import DriveView
 from controller.drive.profile import (
@@ -39,7 +46,7 @@ from controller.drive.profile import (
     wait_until,
 )
 from controller.drive.sdo import SdoClient
-from controller.drive.startup import DriveStartup, soft_limit_counts
+from controller.drive.startup import DriveStartup, dictionary_of, soft_limit_counts
 from controller.drive.wire import MalformedFrame, Wire, frame_length
 from controller.faults import FaultKind
 
@@ -55,9 +62,11 @@ RESET_TRIES = 5
 MASTER_OPERATIONAL = 0x05  # the NMT state the master's own heartbeat announces
 CSP, HOMING = 8, 6  # modes of operation (0x6060)
 HOMING_START = 0x10  # controlword bit 4 in homing mode: its rising edge starts the homing
+IP_ENABLE = 0x10  # controlword bit 4 in interpolated position mode: interpolation on
 # Statusword bits in homing mode (CiA 402): 10 target reached, 12 attained, 13 error.
 HOMING_REACHED, HOMING_ATTAINED, HOMING_ERROR = 0x0400, 0x1000, 0x2000
 
+PDO_FRAMES = frozenset({"TPDO1", "TPDO2", "RPDO1", "RPDO2"})
 _OPERATION_ENABLED = PowerState.OPERATION_ENABLED
 _QUICK_STOP_ACTIVE = PowerState.QUICK_STOP_ACTIVE
 _NO_FRAMES: list[can.Message] = []
@@ -84,10 +93,11 @@ class Cia402Bus(BusProtocol):
                  frame_length("Heartbeat"))]  # fmt: skip
 
     @classmethod
-    def decode_trace(cls, table: FrameTable, axes: tuple[AxisConfig, ...]) -> BusSeries:
+    def decode_trace(cls, table: FrameTable, cfg: Config,
+                     axes: tuple[AxisConfig, ...]) -> BusSeries:  # fmt: skip
         from controller.drive import cia402_trace
 
-        return cia402_trace.decode(table, axes)
+        return cia402_trace.decode(table, cfg, axes)
 
     def leading_frames(self, now_ns: int) -> list[can.Message]:
         return self._sync
@@ -118,18 +128,20 @@ class Cia402Bus(BusProtocol):
         drive = self.drives.get(node)
         if drive is None:
             return Received.FOREIGN
+        if name in PDO_FRAMES:  # the cyclic frames are the layout's, on the fast path only
+            self._explain_bad_feedback(msg)
+            return Received.MALFORMED
         drive.view.on_frame(name, sig, now_ns)
         return Received.HANDLED
 
     def _explain_bad_feedback(self, msg: can.Message) -> None:
         """Feedback of the wrong shape: say what it means (the mapping differs)."""
         for drive in self.drives.values():
-            for name in ("TPDO1", "TPDO2"):
-                if self.wire.cob_id(name, drive.node) == msg.arbitration_id:
-                    length = self.wire.messages[name].length
+            for pdo in drive.layout.tpdos:
+                if pdo.cob_id(drive.node) == msg.arbitration_id:
                     drive.view.bad_feedback = (
-                        f"{name} from node {drive.node} is {len(msg.data)} bytes, the DBC maps "
-                        f"{length}: the drive's PDO mapping differs"
+                        f"{pdo.name} from node {drive.node} is {len(msg.data)} bytes, the "
+                        f"layout maps {pdo.length}: the drive's PDO mapping differs"
                     )
 
     def poll(self, now_ns: int) -> None:
@@ -154,11 +166,18 @@ class Cia402Drive(DriveProtocol):
         self.sent_controlword: int | None = None  # the last one that went out (RPDO2)
         self._mode = CSP  # what bring-up and homing last wrote to 0x6060
         self._limits_written: tuple[int, int] | None = None  # 0x607D:01, :02 as written
-        self._setpoint: tuple[int, int] | None = None  # next RPDO1 (counts, counts/s)
-        self._encode_rpdo1 = self.wire.encoder("RPDO1", self.node)
+        self._setpoint: tuple[int, int] | None = None  # next setpoint (counts, counts/s)
         self.outbox: list[can.Message] = []  # bring-up frames (SDO, NMT) for the next cycle
+        try:
+            dictionary = dictionary_of(cfg, config.base_dir)
+            self._dictionary_error: str | None = None
+        except DictionaryError as err:  # said at bring-up, where it stops this drive only
+            dictionary, self._dictionary_error = None, f"axis.eds: {err}"
         self.startup = DriveStartup(cfg, config.loop, config.bus, self.wire, bus.sdo,
-                                    self.outbox.append, now_ns)  # fmt: skip
+                                    self.outbox.append, now_ns, dictionary)  # fmt: skip
+        self.layout: Layout = default_layout(CSP, config.loop.tpdo2_every)
+        self.codec = CyclicCodec(self.layout, self.node)
+        self.operational = False  # NMT started and answering: its PDOs may go out
 
     @classmethod
     def cyclic_load(cls, cfg: AxisConfig, config: Config) -> list[CyclicFrame]:
@@ -188,9 +207,35 @@ class Cia402Drive(DriveProtocol):
         return ident
 
     def configure(self) -> Steps:
-        yield from self.startup.configure(self.scaling)
+        """Planned from the drive's dictionary (startup.py); a failure puts back what it
+        changed and releases the drive's watch on us before it is raised. Then NMT start,
+        and the PDOs once fresh feedback shows the drive operational."""
+        if self._dictionary_error is not None:
+            raise StartupError(FaultKind.STARTUP, self._dictionary_error)
+        self.operational = False
+        try:
+            yield from self.startup.configure(self.scaling)
+        except StartupError:
+            yield from self.startup.restore()
+            raise
+        self._mode = self.startup.mode
+        self.view.ip = self._mode == IP
+        self.layout = self.startup.layout
+        self.codec = CyclicCodec(self.layout, self.node)
+        if self.on_layout is not None:
+            self.on_layout()
         self._limits_written = soft_limit_counts(self.cfg, self.scaling)
+        self.sent_controlword = None
+        yield  # NMT start goes out with this cycle's frames
+        self.view.forget()  # nothing received before the start counts
         self.configured = True
+        carrier = self.layout.pdo_of(Role.POSITION)
+        frame = "position feedback" if carrier is None else carrier.name
+        yield from wait_until(lambda: self.view.last_feedback_ns is not None, self.now_ns,
+                              lambda: StartupError(FaultKind.STARTUP_NO_REPLY,
+                                                   f"node {self.node} sends no {frame} within "
+                                                   "1 s of NMT start"))  # fmt: skip
+        self.operational = True
 
     # -- homing ------------------------------------------------------------------------------
 
@@ -243,8 +288,8 @@ class Cia402Drive(DriveProtocol):
                            f"0x{word:04X}, at {shown} {self.cfg.unit}")  # fmt: skip
 
     def prepare_enable(self) -> Steps:
-        if self._mode != CSP:  # homing left the drive in mode 6
-            yield from self._set_mode(CSP)
+        if self._mode != self.startup.mode:  # homing left the drive in mode 6
+            yield from self._set_mode(self.startup.mode)
         yield from self._cover_position()
 
     def _cover_position(self) -> Steps:
@@ -306,9 +351,9 @@ class Cia402Drive(DriveProtocol):
     def release(self) -> Steps:
         """0x1016:01 = 0: the drive stops watching the master's heartbeat, which ends with
         this process (a drive whose consumer times out raises EMCY 0x8130 and often faults,
-        so the next command would find it in FAULT). Bring-up writes it again."""
-        if self.configured:
-            yield from self.startup.write(0x1016, 1, 0, 4, optional=True)
+        so the next command would find it in FAULT). Once, and only where bring-up set it;
+        bring-up sets it again."""
+        yield from self.startup.release()
 
     # -- power ---------------------------------------------------------------------------------
 
@@ -319,8 +364,9 @@ class Cia402Drive(DriveProtocol):
             command = ENABLE_PATH.get(state)
             if command is not None:
                 self.controlword = int(command)
-            elif state is _OPERATION_ENABLED:
-                self.controlword = int(Command.ENABLE_OPERATION)
+            elif state is _OPERATION_ENABLED:  # (in IP mode, interpolation on too)
+                self.controlword = int(Command.ENABLE_OPERATION) | (
+                    IP_ENABLE if self._mode == IP else 0)  # fmt: skip
         elif power is Power.QUICK_STOP:
             self.controlword = int(Command.QUICK_STOP)
         elif state in POWERED:  # off: from quick stop by 'disable voltage' (transition 12),
@@ -386,24 +432,26 @@ class Cia402Drive(DriveProtocol):
             self._setpoint = (round(counts), 0)
 
     def frames(self) -> list[can.Message]:
-        """RPDO1, RPDO2 on a controlword change, then bring-up frames."""
-        out = []
-        if self._setpoint is not None:
-            out.append(self._encode_rpdo1(*self._setpoint))  # wire.CYCLIC_SIGNALS order
-        if self.controlword != self.sent_controlword and self.configured:
-            out.append(self.wire.encode("RPDO2", self.node, Controlword=self.controlword))
-            self.sent_controlword = self.controlword
+        """Bring-up frames (SDO, NMT: NMT start before any PDO), then, once operational, the
+        setpoint and the controlword (on a change, unless it rides with the setpoint)."""
+        out: list[can.Message] = []
         if self.outbox:  # empty in normal cycles
             out += self.outbox
             self.outbox.clear()
+        if not self.operational:
+            return out
+        codec = self.codec
+        if self._setpoint is not None:
+            out += codec.setpoint_frames(self._setpoint[0], self._setpoint[1], self.controlword)
+            if codec.controlword_rides:
+                self.sent_controlword = self.controlword
+        if self.controlword != self.sent_controlword and not codec.controlword_rides:
+            out += codec.control_frame(self.controlword, self._setpoint)
+            self.sent_controlword = self.controlword
         return out
 
     def fast_feedback(self) -> dict[int, FastHandler]:
-        handlers: dict[int, FastHandler] = {}
-        for name, apply in (("TPDO1", self.view.on_tpdo1), ("TPDO2", self.view.on_tpdo2)):
-            length, unpack = self.wire.unpacker(name, self.node)
-            handlers[self.wire.cob_id(name, self.node)] = (length, unpack, apply)
-        return handlers
+        return self.codec.feedback(self.view.handler)
 
     def switch_off_directly(self, send: Callable[[can.Message], bool]) -> str | None:
         if self.view.state in POWERED:
@@ -413,12 +461,18 @@ class Cia402Drive(DriveProtocol):
         else:
             return None
         self.controlword = int(word)
-        if send(self.wire.encode("RPDO2", self.node, Controlword=int(word))):
+        frames = self.codec.control_frame(int(word), self._setpoint)
+        if frames and all(send(f) for f in frames):
             self.sent_controlword = int(word)
         return f"controlword 0x{int(word):02X}"
 
     def cancel(self) -> None:
         self.bus.sdo.cancel(self.node)
+
+    @property
+    def notes(self) -> list[str]:
+        """What bring-up found the drive to lack, and what that means."""
+        return self.startup.notes
 
     def status(self) -> dict:
         nmt = self.view.nmt_state

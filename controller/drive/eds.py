@@ -1,44 +1,107 @@
-"""An axis's EDS or DCF file (``axis.eds``), read with the ``canopen`` library's object
-dictionary import: every object bring-up will write must exist there, be writable, have the
-size written, and take the value (its LowLimit..HighLimit), or the config is refused at load.
+"""Bring-up held against an axis's EDS or DCF (``axis.eds``), offline, for `motion check`: the
+mode it would run in, the cyclic layout it would map, and every object it would set (present,
+writable, of the size written, taking the value); every problem at once, and what the drive
+lacks that is optional (``notes``). Bring-up itself plans from the same file.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+from dataclasses import dataclass, field
 
-from controller.config import AxisConfig, BusConfig, ConfigError, LoopConfig
+from controller.config import AxisConfig, Config
+from controller.drive.dictionary import Dictionary, DictionaryError
+from controller.drive.layout import (
+    PDO_NUMBERS,
+    Layout,
+    LayoutError,
+    Role,
+    plan_layout,
+    role_object,
+)
+from controller.drive.profile import StartupError
+from controller.drive.startup import (
+    FACTOR_GROUP,
+    absent_note,
+    choose_mode,
+    dictionary_of,
+    factor_text,
+    writes_of,
+)
 
 
-def check_axis(key: str, path: Path, axis: AxisConfig, loop: LoopConfig, bus: BusConfig) -> None:
-    """Raise ConfigError (naming ``key``, the file and the object) if bring-up would write
-    something the drive's dictionary does not take."""
+@dataclass
+class EdsReport:
+    source: str
+    mode: int | None = None
+    layout: Layout | None = None
+    problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def check_axis(axis: AxisConfig, config: Config) -> EdsReport | None:
+    """What bring-up would do to the axis's drive, by its file; None without ``axis.eds``."""
+    if axis.eds is None:
+        return None
     try:
-        import canopen  # optional: pip install 'motion-controller[eds]'
-    except ImportError:
-        raise ConfigError(f"{key} needs the canopen package to read {path} "
-                          "(pip install 'motion-controller[eds]')") from None  # fmt: skip
-    from controller.drive.startup import writes_of
-
+        od = dictionary_of(axis, config.base_dir)
+    except DictionaryError as err:
+        return EdsReport(str(axis.eds), problems=[f"axis.eds: {err}"])
+    report = EdsReport(od.source)
+    supported = _default(od, 0x6502, 0)
     try:
-        od = canopen.import_od(str(path), node_id=axis.node_id)
-    except FileNotFoundError:
-        raise ConfigError(f"{key}: {path} does not exist") from None
-    except Exception as err:  # whatever the parser says of a broken file
-        raise ConfigError(f"{key}: {path} is not a readable EDS/DCF: {err}") from None
-    for index, sub, value, size in writes_of(axis, loop, bus):
-        where = f"{key}: {path.name}: 0x{index:04X}:{sub:02X}"
-        if index not in od:
-            raise ConfigError(f"{where} does not exist, and bring-up writes it")
-        top = od[index]
-        obj = top if isinstance(top, canopen.objectdictionary.ODVariable) else top.get(sub)
-        if obj is None:
-            raise ConfigError(f"{where} does not exist, and bring-up writes it")
-        if not obj.writable:
-            raise ConfigError(f"{where} ({obj.name}) is read-only, and bring-up writes it")
-        if len(obj) != 8 * size:
-            raise ConfigError(f"{where} ({obj.name}) is {len(obj) // 8} bytes; bring-up "
-                              f"writes {size}")  # fmt: skip
-        if (obj.min is not None and value < obj.min) or (obj.max is not None and value > obj.max):
-            raise ConfigError(f"{where} ({obj.name}) takes {obj.min}..{obj.max}; bring-up "
-                              f"writes {value}")  # fmt: skip
+        report.mode = choose_mode(axis.mode, supported)
+    except StartupError as err:
+        report.problems.append(str(err))
+        return report
+    try:
+        report.layout = plan_layout(report.mode, config.loop.tpdo2_every,
+                                    lambda role: _why_not(od, role, report.mode or 0),
+                                    lambda receive, n: _capacity(od, receive, n))  # fmt: skip
+    except LayoutError as err:
+        report.problems.append(f"{od.source}: {err}")
+    factors = {name: _default(od, i, s) for name, i, s in FACTOR_GROUP}
+    if any(v not in (None, 1) for v in factors.values()):
+        report.notes.append(f"the drive scales positions by its factor group "
+                            f"({factor_text(factors)}): axis.counts_per_unit counts in its "
+                            "position units")  # fmt: skip
+    for p in writes_of(axis, config.loop, config.bus, report.mode):
+        where = f"{od.source}: 0x{p.index:04X}:{p.sub:02X}"
+        info = od.info(p.index, p.sub)
+        if info is None:
+            if p.required:
+                report.problems.append(f"{where} does not exist, and bring-up sets it "
+                                       f"({p.what})")  # fmt: skip
+            else:
+                report.notes.append(absent_note(axis.node_id, p))
+            continue
+        if info.writable is False:
+            report.problems.append(f"{where} ({info.name}) is read-only, and bring-up sets it "
+                                   f"({p.what})")  # fmt: skip
+        if info.size is not None and info.size != p.size:
+            report.problems.append(f"{where} ({info.name}) is {info.size} bytes; bring-up "
+                                   f"writes {p.size} ({p.what})")  # fmt: skip
+        if (info.low is not None and p.value < info.low) or (
+            info.high is not None and p.value > info.high
+        ):
+            report.problems.append(f"{where} ({info.name}) takes {info.low}..{info.high}; "
+                                   f"bring-up writes {p.value} ({p.what})")  # fmt: skip
+    return report
+
+
+def _why_not(od: Dictionary, role: Role, mode: int) -> str | None:
+    index, sub, bits, _ = role_object(role, mode)
+    return od.why_not_mappable(index, sub, bits, role.received)
+
+
+def _capacity(od: Dictionary, receive: bool, number: int) -> int | None:
+    if number not in PDO_NUMBERS:
+        return None
+    comm = (0x1400 if receive else 0x1800) + number - 1
+    if not od.has(comm, 1):
+        return None
+    return od.map_capacity(comm + 0x200)
+
+
+def _default(od: Dictionary, index: int, sub: int) -> int | None:
+    """An object's value as the file gives it (DCF ParameterValue, else DefaultValue)."""
+    return od.defaults.get((index, sub))

@@ -173,8 +173,10 @@ class BusProtocol(ABC):
         """A received frame no drive's fast path took."""
 
     @classmethod
-    def decode_trace(cls, table: FrameTable, axes: tuple[AxisConfig, ...]) -> BusSeries:
-        """A recorded trace of this profile's drives as series (`motion trace`)."""
+    def decode_trace(cls, table: FrameTable, cfg: Config,
+                     axes: tuple[AxisConfig, ...]) -> BusSeries:  # fmt: skip
+        """A recorded trace of this profile's drives (``axes`` of ``cfg``) as series
+        (`motion trace`)."""
         from controller.trace.frames import TraceError
 
         raise TraceError(f"{cls.__name__} cannot decode traces")
@@ -196,6 +198,9 @@ class DriveProtocol(ABC):
         self.now_ns = now_ns
         self.power = Power.OFF  # the last request
         self.configured = False  # set up for cyclic operation (its setpoints may go out)
+        # Called (by the profile) when its feedback frames change, say once bring-up has
+        # worked out the drive's layout: the runtime then asks fast_feedback() again.
+        self.on_layout: Callable[[], None] | None = None
 
     @classmethod
     @abstractmethod

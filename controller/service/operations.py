@@ -202,8 +202,6 @@ class Operations:
             result["axes"] = [_axis_status(snap, n) for n in names]
         if not done:
             return result
-        # Let the drives settle on the last setpoint (as direct mode does) before reporting.
-        await self._until(lambda s: all(s["axes"][n]["settled"] for n in names), 0.2)
         reports = [await self.link.call("report", axis=n, target=targets[n],
                                         planned_s=cmd["planned_duration_s"],
                                         cycles0=cmd["cycles0"], missed0=cmd["missed0"],

@@ -127,7 +127,6 @@ class Worker:
                 "power_state": a.feedback.state_name,
                 "powered": a.powered,
                 "moving": a.moving,
-                "settled": a.feedback.following_error_counts == 0,
                 "fault": None if fault is None else {**fault.as_dict(),
                                                      "communication": fault.communication},
             }  # fmt: skip

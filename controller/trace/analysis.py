@@ -29,7 +29,7 @@ def analyse(path: str | Path, cfg: Config, axis_names: list[str] | None = None,
     if len(protocols) != 1:
         raise TraceError(f"the axes speak {', '.join(sorted(protocols))}: check them one "
                          "protocol at a time (--axis)")  # fmt: skip
-    bus = profile_class(protocols.pop()).bus_protocol.decode_trace(table, axes)
+    bus = profile_class(protocols.pop()).bus_protocol.decode_trace(table, cfg, axes)
     if not any(s.frames for s in bus.axes.values()):
         nodes = ", ".join(str(a.node_id) for a in axes)
         raise TraceError(f"trace {str(path)!r}: {len(table)} frames, none of them the cyclic "

@@ -9,8 +9,10 @@ Times are seconds from the trace's first frame; figures are in the axis's user u
   speeding up, dmax while slowing down) plus what count quantization can add through the
   differences (1 count, or 1 count/s, per rounded value) and 1e-6 of rounding.
 - **Following error**: command minus actual, where the command is the setpoint the drive
-  latched at the SYNC its feedback answers (the last one sent before that SYNC); and the
-  drive's own (0x60F4). The limit is checked on the drive's figure when the trace has it.
+  latched at the SYNC its feedback answers (the last one sent before that SYNC), or one of
+  the few before it, whichever is nearest (a drive may lag a cycle or two; the controller
+  holds it the same way); and the drive's own (0x60F4). The limit is checked on both: a
+  drive that reports no error of its own while its position stands still fails it.
 - **Enabling**: the setpoint latched when the drive starts following, against where it was
   the cycle before: more than a cycle's travel at vmax (or 2 counts) is a jump.
 - **SYNC**: period median, deviation p99, gaps over ``max_sync_gap_s``; **heartbeat**: silence
@@ -36,6 +38,7 @@ from controller.trace.series import AxisSeries, BusSeries
 REL_SLACK = 1e-6
 SYNC_GAP_PERIODS = 5  # a SYNC gap longer than this many periods is a violation by default
 HEARTBEAT_PERIODS = 3  # silence longer than this many heartbeat periods: lost
+DELAY_CYCLES = 3  # a drive's position may lag its latched setpoint by this many cycles
 
 
 @dataclass(frozen=True)
@@ -173,12 +176,17 @@ class _AxisCheck:
         if s.actual_counts.size and s.setpoint_counts.size:
             latched = self.latched()
             ok = (latched >= 0) & s.following
-            err = (s.setpoint_counts[latched[ok]] - s.actual_counts[ok]) / k
+            # As the controller holds it: the nearest of the setpoints latched over the last
+            # few cycles (a drive may lag a cycle or two), against the position actual.
+            err = np.full(int(ok.sum()), np.inf)
+            for d in range(DELAY_CYCLES + 1):
+                i = np.maximum(latched[ok] - d, 0)
+                diff = (s.setpoint_counts[i] - s.actual_counts[ok]) / k
+                err = np.where(np.abs(diff) < np.abs(err), diff, err)
             out["command_minus_actual"] = _stats(err)
-            if not s.drive_error_counts.size:
-                self._violate("following_error", s.actual_t[ok], np.abs(err),
-                              self.axis.following_error, self.unit,
-                              "following error (command - actual)")  # fmt: skip
+            self._violate("following_error", s.actual_t[ok], np.abs(err),
+                          self.axis.following_error, self.unit,
+                          "following error (command - actual)")  # fmt: skip
             self._check_enables(latched)
         if s.drive_error_counts.size:
             follow = followed(s, s.drive_error_index)
