@@ -71,6 +71,8 @@ def scan(bus: can.BusABC, exclude: frozenset[int] = frozenset(),
             sdo.poll(clock())
 
     def ask(node_ids: list[int], index: int, sub: int) -> dict[int, Transfer]:
+        if not node_ids:
+            return {}
         asked = {}
         for n in node_ids:
             t = asked[n] = sdo.read(n, index, sub, clock())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -221,3 +223,36 @@ def test_receive_errors_are_counted_and_shown() -> None:
         status = s.status()
         assert status["loop"]["receive_errors"] == 2 == status["bus"]["receive_errors"]
         assert not s.axis().faults  # two lost reads are not a lost drive
+
+
+def test_interpolated_position_mode_on_a_drive_without_csp() -> None:
+    """The embedded drive offering IP only (0x6502): the controller picks IP by itself,
+    targets 0x60C1:01, enables the interpolation (controlword bit 4, statusword bit 12) and
+    the move arrives."""
+    rec = Recorder()
+    cfg = make_config()
+    cfg = dataclasses.replace(cfg, simulator=dataclasses.replace(cfg.simulator,
+                                                                 drive_modes=("ip",)))  # fmt: skip
+    with Session(cfg, clock=SimClock(), trace=rec) as s:
+        assert s.run_until(s.ready, 5.0), s.axis().faults
+        ax = s.axis()
+        drive = s.sim.drives["x"]  # type: ignore[union-attr]
+        assert drive.od[(0x6060, 0)].value == 7 and ax.drive.feedback.ip  # type: ignore[attr-defined]
+        seq = ax.move(25.0)
+        assert s.run_until(lambda: ax.outcome(seq, 0) == "done", 10.0), ax.faults
+        assert drive.position_counts == pytest.approx(25_000, abs=2)
+        assert 0x1F in [f["Controlword"] for f in rec.decoded("RPDO2")]
+        assert s.report(ax, 25.0, None, seq=seq)["reached"]
+
+
+def test_a_drive_that_takes_no_setpoint_faults_on_our_following_error() -> None:
+    """`motion inject freeze`: the drive follows nothing and says nothing of it (0x60F4 stays
+    0); our own following error (setpoint - position actual) faults the axis."""
+    with _session() as s:
+        ax = s.axis()
+        s.sim.inject("x", "freeze")  # type: ignore[union-attr]
+        seq = ax.move(50.0)
+        assert s.run_until(lambda: ax.outcome(seq, 0) is not None, 5.0)
+        assert ax.outcome(seq, 0) == "fault"
+        assert "setpoint - position actual" in ax.faults[0].message
+        assert abs(s.sim.drives["x"].position_counts) < 2  # type: ignore[union-attr]

@@ -367,3 +367,22 @@ def test_the_fast_paths_agree_with_the_general_codec() -> None:
         decoded = wire.decode(general)
         assert decoded is not None and length == len(general.data)
         assert unpack(general.data) == tuple(decoded[2][n] for n in names) == values
+
+
+def test_a_stopped_drive_sends_no_emcy_and_syncs_follow_0x1005(pair: Pair) -> None:
+    """CiA 301: a node NMT-stopped while enabled faults silently (its EMCY waits); SYNC is
+    what 0x1005 names."""
+    pair.master.recv(0)  # boot-up
+    for word in (0x06, 0x07, 0x0F):
+        pair.exchange(pair.wire.encode("NMT", NMT_Command=1, NMT_Node=1))
+        t = sdo.SdoClient(pair.wire).write(1, 0x6040, 0, word, 2, 0)
+        pair.exchange(t.request)
+    assert pair.drive.state is PowerState.OPERATION_ENABLED
+    answers = pair.exchange(nmt_frame(pair.wire, NmtCommand.STOP, 1))
+    assert pair.drive.state is PowerState.FAULT
+    assert not [a for a in answers if a and a[0] == "EMCY"], answers
+    assert pair.drive.od[(0x1005, 0)].value == 0x80
+    t = sdo.SdoClient(pair.wire).write(1, 0x1005, 0, 0x81, 4, 0)
+    pair.exchange(nmt_frame(pair.wire, NmtCommand.PRE_OPERATIONAL, 1))
+    pair.exchange(t.request)
+    assert pair.drive._sync_id == 0x81
