@@ -241,14 +241,17 @@ class VirtualDrive:
         self._last_heartbeat_ns = now_ns
 
     def _left_as_configured(self, now_ns: int) -> None:
-        """As a master that configured the drive left it: mapped (premapped), in CSP at the
+        """As a master with the default config left it: mapped (premapped), in CSP at the
         loop's usual period, its heartbeat on and watching the master (who is gone, so no
-        watch runs until it is heard), operational, switched off (READY_TO_SWITCH_ON)."""
+        watch runs until it is heard), its windows and limits set, operational, switched off
+        (READY_TO_SWITCH_ON)."""
         od = self.od
         od[(0x6060, 0)].value = CSP
         od[(0x1006, 0)].value = 2000
         od[(0x1017, 0)].value = 100
         od[(0x1016, 1)].value = 127 << 16 | 300
+        od[(0x6065, 0)].value = 2000  # and what the default config sets: twice 1 mm
+        od[(0x607D, 1)].value, od[(0x607D, 2)].value = -1_000_000, 1_000_000  # +-1000 mm
         self._compile()
         self.nmt = NmtState.OPERATIONAL
         self.state = PowerState.READY_TO_SWITCH_ON
