@@ -66,7 +66,8 @@ IP_ENABLE = 0x10  # controlword bit 4 in interpolated position mode: interpolati
 # Statusword bits in homing mode (CiA 402): 10 target reached, 12 attained, 13 error.
 HOMING_REACHED, HOMING_ATTAINED, HOMING_ERROR = 0x0400, 0x1000, 0x2000
 
-PDO_FRAMES = frozenset({"TPDO1", "TPDO2", "RPDO1", "RPDO2"})
+FEEDBACK_FRAMES = frozenset({"TPDO1", "TPDO2"})
+SETPOINT_FRAMES = frozenset({"RPDO1", "RPDO2"})
 _OPERATION_ENABLED = PowerState.OPERATION_ENABLED
 _QUICK_STOP_ACTIVE = PowerState.QUICK_STOP_ACTIVE
 _NO_FRAMES: list[can.Message] = []
@@ -128,9 +129,11 @@ class Cia402Bus(BusProtocol):
         drive = self.drives.get(node)
         if drive is None:
             return Received.FOREIGN
-        if name in PDO_FRAMES:  # the cyclic frames are the layout's, on the fast path only
+        if name in FEEDBACK_FRAMES:  # the drive's are the layout's, on the fast path only
             self._explain_bad_feedback(msg)
             return Received.MALFORMED
+        if name in SETPOINT_FRAMES:  # a master's (another's, or ours read back): not ours
+            return Received.HANDLED
         drive.view.on_frame(name, sig, now_ns)
         return Received.HANDLED
 
