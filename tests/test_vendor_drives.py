@@ -7,6 +7,8 @@ the middle of bring-up. Judged by what the drive holds and did, not by what was 
 from __future__ import annotations
 
 import itertools
+import json
+import shutil
 from pathlib import Path
 
 import can
@@ -22,6 +24,7 @@ from controller.trace.analysis import analyse
 from sim.runner import SimRunner
 from tests.foreign_drive import CSP, IP, VENDOR_FILES, ForeignDrive
 from tests.test_axis import Recorder
+from tests.test_service import ROOT, Service, workdir
 
 _channels = itertools.count()
 PERIOD_MS = 5.0  # canopen's node answers from a thread of its own, not within the cycle
@@ -209,3 +212,24 @@ def test_our_own_virtual_drive_left_powered_comes_up_again_and_again(tmp_path: P
         assert runner.drives["x"].position_counts == 7_500
     finally:
         drive_bus.shutdown()
+
+
+def test_motiond_restarted_against_a_drive_left_powered_enables_and_moves() -> None:
+    """The issue's `motiond` first `enable` after a restart: against a drive an earlier run
+    left configured and operational, enable and move work, every time it starts."""
+    d = workdir()
+    text = (ROOT / "config.toml").read_text() + "\n"
+    text = text.replace("[simulator]\n", "[simulator]\nleft_powered = true\n")
+    assert "left_powered = true" in text
+    try:
+        for target in ("7", "-3"):
+            svc = Service(d, config_text=text)  # enables (`motion enable`) once it is up
+            try:
+                r = svc.motion("move", target, "--json")
+                assert r.returncode == 0, r.stderr
+                assert json.loads(r.stdout)["reached"] is True
+            finally:
+                code, err = svc.stop()
+            assert code == 0, err
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
