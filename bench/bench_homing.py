@@ -16,6 +16,7 @@ import time
 
 from controller.clock import SimClock
 from controller.config import parse
+from controller.direct import LocalClient
 from controller.machine import Machine
 from controller.session import Session
 
@@ -37,10 +38,11 @@ def run(method: int) -> tuple[float, float]:
     clock = SimClock()
     with Session(cfg, clock=clock, enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
+        client = LocalClient(s, m)
+        client.call("enable")
         t0, w0 = clock.now_ns(), time.perf_counter()
-        ((_, outcome),) = m.home_all()
-        assert outcome == "done", s.axis().faults
+        result = client.call("home")
+        assert result["outcome"] == "done", s.axis().faults
         return (clock.now_ns() - t0) / 1e9, time.perf_counter() - w0
 
 

@@ -22,6 +22,7 @@ import can
 
 from controller.clock import SimClock
 from controller.config import Config, parse
+from controller.direct import LocalClient
 from controller.machine import Machine
 from controller.session import Session
 from controller.trace.analysis import analyse
@@ -40,12 +41,13 @@ def record(path: Path, seconds: float) -> int:
     try:
         with Session(cfg, clock=clock, trace=logger) as s, Machine(s) as m:
             assert s.run_until(s.ready, 5.0)
+            client = LocalClient(s, m)
             end_ns = clock.now_ns() + round(seconds * 1e9)
             k = 0
             while clock.now_ns() < end_ns:
                 sign = 1 if k % 2 == 0 else -1
-                ticket = m.move_sync({"x": 40.0 * sign, "y": -25.0 * sign, "z": 10.0 * sign})
-                m.wait(ticket)
+                targets = {"x": 40.0 * sign, "y": -25.0 * sign, "z": 10.0 * sign}
+                client.wait(client.call("move", targets=targets))
                 k += 1
             return s.loop.stats.cycles
     finally:

@@ -15,6 +15,7 @@ import pytest
 from canopen.sdo.exceptions import SdoAbortedError
 
 from controller.config import parse
+from controller.direct import LocalClient
 from controller.machine import Machine
 from controller.session import Session
 from sim import od as od_mod
@@ -138,9 +139,10 @@ def test_the_controller_brings_up_and_moves_a_canopen_local_node() -> None:
                 axis.identity is not None and axis.identity.device["vendor_id"] == od_mod.VENDOR_ID
             )
             assert axis.position == pytest.approx(12.345)
-            machine.enable()
+            c = LocalClient(session, machine)
+            c.call("enable")
             ticket = machine.move("x", 20.0)
-            assert machine.wait(ticket, timeout_s=20.0) == "done"
+            assert c.follow(ticket, 20.0)["outcome"] == "done"
             assert session.wait_for(lambda: local.position == 20_000, 2.0), local.position
             assert session.wait_for(lambda: axis.position == pytest.approx(20.0), 2.0)
             assert local.node.sdo[0x1016][1].raw == 127 << 16 | 300  # it watches our heartbeat

@@ -21,6 +21,7 @@ import pytest
 from controller.axis import AxisState
 from controller.clock import SimClock
 from controller.config import Config
+from controller.direct import LocalClient
 from controller.drive.cia402 import PowerState, decode_statusword
 from controller.drive.wire import Wire
 from controller.errors import DriveFault, InputError
@@ -63,9 +64,9 @@ def _home_point(method: int, start: int, switch: int) -> int:
 
 
 def _run_homing(s: Session, m: Machine, name: str = "x", method: int | None = None) -> str:
-    ((ticket, outcome),) = m.home_all([name], method)
-    assert ticket.kind == "home"
-    return outcome
+    result = LocalClient(s, m).call("home", axis=name, method=method)
+    ((report,),) = [result["axes"]]
+    return report["outcome"]
 
 
 @pytest.mark.parametrize("switch", [SWITCH, -SWITCH], ids=["switch_above", "switch_below"])
@@ -74,7 +75,8 @@ def test_every_method_homes_at_its_switch_or_index_plus_the_offset(method, switc
     cfg = _config({"homing": {"method": method}}, home_switch=switch)
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
+        c = LocalClient(s, m)
+        c.call("enable")
         drive = s.sim.drives["x"]  # type: ignore[union-attr]
         start = round(drive.physical_position)
         assert _run_homing(s, m) == "done", s.axis().faults
@@ -84,7 +86,7 @@ def test_every_method_homes_at_its_switch_or_index_plus_the_offset(method, switc
         # The drive reads the home point as the offset: its frame moved by exactly that.
         assert drive.origin == home - round(HOMING["offset"] * CPU)
         # And the controller takes it from there: moving to the offset ends on the switch.
-        m.wait(m.move("x", HOMING["offset"]))
+        c.follow(m.move("x", HOMING["offset"]))["outcome"]
         s.run_until(lambda: False, 0.2)
         assert abs(drive.physical_position - home) <= 1.0
 
@@ -94,9 +96,10 @@ def test_the_return_to_csp_never_jumps_on_the_wire() -> None:
     cfg = _config({"homing": {"method": 19}})
     with Session(cfg, clock=SimClock(), trace=rec, enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
+        c = LocalClient(s, m)
+        c.call("enable")
         assert _run_homing(s, m) == "done"
-        m.wait(m.move("x", 30.0))
+        c.follow(m.move("x", 30.0))["outcome"]
     wire = Wire([1])
     decoded = [d for d in map(_decode(wire), rec.frames) if d is not None]
     statuswords = [(k, sig["Statusword"], sig["PositionActual"])
@@ -129,7 +132,8 @@ def test_a_homing_error_and_a_timeout_fault_and_end_disabled() -> None:
     cfg = _config({"homing": {"method": 19}}, home_switch=LIMITS[1] + 10_000)
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
+        c = LocalClient(s, m)
+        c.call("enable")
         assert _run_homing(s, m) == "fault"
         ax = s.axis()
         fault = ax.faults[0]
@@ -142,7 +146,8 @@ def test_a_homing_error_and_a_timeout_fault_and_end_disabled() -> None:
                   positive_limit=10**8, homing_travel_counts=60_000)  # fmt: skip
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
+        c = LocalClient(s, m)
+        c.call("enable")
         assert _run_homing(s, m) == "fault"
         drive = s.sim.drives["x"]  # type: ignore[union-attr]
         assert 60_000 < drive.physical_position < 80_000  # it searched its travel, then stopped
@@ -151,7 +156,8 @@ def test_a_homing_error_and_a_timeout_fault_and_end_disabled() -> None:
     cfg = _config({"homing": {"method": 19, "speed_search": 1.0, "timeout_s": 1.0}})
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
+        c = LocalClient(s, m)
+        c.call("enable")
         assert _run_homing(s, m) == "fault"
         ax = s.axis()
         assert "not attained within 1 s" in ax.faults[0].message
@@ -163,7 +169,8 @@ def test_a_method_the_drive_lacks_is_refused_before_anything_moves() -> None:
     cfg = _config({"homing": {"method": 3}})
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
+        c = LocalClient(s, m)
+        c.call("enable")
         drive = s.sim.drives["x"]  # type: ignore[union-attr]
         before = drive.physical_position
         assert _run_homing(s, m) == "fault"
@@ -178,13 +185,14 @@ def test_require_homing_refuses_moves_and_jogs_until_homed() -> None:
     cfg = _config({"require_homing": True, "homing": {"method": 37}})
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
+        c = LocalClient(s, m)
+        c.call("enable")
         for attempt in (lambda: m.move("x", 10.0), lambda: m.jog("x", 5.0),
                         lambda: m.move_sync({"x": 10.0})):  # fmt: skip
             with pytest.raises(InputError, match="axis x is not homed"):
                 attempt()
         assert _run_homing(s, m) == "done"
-        assert m.wait(m.move("x", 10.0)) == "done"
+        assert c.follow(m.move("x", 10.0))["outcome"] == "done"
         # A drive that reboots has lost its position and its power: no longer homed, and
         # the axis faults at its boot-up (it no longer follows), refused again.
         s.sim.drives["x"]._on_nmt(0x81, s.clock.now_ns())  # type: ignore[union-attr]
@@ -199,11 +207,12 @@ def test_axes_home_in_sequence_and_together() -> None:
                   {"homing": {"method": 19, "sequence": 1}})  # fmt: skip
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
-        done = m.home_all()
-        assert [t.axes[0] for t, _ in done] == ["y", "x", "z"]
-        assert all(o == "done" for _, o in done)
-        (y, _), (x, _), (z, _) = done
+        c = LocalClient(s, m)
+        c.call("enable")
+        result = c.call("home")
+        assert [r["axis"] for r in result["axes"]] == ["y", "x", "z"]
+        assert result["outcome"] == "done" and all(r["outcome"] == "done" for r in result["axes"])
+        y, x, z = (c.ops.commands[r["seq"]] for r in result["axes"])
         y_end = s.axis("y").ended(y.seq)
         assert y_end is not None and x.given_ns >= y_end[2]  # y (0) first, then x and z
         assert x.given_ns == z.given_ns  # together
@@ -237,8 +246,9 @@ def test_a_limit_switch_outside_homing_faults_the_drive() -> None:
     cfg = _config({"soft_limits": [-200.0, 200.0]})  # beyond the limit switches (150 mm)
     with Session(cfg, clock=SimClock(), enable=False) as s, Machine(s) as m:
         m.start()
-        m.enable()
-        assert m.wait(m.move("x", 180.0)) == "fault"
+        c = LocalClient(s, m)
+        c.call("enable")
+        assert c.follow(m.move("x", 180.0))["outcome"] == "fault"
         ax = s.axis()
         assert any("EMCY 0xFF01" in f.message for f in ax.faults)
         assert ax.drive.view.statusword & 0x0800  # type: ignore[attr-defined]  # bit 11
@@ -246,7 +256,7 @@ def test_a_limit_switch_outside_homing_faults_the_drive() -> None:
         # Standing on it, the way off stays open: reset, enable, move back.
         ax.reset()
         assert s.run_until(lambda: ax.state is AxisState.READY, 5.0), ax.faults
-        assert m.wait(m.move("x", 0.0)) == "done"
+        assert c.follow(m.move("x", 0.0))["outcome"] == "done"
 
 
 def _direct(tmp_path: Path, homing: str, simulator: str):

@@ -21,6 +21,7 @@ import pytest
 from controller.axis import AxisState
 from controller.clock import SimClock
 from controller.config import AxisConfig, Config, ConfigError, parse
+from controller.direct import LocalClient
 from controller.drive import registry
 from controller.drive.profile import (
     BusProtocol,
@@ -308,9 +309,9 @@ def test_cia402_and_float32_axes_share_a_bus_and_a_coordinated_move(float_profil
     with _session(cfg) as (s, motor, sent):
         with Machine(s) as m:
             m.start()
-            ticket = m.move_sync({"x": 20.0, "y": -10.0})
-            assert m.wait(ticket) == "done"
-            report = m.report(ticket)
+            result = LocalClient(s, m).follow(m.move_sync({"x": 20.0, "y": -10.0}))
+            assert result["outcome"] == "done"
+            report = result["report"]
             assert report["reached"] is True, report
             assert report["actual_position"] == pytest.approx({"x": 20.0, "y": -10.0}, abs=1e-3)
             assert s.axis("x").status()["state"] == "OPERATION_ENABLED"

@@ -13,6 +13,7 @@ from controller import axis as axis_mod
 from controller import plans as plans_mod
 from controller.axis import AxisState
 from controller.clock import SimClock
+from controller.direct import LocalClient
 from controller.drive.cia402 import POWERED, PowerState
 from controller.errors import DriveFault
 from controller.faults import FaultKind
@@ -294,7 +295,8 @@ def test_every_way_out_of_the_machine_switches_the_drives_off(error: BaseExcepti
     session = Session(cfg, clock=SimClock(), trace=rec, enable=False)
     with pytest.raises(type(error)), session, Machine(session) as m:
         m.start()
-        m.enable()
+        c = LocalClient(session, m)
+        c.call("enable")
         m.move_sync({"x": 300.0, "y": -200.0})
         session.run_until(lambda: False, 0.5)
         assert all(a.moving for a in session.runtime.axes.values())
@@ -313,8 +315,9 @@ def test_an_orderly_exit_stops_the_drives_watching_the_master() -> None:
     session = Session(cfg, clock=SimClock(), enable=False)
     with session, Machine(session) as m:
         m.start()
-        m.enable()
-        m.wait(m.move_sync({"x": 10.0, "y": -10.0}))
+        c = LocalClient(session, m)
+        c.call("enable")
+        c.follow(m.move_sync({"x": 10.0, "y": -10.0}))["outcome"]
         assert session.sim is not None
         drives = list(session.sim.drives.values())
         assert all(d.od[(0x1016, 1)].value == 127 << 16 | 300 for d in drives)
@@ -346,10 +349,10 @@ def test_a_drive_found_in_fault_is_reset_over_sdo_and_left_off() -> None:
         ax = session.axis("x")
         assert ax.state is AxisState.DISABLED and ax.feedback.faulted  # seen at identify
         with pytest.raises(DriveFault, match="is in FAULT; run `motion reset`"):
-            m.enable()
+            LocalClient(session, m).call("enable")
         ax.reset(enable=False)
         assert session.run_until(lambda: not ax.busy, 2.0)
         assert ax.state is AxisState.DISABLED and not ax.faults
         assert session.sim.drives["x"].state is PowerState.SWITCH_ON_DISABLED
-        m.enable()  # and now it comes up
+        LocalClient(session, m).call("enable")  # and now it comes up
         assert ax.state is AxisState.READY

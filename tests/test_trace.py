@@ -15,6 +15,7 @@ import pytest
 from controller.cli.main import main
 from controller.clock import SimClock
 from controller.config import Config, parse
+from controller.direct import LocalClient
 from controller.machine import Machine
 from controller.session import Session
 
@@ -73,7 +74,7 @@ def _kinds(report: dict) -> set[str]:
 def test_a_clean_move_is_within_every_limit(tmp_path: Path, capsys) -> None:
     config, cfg = _config(tmp_path)
     trace = tmp_path / "move.blf"
-    _record(cfg, trace, lambda s, m: m.wait(m.move("x", 50.0)))
+    _record(cfg, trace, lambda s, m: LocalClient(s, m).follow(m.move("x", 50.0)))
     code, r = _trace(trace, config, capsys=capsys)
     assert code == 0 and r["ok"] and r["violations"] == []
     (x,) = r["axes"]
@@ -100,7 +101,7 @@ def test_an_injected_stall_is_a_following_error_at_its_time(tmp_path: Path, caps
         at["t"] = s.clock.now_ns() / 1e9 - START_S  # the trace's own time
         assert s.sim is not None
         s.sim.inject("x", "stall")
-        m.session.wait_for(lambda: m.outcome(ticket) is not None, 5.0)
+        LocalClient(s, m).follow(ticket, 5.0)
 
     _record(cfg, trace, act)
     code, r = _trace(trace, config, capsys=capsys)
@@ -133,7 +134,7 @@ def test_a_heartbeat_loss_is_caught_at_its_time(tmp_path: Path, capsys) -> None:
 def test_a_coordinated_move_gives_figures_for_every_axis(tmp_path: Path, capsys) -> None:
     config, cfg = _config(tmp_path, axes=2)
     trace = tmp_path / "xy.csv"
-    _record(cfg, trace, lambda s, m: m.wait(m.move_sync({"x": 30.0, "y": -40.0})))
+    _record(cfg, trace, lambda s, m: LocalClient(s, m).follow(m.move_sync({"x": 30.0, "y": -40.0})))
     code, r = _trace(trace, config, capsys=capsys)
     assert code == 0, r["violations"]
     x, y = r["axes"]
@@ -149,7 +150,7 @@ def test_a_coordinated_move_gives_figures_for_every_axis(tmp_path: Path, capsys)
 def test_the_text_report_and_the_plot(tmp_path: Path, capsys) -> None:
     config, cfg = _config(tmp_path)
     trace = tmp_path / "move.asc"
-    _record(cfg, trace, lambda s, m: m.wait(m.move("x", 10.0)))
+    _record(cfg, trace, lambda s, m: LocalClient(s, m).follow(m.move("x", 10.0)))
     plot = tmp_path / "move.png"
     assert main(["--config", str(config), "trace", str(trace), "--plot", str(plot)]) == 0
     out = capsys.readouterr().out

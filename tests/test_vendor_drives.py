@@ -17,7 +17,8 @@ import pytest
 
 from controller.clock import SimClock
 from controller.config import parse
-from controller.errors import DriveFault, MotionError
+from controller.direct import LocalClient
+from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.machine import Machine
 from controller.session import Session
 from controller.trace.analysis import analyse
@@ -64,12 +65,14 @@ class Bench:
     def _move(self, cfg, target: float, logger) -> dict:
         with Session(cfg, enable=False, trace=logger) as session, Machine(session) as machine:
             machine.start()
-            machine.enable()
-            ticket = machine.move("x", target)
-            outcome = machine.wait(ticket, timeout_s=30.0)
-            if outcome != "done":
-                machine.raise_outcome(ticket, outcome)
-            report = machine.report(ticket, outcome)
+            c = LocalClient(session, machine)
+            c.call("enable")
+            result = c.follow(machine.move("x", target), 30.0)
+            if result["outcome"] != "done":
+                fault = result.get("fault") or {"message": result["outcome"]}
+                err = CommunicationError if fault.get("communication") else DriveFault
+                raise err(f"axis x: {fault['message']}")
+            report = result["report"]
             report["notes"] = list(session.axis("x").drive.notes)  # type: ignore[attr-defined]
             return report
 
@@ -200,10 +203,10 @@ def test_our_own_virtual_drive_left_powered_comes_up_again_and_again(tmp_path: P
             rec = Recorder()
             with Session(cfg, clock=clock, trace=rec, enable=False) as s, Machine(s) as m:
                 m.start()
-                m.enable()
-                ticket = m.move("x", target)
-                assert m.wait(ticket, 30.0) == "done"
-                assert m.report(ticket, "done")["reached"]
+                c = LocalClient(s, m)
+                c.call("enable")
+                result = c.follow(m.move("x", target), 30.0)
+                assert result["outcome"] == "done" and result["report"]["reached"]
             nmt_start = next(i for i, msg in enumerate(rec.frames)
                              if msg.arbitration_id == 0 and msg.data[0] == 0x01)  # fmt: skip
             first_pdo = next(i for i, msg in enumerate(rec.frames)

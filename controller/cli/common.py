@@ -1,12 +1,20 @@
-"""Argument helpers shared by the subcommands."""
+"""Argument helpers shared by the subcommands, and the client every command talks to."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import sys
+from collections.abc import Iterator
+from contextlib import nullcontext
+from typing import Any
 
+import can
+
+from controller.busload import check_bus_load
 from controller.config import AxisConfig, Config
-from controller.errors import CommunicationError
+from controller.errors import CommunicationError, InputError
 from controller.service.client import Client
 from controller.trajectory import Limits
 
@@ -59,6 +67,36 @@ def limits_from(args: argparse.Namespace, axis: AxisConfig, *, capped: bool) -> 
 def service_client(cfg: Config) -> Client | None:
     """A connection to motiond if it runs (the CLI is then its client), else None."""
     return Client.if_running(cfg.service.socket)
+
+
+def open_trace(path: str | None):
+    """A can.Logger writing every frame to ``path`` (its suffix picks the format), or none."""
+    if not path:
+        return nullcontext(None)
+    try:
+        return can.Logger(path)
+    except (ValueError, OSError) as err:
+        raise InputError(f"--trace {path!r}: {err}") from err
+
+
+@contextlib.contextmanager
+def command_client(cfg: Config, names: list[str], trace_path: str | None = None) -> Iterator[Any]:
+    """The client a command talks to: motiond's if it runs (``--trace`` is then its own:
+    said), else direct mode's, over a loop of this process for the axes ``names``; the same
+    requests and replies either way."""
+    client = service_client(cfg)
+    if client is not None:
+        if trace_path:
+            print("warning: --trace records frames in direct mode only; the service owns the "
+                  "bus (motiond --trace records them there)", file=sys.stderr)  # fmt: skip
+        with client:
+            yield client
+        return
+    from controller.direct import DirectClient  # the loop, the bus and the simulator
+
+    check_bus_load(cfg)  # every configured drive may be on the bus, not just these
+    with open_trace(trace_path) as trace, DirectClient(cfg.only(names), trace) as direct:
+        yield direct
 
 
 def require_service(cfg: Config, command: str) -> Client:

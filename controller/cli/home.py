@@ -1,9 +1,10 @@
 """`motion home [--axis A] [--method N] [--json]`: CiA 402 homing, by the drive itself.
 
 Every axis by default, in `homing.sequence` order (equal numbers together, lower first).
-Through motiond when it runs (the axes stay enabled and homed there); else direct mode: the
-drives are brought up, homed and switched off again (the drive keeps its homed position while
-powered; this controller's `homed` lasts as long as the command). Exit 3 when a homing fails
+Through motiond when it runs (the axes stay enabled and homed there); else direct mode, the
+same requests in this process: the drives are brought up, homed and switched off again (the
+drive keeps its homed position while powered; this controller's `homed` lasts as long as the
+command). Exit 3 when a homing fails
 or times out: the drive stopped and switched off, the message naming method, bits, position.
 """
 
@@ -15,12 +16,10 @@ import signal
 import sys
 
 from controller import config as config_mod
-from controller.cli.common import service_client
-from controller.cli.move import Interrupted, _signals_interrupt, open_trace
-from controller.config import HOMING_METHODS, Config
+from controller.cli.common import command_client
+from controller.cli.move import Interrupted, _signals_interrupt
+from controller.config import HOMING_METHODS
 from controller.errors import CommunicationError, DriveFault
-from controller.machine import Machine
-from controller.session import Session
 
 
 def _method(text: str) -> int:
@@ -47,38 +46,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def _do_home(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
     names = [cfg.axis(args.axis).name] if args.axis else [a.name for a in cfg.axes]
-    client = service_client(cfg)
-    if client is not None:
-        if args.trace:
-            print("warning: --trace records frames in direct mode only; the service owns the "
-                  "bus", file=sys.stderr)  # fmt: skip
-        with client:
+    try:
+        with _signals_interrupt(), command_client(cfg, names, args.trace) as client:
+            if client.direct:  # brought up, homed, and switched off again
+                client.call("enable")
             client.wait_up_to(sum(cfg.axis(n).homing.timeout_s for n in names) + 60.0)
             result = client.call("home", axis=args.axis, method=args.method)
-    else:
-        result = _home_direct(cfg, names, args.method, args.trace)
-    _print(result, args.json)
-    return _exit(result)
-
-
-def _home_direct(cfg: Config, names: list[str], method: int | None,
-                 trace_path: str | None) -> dict:  # fmt: skip
-    cfg = cfg.only(names)
-    try:
-        with (_signals_interrupt(), open_trace(trace_path) as trace,
-              Session(cfg, trace=trace, enable=False) as session,
-              Machine(session) as machine):  # fmt: skip
-            machine.start()
-            machine.enable(names)
-            done = machine.home_all(names, method)
-            reports = [machine.home_report(t, o) for t, o in done]
     except Interrupted as err:
         print(f"error: interrupted ({signal.Signals(err.signum).name}): the homing was "
               "stopped, drives switched off", file=sys.stderr)  # fmt: skip
         raise SystemExit(128 + err.signum) from None
-    outcomes = [r["outcome"] for r in reports]
-    return {"outcome": "done" if all(o == "done" for o in outcomes) else next(
-        o for o in outcomes if o != "done"), "axes": reports}  # fmt: skip
+    _print(result, args.json)
+    return _exit(result)
 
 
 def _print(result: dict, as_json: bool) -> None:

@@ -1,41 +1,36 @@
-"""`motion move TARGET` and `motion jog V`: through motiond when it runs, else direct mode.
+"""`motion move TARGET` and `motion jog V`: through motiond when it runs, else direct mode; one
+code path either way (``cli/common.command_client``).
 
 Direct mode runs its own control loop on the bus (and refuses while another controller owns
-it), through ``controller.machine``: the drives are read before anything is written, checks
-that need their position run before any is enabled, and every way out (the end, an error,
-Ctrl-C, SIGTERM, SIGHUP) stops the axes under control and switches the drives off. Through
-the service, Ctrl-C is a controlled stop too; the output, `--json` report and exit codes are
-the same.
+it), serving the same requests as motiond (``controller.direct``): the drives are read before
+anything is written, the command is checked (a dry run) before any is enabled, and every way
+out (the end, an error, Ctrl-C, SIGTERM, SIGHUP) stops the axes under control and switches
+the drives off. Ctrl-C is a controlled stop in both modes: it ends a jog (exit 0, with its
+report), and cuts a move short (it prints where the axis stood, exit 130).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
-from contextlib import nullcontext
-
-import can
+from collections.abc import Iterator
+from typing import Any
 
 from controller import config as config_mod
-from controller.busload import check_bus_load
 from controller.cli.common import (
     add_limit_options,
+    command_client,
     finite_float,
     limits_from,
     positive_float,
-    service_client,
 )
+from controller.command import fault_text
 from controller.config import AxisConfig, Config
 from controller.errors import CommunicationError, DriveFault, InputError
-from controller.machine import Machine, Ticket
-from controller.service.client import Client
-from controller.session import Session
 from controller.trajectory import Limits
 
 
@@ -67,15 +62,6 @@ def _common(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="record every frame (.asc, .blf, .log, .csv, ...) via can.Logger (direct mode)",
     )
-
-
-def open_trace(path: str | None):
-    if not path:
-        return nullcontext(None)
-    try:
-        return can.Logger(path)
-    except (ValueError, OSError) as err:
-        raise InputError(f"--trace {path!r}: {err}") from err
 
 
 class _Progress:
@@ -154,7 +140,7 @@ def _per_axis(report: dict) -> list[dict]:
 
 def _fault_error(axis_name: str, fault: dict) -> Exception:
     err = CommunicationError if fault.get("communication") else DriveFault
-    return err(f"axis {axis_name}: {fault['message']}")
+    return err(f"axis {axis_name}: {fault_text(fault)}")
 
 
 # -- the two commands --------------------------------------------------------------------------
@@ -201,22 +187,9 @@ def _do_move(args: argparse.Namespace) -> int:
         ((args.axis, parsed),) = parsed.items()
     cfg, axis_cfg, _limits = _prepare(args)
     _check_before_the_bus(axis_cfg, parsed, args.relative)
-    client = service_client(cfg)
-    if client is not None:
-        with client:
-            given = client.call("move", axis=axis_cfg.name, target=parsed,
-                                relative=args.relative or None,
-                                **_limit_fields(args))  # fmt: skip
-            return _follow_via_service(client, args, axis_cfg.unit, given)
-    overrides = _limit_fields(args)
-
-    def give(machine: Machine) -> Ticket:
-        return machine.move(axis_cfg.name, parsed, overrides, args.relative)
-
-    def check(machine: Machine) -> None:
-        machine.check_move(axis_cfg.name, parsed, overrides, args.relative)
-
-    return _run_direct(args, cfg, [axis_cfg.name], check, give)
+    fields = {"axis": axis_cfg.name, "target": parsed, "relative": args.relative or None,
+              **_limit_fields(args)}  # fmt: skip
+    return _run(args, cfg, [axis_cfg.name], "move", fields, axis_cfg.unit)
 
 
 def _do_move_sync(args: argparse.Namespace, targets: dict[str, float]) -> int:
@@ -225,22 +198,9 @@ def _do_move_sync(args: argparse.Namespace, targets: dict[str, float]) -> int:
     for name, a in axes.items():
         limits_from(args, a, capped=True)
         _check_before_the_bus(a, targets[name], args.relative)
-    client = service_client(cfg)
-    if client is not None:
-        with client:
-            given = client.call("move", targets=targets, relative=args.relative or None,
-                                sync=args.sync, **_limit_fields(args))  # fmt: skip
-            return _follow_via_service(client, args, next(iter(axes.values())).unit, given)
-    overrides = _limit_fields(args)
-
-    def give(machine: Machine) -> Ticket:
-        return machine.move_sync(targets, overrides, args.relative, args.sync)
-
-    def check(machine: Machine) -> None:
-        for name, target in targets.items():
-            machine.check_move(name, target, overrides, args.relative)
-
-    return _run_direct(args, cfg, list(targets), check, give)
+    fields = {"targets": targets, "relative": args.relative or None, "sync": args.sync,
+              **_limit_fields(args)}  # fmt: skip
+    return _run(args, cfg, list(targets), "move", fields, next(iter(axes.values())).unit)
 
 
 def _check_before_the_bus(axis_cfg: AxisConfig, target: float, relative: bool) -> None:
@@ -261,21 +221,10 @@ def _do_jog(args: argparse.Namespace) -> int:
                          f"{limits.vmax:g} {axis_cfg.unit}/s")  # fmt: skip
     if args.velocity != 0.0:  # the jog's own limits must be plannable too
         Limits(vmax=abs(args.velocity), amax=limits.amax, jmax=limits.jmax, dmax=limits.dmax)
-    client = service_client(cfg)
-    if client is not None:  # --for is kept by the service: it ends on time without us
-        with client:
-            given = client.call("jog", axis=axis_cfg.name, velocity=args.velocity,
-                                for_s=args.for_s, **_limit_fields(args))  # fmt: skip
-            return _follow_via_service(client, args, axis_cfg.unit, given)
-    overrides = _limit_fields(args)
-
-    def give(machine: Machine) -> Ticket:
-        return machine.jog(axis_cfg.name, args.velocity, overrides, args.for_s)
-
-    def check(machine: Machine) -> None:
-        machine.check_jog(axis_cfg.name, args.velocity, overrides)
-
-    return _run_direct(args, cfg, [axis_cfg.name], check, give)
+    # --for is kept by the axis itself: it ends on time whatever becomes of this process.
+    fields = {"axis": axis_cfg.name, "velocity": args.velocity, "for_s": args.for_s,
+              **_limit_fields(args)}  # fmt: skip
+    return _run(args, cfg, [axis_cfg.name], "jog", fields, axis_cfg.unit)
 
 
 def _prepare(args: argparse.Namespace) -> tuple[Config, AxisConfig, Limits]:
@@ -288,41 +237,38 @@ def _limit_fields(args: argparse.Namespace) -> dict:
     return {n: getattr(args, n) for n in ("vmax", "amax", "dmax", "jmax")}
 
 
-# -- through the service -----------------------------------------------------------------------
+# -- the one path ------------------------------------------------------------------------------
 
 
-def _follow_via_service(client: Client, args: argparse.Namespace, unit: str,
-                        given: dict) -> int:  # fmt: skip
-    """Wait for the command the service took (one axis, or a coordinated move), with
-    progress; Ctrl-C stops the axes of it under control."""
-    if args.trace:
-        print("warning: --trace records frames in direct mode only; the service owns the bus",
-              file=sys.stderr)  # fmt: skip
+def _run(args: argparse.Namespace, cfg: Config, names: list[str], op: str, fields: dict,
+         unit: str) -> int:  # fmt: skip
+    """Give command ``op`` and follow it to its end, through motiond or in direct mode: in
+    direct mode it is checked (a dry run) before anything is enabled, then the axes are."""
+    with _signals_interrupt(), command_client(cfg, names, args.trace) as client:
+        if client.direct:
+            client.call(op, dry_run=True, **fields)  # refused here: nothing was written
+            client.call("enable")
+        given = client.call(op, **fields)
+        return _follow(client, args, unit, given)
+
+
+def _follow(client: Any, args: argparse.Namespace, unit: str, given: dict) -> int:
+    """Wait for the command taken (one axis, or a coordinated move), with progress; Ctrl-C
+    stops its axes under control. Its report, and the exit code of how it ended."""
     progress = _Progress(not args.json)
     axis = given.get("axis")  # None for a coordinated move: a stop then stops every axis
     seq, planned = given["seq"], given.get("planned_duration_s")
     t0 = time.monotonic()
     try:
-        with _signals_interrupt():
-            while True:
-                r = client.call("wait", seq=seq, timeout_s=0.1)
-                if r["done"]:
-                    break
-                ax = r["axis"] if "axis" in r else r["axes"][0]
-                frac = (time.monotonic() - t0) / planned if planned else None
-                progress.show(ax["name"], unit, ax["position"], ax["velocity"], frac)
+        while True:
+            r = client.call("wait", seq=seq, timeout_s=0.1)
+            if r["done"]:
+                break
+            ax = r["axis"] if "axis" in r else r["axes"][0]
+            frac = (time.monotonic() - t0) / planned if planned else None
+            progress.show(ax["name"], unit, ax["position"], ax["velocity"], frac)
     except KeyboardInterrupt as err:
-        # The reply to the interrupted wait may still come: the client skips it (by id).
-        stopped = [client.call("wait", seq=stop["seq"], timeout_s=30.0)
-                   for stop in client.call("stop", axis=axis)["stops"]]  # fmt: skip
-        progress.done()
-        if args.json and stopped and "report" in stopped[0]:
-            _print_report({**stopped[0]["report"], "outcome": "interrupted",
-                           "target": given.get("target")}, unit, True)  # fmt: skip
-        signum = getattr(err, "signum", signal.SIGINT)
-        print(f"error: interrupted ({signal.Signals(signum).name}): stopped under control",
-              file=sys.stderr)  # fmt: skip
-        return 128 + signum
+        return _interrupted(client, args, unit, given, progress, err)
     progress.done()
     report = r["report"]
     if axis is not None and given.get("target") is not None:
@@ -333,18 +279,36 @@ def _follow_via_service(client: Client, args: argparse.Namespace, unit: str,
         raise _fault_error(fault.get("axis", axis or "?"), fault)
     if r["outcome"] in ("superseded", "refused"):
         what = f"axis {axis}: the {given['kind']}" if axis else "the coordinated move"
-        raise DriveFault(f"{what} was {r['outcome']} by another command")
+        why = f" ({r['axis'].get('refused_why')})" if r["outcome"] == "refused" and axis else ""
+        raise DriveFault(f"{what} was {r['outcome']} by another command{why}")
     missed = missed_target(report)
     if missed is not None:
         raise DriveFault(missed)
     return 0
 
 
-# -- direct mode -------------------------------------------------------------------------------
+def _interrupted(client: Any, args: argparse.Namespace, unit: str, given: dict,
+                 progress: _Progress, err: KeyboardInterrupt) -> int:  # fmt: skip
+    """Ctrl-C (or SIGTERM, SIGHUP): a controlled stop, reported from where the axis stood.
+    It is how a jog ends (exit 0); a move cut short exits 128 + the signal's number."""
+    stops = client.call("stop", axis=given.get("axis"))["stops"]
+    stopped = [client.call("wait", seq=stop["seq"], timeout_s=30.0) for stop in stops]
+    progress.done()
+    jog = given["kind"] == "jog"
+    if stopped and "report" in stopped[0]:
+        report = {**stopped[0]["report"], "outcome": "done" if jog else "interrupted",
+                  "target": given.get("target")}  # fmt: skip
+        _print_report(report, unit, args.json)
+    if jog:
+        return 0
+    signum = getattr(err, "signum", signal.SIGINT)
+    print(f"error: interrupted ({signal.Signals(signum).name}): stopped under control",
+          file=sys.stderr)  # fmt: skip
+    return 128 + signum
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT, SIGTERM or SIGHUP during a direct-mode command: a controlled stop follows."""
+    """SIGINT, SIGTERM or SIGHUP during a command: a controlled stop follows."""
 
     def __init__(self, signum: int) -> None:
         super().__init__(signal.Signals(signum).name)
@@ -353,7 +317,7 @@ class Interrupted(KeyboardInterrupt):
 
 @contextlib.contextmanager
 def _signals_interrupt() -> Iterator[None]:
-    """SIGTERM and SIGHUP end a direct-mode command as Ctrl-C does: stop, switch off, exit
+    """SIGTERM and SIGHUP end a command as Ctrl-C does: stop, switch off (direct mode), exit
     128 + the signal's number. (The machine's shutdown is not cut short by a second one.)"""
 
     def handler(signum: int, _frame: object) -> None:
@@ -366,67 +330,3 @@ def _signals_interrupt() -> Iterator[None]:
     finally:
         for n, h in old.items():
             signal.signal(n, h)
-
-
-def _run_direct(
-    args: argparse.Namespace,
-    cfg: Config,
-    names: list[str],
-    check: Callable[[Machine], None],
-    give: Callable[[Machine], Ticket],
-) -> int:
-    """Direct mode: the drives are read first (nothing written); ``check`` refuses what it
-    must before anything is enabled; then enable, ``give`` the command and wait. Every way
-    out stops the axes under control and switches the drives off (``Machine``)."""
-    check_bus_load(cfg)  # every configured drive may be on the bus, not just these
-    cfg = cfg.only(names)
-    unit = cfg.axis(names[0]).unit
-    progress = _Progress(not args.json)
-    interrupted: KeyboardInterrupt | None = None
-    ticket: Ticket | None = None
-    with (
-        _signals_interrupt(),
-        open_trace(args.trace) as trace,
-        Session(cfg, trace=trace, enable=False) as session,
-        Machine(session) as machine,
-    ):
-        try:
-            machine.start()
-            check(machine)  # before any drive is enabled
-            machine.enable(names)
-            ticket = give(machine)
-            outcome = _wait(machine, ticket, progress)
-        except KeyboardInterrupt as err:
-            interrupted = err
-            progress.done()
-            machine.stop_all()
-            outcome = "interrupted"
-            if ticket is None:
-                raise
-            ticket = dataclasses.replace(ticket, seq=0)  # reported where the stop ended: now
-        report = machine.report(ticket, outcome)
-    progress.done()
-    _print_report(report, unit, args.json)
-    if interrupted is not None:
-        signum = getattr(interrupted, "signum", signal.SIGINT)
-        print(f"error: interrupted ({signal.Signals(signum).name}): stopped under control, "
-              "drives switched off", file=sys.stderr)  # fmt: skip
-        return 128 + signum
-    if outcome != "done":
-        machine.raise_outcome(ticket, outcome)
-    missed = missed_target(report)
-    if missed is not None:
-        raise DriveFault(missed)
-    return 0
-
-
-def _wait(machine: Machine, ticket: Ticket, progress: _Progress) -> str:
-    """Wait for the command with progress (a jog with --for is stopped by its axis)."""
-    axis = machine.session.axis(ticket.axes[0])
-    t0 = time.monotonic()
-
-    def show(_ticket: Ticket) -> None:
-        frac = (time.monotonic() - t0) / ticket.planned_s if ticket.planned_s else None
-        progress.show(axis.name, axis.cfg.unit, axis.position, axis.cmd.v, frac)
-
-    return machine.wait(ticket, on_progress=show)

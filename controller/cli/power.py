@@ -11,12 +11,9 @@ from __future__ import annotations
 import argparse
 
 from controller import config as config_mod
-from controller.cli.common import require_service, service_client
+from controller.cli.common import command_client, require_service, service_client
 from controller.cli.status import format_status
 from controller.config import Config
-from controller.errors import CommunicationError
-from controller.machine import Machine, raise_fault
-from controller.session import Session
 
 COMMANDS = {
     "enable": "enable the drive(s), holding where they stand",
@@ -42,17 +39,9 @@ def _do_power(args: argparse.Namespace) -> int:
 
 
 def _reset_direct(cfg: Config, axis: str | None) -> int:
+    """Without motiond: clear the fault a drive was found in (over SDO, nothing configured)
+    and leave it switched off, by the same reset motiond does."""
     names = [cfg.axis(axis).name] if axis else [a.name for a in cfg.axes]
-    cfg = cfg.only(names)
-    with Session(cfg, enable=False) as session, Machine(session) as machine:
-        machine.start()
-        axes = list(session.runtime.axes.values())
-        for a in axes:
-            a.reset(enable=False)
-        done = session.wait_for(lambda: all(not a.busy for a in axes), 10.0)
-        print(format_status(session.status()))
-        for a in axes:
-            raise_fault(a)
-        if not done:
-            raise CommunicationError("the reset was not confirmed within 10 s")
+    with command_client(cfg, names) as client:
+        print(format_status(client.call("reset", axis=axis, enable=False)))
     return 0

@@ -124,14 +124,17 @@ def _sync(value: Any) -> str:
 MOVE_FIELDS = {"axis": _name, "target": _number, "targets": _targets, "relative": _boolean,
                "sync": _sync}  # fmt: skip
 OPS: dict[str, tuple[dict, dict]] = {
-    "move": ({}, {**MOVE_FIELDS, **LIMIT_FIELDS}),
-    "jog": ({"velocity": _number}, {"axis": _name, "for_s": _positive, **LIMIT_FIELDS}),
+    "move": ({}, {**MOVE_FIELDS, "dry_run": _boolean, **LIMIT_FIELDS}),
+    "jog": (
+        {"velocity": _number},
+        {"axis": _name, "for_s": _positive, "dry_run": _boolean, **LIMIT_FIELDS},
+    ),
     "stop": ({}, {"axis": _name, "quick": _boolean}),
     "home": ({}, {"axis": _name, "method": _method}),
     "quickstop": ({}, {"axis": _name}),
     "enable": ({}, {"axis": _name}),
     "disable": ({}, {"axis": _name}),
-    "reset": ({}, {"axis": _name}),
+    "reset": ({}, {"axis": _name, "enable": _boolean}),
     "status": ({}, {}),
     "wait": ({}, {"axis": _name, "seq": _positive, "timeout_s": _positive}),
     "inject": ({"fault": _name}, {"axis": _name}),

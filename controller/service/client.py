@@ -16,7 +16,10 @@ CONNECT_TIMEOUT_S = 2.0
 
 
 class Client:
-    """One connection to motiond; ``call`` sends a request and returns its result."""
+    """One connection to motiond; ``call`` sends a request and returns its result (direct
+    mode's ``controller.direct.DirectClient`` answers the same requests the same way)."""
+
+    direct = False
 
     def __init__(self, path: str, timeout_s: float = 30.0) -> None:
         self.path = path

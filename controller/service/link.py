@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from controller.command import Snapshot
 from controller.config import Config
 from controller.errors import CommunicationError, MotionError
 from controller.service import api
@@ -35,10 +36,10 @@ class LoopLink:
                                 name="motiond-loop", daemon=True)  # fmt: skip
         self.proc.start()
         child.close()
-        self.snapshot: dict | None = None
+        self.snapshot: Snapshot | None = None
         self.snapshot_at = 0.0
         self.error: MotionError | None = None
-        self.on_snapshot: Callable[[dict], None] | None = None
+        self.on_snapshot: Callable[[Snapshot], None] | None = None
         self._ready: asyncio.Future | None = None
         self._pending: dict[int, asyncio.Future] = {}
         self._ids = itertools.count(1)
@@ -105,6 +106,9 @@ class LoopLink:
     def alive(self) -> bool:
         return self.error is None and time.monotonic() - self.snapshot_at < STALE_S
 
+    def now_s(self) -> float:
+        return time.monotonic()
+
     def check(self) -> None:
         if self.error is not None:
             raise self.error
@@ -129,7 +133,7 @@ class LoopLink:
             raise CommunicationError(f"the control loop did not answer {name!r} within "
                                      f"{timeout_s:g} s") from None  # fmt: skip
 
-    async def next_snapshot(self) -> dict:
+    async def next_snapshot(self) -> Snapshot:
         """Wait for a snapshot newer than the present one."""
         seen = self.snapshot_at
         while self.snapshot_at == seen:

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from controller import config as config_mod
+from controller.command import Snapshot
 from controller.config import Config, ConfigError
 from controller.errors import CommunicationError, MotionError
 from controller.service.link import LoopLink
@@ -73,12 +74,12 @@ async def _serve(cfg: Config, socket_path: str, notifier: Notifier, log_level: s
     link = LoopLink(cfg, log_level, trace_path)
     last_cycles = [-1]
 
-    def on_snapshot(snapshot: dict) -> None:
+    def on_snapshot(snapshot: Snapshot) -> None:
         # The watchdog is fed by the control loop's progress: a snapshot whose cycle count
         # moved on. A stalled loop, a stuck loop process or a wedged event loop here all
         # stop the pings, and systemd restarts the service.
-        if snapshot["cycles"] != last_cycles[0]:
-            last_cycles[0] = snapshot["cycles"]
+        if snapshot.cycles != last_cycles[0]:
+            last_cycles[0] = snapshot.cycles
             notifier.watchdog(time.monotonic_ns())
 
     link.on_snapshot = on_snapshot
@@ -90,16 +91,16 @@ async def _serve(cfg: Config, socket_path: str, notifier: Notifier, log_level: s
     try:
         await link.wait_ready(START_TIMEOUT_S)
         await link.next_snapshot()
-        axes = link.snapshot["axes"] if link.snapshot else {}
-        if axes and all(a["fault"] and a["fault"]["communication"] for a in axes.values()):
+        axes = link.snapshot.axes if link.snapshot else {}
+        if axes and all(a.fault and a.fault["communication"] for a in axes.values()):
             raise CommunicationError("no drive answers: " + "; ".join(
-                f"{n}: {a['fault']['message']}" for n, a in axes.items()))  # fmt: skip
+                f"{n}: {a.fault['message']}" for n, a in axes.items() if a.fault))  # fmt: skip
         await server.start()
-        status = link.snapshot["status"] if link.snapshot else None
+        status = link.snapshot.status if link.snapshot else None
         notifier.ready(status_line(status, 0) if status else "ready")
         log.info("ready on %s", socket_path)
         await server.serve_until_stopped(
-            lambda: notifier.status(status_line(link.snapshot["status"], server.clients))
+            lambda: notifier.status(status_line(link.snapshot.status, server.clients))
             if link.snapshot else None
         )  # fmt: skip
     finally:

@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from controller.command import Snapshot
 from controller.config import Config
 from controller.errors import CommunicationError
 from controller.service import api
@@ -138,7 +139,7 @@ class Server:
         self._server: asyncio.AbstractServer | None = None
         self._stopping = asyncio.Event()
         self._encoded = b""
-        self._encoded_for: dict | None = None
+        self._encoded_for: Snapshot | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------
 
@@ -348,7 +349,7 @@ class Server:
         snapshot = self.link.snapshot
         assert snapshot is not None
         if self._encoded_for is not snapshot:
-            self._encoded = api.encode(snapshot["status"])
+            self._encoded = api.encode(snapshot.status)
             self._encoded_for = snapshot
         return self._encoded
 
@@ -364,7 +365,7 @@ class Server:
                         api.reply_error(None, "communication", "the control loop is not answering"),
                     )
                     return
-                await self._write(writer, api.event("status", snapshot["status"]))
+                await self._write(writer, api.event("status", snapshot.status))
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(asyncio.shield(closed), interval_s)
         finally:

@@ -28,13 +28,14 @@ from typing import Any
 
 import can
 
-from controller.axis import Axis, AxisState
+from controller.axis import Axis
+from controller.command import AxisSnapshot, Command, Snapshot, fault_record
 from controller.config import Config
-from controller.errors import CommunicationError, DriveFault, InputError, MotionError
+from controller.errors import CommunicationError, InputError, MotionError
 from controller.loop import RT_PRIORITY, enable_realtime
-from controller.machine import Machine, Ticket
+from controller.machine import Machine
 from controller.service.api import error_code_of
-from controller.session import Session
+from controller.session import Session, merge_reports
 from controller.trajectory import PlanningError
 from sim.drive import FAULTS
 
@@ -49,7 +50,7 @@ START_TIMEOUT_S = 15.0
 
 
 class Worker:
-    def __init__(self, session: Session, machine: Machine, conn: Connection) -> None:
+    def __init__(self, session: Session, machine: Machine, conn: Connection | None = None) -> None:
         self.session = session
         self.machine = machine
         self.conn = conn
@@ -63,6 +64,8 @@ class Worker:
         # Every thread that takes this interpreter's GIL must run at realtime priority too,
         # or a busy machine preempts it while it holds the GIL and the loop waits behind it
         # (priority inversion). This one's work is bounded: snapshots and commands.
+        conn = self.conn
+        assert conn is not None, "a worker without a pipe is called directly"
         if self.session.cfg.loop.realtime != "off":
             log.info("pipe thread: %s", enable_realtime("auto", RT_PRIORITY - 1))
         next_snapshot = 0.0
@@ -86,13 +89,14 @@ class Worker:
                 self.session.loop.wait_for_slack(SLACK_WAIT_S)
                 self._send("snapshot", self.snapshot())
             try:
-                if self.conn.poll(max(0.0, next_snapshot - time.monotonic())):
-                    self._handle(self.conn.recv())
+                if conn.poll(max(0.0, next_snapshot - time.monotonic())):
+                    self._handle(conn.recv())
             except (EOFError, OSError):
                 log.warning("the service went away: stopping the axes")
                 break
 
     def _send(self, kind: str, payload: Any) -> None:
+        assert self.conn is not None
         try:
             self.conn.send((kind, payload))
         except (OSError, ValueError) as err:
@@ -101,38 +105,40 @@ class Worker:
 
     def _handle(self, msg: Any) -> None:
         kind, rid, name, kwargs = msg
-        handler = getattr(self, f"do_{name}", None)
         try:
-            if kind != "call" or handler is None:
-                raise InputError(f"unknown worker call {name!r}")
-            result = handler(**kwargs)
-        except (MotionError, PlanningError, ValueError, KeyError) as err:
-            code = "invalid_input" if isinstance(err, PlanningError | ValueError) else None
-            self._send("reply", (rid, False, [code or error_code_of(err), str(err)]))
-            return
-        except Exception as err:  # reported to the client, logged, never fatal to the loop
-            log.exception("worker call %s failed", name)
-            self._send("reply", (rid, False, ["internal", f"{type(err).__name__}: {err}"]))
+            if kind != "call":
+                raise InputError(f"unknown worker message {kind!r}")
+            result = self.call(name, kwargs)
+        except MotionError as err:
+            self._send("reply", (rid, False, [error_code_of(err), str(err)]))
             return
         self._send("reply", (rid, True, result))
 
-    def snapshot(self) -> dict:
+    def call(self, name: str, kwargs: dict[str, Any]) -> Any:
+        """Do call ``name``; every failure is a MotionError whose class says its code (the
+        pipe sends it on as a reply; the in-process link raises it as it is)."""
+        handler = getattr(self, f"do_{name}", None)
+        try:
+            if handler is None:
+                raise InputError(f"unknown worker call {name!r}")
+            return handler(**kwargs)
+        except MotionError:
+            raise
+        except (PlanningError, ValueError, KeyError) as err:
+            raise InputError(str(err)) from err
+        except Exception as err:  # reported to the client, logged, never fatal to the loop
+            log.exception("worker call %s failed", name)
+            raise MotionError(f"internal error: {type(err).__name__}: {err}") from err
+
+    def snapshot(self) -> Snapshot:
         s = self.session
         axes = {}
         for a in s.runtime.axes.values():
-            fault = a.faults[-1] if a.faults else None
-            axes[a.name] = {
-                **a.progress(),
-                "state": a.state.value,
-                "power_state": a.feedback.state_name,
-                "powered": a.powered,
-                "moving": a.moving,
-                "fault": None if fault is None else {**fault.as_dict(),
-                                                     "communication": fault.communication},
-            }  # fmt: skip
+            axes[a.name] = AxisSnapshot(a.name, a.state.value, a.feedback.state_name,
+                                        a.powered, a.moving, a.progress(),
+                                        fault_record(a.faults))  # fmt: skip
         stats = s.loop.stats
-        return {"t_ns": time.monotonic_ns(), "cycles": stats.cycles, "missed": stats.missed,
-                "status": s.status(), "axes": axes}  # fmt: skip
+        return Snapshot(s.clock.now_ns(), stats.cycles, stats.missed, axes, s.status())
 
     # -- calls -----------------------------------------------------------------------------------
 
@@ -141,56 +147,75 @@ class Worker:
             return [self.session.axis(axis)]
         return list(self.session.runtime.axes.values())
 
+    def _names(self, axis: str | None) -> list[str]:
+        return [a.name for a in self._axes(axis)]
+
     def do_move(self, axis: str | None, target: float, relative: bool = False,
-                limits: dict | None = None) -> dict:  # fmt: skip
+                limits: dict | None = None, dry_run: bool = False) -> Command | dict:  # fmt: skip
+        """A move; ``dry_run``: only checked and planned (from where the axis is commanded,
+        or stands), nothing queued: what direct mode asks before it enables anything."""
         name = self.session.axis(axis).name
-        return self.machine.move(name, target, limits, relative).as_given()
+        if dry_run:
+            target_abs, _limits, planned = self.machine.check_move(name, target, limits, relative)
+            return {"axis": name, "target": target_abs, "planned_duration_s": planned}
+        return self.machine.move(name, target, limits, relative)
 
     def do_move_sync(self, targets: dict[str, float], relative: bool = False,
-                     limits: dict | None = None, sync: str = "phase") -> dict:  # fmt: skip
+                     limits: dict | None = None, sync: str = "phase",
+                     dry_run: bool = False) -> Command | dict:  # fmt: skip
         """A coordinated move of several axes (plan_sync): they start and arrive together."""
-        return self.machine.move_sync(targets, limits, relative, sync).as_given()
+        if dry_run:
+            checked = {n: self.machine.check_move(n, t, limits, relative)
+                       for n, t in targets.items()}  # fmt: skip
+            return {"axes": list(checked), "targets": {n: c[0] for n, c in checked.items()}}
+        return self.machine.move_sync(targets, limits, relative, sync)
 
     def do_jog(self, axis: str | None, velocity: float, limits: dict | None = None,
-               for_s: float | None = None) -> dict:  # fmt: skip
+               for_s: float | None = None, dry_run: bool = False) -> Command | dict:  # fmt: skip
         name = self.session.axis(axis).name
-        return self.machine.jog(name, velocity, limits, for_s).as_given()
+        if dry_run:
+            self.machine.check_jog(name, velocity, limits)
+            return {"axis": name}
+        return self.machine.jog(name, velocity, limits, for_s)
 
-    def do_home(self, axes: list[str], method: int | None = None) -> list[dict]:
+    def do_home(self, axes: list[str], method: int | None = None) -> list[Command]:
         """Start homing these axes together (the service orders the groups)."""
-        return [self.machine.home(self.session.axis(n).name, method).as_given() for n in axes]
-
-    def do_home_report(self, given: dict, outcome: str) -> dict:
-        ticket = Ticket("home", given["seq"], (given["axis"],), {given["axis"]: None}, None,
-                        {given["axis"]: given["faults_before"]}, given_ns=given["given_ns"],
-                        extra={"method": given.get("method")})  # fmt: skip
-        return self.machine.home_report(ticket, outcome)
+        return [self.machine.home(self.session.axis(n).name, method) for n in axes]
 
     def do_stop(self, axis: str | None, quick: bool = False,
-                only: int | None = None) -> list[dict]:  # fmt: skip
-        names = [a.name for a in self._axes(axis)]
-        return [t.as_given() for t in self.machine.stop(names, quick, only)]
+                only: int | None = None) -> list[Command]:  # fmt: skip
+        return self.machine.stop(self._names(axis), quick, only)
 
     def do_enable(self, axis: str | None) -> None:
-        axes = self._axes(axis)
-        for a in axes:  # all checked before any is enabled: a refusal changes nothing
-            if a.state == AxisState.FAULT:
-                raise DriveFault(f"axis {a.name} is in fault: {a.faults[-1].message}; "
-                                 "run `motion reset`")  # fmt: skip
-            a.check_live("enable")
-        for a in axes:
-            a.enable()
+        self.machine.enable(self._names(axis))
 
     def do_disable(self, axis: str | None) -> list[str]:
         """Stop under control where moving, then switch off (confirmed in the snapshots)."""
-        axes = self._axes(axis)
-        for a in axes:
-            a.disable()
-        return [a.name for a in axes]
+        return self.machine.disable(self._names(axis))
 
-    def do_reset(self, axis: str | None) -> list[dict]:
-        names = [a.name for a in self._axes(axis)]
-        return [t.as_given() for t in self.machine.reset(names)]
+    def do_reset(self, axis: str | None, enable: bool = True) -> list[Command]:
+        return self.machine.reset(self._names(axis), enable)
+
+    def do_report(self, cmd: Command) -> dict:
+        """The report of command ``cmd`` (`motion move --json`, DESIGN.md), its axes merged."""
+        s = self.session
+        reports = [s.report(s.axis(n), cmd.targets.get(n), cmd.planned_s, cmd.cycles0,
+                            cmd.missed0, cmd.seq, cmd.given_ns) for n in cmd.axes]  # fmt: skip
+        if not cmd.coordinated:
+            return reports[0]
+        merged = merge_reports(reports)
+        merged["sync"] = cmd.sync
+        return merged
+
+    def do_home_report(self, cmd: Command, outcome: str) -> dict:
+        a = self.session.axis(cmd.axes[0])
+        ended = a.ended(cmd.seq)
+        end_ns = self.session.clock.now_ns() if ended is None else ended[2]
+        return {"axis": a.name, "seq": cmd.seq, "method": cmd.method, "outcome": outcome,
+                "homed": a.homed,
+                "position": a.position, "offset": a.cfg.homing.offset, "unit": a.cfg.unit,
+                "duration_s": round((end_ns - cmd.given_ns) / 1e9, 6),
+                "faults": [f.as_dict() for f in a.faults]}  # fmt: skip
 
     def do_inject(self, axis: str | None, fault: str) -> dict:
         sim = self.session.sim
@@ -203,12 +228,6 @@ class Worker:
         # Applied in the cycle like every command: the drive changes between two cycles.
         self.session.runtime.commands.put(lambda: sim.inject(name, fault))
         return {"axis": name, "injected": fault}
-
-    def do_report(self, axis: str, target: float | None, planned_s: float | None,
-                  cycles0: int, missed0: int, seq: int = 0,
-                  given_ns: int | None = None) -> dict:  # fmt: skip
-        return self.session.report(self.session.axis(axis), target, planned_s, cycles0,
-                                   missed0, seq, given_ns)  # fmt: skip
 
     def do_shutdown(self) -> dict:
         """Stop what moves under control, switch every drive off (so none faults when the
