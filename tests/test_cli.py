@@ -329,3 +329,13 @@ def test_a_missing_wire_format_is_named(tmp_path: Path, monkeypatch, capsys) -> 
     finally:
         monkeypatch.undo()
         wire.database.cache_clear()
+
+
+def test_config_may_follow_the_subcommand(tmp_path: Path) -> None:
+    config = tmp_path / "c.toml"
+    config.write_text("[loop]\nperiod_ms = 4.0\n[[axis]]\n")
+    before = motion("--config", str(config), "check", "--json")
+    after = motion("check", "--json", "--config", str(config))
+    assert before.returncode == after.returncode == 0, after.stderr
+    assert json.loads(after.stdout)["loop"]["period_ms"] == 4.0
+    assert json.loads(before.stdout) == json.loads(after.stdout)

@@ -43,6 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in SUBCOMMANDS:
         module.add_subparser(subparsers)
+    for sub in subparsers.choices.values():  # `motion move 10 --config C` as well
+        if "--config" not in sub._option_string_actions:
+            sub.add_argument("--config", default=argparse.SUPPRESS,
+                             help="config file (as before the command)")  # fmt: skip
     return parser
 
 

@@ -7,9 +7,10 @@ import json
 
 from controller import config as config_mod
 from controller.buslock import BusLock
+from controller.cli.common import service_client
 from controller.drive.startup import factor_text, supported_modes_text
 from controller.errors import CommunicationError
-from controller.scan import scan
+from controller.scan import Node, scan
 from controller.session import open_bus
 from sim.runner import SimRunner
 
@@ -22,22 +23,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _do_scan(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
-    lock = BusLock(cfg, "motion scan")  # SDO replies would mix with a running controller's
-    bus = open_bus(cfg)
-    sim_bus = runner = None
-    try:
-        if cfg.simulator.enabled:  # the embedded virtual drives are what is on this bus
-            sim_bus = open_bus(cfg)
-            runner = SimRunner(sim_bus, cfg)
-            runner.start()
-        nodes = scan(bus, exclude=frozenset({cfg.bus.master_node_id}))
-    finally:
-        if runner is not None:
-            runner.stop()
-        for b in (bus, sim_bus):
-            if b is not None:
-                b.shutdown()
-        lock.release()
+    client = service_client(cfg)
+    if client is not None:  # motiond owns the bus: it scans (read-only, beside its loop)
+        with client:
+            client.wait_up_to(60.0)
+            nodes = [Node(**n) for n in client.call("scan")["nodes"]]
+    else:
+        nodes = _scan_direct(cfg)
     if args.json:
         print(json.dumps({"nodes": [n.as_dict() for n in nodes]}, indent=2))
     else:
@@ -61,3 +53,22 @@ def _do_scan(args: argparse.Namespace) -> int:
                                  "(check the bitrate, the wiring, the termination and the "
                                  "drives' power)")  # fmt: skip
     return 0
+
+
+def _scan_direct(cfg: config_mod.Config) -> list[Node]:
+    lock = BusLock(cfg, "motion scan")  # SDO replies would mix with a running controller's
+    bus = open_bus(cfg)
+    sim_bus = runner = None
+    try:
+        if cfg.simulator.enabled:  # the embedded virtual drives are what is on this bus
+            sim_bus = open_bus(cfg)
+            runner = SimRunner(sim_bus, cfg)
+            runner.start()
+        return scan(bus, exclude=frozenset({cfg.bus.master_node_id}))
+    finally:
+        if runner is not None:
+            runner.stop()
+        for b in (bus, sim_bus):
+            if b is not None:
+                b.shutdown()
+        lock.release()

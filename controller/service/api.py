@@ -136,6 +136,7 @@ OPS: dict[str, tuple[dict, dict]] = {
     "disable": ({}, {"axis": _name}),
     "reset": ({}, {"axis": _name, "enable": _boolean}),
     "status": ({}, {}),
+    "scan": ({}, {}),
     "wait": ({}, {"axis": _name, "seq": _positive, "timeout_s": _positive}),
     "inject": ({"fault": _name}, {"axis": _name}),
     "subscribe": ({}, {"interval_s": _positive}),

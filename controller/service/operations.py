@@ -25,6 +25,7 @@ STATE_TIMEOUT_S = 10.0  # enable / reset / disable must be confirmed within this
 STOP_TIMEOUT_S = 30.0  # a controlled stop from full speed takes far less
 MAX_WAIT_S = 3600.0
 KEPT_COMMANDS = 1024  # remembered for `wait`
+SCAN_TIMEOUT_S = 30.0
 LIMITS = ("vmax", "amax", "dmax", "jmax")
 
 
@@ -271,6 +272,16 @@ class Operations:
 
     async def op_status(self, req: Request) -> dict:
         return dict(self._snapshot().status)
+
+    async def op_scan(self, req: Request) -> dict:
+        """Every CANopen node on the bus, read-only (as `motion scan` without motiond)."""
+        token = await self.link.call("scan_start")
+        end = self.link.now_s() + SCAN_TIMEOUT_S
+        while (nodes := await self.link.call("scan_result", token=token)) is None:
+            if self.link.now_s() > end:
+                raise CommunicationError(f"the scan did not end within {SCAN_TIMEOUT_S:g} s")
+            await self.link.next_snapshot()
+        return {"nodes": nodes}
 
     async def op_inject(self, req: Request) -> dict:
         return await self.link.call("inject", axis=self._axis_name(req.get("axis")),

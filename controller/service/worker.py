@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import signal
+import threading
 import time
 from multiprocessing.connection import Connection
 from typing import Any
@@ -55,6 +56,7 @@ class Worker:
         self.machine = machine
         self.conn = conn
         self.running = True
+        self._scans: dict[int, list[dict] | str | None] = {}  # `motion scan` under way
 
     # -- the pipe --------------------------------------------------------------------------------
 
@@ -206,6 +208,36 @@ class Worker:
         merged = merge_reports(reports)
         merged["sync"] = cmd.sync
         return merged
+
+    def do_scan_start(self) -> int:
+        """Start `motion scan` on this bus (read-only SDO probes, on a second handle of it,
+        from a thread: the pipe goes on answering meanwhile); its number for scan_result."""
+        from controller.scan import scan
+        from controller.session import open_bus
+
+        token = len(self._scans) + 1
+        self._scans[token] = None
+
+        def run() -> None:
+            bus = open_bus(self.session.cfg)
+            try:
+                found = scan(bus, exclude=frozenset({self.session.cfg.bus.master_node_id}))
+                self._scans[token] = [n.as_dict() for n in found]
+            except Exception as err:  # reported to the client as the scan's result
+                log.exception("scan failed")
+                self._scans[token] = f"{type(err).__name__}: {err}"
+            finally:
+                bus.shutdown()
+
+        threading.Thread(target=run, name="scan", daemon=True).start()
+        return token
+
+    def do_scan_result(self, token: int) -> list[dict] | None:
+        """The nodes scan ``token`` found, or None while it runs."""
+        result = self._scans.get(token)
+        if isinstance(result, str):
+            raise CommunicationError(f"scan failed: {result}")
+        return result
 
     def do_home_report(self, cmd: Command, outcome: str) -> dict:
         a = self.session.axis(cmd.axes[0])
