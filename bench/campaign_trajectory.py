@@ -49,7 +49,7 @@ def _limits(rng: np.random.Generator, asymmetric: bool) -> Limits:
     if rng.random() < 0.05:
         amax = 1e12 * amax  # "no limit"
     dmax = amax * 10.0 ** rng.uniform(-1.5, 1.5) if asymmetric else None
-    return Limits(vmax, amax, jmax, dmax)
+    return Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax)
 
 
 def _start(rng: np.random.Generator, lim: Limits) -> State | None:
@@ -109,7 +109,7 @@ def run(args: tuple[int, int, int]) -> dict:
         at = 0.0
         if family in ("target_acceleration", "minimum_duration"):
             if lim.decel != lim.amax:
-                lim = Limits(lim.vmax, lim.amax, lim.jmax)  # Ruckig's: one per sign
+                lim = Limits(vmax=lim.vmax, amax=lim.amax, jmax=lim.jmax)  # Ruckig's: one per sign
             at = rng.uniform(-1, 1) * lim.amax * 0.999 if family == "target_acceleration" else 0.0
             if abs(vt - at * abs(at) / (2.0 * lim.jmax)) > 0.999 * lim.vmax:
                 continue  # reachable only through a speed above vmax: refused

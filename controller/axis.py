@@ -96,7 +96,7 @@ class Axis:
             1, round(STANDSTILL_FRACTION * cfg.vmax * cfg.counts_per_unit * self.period_ns / 1e9)
         )
         self.now_ns = 0
-        self.drive = profile_class(cfg.protocol)(cfg, config, bus, self.scaling,
+        self.drive = profile_class(cfg.profile)(cfg, config, bus, self.scaling,
                                                  lambda: self.now_ns)  # fmt: skip
         self.feedback = self.drive.feedback
         self.ledger = CommandLedger()
@@ -469,10 +469,7 @@ class Axis:
                              "`motion home` first")  # fmt: skip
 
     def check_target(self, target: float) -> None:
-        lo, hi = self.cfg.soft_limits
-        if not lo <= target <= hi:
-            raise InputError(f"target {target:.10g} {self.cfg.unit} is outside the soft "
-                             f"limits [{lo:g}, {hi:g}] of axis {self.name}")  # fmt: skip
+        plans.check_target(self.cfg, target)
         self.scaling.position_counts(target)
 
     def move(self, target: float, limits: Limits | None = None) -> int:
@@ -490,11 +487,7 @@ class Axis:
         lim = limits or self.limits
         if for_s is not None and not 0.0 < for_s <= MAX_JOG_S:
             raise InputError(f"jog duration {for_s!r} s must be in 0..{MAX_JOG_S:g} s")
-        if abs(velocity) > lim.vmax:
-            raise InputError(
-                f"jog velocity {velocity:g} {self.cfg.unit}/s exceeds vmax {lim.vmax:g} "
-                f"{self.cfg.unit}/s"
-            )
+        plans.check_jog(self.cfg, velocity, lim)
         self.check_can_move()
         if velocity == 0.0:
             return self.stop()
@@ -800,7 +793,7 @@ class Axis:
         return {
             "name": self.name,
             "unit": self.cfg.unit,
-            "protocol": self.cfg.protocol,
+            "profile": self.cfg.profile,
             "state": self.feedback.state_name,
             "axis_state": self.state.value,
             "homed": self.homed,

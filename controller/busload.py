@@ -54,11 +54,11 @@ class BusLoad:
 def bus_load(cfg: Config) -> BusLoad:
     counts: dict[str, float] = {}
     lengths: dict[str, int] = {}
-    for name in dict.fromkeys(a.protocol for a in cfg.axes):
+    for name in dict.fromkeys(a.profile for a in cfg.axes):
         profile = profile_class(name)
         frames = profile.bus_protocol.cyclic_load(cfg, cfg.axes)
         for axis in cfg.axes:
-            if axis.protocol == name:
+            if axis.profile == name:
                 frames += profile.cyclic_load(axis, cfg)
         for frame, per_cycle, data_bytes in frames:
             counts[frame] = counts.get(frame, 0.0) + per_cycle

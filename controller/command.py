@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.ledger import command_outcome, group_outcome
 
 
@@ -96,6 +97,17 @@ def fault_text(fault: Mapping[str, Any]) -> str:
     """A fault record as a sentence: the cause, then the last one where they differ."""
     then = fault.get("then")
     return f"{fault['message']}; then {then}" if then else str(fault["message"])
+
+
+def fault_error(axis: str, fault: Mapping[str, Any] | None, what: str = "") -> MotionError:
+    """The one exception a fault record becomes, wherever it is reported: a communication fault
+    is a ``CommunicationError`` (exit 4: the drive may not hear us), any other a ``DriveFault``
+    (exit 3). ``what`` names the action that met it ("reset", "enable")."""
+    where = f"{what} axis {axis}" if what else f"axis {axis}"
+    if fault is None:
+        return DriveFault(f"{where}: fault")
+    err = CommunicationError if fault.get("communication") else DriveFault
+    return err(f"{where}: {fault_text(fault)}")
 
 
 def outcome(cmd: Command, snap: Snapshot) -> str | None:

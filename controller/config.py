@@ -6,24 +6,24 @@ Search order: ``--config``, then ``$MOTION_CONFIG``, then ``./config.toml``, the
 
 from __future__ import annotations
 
-import math
 import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from controller.drive.registry import DEFAULT_PROFILE, PROFILES
-from controller.trajectory import Limits, PlanningError
+from controller.drive import registry
+from controller.drive.registry import DEFAULT_PROFILE
+from controller.trajectory import LIMIT_NAMES, Limits, PlanningError
+from controller.validate import ConfigError
+from controller.validate import boolean as _boolean
+from controller.validate import integer as _integer
+from controller.validate import number as _number
+from controller.validate import string as _string
+from controller.validate import table as _table
 
 SYSTEM_CONFIG = Path("/etc/motion/config.toml")
-INT32_MAX = 2**31 - 1
-UINT32_MAX = 2**32 - 1
 COUNTS_PER_UNIT_RANGE = (1e-6, 1e12)  # beyond these a count means nothing a drive measures
-
-
-class ConfigError(ValueError):
-    """The configuration is invalid; the message names the key and the value."""
 
 
 @dataclass(frozen=True)
@@ -54,9 +54,6 @@ class ServiceConfig:
     enable_at_start: bool = False  # motiond enables the drives once up (else: `motion enable`)
 
 
-HOMING_METHODS = (*range(-128, 0), *range(1, 38))  # CiA 402 (negative: the vendor's)
-
-
 @dataclass(frozen=True)
 class HomingConfig:
     """CiA 402 homing (mode 6) of one axis: the drive's own search, in user units."""
@@ -73,8 +70,8 @@ class HomingConfig:
 @dataclass(frozen=True)
 class AxisConfig:
     name: str = "x"
-    node_id: int = 1
-    protocol: str = DEFAULT_PROFILE  # the drive profile it speaks (drive/registry.py)
+    node_id: int = 1  # the drive's address on the bus (its profile's settings hold it)
+    profile: str = DEFAULT_PROFILE  # the drive profile it speaks (drive/registry.py)
     unit: str = "mm"
     counts_per_unit: float = 1000.0
     invert: bool = False
@@ -90,14 +87,12 @@ class AxisConfig:
     position_window: float | None = None
     position_window_ms: float = 10.0
     settle_s: float = 2.0  # how long a move may take to settle in the window after its plan
-    mode: str = "auto"  # "auto" | "csp" | "ip": cyclic synchronous or interpolated position
-    heartbeat_ms: int = 100
-    sdo_writes: tuple[tuple[int, int, int, int], ...] = ()  # (index, subindex, size, value)
-    pdo_mapping: str = "dbc"  # "dbc": write the DBC's PDO mapping; "drive": verify it only
-    expect: tuple[tuple[str, int], ...] = ()  # identity (0x1018) the drive must have
-    eds: str | None = None  # its EDS/DCF: what bring-up writes is checked against it at load
+    heartbeat_ms: int = 100  # the drive's sign of life comes this often
     homing: HomingConfig = field(default_factory=HomingConfig)
     require_homing: bool = False  # moves and jogs refused until the axis is homed
+    # The profile's own settings ([axis.<profile>]), validated by the profile; None: its
+    # defaults with this node_id.
+    settings: Any = None
 
     @property
     def limits(self) -> Limits:
@@ -115,7 +110,7 @@ class AxisConfig:
 
         values = {}
         per = {"vmax": "/s", "amax": "/s^2", "dmax": "/s^2", "jmax": "/s^3"}
-        for name in ("vmax", "amax", "dmax", "jmax"):
+        for name in LIMIT_NAMES:
             axis_value = getattr(self, name)
             given = overrides.get(name)
             if given is not None and given > axis_value:
@@ -124,7 +119,7 @@ class AxisConfig:
                     f"{axis_value:g} {self.unit}{per[name]} of axis {self.name}"
                 )
             values[name] = axis_value if given is None else given
-        return Limits(values["vmax"], values["amax"], values["jmax"], values["dmax"])
+        return Limits(**values)
 
 
 @dataclass(frozen=True)
@@ -184,64 +179,6 @@ class Config:
         raise ConfigError(f"no axis named {name!r} (configured: {names})")
 
 
-def interpolation_period(period_ms: float) -> tuple[int, int]:
-    """0x60C2 (value, index): the period as value * 10^index seconds, value in 1..255.
-
-    >>> interpolation_period(2.0), interpolation_period(0.25)
-    ((2, -3), (250, -6))
-    """
-    for index in (-3, -4, -5, -6):
-        value = period_ms * 10 ** (-3 - index)
-        if abs(value - round(value)) < 1e-9 and 1 <= round(value) <= 255:
-            return round(value), index
-    raise ConfigError(
-        f"loop.period_ms {period_ms!r} cannot be written to the drive: 0x60C2 holds the period "
-        "as 1..255 times a power of ten seconds (e.g. 0.5, 1, 2, 2.5, 4)"
-    )
-
-
-def _number(key: str, value: Any, *, positive: bool = False, minimum: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{key} must be a number, got {value!r}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise ConfigError(f"{key} must be finite, got {value!r}")
-    if positive and number <= 0:
-        raise ConfigError(f"{key} must be > 0, got {value!r}")
-    if minimum is not None and number < minimum:
-        raise ConfigError(f"{key} must be >= {minimum:g}, got {value!r}")
-    return number
-
-
-def _integer(key: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{key} must be an integer, got {value!r}")
-    if not lo <= value <= hi:
-        raise ConfigError(f"{key} must be in {lo}..{hi}, got {value!r}")
-    return value
-
-
-def _string(key: str, value: Any) -> str:
-    if not isinstance(value, str) or not value:
-        raise ConfigError(f"{key} must be a non-empty string, got {value!r}")
-    return value
-
-
-def _boolean(key: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(f"{key} must be true or false, got {value!r}")
-    return value
-
-
-def _table(key: str, value: Any, known: set[str]) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ConfigError(f"[{key}] must be a table, got {value!r}")
-    unknown = sorted(set(value) - known)
-    if unknown:
-        raise ConfigError(f"unknown key {key}.{unknown[0]} (known: {', '.join(sorted(known))})")
-    return value
-
-
 def _bus(raw: Any) -> BusConfig:
     import can  # the registry of python-can's interfaces
 
@@ -271,10 +208,6 @@ def _loop(raw: Any) -> LoopConfig:
     period = _number("loop.period_ms", t.get("period_ms", d.period_ms), positive=True)
     if not 0.25 <= period <= 100:
         raise ConfigError(f"loop.period_ms must be in 0.25..100, got {period!r}")
-    interpolation_period(period)  # 0x60C2
-    if abs(period * 1000 - round(period * 1000)) > 1e-6:  # 0x1006 is in whole microseconds
-        raise ConfigError(f"loop.period_ms {period!r} is not a whole number of microseconds "
-                          "(0x1006 holds it in us)")  # fmt: skip
     realtime = t.get("realtime", d.realtime)
     if realtime not in ("auto", "on", "off"):
         raise ConfigError(f'loop.realtime must be "auto", "on" or "off", got {realtime!r}')
@@ -298,18 +231,50 @@ def _service(raw: Any) -> ServiceConfig:
 
 
 _AXIS_KEYS = {
-    "name", "node_id", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
-    "jmax", "soft_limits", "following_error", "heartbeat_ms", "sdo_writes", "pdo_mapping",
-    "expect", "eds", "protocol", "homing", "require_homing", "position_window",
-    "position_window_ms", "settle_s", "mode",
+    "name", "profile", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
+    "jmax", "soft_limits", "following_error", "heartbeat_ms", "homing", "require_homing",
+    "position_window", "position_window_ms", "settle_s",
 }  # fmt: skip
-MODES = ("auto", "csp", "ip")
-IDENTITY = {"vendor_id": 1, "product_code": 2, "revision": 3, "serial": 4}  # 0x1018 sub
+# A CiA 402 axis's own keys, as older configs wrote them in the axis table itself: still
+# read there, into [axis.cia402] (README "Configuration"); "protocol" is "profile" now.
+_FLAT_CIA402 = {"node_id", "sdo_writes", "pdo_mapping", "expect", "eds", "mode"}
+
+
+def _profile_settings(k: str, i: int, t: dict[str, Any]) -> tuple[str, Any]:
+    """(profile name, its settings): the axis's [axis.<profile>] table validated by the
+    profile itself."""
+    if "protocol" in t and "profile" in t:
+        raise ConfigError(f"{k}: give profile, not both profile and protocol (its old name)")
+    name = t.get("profile", t.get("protocol", DEFAULT_PROFILE))
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{k}.profile must be a drive profile's name, got {name!r}")
+    try:
+        parse_settings = registry.settings_parser(name)
+    except KeyError as err:
+        raise ConfigError(f"{k}.profile: {err.args[0]}") from None
+    own = t.get(name, {})
+    if not isinstance(own, dict):
+        raise ConfigError(f"[{k}.{name}] must be a table, got {own!r}")
+    flat = {key: t[key] for key in _FLAT_CIA402 if key in t}
+    if flat and name != "cia402":
+        raise ConfigError(f"unknown key {k}.{sorted(flat)[0]} (for profile {name!r} it belongs "
+                          f"in [{k}.{name}], if that profile has it)")  # fmt: skip
+    both = sorted(set(flat) & set(own))
+    if both:
+        raise ConfigError(f"{k}.{both[0]} is given twice: in the axis table and in "
+                          f"[{k}.{name}] (it belongs in the latter)")  # fmt: skip
+    # Messages name the keys where the user wrote them: flat (the older layout) or in the table.
+    where = k if flat and not own else f"{k}.{name}"
+    own = {"node_id": i + 1, **flat, **own}  # an axis's node id defaults to its place
+    return name, parse_settings(where, own)
 
 
 def _axis(i: int, raw: Any) -> AxisConfig:
     k = f"axis[{i}]"
-    t = _table(k, raw, _AXIS_KEYS)
+    if not isinstance(raw, dict):
+        raise ConfigError(f"[{k}] must be a table, got {raw!r}")
+    profile_name = raw.get("profile", raw.get("protocol", DEFAULT_PROFILE))
+    t = _table(k, raw, _AXIS_KEYS | _FLAT_CIA402 | {"protocol", str(profile_name)})
     d = AxisConfig()
     amax = _number(f"{k}.amax", t.get("amax", d.amax), positive=True)
     limits = t.get("soft_limits", list(d.soft_limits))
@@ -326,21 +291,12 @@ def _axis(i: int, raw: Any) -> AxisConfig:
         raise ConfigError(f"{k}.counts_per_unit must be in {COUNTS_PER_UNIT_RANGE[0]:g}.."
                           f"{COUNTS_PER_UNIT_RANGE[1]:g}, got {counts!r}")  # fmt: skip
     offset = _number(f"{k}.offset", t.get("offset", d.offset))
-    for bound in (lo, hi):
-        if abs((bound - offset) * counts) > INT32_MAX:
-            raise ConfigError(
-                f"{k}.soft_limits {limits!r} do not fit in int32 counts at "
-                f"counts_per_unit {counts!r}"
-            )
-    raw_writes = t.get("sdo_writes", [])
-    if not isinstance(raw_writes, list):
-        raise ConfigError(f"{k}.sdo_writes must be a list of [index, subindex, size, value], "
-                          f"got {raw_writes!r}")  # fmt: skip
-    writes = [_sdo_write(f"{k}.sdo_writes[{j}]", w) for j, w in enumerate(raw_writes)]
+    profile, settings = _profile_settings(k, i, {key: v for key, v in t.items()})
     axis = AxisConfig(
         name=_string(f"{k}.name", t.get("name", "xyzabcuvw"[i] if i < 9 else f"axis{i}")),
-        node_id=_integer(f"{k}.node_id", t.get("node_id", i + 1), 1, 127),
-        protocol=_choice(f"{k}.protocol", t.get("protocol", d.protocol), tuple(PROFILES)),
+        node_id=settings.node_id,
+        profile=profile,
+        settings=settings,
         unit=_string(f"{k}.unit", t.get("unit", d.unit)),
         counts_per_unit=counts,
         invert=_boolean(f"{k}.invert", t.get("invert", d.invert)),
@@ -362,12 +318,6 @@ def _axis(i: int, raw: Any) -> AxisConfig:
                                    t.get("position_window_ms", d.position_window_ms),
                                    minimum=0.0),
         settle_s=_number(f"{k}.settle_s", t.get("settle_s", d.settle_s), positive=True),
-        mode=_choice(f"{k}.mode", t.get("mode", d.mode), MODES),
-        sdo_writes=tuple(writes),
-        pdo_mapping=_choice(f"{k}.pdo_mapping", t.get("pdo_mapping", d.pdo_mapping),
-                            ("dbc", "drive")),
-        expect=_expect(f"{k}.expect", t.get("expect", {})),
-        eds=None if t.get("eds") is None else _string(f"{k}.eds", t.get("eds")),
         homing=_homing(f"{k}.homing", t.get("homing", {})),
         require_homing=_boolean(f"{k}.require_homing",
                                 t.get("require_homing", d.require_homing)),
@@ -376,7 +326,6 @@ def _axis(i: int, raw: Any) -> AxisConfig:
         axis.limits  # noqa: B018 (the planner must be able to use them as a set)
     except PlanningError as err:
         raise ConfigError(f"{k} vmax/amax/dmax/jmax: {err}") from None
-    _check_drive_integers(k, axis)
     if axis.window > axis.following_error:
         raise ConfigError(f"{k}.position_window {axis.window:g} {axis.unit} is larger than "
                           f"following_error {axis.following_error:g} {axis.unit}: a drive "
@@ -387,87 +336,16 @@ def _axis(i: int, raw: Any) -> AxisConfig:
     return axis
 
 
-def _check_drive_integers(k: str, axis: AxisConfig) -> None:
-    """Every value that reaches the drive as an integer of counts must fit it (CiA 402 data
-    types): checked here, so a config that would overflow mid-move or mid bring-up is
-    refused at load (exit 2) instead."""
-    counts = axis.counts_per_unit
-    u = axis.unit
-    h = axis.homing
-    checks = (  # (key, value in user units, unit, counts it becomes, object, its type)
-        ("vmax", axis.vmax, f"{u}/s", axis.vmax * counts, "0x60B1 velocity offset", INT32_MAX),
-        ("following_error", axis.following_error, u, 2 * axis.following_error * counts,
-         "0x6065 following error window (twice ours)", UINT32_MAX),
-        ("homing.speed_search", h.speed_search, f"{u}/s", h.speed_search * counts,
-         "0x6099:01", UINT32_MAX),
-        ("homing.speed_zero", h.speed_zero, f"{u}/s", h.speed_zero * counts, "0x6099:02",
-         UINT32_MAX),
-        ("homing.acceleration", h.acceleration, f"{u}/s^2", h.acceleration * counts,
-         "0x609A homing acceleration", UINT32_MAX),
-        ("homing.offset", h.offset, u, abs(h.offset - axis.offset) * counts,
-         "0x607C home offset", INT32_MAX),
-    )  # fmt: skip
-    for key, value, unit, in_counts, what, top in checks:
-        if in_counts > top:
-            raise ConfigError(f"{k}.{key} {value:.6g} {unit} is {in_counts:.3g} counts at "
-                              f"counts_per_unit {counts:g}: more than {what} holds "
-                              f"({top})")  # fmt: skip
-    span_counts = (axis.soft_limits[1] - axis.soft_limits[0]) * counts
-    if span_counts < 2:
-        raise ConfigError(f"{k}.soft_limits {list(axis.soft_limits)} span {span_counts:.3g} "
-                          f"counts at counts_per_unit {counts:g}: less than the drive can "
-                          "resolve")  # fmt: skip
-
-
 def _homing(key: str, raw: Any) -> HomingConfig:
     d = HomingConfig()
     speeds = ("speed_search", "speed_zero", "acceleration", "timeout_s")
     t = _table(key, raw, {"method", "offset", "sequence", *speeds})
-    method = _integer(f"{key}.method", t.get("method", d.method), -128, 37)
-    if method not in HOMING_METHODS:
-        raise ConfigError(f"{key}.method must be a CiA 402 homing method (1..37, or negative "
-                          f"for the drive's own), got {method!r}")  # fmt: skip
+    method = _integer(f"{key}.method", t.get("method", d.method), -128, 127)  # its profile's
     return HomingConfig(
         method=method,
         offset=_number(f"{key}.offset", t.get("offset", d.offset)),
         sequence=_integer(f"{key}.sequence", t.get("sequence", d.sequence), 0, 1000),
         **{n: _number(f"{key}.{n}", t.get(n, getattr(d, n)), positive=True) for n in speeds},
-    )
-
-
-def _choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise ConfigError(f"{key} must be one of {', '.join(map(repr, choices))}, got {value!r}")
-    return value
-
-
-def _expect(key: str, value: Any) -> tuple[tuple[str, int], ...]:
-    """The identity a drive must report (0x1018): vendor_id, product_code, revision, serial."""
-    t = _table(key, value, set(IDENTITY))
-    return tuple((name, _integer(f"{key}.{name}", t[name], 0, 2**32 - 1)) for name in IDENTITY
-                 if name in t)  # fmt: skip
-
-
-_SDO_FIELDS = ("index", "subindex", "size", "value")
-
-
-def _sdo_write(key: str, w: Any) -> tuple[int, int, int, int]:
-    """One extra start-up SDO write, ``[index, subindex, size, value]`` or the same as an
-    inline table; the value must fit its size (signed or unsigned)."""
-    if isinstance(w, list) and len(w) == 4:
-        w = dict(zip(_SDO_FIELDS, w, strict=True))
-    if not isinstance(w, dict) or set(w) - set(_SDO_FIELDS):
-        raise ConfigError(f"{key} must be [index, subindex, size, value] (or an inline table "
-                          f"with those keys), got {w!r}")  # fmt: skip
-    size = _integer(f"{key}.size", w.get("size", 4), 1, 4)
-    if size == 3:
-        raise ConfigError(f"{key}.size must be 1, 2 or 4, got 3")
-    bits = 8 * size
-    return (
-        _integer(f"{key}.index", w.get("index"), 0x1000, 0xFFFF),
-        _integer(f"{key}.subindex", w.get("subindex", 0), 0, 255),
-        size,
-        _integer(f"{key}.value", w.get("value"), -(2 ** (bits - 1)), 2**bits - 1),
     )
 
 
@@ -525,11 +403,18 @@ def parse(raw: dict[str, Any], source: str = "<dict>") -> Config:
     if not isinstance(axes_raw, list) or not axes_raw:
         raise ConfigError(f"[[axis]] must be one or more tables, got {axes_raw!r}")
     axes = tuple(_axis(i, a) for i, a in enumerate(axes_raw))
-    for key in ("name", "node_id"):
-        values = [getattr(a, key) for a in axes]
-        dupes = sorted({v for v in values if values.count(v) > 1}, key=str)
-        if dupes:
-            raise ConfigError(f"axis.{key} must be unique, {dupes[0]!r} is used twice")
+    names = [a.name for a in axes]
+    dupes = sorted({v for v in names if names.count(v) > 1})
+    if dupes:
+        raise ConfigError(f"axis.name must be unique, {dupes[0]!r} is used twice")
+    for profile in {a.profile for a in axes}:  # a node id is an address within its protocol
+        ids = [a.node_id for a in axes if a.profile == profile]
+        twice = sorted({v for v in ids if ids.count(v) > 1})
+        if twice:
+            raise ConfigError(f"axis.node_id must be unique, {twice[0]!r} is used twice "
+                              f"(profile {profile})")  # fmt: skip
+    for i, a in enumerate(axes):  # what its drive's own wire can hold, by its profile
+        registry.axis_check(a.profile)(f"axis[{i}]", a, loop)
     for a in axes:
         if a.node_id == bus.master_node_id:
             raise ConfigError(

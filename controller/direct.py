@@ -20,7 +20,9 @@ True
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import signal
+import threading
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
@@ -34,6 +36,9 @@ from controller.service import api
 from controller.service.operations import Operations
 from controller.service.worker import SNAPSHOT_S, Worker
 from controller.session import Session
+
+# Signals whose handler (if a Python one) runs once a request has let go of the event loop.
+DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class LocalLink:
@@ -101,20 +106,50 @@ class LocalClient:
             req = api.parse_request(obj)
             if req.op == "subscribe":
                 raise api.ApiError("bad_request", "subscribe needs motiond")
-            task = self._loop.create_task(self.ops.run(req))
-            try:
-                return self._loop.run_until_complete(task)
-            except BaseException:  # Ctrl-C in the middle: the request is over, not pending
-                task.cancel()
-                with contextlib.suppress(BaseException):
-                    self._loop.run_until_complete(task)
-                raise
+            return self._run(req)
         except api.ApiError as err:
             raise api.motion_error(err.code, err.message) from None
         except (MotionError, KeyboardInterrupt):
             raise
         except Exception as err:  # as motiond would answer: an internal error, said
             raise MotionError(f"internal error: {type(err).__name__}: {err}") from err
+
+    def _run(self, req: api.Request) -> Any:
+        """Run one request on this client's event loop. A signal the caller handles by raising
+        (Ctrl-C, the CLI's SIGTERM and SIGHUP) must not raise inside the event loop, where it
+        can lose the wake-up of the very task it would end and leave the loop waiting
+        forever: while the request runs it cancels it instead, and the caller's handler runs
+        once the loop has let go."""
+        caught: list[int] = []
+        task: asyncio.Task | None = None
+
+        def deferred(signum: int, _frame: object) -> None:
+            caught.append(signum)
+            if task is not None:
+                self._loop.call_soon_threadsafe(task.cancel)
+
+        previous: dict[int, Callable[[int, Any], Any]] = {}
+        if threading.current_thread() is threading.main_thread():
+            for signum in DEFERRED_SIGNALS:
+                handler = signal.getsignal(signum)
+                if callable(handler):
+                    previous[signum] = handler
+                    signal.signal(signum, deferred)
+        try:
+            task = self._loop.create_task(self.ops.run(req))
+            if caught:  # it came before there was a task to cancel
+                task.cancel()
+            try:
+                return self._loop.run_until_complete(task)
+            except asyncio.CancelledError:
+                if not caught:
+                    raise
+                return None
+        finally:
+            for number, handler in previous.items():
+                signal.signal(number, handler)
+            if caught:
+                previous[caught[0]](caught[0], None)  # the caller's reaction, now
 
     def wait_up_to(self, seconds: float) -> None:
         """(motiond's client sets its socket's time-out; here nothing waits on a socket)"""

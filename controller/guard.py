@@ -1,5 +1,5 @@
 """The last line before the wire: every setpoint is checked against the axis's configured limits,
-whatever produced it (DESIGN.md "Safety guard").
+whatever produced it (docs/architecture.md "A control cycle").
 
 The guard knows nothing of the planner. It keeps the last setpoint it passed, (p, v, a) one
 period ago, and accepts the next only if the two are joined by a motion within the limits:

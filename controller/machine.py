@@ -28,7 +28,7 @@ from types import TracebackType
 
 from controller import plans
 from controller.axis import Axis, AxisState
-from controller.command import Command
+from controller.command import Command, fault_error, fault_record
 from controller.config import AxisConfig
 from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.session import Session
@@ -278,8 +278,4 @@ def raise_fault(axis: Axis, since: int = 0) -> None:
     new = min(axis.fault_count - since, len(axis.faults))
     if not axis.faults or new <= 0:
         return
-    recent = axis.faults[-new:]
-    first, last = recent[0], recent[-1]
-    then = f"; then {last.message}" if last is not first and last.message != first.message else ""
-    err = CommunicationError if any(f.communication for f in recent) else DriveFault
-    raise err(f"axis {axis.name}: {first.message}{then}")
+    raise fault_error(axis.name, fault_record(axis.faults[-new:]))

@@ -26,6 +26,34 @@ from controller.trajectory import Limits, State, Trajectory, plan_move, plan_syn
 REL_TOLERANCE = 1e-9  # a start this close to a limit is inside it (the planner's rounding)
 
 
+def check_target(cfg: AxisConfig, target: float) -> None:
+    """An absolute target must lie inside the soft limits (InputError naming them)."""
+    lo, hi = cfg.soft_limits
+    if not lo <= target <= hi:
+        raise InputError(f"target {target:.10g} {cfg.unit} is outside the soft limits "
+                         f"[{lo:g}, {hi:g}] of axis {cfg.name}")  # fmt: skip
+
+
+def check_distance(cfg: AxisConfig, distance: float) -> None:
+    """A relative move no longer than the soft limits' span: reachable from somewhere."""
+    if abs(distance) > cfg.soft_limits[1] - cfg.soft_limits[0]:
+        raise InputError(f"relative move {distance:g} {cfg.unit} cannot be reached from "
+                         f"anywhere within the soft limits of axis {cfg.name}")  # fmt: skip
+
+
+def check_jog(cfg: AxisConfig, velocity: float, limits: Limits) -> None:
+    """A jog no faster than the limits' vmax, whose own limits the planner can use."""
+    if abs(velocity) > limits.vmax:
+        raise InputError(f"jog velocity {velocity:g} {cfg.unit}/s exceeds vmax "
+                         f"{limits.vmax:g} {cfg.unit}/s")  # fmt: skip
+    if velocity != 0.0:
+        _jog_limits(velocity, limits)
+
+
+def _jog_limits(velocity: float, limits: Limits) -> Limits:
+    return Limits(vmax=abs(velocity), amax=limits.amax, jmax=limits.jmax, dmax=limits.decel)
+
+
 def move(start: State, target: float, limits: Limits, cfg: AxisConfig) -> Trajectory:
     """The move from ``start`` to ``target`` under ``limits`` (the axis's own, or lower),
     braked into them first if it must be; InputError if its path leaves the soft limits."""
@@ -43,8 +71,7 @@ def jog(start: State, velocity: float, limits: Limits, cfg: AxisConfig) -> Traje
         raise InputError(f"axis {cfg.name} is at {start.p:.6g} {cfg.unit}, outside its soft "
                          f"limits [{lo:g}, {hi:g}] {cfg.unit}: only motion back inside is "
                          "accepted")  # fmt: skip
-    jog_limits = Limits(vmax=abs(velocity), amax=limits.amax, jmax=limits.jmax,
-                        dmax=limits.decel)  # fmt: skip
+    jog_limits = _jog_limits(velocity, limits)
     traj = _within(start, jog_limits, cfg, lambda s: plan_move(s, edge, jog_limits))
     check_path(traj, start, cfg, f"jog at {velocity:g} {cfg.unit}/s")
     return traj

@@ -53,11 +53,11 @@ class Runtime:
         self.commands: queue.SimpleQueue[QueuedCommand] = queue.SimpleQueue()
         # Each drive profile's shared part, once for the axes that speak it.
         protocols: dict[str, BusProtocol] = {}
-        for name in dict.fromkeys(a.protocol for a in cfg.axes):
-            axes = tuple(a for a in cfg.axes if a.protocol == name)
+        for name in dict.fromkeys(a.profile for a in cfg.axes):
+            axes = tuple(a for a in cfg.axes if a.profile == name)
             protocols[name] = profile_class(name).bus_protocol(cfg, axes)
         self.protocols = list(protocols.values())
-        self.axes = {a.name: Axis(a, cfg, protocols[a.protocol], self.commands, enable)
+        self.axes = {a.name: Axis(a, cfg, protocols[a.profile], self.commands, enable)
                      for a in cfg.axes}  # fmt: skip
         self.groups: list[MoveGroup] = []
         # The cyclic feedback, every cycle from every axis, goes straight into the drive's

@@ -164,7 +164,7 @@ class Session:
         return all(a.state != AxisState.STARTING for a in self.runtime.axes.values())
 
     def status(self) -> dict:
-        """Every axis and the loop, as `motion status --json` prints it (DESIGN.md)."""
+        """Every axis and the loop, as `motion status --json` prints it (docs/architecture.md)."""
         stats = self.loop.stats
         return {
             "axes": [a.status() for a in self.runtime.axes.values()],
@@ -193,10 +193,10 @@ class Session:
     def report(self, axis: Axis, target: float | None, planned_s: float | None,
                cycles0: int = 0, missed0: int = 0, seq: int = 0,
                given_ns: int | None = None) -> dict:  # fmt: skip
-        """The report of command ``seq`` on ``axis`` (`motion move --json`, DESIGN.md): where
-        it ended (from the command ledger: where the axis was commanded when it ended, not
-        now), whether the drive reached ``target`` (its position within the position window
-        when the move was done; None for a jog), how far off it is if not, how long it ran."""
+        """The report of command ``seq`` on ``axis`` (`motion move --json`): where it ended (from
+        the command ledger: where the axis was commanded when it ended, not now), whether the drive
+        reached ``target`` (its position within the position window when the move was done; None for
+        a jog), how far off it is if not, how long it ran."""
         stats = self.loop.stats
         ended = axis.ended(seq) if seq else None
         final = axis.cmd.p if ended is None else ended[1]

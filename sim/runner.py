@@ -9,13 +9,13 @@ from collections.abc import Callable
 import can
 
 from controller.config import Config
+from controller.drive.registry import simulator_class
 from controller.errors import InputError
-from sim.drive import VirtualDrive
 
 
 class SimRunner:
-    """The virtual CiA 402 drives of every configured axis that speaks CiA 402, sharing
-    ``bus``.
+    """The virtual drives of every configured axis whose profile has one (the registry's
+    ``simulator``; CiA 402's is ``sim.drive.VirtualDrive``), sharing ``bus``.
 
     ``poll(now_ns)`` handles what is waiting and runs the drives' timers (simulated time);
     ``start()`` does the same from a thread on the monotonic clock (real time).
@@ -32,12 +32,13 @@ class SimRunner:
         ``origins``: node -> the homed frame of a drive that was homed."""
         self.bus = bus
         positions = positions or {}
-        self.drives = {
-            axis.name: VirtualDrive(bus, axis.node_id, cfg.simulator,
-                                    start_position=positions.get(axis.node_id, 0))
-            for axis in cfg.axes
-            if axis.protocol == "cia402"
-        }  # fmt: skip
+        self.drives = {}
+        for axis in cfg.axes:  # each profile's own virtual drive, where it has one
+            drive_class = simulator_class(axis.profile)
+            if drive_class is not None:
+                self.drives[axis.name] = drive_class(
+                    bus, axis.node_id, cfg.simulator,
+                    start_position=positions.get(axis.node_id, 0))  # fmt: skip
         for drive in self.drives.values():
             drive.origin = (origins or {}).get(drive.node, 0.0)
         self._thread: threading.Thread | None = None

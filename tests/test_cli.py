@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import can
@@ -185,7 +187,24 @@ def test_sdo_writes_as_the_readme_shows_them(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     from controller.config import load
 
-    assert load(str(path)).axes[0].sdo_writes == ((0x2000, 1, 2, -5), (0x2001, 0, 4, 7))
+    assert load(str(path)).axes[0].settings.sdo_writes == ((0x2000, 1, 2, -5), (0x2001, 0, 4, 7))
+
+
+def test_the_readme_config_examples_load_as_shown() -> None:
+    """Each ```toml block of the README is a config (or part of one) that loads as it reads."""
+    from controller.config import parse
+
+    blocks = re.findall(r"```toml\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    assert blocks
+    for text in blocks:
+        cfg = parse(tomllib.loads(text.replace("# ...", "")), "README.md")
+        settings = cfg.axes[0].settings
+        assert (settings.node_id, settings.mode, settings.expect) == (
+            1,
+            "auto",
+            (("vendor_id", 0x9A),),
+        )
+        assert settings.sdo_writes == ((0x2000, 1, 2, -5), (0x2001, 0, 4, 7))
 
 
 def test_scan_lists_the_embedded_drives_and_says_when_none_answers(tmp_path: Path) -> None:

@@ -462,3 +462,78 @@ def test_a_coordinated_move_is_a_straight_line_on_the_wire(tmp_path: Path) -> No
     proc = _motion(config, "move", "x=0", "y=0", "z=0", "--sync", "time", "--json")
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0 and json.loads(out)["sync"] == "time", err
+
+
+def test_ctrl_c_at_any_instant_of_a_direct_request_never_hangs_it() -> None:
+    """Ctrl-C lands wherever the main thread is, also inside the event loop that runs a
+    direct-mode request. Raised there, it once lost the wake-up of the very task it ended
+    (between the loop taking the task's handle and running it), and the next request waited
+    forever. So it must never unwind through the event loop: hundreds of SIGINTs at random
+    instants each end a request from outside the loop (or miss it), and then the client
+    still answers."""
+    import random
+    import threading
+
+    from controller.config import parse
+    from controller.direct import LocalClient
+    from controller.machine import Machine
+    from controller.session import Session
+
+    cfg = parse({"bus": {"channel": "ctrl-c-race"}, "loop": {"realtime": "off"}})
+    rng = random.Random(7)
+    done = threading.Event()
+    hung = []
+
+    stop = threading.Event()
+
+    def interrupter() -> None:
+        for _ in range(300):
+            if stop.wait(rng.uniform(0.0002, 0.004)):
+                break
+            os.kill(os.getpid(), signal.SIGINT)
+        done.set()
+
+    with Session(cfg, enable=False) as s, Machine(s) as m:
+        m.start()
+        client = LocalClient(s, m)
+        client.call("enable")
+        given = client.call("jog", velocity=1.0)
+        interrupts = 0
+        thread = threading.Thread(target=interrupter)
+        thread.start()
+        inside_the_loop = []
+        try:
+            while not done.is_set():
+                try:
+                    client.call("wait", seq=given["seq"], timeout_s=0.01)
+                except KeyboardInterrupt as err:
+                    interrupts += 1
+                    tb, names = err.__traceback__, []
+                    while tb is not None:
+                        if f"{os.sep}asyncio{os.sep}" in tb.tb_frame.f_code.co_filename:
+                            names.append(tb.tb_frame.f_code.co_name)
+                        tb = tb.tb_next
+                    if names:
+                        inside_the_loop.append(names)
+        finally:
+            stop.set()
+            thread.join()
+        assert not inside_the_loop, (f"{len(inside_the_loop)} of {interrupts} interrupts unwound "
+                                     f"through the event loop ({inside_the_loop[0]})")  # fmt: skip
+
+        def watchdog() -> None:  # frees a hung request (a signal wakes its loop) and says so
+            if not finished.wait(10.0):
+                hung.append(True)
+                os.kill(os.getpid(), signal.SIGINT)
+
+        finished = threading.Event()
+        threading.Thread(target=watchdog, daemon=True).start()
+        try:
+            status = client.call("status")
+        except KeyboardInterrupt:
+            status = None
+        finished.set()
+        assert not hung and status is not None, "a request hung after Ctrl-C"
+        assert interrupts > 50  # the signals did land inside requests
+        stops = client.call("stop")["stops"]
+        assert client.wait(stops[0], timeout_s=10.0)["outcome"] == "done"

@@ -35,7 +35,7 @@ def test_compiled_and_pure_plans_are_the_same_to_the_last_bit() -> None:
     rng = np.random.default_rng(3)
     for _ in range(2000):
         vmax, amax, jmax, dmax = 10.0 ** rng.uniform(-2, 2, 4)
-        lim = Limits(vmax, amax, jmax, dmax if rng.random() < 0.3 else None)
+        lim = Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax if rng.random() < 0.3 else None)
         start = State(rng.normal(), rng.uniform(-0.9, 0.9) * vmax, rng.uniform(-0.9, 0.9) * amax)
         target = float(rng.normal() * 10.0)
         vt = float(rng.uniform(-0.9, 0.9) * vmax) if rng.random() < 0.3 else 0.0
@@ -52,7 +52,7 @@ def test_compiled_and_pure_plans_are_the_same_to_the_last_bit() -> None:
         assert theirs.at(t) == ours.at(t)
     starts = [State(0.0, 0.1, 0.0), State(1.0, -0.2, 0.1), State()]
     ends = [1.0, -2.0, 0.5]
-    lim = Limits(1.0, 2.0, 10.0)
+    lim = Limits(vmax=1.0, amax=2.0, jmax=10.0)
     for sync in ("phase", "time"):
         ours_sync = planner.plan_sync(starts, ends, lim, sync)
         theirs_sync = fast.plan_sync(starts, ends, lim, sync)
@@ -63,7 +63,7 @@ def test_compiled_and_pure_plans_are_the_same_to_the_last_bit() -> None:
 def test_the_compiled_planner_refuses_bad_input_with_the_same_errors() -> None:
     assert COMPILED is not None
     fast = COMPILED["planner"]
-    lim = Limits(1.0, 1.0, 1.0)
+    lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
     for args, name in (
         ((State(), None, lim), "target"),
         ((State(), "1", lim), "target"),
@@ -84,8 +84,8 @@ def test_the_compiled_planner_refuses_bad_input_with_the_same_errors() -> None:
 @needs_compiled
 def test_samples_of_arrays_go_through_the_same_polynomial() -> None:
     assert COMPILED is not None
-    traj = COMPILED["planner"].plan_move(State(), 3.0, Limits(1.0, 2.0, 10.0))
-    pure = planner.plan_move(State(), 3.0, Limits(1.0, 2.0, 10.0))
+    traj = COMPILED["planner"].plan_move(State(), 3.0, Limits(vmax=1.0, amax=2.0, jmax=10.0))
+    pure = planner.plan_move(State(), 3.0, Limits(vmax=1.0, amax=2.0, jmax=10.0))
     ts = np.linspace(-0.5, traj.duration + 0.5, 501)
     assert np.array_equal(traj.sample(ts), pure.sample(ts))
     assert isinstance(pure, profile.Trajectory)

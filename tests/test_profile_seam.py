@@ -14,6 +14,7 @@ import itertools
 import struct
 import tomllib
 from collections.abc import Callable, Generator, Iterator
+from dataclasses import dataclass
 
 import can
 import pytest
@@ -37,6 +38,7 @@ from controller.drive.profile import (
 from controller.drive.scaling import Scaling
 from controller.machine import Machine
 from controller.session import Session
+from controller.validate import integer, table
 
 HEARTBEAT, SET_AXIS_STATE, ENCODER, SET_INPUT_POS, CLEAR_ERRORS = 0x01, 0x07, 0x09, 0x0C, 0x18
 IDLE, CLOSED_LOOP = 1, 8
@@ -211,9 +213,23 @@ class FloatMotor:
         self.next_heartbeat_ns = 0  # say so at once
 
 
+FLOAT_PROFILE = registry.Profile(drive=f"{__name__}:FloatDrive",
+                                 settings=f"{__name__}:parse_settings")  # fmt: skip
+
+
 @pytest.fixture
-def float_profile(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(registry.PROFILES, "float_demo", (__name__, "FloatDrive"))
+def float_profile(monkeypatch: pytest.MonkeyPatch, tmp_path_factory) -> None:
+    """Installed as a third party's package would be: a distribution on the path whose entry
+    point in ``motion.drive_profiles`` names its Profile; nothing in controller/ knows it."""
+    site = tmp_path_factory.mktemp("site")
+    info = site / "float_demo-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: float-demo\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(
+        f"[{registry.ENTRY_POINT_GROUP}]\nfloat_demo = {__name__}:FLOAT_PROFILE\n"
+    )
+    monkeypatch.syspath_prepend(str(site))
+    assert "float_demo" not in registry.PROFILES and "float_demo" in registry.known()
 
 
 def _config(text: str) -> Config:
@@ -224,14 +240,28 @@ def _config(text: str) -> Config:
 FLOAT_AXIS = """
 [[axis]]
 name = "y"
-node_id = 2
-protocol = "float_demo"
+profile = "float_demo"
 counts_per_unit = 0.1  # turns per mm
 vmax = 50
 amax = 500
 jmax = 5000
 soft_limits = [-100, 100]
+
+[axis.float_demo]
+node_id = 2
 """
+
+
+@dataclass(frozen=True)
+class FloatSettings:
+    node_id: int  # 0..63, as ODrive's (id = node << 5 | command)
+
+
+def parse_settings(key: str, raw: dict) -> FloatSettings:
+    """The float profile's own settings table, validated by it (the config knows no key of
+    it; it passes the axis's place as node_id when the table gives none)."""
+    t = table(key, raw, {"node_id"})
+    return FloatSettings(node_id=integer(f"{key}.node_id", t["node_id"], 0, 63))
 
 
 @contextlib.contextmanager
@@ -259,9 +289,26 @@ def _session(cfg: Config, motor_node: int = 2) -> Iterator[tuple[Session, FloatM
         motor_bus.shutdown()
 
 
-def test_unknown_protocol_is_refused_naming_the_known_ones() -> None:
-    with pytest.raises(ConfigError, match=r"axis\[0\]\.protocol must be one of 'cia402'"):
-        _config('[simulator]\nenabled = false\n[[axis]]\nname = "x"\nprotocol = "odrive"\n')
+def test_unknown_profile_is_refused_naming_the_known_ones() -> None:
+    with pytest.raises(
+        ConfigError,
+        match=r"axis\[0\]\.profile: no drive profile 'odrive' \("
+        r"known: cia402",
+    ):
+        _config('[simulator]\nenabled = false\n[[axis]]\nname = "x"\nprofile = "odrive"\n')
+
+
+def test_a_profile_validates_its_own_settings(float_profile) -> None:
+    """The float profile's table is its own: the config knows nothing of its keys."""
+    with pytest.raises(ConfigError, match=r"axis\[1\]\.float_demo\.node_id must be in 0\.\.63"):
+        _config('[[axis]]\nname = "x"\n' + FLOAT_AXIS.replace("node_id = 2", "node_id = 64"))
+    with pytest.raises(ConfigError, match=r"unknown key axis\[1\]\.float_demo\.turbo"):
+        _config('[[axis]]\nname = "x"\n' + FLOAT_AXIS + "turbo = true\n")
+    with pytest.raises(ConfigError, match=r"axis\[1\]\.sdo_writes .* belongs in"):
+        _config(
+            '[[axis]]\nname = "x"\n'
+            + FLOAT_AXIS.replace("[axis.float_demo]", "sdo_writes = []\n[axis.float_demo]")
+        )
 
 
 def test_a_float32_profile_without_sync_moves_stops_and_switches_off(float_profile) -> None:

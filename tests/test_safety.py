@@ -1,5 +1,5 @@
-"""The safety chain (DESIGN.md "Safety guard"): no setpoint the limits forbid reaches the bus,
-faults end with the drive switched off and still supervised, commands cannot kill the loop,
+"""The safety chain (docs/architecture.md "Contracts"): no setpoint the limits forbid reaches
+the bus, faults end with the drive switched off and still supervised, commands cannot kill the loop,
 and every way out of a command leaves the drives off, read off the frames themselves."""
 
 from __future__ import annotations

@@ -557,8 +557,8 @@ def fuzz_api(service: Service, examples: int, seed_value: int = 20261213) -> dic
         sock.sendall(line + b"\n")
         reply = json.loads(replies.readline())
         counts["sent"] += 1
-        if reply["ok"]:  # only a valid read-only request may succeed
-            assert api.parse_request(api.decode_line(line)).op in ("status", "wait"), line
+        if reply["ok"]:  # only a valid read-only request may succeed (scan only reads)
+            assert api.parse_request(api.decode_line(line)).op in ("status", "wait", "scan"), line
         else:
             counts["errors"] += 1
             assert reply["error"]["code"] in api.EXIT_CODES and reply["error"]["message"]

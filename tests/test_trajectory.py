@@ -24,11 +24,12 @@ from controller.trajectory.shapes import duration, stop_velocity, transition
 from tests.trajectory_oracle import Oracle, check_profile
 
 CASES_PER_FAMILY = 25_000  # four families below: 100,000 oracle comparisons in all
+_ORDER = ("vmax", "amax", "jmax", "dmax")  # the tuples below list the limits in this order
 
 
 def _random_limits(rng: np.random.Generator, asymmetric: bool = False) -> Limits:
     vmax, amax, jmax, dmax = 10.0 ** rng.uniform(-1.5, 1.5, 4)
-    return Limits(vmax, amax, jmax, dmax if asymmetric else None)
+    return Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax if asymmetric else None)
 
 
 def _inside_start(rng: np.random.Generator, lim: Limits, forward_only: bool = False) -> State:
@@ -152,7 +153,7 @@ def test_every_profile_keeps_the_limits_and_ends_exactly(
     a_frac: float,
     distance: float,
 ) -> None:
-    lim = Limits(vmax, amax, jmax, dmax)
+    lim = Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax)
     start = State(3.0, v_frac * vmax, a_frac * min(amax, dmax))
     v_stop = abs(stop_velocity(start.v, start.a, jmax))
     # Starts that overshoot vmax by more than 100x (profiles of ~1e9 s) lose the 1e-9 end
@@ -169,7 +170,7 @@ def test_every_profile_keeps_the_limits_and_ends_exactly(
     distance=st.floats(-100, 100),
 )
 def test_outside_start_brakes_without_reversing(v_frac: float, a_frac: float, distance: float):
-    lim = Limits(1.0, 2.0, 5.0)
+    lim = Limits(vmax=1.0, amax=2.0, jmax=5.0)
     start = State(0.0, v_frac, a_frac)
     traj = plan_move(start, distance, lim)
     ts = np.linspace(0, traj.duration, 3001)
@@ -201,7 +202,7 @@ def test_a_start_that_must_brake_then_move_a_little_ends_on_target(limits, start
     """A start that will pass vmax brakes to where releasing ends at vmax; when what is left
     is too short for a cruise, the release itself is the push (it used to be dropped, and the
     move ended short of the target)."""
-    lim, state = Limits(*limits), State(*start)
+    lim, state = Limits(**dict(zip(_ORDER, limits, strict=False))), State(*start)
     traj = plan_move(state, target, lim)
     check_profile(traj, lim, target=target, vmax_seen=abs(stop_velocity(state.v, state.a,
                                                                          lim.jmax)))  # fmt: skip
@@ -213,7 +214,7 @@ def test_moves_from_random_states_keep_the_limits_and_end_on_target() -> None:
     rng = np.random.default_rng(7)
     for _ in range(3_000):
         vmax, amax, jmax, dmax = 10.0 ** rng.uniform(-2, 2, 4)
-        lim = Limits(vmax, amax, jmax, dmax)
+        lim = Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax)
         state = State(3.0, rng.uniform(-1, 1) * vmax, rng.uniform(-1, 1) * min(amax, dmax))
         v_stop = abs(stop_velocity(state.v, state.a, jmax))
         if v_stop > 100 * vmax:
@@ -395,20 +396,20 @@ def test_scale_free_counts_and_metres() -> None:
 
 
 def test_sample_matches_at_and_extends_past_the_ends() -> None:
-    traj = plan_move(State(1.0, 0.2, 0.1), 4.0, Limits(1.0, 2.0, 3.0, 1.0))
+    traj = plan_move(State(1.0, 0.2, 0.1), 4.0, Limits(vmax=1.0, amax=2.0, jmax=3.0, dmax=1.0))
     ts = np.linspace(-1.0, traj.duration + 2.0, 777)
     sampled = traj.sample(ts)
     for k, t in enumerate(ts):
         assert sampled[:, k] == pytest.approx(traj.at(t), abs=1e-12)
     assert traj.at(-1.0) == (1.0, 0.2, 0.1, 0.0)
     assert traj.at(traj.duration + 5.0) == (pytest.approx(4.0), 0.0, 0.0, 0.0)
-    jog = plan_velocity(State(0.0), 0.5, Limits(1.0, 1.0, 1.0))
+    jog = plan_velocity(State(0.0), 0.5, Limits(vmax=1.0, amax=1.0, jmax=1.0))
     p, v, a, _j = jog.at(jog.duration + 2.0)
     assert v == 0.5 and a == 0.0 and p == pytest.approx(jog.end[0] + 1.0)
 
 
 def test_time_at_position_and_velocity() -> None:
-    traj = plan_move(State(0.0, -0.5, 0.0), 2.0, Limits(1.0, 1.0, 1.0))
+    traj = plan_move(State(0.0, -0.5, 0.0), 2.0, Limits(vmax=1.0, amax=1.0, jmax=1.0))
     for p in [-0.1, 0.0, 0.7, 1.9, 2.0]:
         t = traj.time_at_position(p)
         assert t is not None and traj.at(t)[0] == pytest.approx(p, abs=1e-9)
@@ -420,7 +421,7 @@ def test_time_at_position_and_velocity() -> None:
         t = traj.time_at_velocity(v)
         assert t is not None and traj.at(t)[1] == pytest.approx(v, abs=1e-9)
     assert traj.time_at_velocity(3.0) is None
-    jog = plan_velocity(State(0.0), 1.0, Limits(1.0, 1.0, 1.0))
+    jog = plan_velocity(State(0.0), 1.0, Limits(vmax=1.0, amax=1.0, jmax=1.0))
     t = jog.time_at_position(10.0)
     assert t is not None and jog.at(t)[0] == pytest.approx(10.0)
 
@@ -431,15 +432,17 @@ def test_time_at_position_and_velocity() -> None:
 EDGE_CASES = [
     # The start's stop velocity is within rounding of -vmax: ended 0.149 short, still moving.
     (State(-0.004574207423076216, -0.12120171661387841, -1.6085154571443165),
-     -672.3561851626766, Limits(0.12994995842361287, 1.6085154571443185, 147.87668380366384)),
+     -672.3561851626766,
+     Limits(vmax=0.12994995842361287, amax=1.6085154571443185, jmax=147.87668380366384)),
     # The same with dmax: the last segment sped up at 0.291 against amax 0.186.
     (State(47.11365984754177, -0.1275177959462874, -0.18576776387812005), -20.953707616582108,
-     Limits(0.1275290270152595, 0.1857677638782906, 1536.3480618767962, 0.92677614527962)),
+     Limits(vmax=0.1275290270152595, amax=0.1857677638782906, jmax=1536.3480618767962,
+            dmax=0.92677614527962)),
     # A plain stop lands on the target to rounding: it was planned 5e-5 slower.
     (State(-46.62802437684485, -0.7952669571535218, 1.3193357590556265), -46.947604149620275,
-     Limits(1.5905339143070447, 16.576186482781193, 1.0943789563149564)),
-    (State(), 1.0, Limits(1e8, 1.0, 1.0)),
-    (State(), 1e-16, Limits(1.0, 1.0, 1.0)),
+     Limits(vmax=1.5905339143070447, amax=16.576186482781193, jmax=1.0943789563149564)),
+    (State(), 1.0, Limits(vmax=1e8, amax=1.0, jmax=1.0)),
+    (State(), 1e-16, Limits(vmax=1.0, amax=1.0, jmax=1.0)),
 ]  # fmt: skip
 
 
@@ -496,7 +499,7 @@ def test_arriving_accelerating_matches_ruckig_and_ends_exactly() -> None:
     compared = stretched = 0
     for _ in range(600):
         lim = _random_limits(rng)
-        lim = Limits(lim.vmax, lim.amax, lim.jmax)  # Ruckig's limits: one per sign
+        lim = Limits(vmax=lim.vmax, amax=lim.amax, jmax=lim.jmax)  # Ruckig's limits: one per sign
         start = _inside_start(rng, lim)
         target = start.p + _distance(rng)
         at = rng.uniform(-1, 1) * lim.amax * 0.999
@@ -541,12 +544,15 @@ def test_arriving_accelerating_matches_ruckig_and_ends_exactly() -> None:
 # against how far the move ran.
 FAR_OUT_AND_BACK = [
     (State(0.004861145801457095, 320.8343069207108, -0.07517798782597918), 0.004717136280543793,
-     -421.0083303959669, Limits(971.1724925542082, 0.1152123333120985, 0.2689751884436843)),
+     -421.0083303959669,
+     Limits(vmax=971.1724925542082, amax=0.1152123333120985, jmax=0.2689751884436843)),
     (State(0.08534091944714145, 0.18797623512291123, 1.220594828216246), 0.2944355509198259,
-     -0.03938351203074923, Limits(0.32592588885525625, 1.0592007565130015, 4.602861035211237)),
+     -0.03938351203074923,
+     Limits(vmax=0.32592588885525625, amax=1.0592007565130015, jmax=4.602861035211237)),
     (State(2.069732220393747, 329.62754779439393, 0.0043956132844500855), 2.069879768443895,
-     103.65029573643986, Limits(481.88907248112497, 0.004819401737403577, 0.003088309872263827,
-                                0.008354529914777215)),
+     103.65029573643986,
+     Limits(vmax=481.88907248112497, amax=0.004819401737403577, jmax=0.003088309872263827,
+            dmax=0.008354529914777215)),
 ]  # fmt: skip
 
 
@@ -566,7 +572,7 @@ def test_moves_that_run_far_out_and_back_arriving_moving_are_planned(start, targ
 
 
 def test_after_an_accelerating_end_positions_and_velocities_are_found_on_the_parabola() -> None:
-    traj = plan_move(State(), 2.0, Limits(2.0, 1.0, 1.0), target_velocity=0.5,
+    traj = plan_move(State(), 2.0, Limits(vmax=2.0, amax=1.0, jmax=1.0), target_velocity=0.5,
                      target_acceleration=0.25)  # fmt: skip
     end = traj.duration
     p, v, a, j = traj.at(end + 2.0)
@@ -602,7 +608,7 @@ def test_minimum_duration_arriving_moving_takes_it_or_the_least_time_above_it() 
     exact = longer = 0
     for _ in range(600):
         lim = _random_limits(rng)
-        lim = Limits(lim.vmax, lim.amax, lim.jmax)
+        lim = Limits(vmax=lim.vmax, amax=lim.amax, jmax=lim.jmax)
         start = _inside_start(rng, lim)
         target = start.p + _distance(rng)
         vt = rng.uniform(-1, 1) * lim.vmax * 0.999
@@ -630,7 +636,7 @@ def test_minimum_duration_in_a_blocked_length_takes_the_next_one_ruckig_names() 
     first, where Ruckig also goes."""
     start = (-10.430453940435484, 0.7291073453405593, 0.020922358850481604)
     target, vt = -9.161968745029691, 0.7427439581545735
-    lim = Limits(0.8597940163744169, 0.2566230452424711, 0.13178389517319916)
+    lim = Limits(vmax=0.8597940163744169, amax=0.2566230452424711, jmax=0.13178389517319916)
     fastest = plan_move(State(*start), target, lim, target_velocity=vt)
     traj = plan_move(State(*start), target, lim, target_velocity=vt, minimum_duration=2.75)
     expected = Oracle().move([start], [target], [lim], target_velocities=[vt],
@@ -643,7 +649,7 @@ def test_minimum_duration_in_a_blocked_length_takes_the_next_one_ruckig_names() 
 
 
 def test_target_state_arguments_are_checked() -> None:
-    lim = Limits(1.0, 1.0, 1.0)
+    lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
     with pytest.raises(PlanningError, match=r"target_velocity 2\.0 exceeds vmax 1\.0"):
         plan_move(State(), 1.0, lim, target_velocity=2.0)
     with pytest.raises(PlanningError, match=r"target_acceleration 1\.5 exceeds 1\.0"):
@@ -665,7 +671,7 @@ def test_target_state_arguments_are_checked() -> None:
                                               ("jmax", 1e9)])  # fmt: skip
 def test_one_limit_set_huge_means_none(huge: str, value: float) -> None:
     # The issue's case first: amax 1e12 took 2.414 s and ended at (0.697, v 0.5).
-    lim = Limits(1.0, 1e12, 1.0)
+    lim = Limits(vmax=1.0, amax=1e12, jmax=1.0)
     traj = plan_move(State(), 1.0, lim)
     assert traj.duration == pytest.approx(3.1748021039363987, rel=1e-9)
     check_profile(traj, lim, target=1.0)
@@ -675,7 +681,7 @@ def test_one_limit_set_huge_means_none(huge: str, value: float) -> None:
     while checked < 150:
         values = dict(zip(("vmax", "amax", "jmax"), 10.0 ** rng.uniform(-1, 1, 3), strict=True))
         values[huge] = value
-        lim = Limits(values["vmax"], values["amax"], values["jmax"])
+        lim = Limits(vmax=values["vmax"], amax=values["amax"], jmax=values["jmax"])
         v0 = rng.uniform(-1, 1) * min(lim.vmax, 10.0)
         a0 = rng.uniform(-1, 1) * min(lim.amax, 10.0)
         if abs(stop_velocity(v0, a0, lim.jmax)) >= lim.vmax:
@@ -693,8 +699,8 @@ def test_time_at_position_finds_turning_points_and_every_crossing() -> None:
     # The issue's case: a start moving away from the target turns at t = 0.2476 s; its
     # position there is touched, not crossed (Ruckig gives 0.2476169206761999).
     tr = plan_move(State(0.7831641372129781, -0.023231432573261906, -0.062102573730064),
-                   440.2705461367238, Limits(0.026596529785543374, 261.1368744390895,
-                                             1.2593858780676543))  # fmt: skip
+                   440.2705461367238, Limits(vmax=0.026596529785543374, amax=261.1368744390895,
+                                             jmax=1.2593858780676543))  # fmt: skip
     turn = tr.time_at_velocity(0.0)
     assert turn is not None and turn == pytest.approx(0.2476169206761999, abs=1e-12)
     assert tr.time_at_position(tr.at(turn)[0]) == pytest.approx(turn, abs=1e-9)
@@ -722,7 +728,11 @@ def test_time_at_position_finds_turning_points_and_every_crossing() -> None:
 
 
 def test_sync_stretches_the_faster_axes() -> None:
-    limits = [Limits(1.0, 1.0, 1.0), Limits(2.0, 1.0, 5.0), Limits(0.5, 3.0, 9.0)]
+    limits = [
+        Limits(vmax=1.0, amax=1.0, jmax=1.0),
+        Limits(vmax=2.0, amax=1.0, jmax=5.0),
+        Limits(vmax=0.5, amax=3.0, jmax=9.0),
+    ]
     starts = [State(0.0), State(1.0, 0.3, 0.0), State(-1.0)]
     targets = [5.0, 1.5, -1.0]  # the third does not move at all
     trajs = plan_sync(starts, targets, limits)
@@ -733,20 +743,20 @@ def test_sync_stretches_the_faster_axes() -> None:
 
 
 BAD = [
-    (lambda: Limits(float("nan"), 1, 1), "Limits.vmax"),
-    (lambda: Limits(1, float("inf"), 1), "Limits.amax"),
-    (lambda: Limits(1, 1, 0), "Limits.jmax"),
-    (lambda: Limits(1, 1, 1, -2), "Limits.dmax"),
-    (lambda: Limits("1", 1, 1), "Limits.vmax"),
-    (lambda: Limits(True, 1, 1), "Limits.vmax"),
+    (lambda: Limits(vmax=float("nan"), amax=1, jmax=1), "Limits.vmax"),
+    (lambda: Limits(vmax=1, amax=float("inf"), jmax=1), "Limits.amax"),
+    (lambda: Limits(vmax=1, amax=1, jmax=0), "Limits.jmax"),
+    (lambda: Limits(vmax=1, amax=1, jmax=1, dmax=-2), "Limits.dmax"),
+    (lambda: Limits(vmax="1", amax=1, jmax=1), "Limits.vmax"),
+    (lambda: Limits(vmax=True, amax=1, jmax=1), "Limits.vmax"),
     (lambda: State(float("nan")), "State.p"),
-    (lambda: plan_move(State(), float("inf"), Limits(1, 1, 1)), "target"),
-    (lambda: plan_move(State(), None, Limits(1, 1, 1)), "target"),
-    (lambda: plan_move("here", 1.0, Limits(1, 1, 1)), "start"),
+    (lambda: plan_move(State(), float("inf"), Limits(vmax=1, amax=1, jmax=1)), "target"),
+    (lambda: plan_move(State(), None, Limits(vmax=1, amax=1, jmax=1)), "target"),
+    (lambda: plan_move("here", 1.0, Limits(vmax=1, amax=1, jmax=1)), "start"),
     (lambda: plan_move(State(), 1.0, {"vmax": 1}), "limits"),
-    (lambda: plan_velocity(State(), 2.0, Limits(1, 1, 1)), "velocity"),
-    (lambda: plan_velocity(State(), float("nan"), Limits(1, 1, 1)), "velocity"),
-    (lambda: plan_sync([State()], [1.0, 2.0], Limits(1, 1, 1)), "targets"),
+    (lambda: plan_velocity(State(), 2.0, Limits(vmax=1, amax=1, jmax=1)), "velocity"),
+    (lambda: plan_velocity(State(), float("nan"), Limits(vmax=1, amax=1, jmax=1)), "velocity"),
+    (lambda: plan_sync([State()], [1.0, 2.0], Limits(vmax=1, amax=1, jmax=1)), "targets"),
 ]
 
 
@@ -780,7 +790,7 @@ def test_hostile_limits_are_refused_or_planned_within_them(
     """Limits from 1e-300 to 1e300 in every ratio: either a PlanningError naming the value,
     or a finite plan within the limits that ends on the target. Never another exception."""
     try:
-        lim = Limits(vmax, amax, jmax, dmax)
+        lim = Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax)
     except PlanningError as err:
         assert "Limits" in str(err)
         return
@@ -821,11 +831,13 @@ def test_hostile_limits_are_refused_or_planned_within_them(
 )
 def test_limits_the_planner_cannot_represent_are_refused_naming_the_value(limits, name) -> None:
     with pytest.raises(PlanningError, match=name):
-        Limits(*limits)
+        Limits(**dict(zip(_ORDER, limits, strict=False)))
 
 
 def test_a_plan_longer_than_the_bound_is_refused() -> None:
-    slow = Limits(1e-6, 1e-6, 1e-6)  # in proportion, but a 1 km move would take 1e9 s
+    slow = Limits(
+        vmax=1e-6, amax=1e-6, jmax=1e-6
+    )  # in proportion, but a 1 km move would take 1e9 s
     with pytest.raises(PlanningError, match="more than"):
         plan_move(State(), 1000.0, slow)
     assert plan_move(State(), 1.0, slow).duration < 1e7
@@ -833,9 +845,9 @@ def test_a_plan_longer_than_the_bound_is_refused() -> None:
 
 def test_high_vmax_against_amax_squared_over_jmax_ends_on_target() -> None:
     """The root search's tolerance follows the distance, not the bracket's far end (it ended
-    a 1.0 move at 0.9998 with Limits(1e6, 1, 1), and at 0.0 with Limits(1e8, 1, 1))."""
+    a 1.0 move at 0.9998 with vmax 1e6, amax 1, jmax 1, and at 0.0 with vmax 1e8)."""
     for vmax in (1e4, 1e6, 1e8):
-        lim = Limits(vmax, 1.0, 1.0)
+        lim = Limits(vmax=vmax, amax=1.0, jmax=1.0)
         traj = plan_move(State(), 1.0, lim)
         assert traj.duration == pytest.approx(2.0 ** (5 / 3), rel=1e-9)  # Ruckig: 3.1748
         check_profile(traj, lim, target=1.0)
@@ -914,7 +926,7 @@ def test_phase_sync_replanned_along_the_line_stays_on_it() -> None:
 
 
 def test_phase_sync_needs_rest_and_time_sync_is_the_fallback() -> None:
-    lim = Limits(1.0, 1.0, 1.0)
+    lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
     moving = [State(0.0, 0.5), State(0.0)]
     assert sync_mode(moving) == "time" and sync_mode([State(), State()]) == "phase"
     assert sync_mode([State(), State()], "time") == "time"

@@ -22,7 +22,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def _do_check(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
     load = bus_load(cfg)
-    drives = {a.name: check_axis(a, cfg) for a in cfg.axes if a.protocol == "cia402"}
+    drives = {a.name: check_axis(a, cfg) for a in cfg.axes if a.profile == "cia402"}
     problems = [f"axis {n}: {p}" for n, r in drives.items() if r for p in r.problems]
     info = {
         "config": cfg.source,
@@ -38,7 +38,7 @@ def _do_check(args: argparse.Namespace) -> int:
             {
                 "name": a.name,
                 "node_id": a.node_id,
-                "protocol": a.protocol,
+                "profile": a.profile,
                 "unit": a.unit,
                 "vmax": a.vmax,
                 "amax": a.amax,
@@ -47,7 +47,7 @@ def _do_check(args: argparse.Namespace) -> int:
                 "soft_limits": list(a.soft_limits),
                 "homing_method": a.homing.method,
                 "require_homing": a.require_homing,
-                **_drive_info(drives.get(a.name), cfg.loop.tpdo2_every, a.protocol),
+                **_drive_info(drives.get(a.name), cfg.loop.tpdo2_every, a.profile),
             }
             for a in cfg.axes
         ],
@@ -67,13 +67,13 @@ def _do_check(args: argparse.Namespace) -> int:
           f"planner {trajectory.IMPLEMENTATION}")  # fmt: skip
     for a in cfg.axes:
         print(
-            f"axis {a.name}: node {a.node_id} ({a.protocol}), {a.counts_per_unit:g} "
+            f"axis {a.name}: node {a.node_id} ({a.profile}), {a.counts_per_unit:g} "
             f"counts/{a.unit}, "
             f"vmax {a.vmax:g} amax {a.amax:g} dmax {a.dmax:g} jmax {a.jmax:g}, "
             f"soft limits [{a.soft_limits[0]:g}, {a.soft_limits[1]:g}] {a.unit}, homing "
             f"method {a.homing.method}{' (required)' if a.require_homing else ''}"
         )
-        drive = _drive_info(drives.get(a.name), cfg.loop.tpdo2_every, a.protocol)
+        drive = _drive_info(drives.get(a.name), cfg.loop.tpdo2_every, a.profile)
         if drive:
             print(f"  drive ({drive['dictionary']}): mode {drive['mode']}")
             for line in drive["layout"]:
@@ -95,10 +95,10 @@ def _do_check(args: argparse.Namespace) -> int:
     return 2 if refused else 0
 
 
-def _drive_info(report: EdsReport | None, tpdo2_every: int, protocol: str) -> dict:
+def _drive_info(report: EdsReport | None, tpdo2_every: int, profile: str) -> dict:
     """What bring-up would do to a CiA 402 drive: by its file (``axis.eds``), else the DBC's
     layout, checked against the drive itself at bring-up."""
-    if protocol != "cia402":
+    if profile != "cia402":
         return {}
     if report is None:
         return {"dictionary": "none (axis.eds unset): learnt from the drive at bring-up",

@@ -16,7 +16,7 @@ from controller.busload import check_bus_load
 from controller.config import AxisConfig, Config
 from controller.errors import CommunicationError, InputError
 from controller.service.client import Client
-from controller.trajectory import Limits
+from controller.trajectory import LIMIT_NAMES, Limits
 
 
 def finite_float(text: str) -> float:
@@ -52,7 +52,7 @@ def limits_from(args: argparse.Namespace, axis: AxisConfig, *, capped: bool) -> 
     ``capped``: per-move limits may lower the axis limits, never raise them (offline
     planning is free to explore higher ones).
     """
-    given = {n: getattr(args, n, None) for n in ("vmax", "amax", "dmax", "jmax")}
+    given = {n: getattr(args, n, None) for n in LIMIT_NAMES}
     if capped:
         return axis.capped_limits(**given)
 
@@ -60,8 +60,7 @@ def limits_from(args: argparse.Namespace, axis: AxisConfig, *, capped: bool) -> 
         value = given[name]
         return axis_value if value is None else value
 
-    v = {n: pick(n, getattr(axis, n)) for n in ("vmax", "amax", "dmax", "jmax")}
-    return Limits(v["vmax"], v["amax"], v["jmax"], v["dmax"])
+    return Limits(**{n: pick(n, getattr(axis, n)) for n in LIMIT_NAMES})
 
 
 def service_client(cfg: Config) -> Client | None:

@@ -18,7 +18,8 @@ import sys
 from controller import config as config_mod
 from controller.cli.common import command_client
 from controller.cli.move import Interrupted, _signals_interrupt
-from controller.config import HOMING_METHODS
+from controller.command import fault_error
+from controller.drive.cia402_settings import HOMING_METHODS
 from controller.errors import CommunicationError, DriveFault
 
 
@@ -76,8 +77,10 @@ def _print(result: dict, as_json: bool) -> None:
 
 def _exit(result: dict) -> int:
     for r in result["axes"]:
+        if r["outcome"] == "fault":
+            raise fault_error(r["axis"], r.get("fault"), "home")
+        if r["outcome"] == "timeout":
+            raise CommunicationError(f"home axis {r['axis']}: no end within its timeout")
         if r["outcome"] != "done":
-            fault = r["faults"][-1]["message"] if r["faults"] else r["outcome"]
-            err = CommunicationError if r["outcome"] == "timeout" else DriveFault
-            raise err(f"axis {r['axis']}: {fault}")
+            raise DriveFault(f"home axis {r['axis']}: {r['outcome']}")
     return 0

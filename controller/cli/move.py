@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from controller import config as config_mod
+from controller import plans
 from controller.cli.common import (
     add_limit_options,
     command_client,
@@ -28,10 +29,10 @@ from controller.cli.common import (
     limits_from,
     positive_float,
 )
-from controller.command import fault_text
+from controller.command import fault_error
 from controller.config import AxisConfig, Config
-from controller.errors import CommunicationError, DriveFault, InputError
-from controller.trajectory import Limits
+from controller.errors import DriveFault, InputError
+from controller.trajectory import LIMIT_NAMES, Limits
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -138,11 +139,6 @@ def _per_axis(report: dict) -> list[dict]:
              "reached": report["reached_axes"][n]} for n in report["axes"]]  # fmt: skip
 
 
-def _fault_error(axis_name: str, fault: dict) -> Exception:
-    err = CommunicationError if fault.get("communication") else DriveFault
-    return err(f"axis {axis_name}: {fault_text(fault)}")
-
-
 # -- the two commands --------------------------------------------------------------------------
 
 
@@ -168,13 +164,6 @@ def _number(what: str, text: str) -> float:
         return finite_float(text)
     except argparse.ArgumentTypeError as err:
         raise InputError(f"{what}: {err}") from None
-
-
-def _check_soft_limits(axis_cfg: AxisConfig, target: float) -> None:
-    lo, hi = axis_cfg.soft_limits
-    if not lo <= target <= hi:  # refused before the bus or the service is touched
-        raise InputError(f"target {target:g} {axis_cfg.unit} is outside the soft "
-                         f"limits [{lo:g}, {hi:g}] of axis {axis_cfg.name}")  # fmt: skip
 
 
 def _do_move(args: argparse.Namespace) -> int:
@@ -204,23 +193,17 @@ def _do_move_sync(args: argparse.Namespace, targets: dict[str, float]) -> int:
 
 
 def _check_before_the_bus(axis_cfg: AxisConfig, target: float, relative: bool) -> None:
-    """What can be refused before the drive is touched (exit 2, nothing sent)."""
-    if not relative:
-        _check_soft_limits(axis_cfg, target)
-    elif abs(target) > axis_cfg.soft_limits[1] - axis_cfg.soft_limits[0]:
-        raise InputError(
-            f"relative move {target:g} {axis_cfg.unit} cannot be reached from anywhere "
-            f"within the soft limits of axis {axis_cfg.name}"
-        )
+    """What can be refused before the drive is touched (exit 2, nothing sent): the rules the
+    axis applies when it takes the command, those that need no drive."""
+    if relative:
+        plans.check_distance(axis_cfg, target)
+    else:
+        plans.check_target(axis_cfg, target)
 
 
 def _do_jog(args: argparse.Namespace) -> int:
     cfg, axis_cfg, limits = _prepare(args)
-    if abs(args.velocity) > limits.vmax:
-        raise InputError(f"jog velocity {args.velocity:g} {axis_cfg.unit}/s exceeds vmax "
-                         f"{limits.vmax:g} {axis_cfg.unit}/s")  # fmt: skip
-    if args.velocity != 0.0:  # the jog's own limits must be plannable too
-        Limits(vmax=abs(args.velocity), amax=limits.amax, jmax=limits.jmax, dmax=limits.dmax)
+    plans.check_jog(axis_cfg, args.velocity, limits)
     # --for is kept by the axis itself: it ends on time whatever becomes of this process.
     fields = {"axis": axis_cfg.name, "velocity": args.velocity, "for_s": args.for_s,
               **_limit_fields(args)}  # fmt: skip
@@ -234,7 +217,7 @@ def _prepare(args: argparse.Namespace) -> tuple[Config, AxisConfig, Limits]:
 
 
 def _limit_fields(args: argparse.Namespace) -> dict:
-    return {n: getattr(args, n) for n in ("vmax", "amax", "dmax", "jmax")}
+    return {n: getattr(args, n) for n in LIMIT_NAMES}
 
 
 # -- the one path ------------------------------------------------------------------------------
@@ -275,8 +258,8 @@ def _follow(client: Any, args: argparse.Namespace, unit: str, given: dict) -> in
         report["target"] = given["target"]
     _print_report(report, unit, args.json)
     if r["outcome"] == "fault":
-        fault = r.get("fault") or {"message": "fault"}
-        raise _fault_error(fault.get("axis", axis or "?"), fault)
+        fault = r.get("fault")
+        raise fault_error((fault or {}).get("axis", axis or "?"), fault)
     if r["outcome"] in ("superseded", "refused"):
         what = f"axis {axis}: the {given['kind']}" if axis else "the coordinated move"
         why = f" ({r['axis'].get('refused_why')})" if r["outcome"] == "refused" and axis else ""

@@ -6,7 +6,7 @@ import argparse
 
 from controller import config as config_mod
 from controller.cli.common import require_service
-from controller.errors import DriveFault
+from controller.command import fault_error
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -26,5 +26,5 @@ def _do_stop(args: argparse.Namespace) -> int:
             print(f"{ax['name']}: stopped at {ax['commanded_position']:.6g} "
                   f"{ax.get('unit', '')} ({ax['state']})")  # fmt: skip
             if r["outcome"] == "fault" and r.get("fault"):
-                raise DriveFault(f"axis {ax['name']}: {r['fault']['message']}")
+                raise fault_error(ax["name"], r["fault"])
     return 0

@@ -22,7 +22,7 @@ class PowerState(Enum):
     UNKNOWN = "UNKNOWN"
 
 
-# (mask, value, state), checked in order (DESIGN.md "Wire format").
+# (mask, value, state), checked in order (docs/architecture.md "Contracts": wire format).
 STATUS_PATTERNS: tuple[tuple[int, int, PowerState], ...] = (
     (0x4F, 0x00, PowerState.NOT_READY_TO_SWITCH_ON),
     (0x4F, 0x40, PowerState.SWITCH_ON_DISABLED),

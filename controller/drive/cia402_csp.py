@@ -175,7 +175,7 @@ class Cia402Drive(DriveProtocol):
             dictionary = dictionary_of(cfg, config.base_dir)
             self._dictionary_error: str | None = None
         except DictionaryError as err:  # said at bring-up, where it stops this drive only
-            dictionary, self._dictionary_error = None, f"axis.eds: {err}"
+            dictionary, self._dictionary_error = None, f"axis.cia402.eds: {err}"
         self.startup = DriveStartup(cfg, config.loop, config.bus, self.wire, bus.sdo,
                                     self.outbox.append, now_ns, dictionary)  # fmt: skip
         self.layout: Layout = default_layout(CSP, config.loop.tpdo2_every)

@@ -1,7 +1,7 @@
 """A trace decoded as CiA 402 (CSP or IP): per axis the setpoints, the statusword and position,
 the drive's following error, heartbeats, EMCY, controlwords and NMT; for the bus, the SYNC
 times. The cyclic frames are read in the layout the trace's own bring-up mapped (its SDO
-downloads), else the one ``axis.eds`` gives, else the DBC's; the rest from the DBC. Columns
+downloads), else the one ``[axis.cia402] eds`` gives, else the DBC's; the rest from the DBC. Columns
 are unpacked with numpy dtypes, so a 60 s three-axis trace decodes in milliseconds.
 """
 
@@ -12,6 +12,7 @@ from cantools.database.can import Message
 
 from controller.config import AxisConfig, Config
 from controller.drive.cia402 import STATUS_PATTERNS, PowerState
+from controller.drive.cia402_settings import of as settings_of
 from controller.drive.emcy import emcy_text
 from controller.drive.layout import CSP, IP, PDO_NUMBERS, Layout, Role, default_layout, role_object
 from controller.drive.nmt import NmtCommand, nmt_state_name
@@ -189,10 +190,10 @@ class TracePdo:
 
 def trace_layout(objects: dict[tuple[int, int], int], axis: AxisConfig,
                  cfg: Config) -> tuple[list[TracePdo], bool]:  # fmt: skip
-    """The PDOs of ``axis``'s drive as the trace's own bring-up found and mapped them
-    (``objects``: what its SDO traffic read and wrote), else as its ``axis.eds`` plans them,
-    else the DBC's; and whether it ran in interpolated position mode (0x6060 = 7, or the
-    target mapped from 0x60C1)."""
+    """The PDOs of ``axis``'s drive as the trace's own bring-up found and mapped them (``objects``:
+    what its SDO traffic read and wrote), else as its EDS (``[axis.cia402] eds``) plans them, else
+    the DBC's; and whether it ran in interpolated position mode (0x6060 = 7, or the target mapped
+    from 0x60C1)."""
     ip = objects.get((0x6060, 0)) == IP
     mapped = [(receive, n) for receive in (True, False) for n in PDO_NUMBERS
               if ((0x1600 if receive else 0x1A00) + n - 1, 0) in objects]  # fmt: skip
@@ -226,10 +227,10 @@ def _target_is_ip(objects: dict[tuple[int, int], int]) -> bool:
 
 
 def _layout_of(axis: AxisConfig, cfg: Config, mode: int | None) -> Layout:
-    """The layout ``axis.eds`` gives (as `motion check` plans it), else the DBC's."""
+    """The layout ``[axis.cia402] eds`` gives (as `motion check` plans it), else the DBC's."""
     from controller.drive import eds
 
-    if axis.eds is not None:
+    if settings_of(axis).eds is not None:
         report = eds.check_axis(axis, cfg)
         if report is not None and report.layout is not None:
             return report.layout

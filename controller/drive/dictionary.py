@@ -1,6 +1,6 @@
 """What bring-up knows of a CiA 402 drive's object dictionary: from its EDS or DCF
-(``axis.eds``, read with the ``canopen`` library's import) when given, else learnt object by
-object over SDO (a read aborted with 0x06020000 or 0x06090011 means absent).
+(``[axis.cia402] eds``, read with the ``canopen`` library's import) when given, else learnt
+object by object over SDO (a read aborted with 0x06020000 or 0x06090011 means absent).
 
 A file tells everything at once: what is there, its size, whether it can be written and be
 mapped into a PDO, its limits, and how many entries each PDO mapping takes. Learnt over SDO,

@@ -1,7 +1,7 @@
-"""Bring-up held against an axis's EDS or DCF (``axis.eds``), offline, for `motion check`: the
-mode it would run in, the cyclic layout it would map, and every object it would set (present,
-writable, of the size written, taking the value); every problem at once, and what the drive
-lacks that is optional (``notes``). Bring-up itself plans from the same file.
+"""Bring-up held against an axis's EDS or DCF (``[axis.cia402] eds``), offline, for `motion check`:
+the mode it would run in, the cyclic layout it would map, and every object it would set (present,
+writable, of the size written, taking the value); every problem at once, and what the drive lacks
+that is optional (``notes``). Bring-up itself plans from the same file.
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from controller.config import AxisConfig, Config
+from controller.drive.cia402_settings import of as settings_of
 from controller.drive.dictionary import Dictionary, DictionaryError
 from controller.drive.layout import (
     PDO_NUMBERS,
@@ -39,17 +40,17 @@ class EdsReport:
 
 
 def check_axis(axis: AxisConfig, config: Config) -> EdsReport | None:
-    """What bring-up would do to the axis's drive, by its file; None without ``axis.eds``."""
-    if axis.eds is None:
+    """What bring-up would do to the axis's drive, by its file (None: it names none)."""
+    if settings_of(axis).eds is None:
         return None
     try:
         od = dictionary_of(axis, config.base_dir)
     except DictionaryError as err:
-        return EdsReport(str(axis.eds), problems=[f"axis.eds: {err}"])
+        return EdsReport(str(settings_of(axis).eds), problems=[f"axis.cia402.eds: {err}"])
     report = EdsReport(od.source)
     supported = _default(od, 0x6502, 0)
     try:
-        report.mode = choose_mode(axis.mode, supported)
+        report.mode = choose_mode(settings_of(axis).mode, supported)
     except StartupError as err:
         report.problems.append(str(err))
         return report

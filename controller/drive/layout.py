@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 from enum import Enum
 from functools import cache
 
-from controller.drive.pdo import pdo_layouts
+from controller.drive.pdo import comm_index, map_index, pdo_layouts
 
 CSP, IP = 8, 7  # modes of operation (0x6060)
 MAX_PDO_BITS = 64
@@ -97,11 +97,11 @@ class Pdo:
 
     @property
     def comm_index(self) -> int:
-        return (0x1400 if self.receive else 0x1800) + self.number - 1
+        return comm_index(self.receive, self.number)
 
     @property
     def map_index(self) -> int:
-        return (0x1600 if self.receive else 0x1A00) + self.number - 1
+        return map_index(self.receive, self.number)
 
     def cob_id(self, node: int) -> int:
         """Its COB-ID in CiA 301's predefined connection set (the DBC's for node 1)."""

@@ -32,11 +32,11 @@ class PdoLayout:
 
     @property
     def comm_index(self) -> int:
-        return (0x1400 if self.receive else 0x1800) + self.number - 1
+        return comm_index(self.receive, self.number)
 
     @property
     def map_index(self) -> int:
-        return (0x1600 if self.receive else 0x1A00) + self.number - 1
+        return map_index(self.receive, self.number)
 
     def cob_id(self, node: int) -> int:
         return self.base_cob_id + node - 1
@@ -71,6 +71,16 @@ class PdoLayout:
                (self.map_index, 0): len(self.entries)}  # fmt: skip
         out.update({(self.map_index, i + 1): e for i, e in enumerate(self.entries)})
         return out
+
+
+def comm_index(receive: bool, number: int) -> int:
+    """The communication parameter object of RPDO/TPDO ``number`` (CiA 301)."""
+    return (0x1400 if receive else 0x1800) + number - 1
+
+
+def map_index(receive: bool, number: int) -> int:
+    """The mapping parameter object of RPDO/TPDO ``number`` (CiA 301)."""
+    return (0x1600 if receive else 0x1A00) + number - 1
 
 
 def parse_object(text: str) -> tuple[int, int]:

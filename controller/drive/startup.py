@@ -2,17 +2,17 @@
 steps the cycle runs (generators that yield once per cycle): identify it, then configure it.
 
 1. ``identify``: NMT pre-operational (SDO only, PDOs off, mapping may change); read 0x1000
-   (it must be a CiA 402 device), 0x1018 (``axis.expect`` may pin the identity), 0x6064
+   (it must be a CiA 402 device), 0x1018 (``[axis.cia402] expect`` may pin the identity), 0x6064
    (where the motor is), 0x6041, 0x6502 (the modes it has) and the factor group (0x608F,
    0x6091, 0x6092). Nothing is written.
-2. ``configure``: what the drive has is learnt from ``axis.eds`` when given, else by reading
-   (``dictionary.py``); the mode from ``axis.mode`` and 0x6502 (CSP where listed, else
-   interpolated position); the cyclic layout from what the drive can map (``layout.py``).
+2. ``configure``: what the drive has is learnt from its EDS (``[axis.cia402] eds``) when given,
+   else by reading (``dictionary.py``); the mode from its ``mode`` and 0x6502 (CSP where listed,
+   else interpolated position); the cyclic layout from what the drive can map (``layout.py``).
    Then every object is read first and written only if it exists and differs: the PDOs
    (``pdo_mapping = "dbc"``; ``"drive"`` only verifies), the PDOs the layout does not use
-   switched off, 0x6060 (confirmed by 0x6061), 0x60C2 / 0x1006 the period, 0x1017, 0x1016
-   (the drive watching the master's heartbeat), 0x6065, 0x607D and ``sdo_writes``; optional
-   objects the drive lacks are skipped, and said (``notes``). Then NMT start.
+   switched off, 0x6060 (confirmed by 0x6061), 0x60C2 / 0x1006 the period, 0x1017, 0x1016 (the
+   drive watching the master's heartbeat), 0x6065, 0x607D and ``sdo_writes``; optional objects
+   the drive lacks are skipped, and said (``notes``). Then NMT start.
 
 A bring-up that fails says which step, object and value, and ``restore`` puts back the PDOs
 it changed and releases the heartbeat consumer, so a failed start leaves nothing half done.
@@ -27,7 +27,9 @@ from pathlib import Path
 
 import can
 
-from controller.config import AxisConfig, BusConfig, LoopConfig, interpolation_period
+from controller.config import AxisConfig, BusConfig, LoopConfig
+from controller.drive.cia402_settings import interpolation_period
+from controller.drive.cia402_settings import of as settings_of
 from controller.drive.dictionary import Dictionary, DictionaryError
 from controller.drive.layout import (
     CSP,
@@ -111,10 +113,11 @@ def choose_mode(wanted: str, supported: int | None) -> int:
 
 def dictionary_of(cfg: AxisConfig, base: Path | None = None) -> Dictionary:
     """The drive's dictionary as far as it is known before talking to it: its file, if
-    ``axis.eds`` names one (DictionaryError if it cannot be read), else empty (learnt)."""
-    if cfg.eds is None:
+    ``[axis.cia402] eds`` names one (DictionaryError if it cannot be read), else empty (learnt)."""
+    eds = settings_of(cfg).eds
+    if eds is None:
         return Dictionary()
-    path = Path(cfg.eds) if base is None or Path(cfg.eds).is_absolute() else base / cfg.eds
+    path = Path(eds) if base is None or Path(eds).is_absolute() else base / eds
     return Dictionary.from_file(path, cfg.node_id)
 
 
@@ -127,6 +130,7 @@ class DriveStartup:
                  now_ns: Callable[[], int],
                  dictionary: Dictionary | None = None) -> None:  # fmt: skip
         self.cfg, self.loop, self.bus = cfg, loop, bus
+        self.settings = settings_of(cfg)
         self.node = cfg.node_id
         self.wire, self.sdo, self.send, self.now_ns = wire, sdo, outbox, now_ns
         self.dictionary = dictionary if dictionary is not None else Dictionary()
@@ -209,12 +213,12 @@ class DriveStartup:
                                f"{device_type & 0xFFFF})")  # fmt: skip
         for name, sub in IDENTITY_SUBS.items():
             device[name] = yield from self.read(0x1018, sub, optional=sub > 1)
-        for name, want in self.cfg.expect:
+        for name, want in self.settings.expect:
             got = device[name]
             if got != want:
                 shown = "none" if got is None else f"0x{got:08X}"
                 raise StartupError(FaultKind.STARTUP, f"node {self.node} is not the drive "
-                                   f"axis.expect names: {name} is {shown}, expected "
+                                   f"axis.cia402.expect names: {name} is {shown}, expected "
                                    f"0x{want:08X}")  # fmt: skip
         position = yield from self.read(0x6064, 0, signed=True, what="the position actual")
         assert position is not None
@@ -242,7 +246,7 @@ class DriveStartup:
     # -- 2. configure ------------------------------------------------------------------------
 
     def configure(self, scaling: Scaling) -> Steps:
-        self.mode = choose_mode(self.cfg.mode, self.supported_modes)
+        self.mode = choose_mode(self.settings.mode, self.supported_modes)
         self.layout = yield from self._plan_layout()
         for note in self._layout_notes():
             self.notes.append(note)
@@ -314,7 +318,7 @@ class DriveStartup:
                 notes.append(f"node {self.node} sends no {role.value} ({why})")
         if self.layout.mode == IP:
             notes.append(f"node {self.node} runs in interpolated position mode (0x6502 lists "
-                         "no cyclic synchronous position)" if self.cfg.mode == "auto"
+                         "no cyclic synchronous position)" if self.settings.mode == "auto"
                          else f"node {self.node} runs in interpolated position mode")  # fmt: skip
         return notes
 
@@ -328,10 +332,10 @@ class DriveStartup:
             was = yield from self._read_pdo(p.receive, p.number, len(p.entries))
             if _matches(was, p, self.node):
                 continue
-            if self.cfg.pdo_mapping == "drive":
+            if self.settings.pdo_mapping == "drive":
                 raise StartupError(FaultKind.STARTUP, f"node {self.node} {p.name} is "
-                                   f"{_pdo_text(was)}, not {p.describe()} (axis.pdo_mapping = "
-                                   "\"drive\": nothing written)")  # fmt: skip
+                                   f"{_pdo_text(was)}, not {p.describe()} (axis.cia402."
+                                   "pdo_mapping = \"drive\": nothing written)")  # fmt: skip
             self._changed_pdos[(p.receive, p.number)] = was
             yield from self._write_pdo(p)
         for receive in (True, False):
@@ -479,57 +483,27 @@ def parameters(cfg: AxisConfig, loop: LoopConfig, bus: BusConfig, scaling: Scali
     fe_window = max(1, round(cfg.following_error * cfg.counts_per_unit * 2))
     consumer_ms = HEARTBEAT_CONSUMER_FACTOR * bus.master_heartbeat_ms
     period = f"the interpolation period {loop.period_ms:g} ms"
-    return [
+    watch = f"watching the master's heartbeat (node {bus.master_node_id}, {consumer_ms} ms)"
+    params = [
         Param(0x60C2, 2, index, 1, f"{period} (0x60C2 index)", required=False, signed=True),
         Param(0x60C2, 1, value, 1, f"{period} (0x60C2 value)", required=False),
-        Param(
-            0x1006,
-            0,
-            round(loop.period_ms * 1000),
-            4,
-            f"the communication cycle period {loop.period_ms:g} ms",
-            required=False,
-        ),
+        Param(0x1006, 0, round(loop.period_ms * 1000), 4,
+              f"the communication cycle period {loop.period_ms:g} ms", required=False),
         Param(0x1017, 0, cfg.heartbeat_ms, 2, f"the drive's heartbeat every {cfg.heartbeat_ms} ms"),
-        Param(
-            0x1016,
-            1,
-            bus.master_node_id << 16 | consumer_ms,
-            4,
-            f"watching the master's heartbeat (node {bus.master_node_id}, {consumer_ms} ms)",
-            required=False,
-        ),
-        Param(
-            0x6065,
-            0,
-            fe_window,
-            4,
-            f"the following error window {fe_window} counts (twice ours, a backstop)",
-            required=False,
-        ),
-        Param(
-            0x607D,
-            1,
-            lo,
-            4,
-            f"the software position limit min {lo} counts",
-            required=False,
-            signed=True,
-        ),
-        Param(
-            0x607D,
-            2,
-            hi,
-            4,
-            f"the software position limit max {hi} counts",
-            required=False,
-            signed=True,
-        ),
-        *(
-            Param(i, s, v, n, f"axis.sdo_writes 0x{i:04X}:{s:02X} = {v}")
-            for i, s, n, v in cfg.sdo_writes
-        ),
-    ]
+        Param(0x1016, 1, bus.master_node_id << 16 | consumer_ms, 4, watch, required=False),
+        Param(0x6065, 0, fe_window, 4,
+              f"the following error window {fe_window} counts (twice ours, a backstop)",
+              required=False),
+        Param(0x607D, 1, lo, 4, f"the software position limit min {lo} counts",
+              required=False, signed=True),
+        Param(0x607D, 2, hi, 4, f"the software position limit max {hi} counts",
+              required=False, signed=True),
+        *(Param(i, s, v, n, f"axis.cia402.sdo_writes 0x{i:04X}:{s:02X} = {v}")
+          for i, s, n, v in settings_of(cfg).sdo_writes),
+    ]  # fmt: skip
+    if not settings_of(cfg).heartbeat_consumer:  # axis.cia402.heartbeat_consumer = false
+        params = [p for p in params if p.index != 0x1016]
+    return params
 
 
 def soft_limit_counts(cfg: AxisConfig, scaling: Scaling) -> tuple[int, int]:
@@ -541,7 +515,7 @@ def soft_limit_counts(cfg: AxisConfig, scaling: Scaling) -> tuple[int, int]:
 def writes_of(cfg: AxisConfig, loop: LoopConfig, bus: BusConfig,
               mode: int = CSP) -> list[Param]:  # fmt: skip
     """Every object bring-up may set on the axis's drive besides the PDOs (``motion check``
-    holds them against ``axis.eds``)."""
+    holds them against ``[axis.cia402] eds``)."""
     scaling = Scaling(cfg.counts_per_unit, cfg.invert, cfg.offset)
     return [Param(0x6060, 0, mode, 1, f"modes of operation = {mode}", signed=True),
             *parameters(cfg, loop, bus, scaling, mode)]  # fmt: skip

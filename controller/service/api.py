@@ -16,13 +16,14 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from controller.drive.cia402_settings import HOMING_METHODS
 from controller.errors import CommunicationError, DriveFault, InputError, MotionError
 
 MAX_LINE_BYTES = 64 * 1024
 MAX_ID_CHARS = 128
 MAX_NAME_CHARS = 64
 
-# Error codes in replies, and the CLI exit code each maps to (DESIGN.md "Exit codes").
+# Error codes in replies, and the CLI exit code each maps to (docs/architecture.md "Contracts").
 EXIT_CODES = {
     "bad_request": 2,  # not JSON, not an object, wrong field or type
     "unknown_op": 2,
@@ -104,8 +105,6 @@ def _targets(value: Any) -> dict[str, float]:
 
 
 def _method(value: Any) -> int:
-    from controller.config import HOMING_METHODS
-
     if isinstance(value, bool) or not isinstance(value, int) or value not in HOMING_METHODS:
         raise TypeError("a CiA 402 homing method (1..37, or negative for the drive's own)")
     return value

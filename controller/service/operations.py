@@ -14,19 +14,19 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from controller.command import Command, Snapshot, fault_of, fault_text, outcome
+from controller.command import Command, Snapshot, fault_error, fault_of, outcome
 from controller.config import Config
 from controller.errors import CommunicationError, DriveFault, InputError
 from controller.ledger import command_outcome
 from controller.machine import homing_groups
 from controller.service.api import Request
+from controller.trajectory import LIMIT_NAMES
 
 STATE_TIMEOUT_S = 10.0  # enable / reset / disable must be confirmed within this
 STOP_TIMEOUT_S = 30.0  # a controlled stop from full speed takes far less
 MAX_WAIT_S = 3600.0
 KEPT_COMMANDS = 1024  # remembered for `wait`
 SCAN_TIMEOUT_S = 30.0
-LIMITS = ("vmax", "amax", "dmax", "jmax")
 
 
 class Link(Protocol):
@@ -104,7 +104,7 @@ class Operations:
     async def op_move(self, req: Request) -> dict:
         """A move; ``dry_run``: checked and planned only (nothing queued)."""
         targets = req.get("targets")
-        limits = {n: req.get(n) for n in LIMITS}
+        limits = {n: req.get(n) for n in LIMIT_NAMES}
         fields = {"relative": req.get("relative", False), "limits": limits}
         if req.get("dry_run"):
             fields["dry_run"] = True
@@ -124,7 +124,7 @@ class Operations:
 
     async def op_jog(self, req: Request) -> dict:
         """A jog; ``for_s``: the axis itself stops it after that long (loop time)."""
-        fields: dict[str, Any] = {"limits": {n: req.get(n) for n in LIMITS}}
+        fields: dict[str, Any] = {"limits": {n: req.get(n) for n in LIMIT_NAMES}}
         if req.get("dry_run"):
             fields["dry_run"] = True
         result = await self.link.call("jog", axis=self._axis_name(req.get("axis")),
@@ -248,8 +248,7 @@ class Operations:
             if result == "refused":
                 raise CommunicationError(f"axis {name}: {axis.refused_why}")
             if result == "fault" and axis.fault is not None:
-                err = CommunicationError if axis.fault["communication"] else DriveFault
-                raise err(f"reset axis {name}: {fault_text(axis.fault)}")
+                raise fault_error(name, axis.fault, "reset")
             if result != "done":
                 raise DriveFault(f"reset axis {name}: {result} (now {axis.axis_state})")
         return self._snapshot().status
@@ -263,8 +262,7 @@ class Operations:
         for n in names:
             a = snap.axes[n]
             if a.axis_state == "FAULT" and a.fault is not None:
-                err = CommunicationError if a.fault["communication"] else DriveFault
-                raise err(f"{what} axis {n}: {fault_text(a.fault)}")
+                raise fault_error(n, a.fault, what)
             if a.axis_state not in ("READY", "MOVING"):
                 raise DriveFault(f"{what} axis {n}: still {a.axis_state}")
 

@@ -199,7 +199,7 @@ class Worker:
         return self.machine.reset(self._names(axis), enable)
 
     def do_report(self, cmd: Command) -> dict:
-        """The report of command ``cmd`` (`motion move --json`, DESIGN.md), its axes merged."""
+        """The report of command ``cmd`` (`motion move --json`), its axes merged."""
         s = self.session
         reports = [s.report(s.axis(n), cmd.targets.get(n), cmd.planned_s, cmd.cycles0,
                             cmd.missed0, cmd.seq, cmd.given_ns) for n in cmd.axes]  # fmt: skip
@@ -247,7 +247,8 @@ class Worker:
                 "homed": a.homed,
                 "position": a.position, "offset": a.cfg.homing.offset, "unit": a.cfg.unit,
                 "duration_s": round((end_ns - cmd.given_ns) / 1e9, 6),
-                "faults": [f.as_dict() for f in a.faults]}  # fmt: skip
+                "faults": [f.as_dict() for f in a.faults],
+                "fault": fault_record(a.faults) if outcome == "fault" else None}  # fmt: skip
 
     def do_inject(self, axis: str | None, fault: str) -> dict:
         sim = self.session.sim

@@ -25,7 +25,7 @@ def analyse(path: str | Path, cfg: Config, axis_names: list[str] | None = None,
     """The trace at ``path`` checked against ``cfg``'s axes (or only ``axis_names``)."""
     table = read_frames(path)
     axes = tuple(a for a in cfg.axes if axis_names is None or a.name in axis_names)
-    protocols = {a.protocol for a in axes}
+    protocols = {a.profile for a in axes}
     if len(protocols) != 1:
         raise TraceError(f"the axes speak {', '.join(sorted(protocols))}: check them one "
                          "protocol at a time (--axis)")  # fmt: skip

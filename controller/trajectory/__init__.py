@@ -19,7 +19,7 @@ from controller.trajectory.planner import (
     sync_mode,
 )
 from controller.trajectory.profile import Segment, Trajectory
-from controller.trajectory.types import Limits, PlanningError, State
+from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State
 
 _compiled, IMPLEMENTATION = compiled_modules()
 if _compiled is not None:
@@ -32,6 +32,7 @@ if _compiled is not None:
 
 __all__ = [
     "IMPLEMENTATION",
+    "LIMIT_NAMES",
     "SYNC_MODES",
     "Limits",
     "PlanningError",

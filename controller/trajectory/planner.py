@@ -23,6 +23,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 from controller.trajectory.poly import evaluate
 from controller.trajectory.profile import Trajectory
@@ -38,11 +39,11 @@ from controller.trajectory.shapes import (
     transition,
     transition_extent,
 )
-from controller.trajectory.types import Limits, PlanningError, State, check_number
+from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State, check_number
 
 # Segments shorter than this (normalized time) are rounding noise, not motion.
 _MIN_PIECE = 1e-13
-# The end is exact to this, relative to the positions (DESIGN.md; see _illinois).
+# The end is exact to this, relative to the positions (see _illinois).
 _END_TOL = 1e-10
 _FLAT_MISS = 1e-6  # of the move: a plain transition missing by less is the move (direction)
 _POSITION_ULPS = 64  # or by less than this many units in the last place of the positions
@@ -109,7 +110,7 @@ def _check_state(start: object) -> State:
 
 def _check_limits(limits: object) -> Limits:
     if not isinstance(limits, Limits):
-        raise PlanningError(f"limits must be a Limits(vmax, amax, jmax, dmax), got {limits!r}")
+        raise PlanningError(f"limits must be a Limits, got {limits!r}")
     return limits
 
 
@@ -544,7 +545,7 @@ def reachable(limits: Limits, start: State, a_end: float = 0.0) -> Limits:
     acceleration is at most sqrt(jmax * dv + max(a0, a_end)**2), dv at most |v0| + vmax
     (+ a0**2 / 2 jmax); the bound doubles that.
 
-    >>> reachable(Limits(1.0, 1e12, 1.0), State()).amax
+    >>> reachable(Limits(vmax=1.0, amax=1e12, jmax=1.0), State()).amax
     4.0
     """
     a0 = max(abs(start.a), abs(a_end))
@@ -552,7 +553,7 @@ def reachable(limits: Limits, start: State, a_end: float = 0.0) -> Limits:
     bound = 2.0 * (math.sqrt(limits.jmax * span) + a0)
     if limits.amax <= bound and limits.decel <= bound:
         return limits
-    return Limits(limits.vmax, min(limits.amax, bound), limits.jmax, min(limits.decel, bound))
+    return replace(limits, amax=min(limits.amax, bound), dmax=min(limits.decel, bound))
 
 
 def _bounded(traj: Trajectory) -> Trajectory:
@@ -605,10 +606,11 @@ def plan_move(start: object, target: object, limits: object, target_velocity: ob
     and acceleration. ``minimum_duration``: take at least this long (by a slower cruise;
     with a = 0 at the target only).
 
-    >>> traj = plan_move(State(0.0), 10.0, Limits(vmax=2.0, amax=1.0, jmax=1.0))
+    >>> lim = Limits(vmax=2.0, amax=1.0, jmax=1.0)
+    >>> traj = plan_move(State(0.0), 10.0, lim)
     >>> round(traj.duration, 6)
     8.0
-    >>> fly = plan_move(State(0.0), 10.0, Limits(2.0, 1.0, 1.0), target_velocity=1.0)
+    >>> fly = plan_move(State(0.0), 10.0, lim, target_velocity=1.0)
     >>> round(fly.at(fly.duration)[1], 9), round(fly.at(fly.duration)[0], 9)
     (1.0, 10.0)
     """
@@ -716,8 +718,8 @@ def _by_cruise(solver: _MoveSolver, want: float) -> Pieces | None:
 
 # How a move arriving moving is slowed (``_slowed``): each limit's factor for a lowering k.
 _LOWERINGS: tuple[Callable[[Limits, float], Limits], ...] = (
-    lambda lim, k: Limits(lim.vmax, lim.amax * k, lim.jmax, lim.decel * k),
-    lambda lim, k: Limits(lim.vmax, lim.amax, lim.jmax * k, lim.decel),
+    lambda lim, k: replace(lim, amax=lim.amax * k, dmax=lim.decel * k),
+    lambda lim, k: replace(lim, jmax=lim.jmax * k, dmax=lim.decel),
 )
 
 
@@ -936,7 +938,8 @@ def plan_sync(
     target; ``"time"`` (and phase from a start moving off the line, see ``sync_mode``): the
     faster axes are stretched by a slower cruise.
 
-    >>> x, y = plan_sync([State(0.0), State(0.0)], [3.0, 4.0], Limits(1.0, 1.0, 1.0))
+    >>> lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
+    >>> x, y = plan_sync([State(0.0), State(0.0)], [3.0, 4.0], lim)
     >>> [round(p / x.at(1.0)[0], 9) for p in (x.at(1.0)[0], y.at(1.0)[0])]
     [1.0, 1.333333333]
     """
@@ -973,8 +976,8 @@ def _phase_sync(
     moving = [(abs(di), lim) for di, lim in zip(d, limits, strict=True) if di != 0.0]
     if not moving:
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
-    u_limits = Limits(*(min(getattr(lim, name) / m for m, lim in moving)
-                        for name in ("vmax", "amax", "jmax", "decel")))  # fmt: skip
+    u_limits = Limits(**{name: min(getattr(lim, "decel" if name == "dmax" else name) / m
+                                   for m, lim in moving) for name in LIMIT_NAMES})  # fmt: skip
     _, pieces = _move_pieces(State(0.0, *u_start), 1.0, u_limits)
     return [
         _bounded(

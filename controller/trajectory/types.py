@@ -39,12 +39,17 @@ def check_number(name: str, value: object, *, positive: bool = False) -> float:
     return number
 
 
-@dataclass(frozen=True, slots=True)
+# The limits by name, in the order every surface lists them (config, CLI, API, reports).
+LIMIT_NAMES = ("vmax", "amax", "dmax", "jmax")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Limits:
     """Kinematic limits of one axis, all > 0 and finite, in user units and seconds.
 
     ``amax`` bounds |a| while the axis speeds up, ``dmax`` while it slows down
-    (``dmax`` defaults to ``amax``).
+    (``dmax`` defaults to ``amax``). Keyword-only: a positional order is too easy to get
+    wrong among four numbers of one kind.
 
     >>> Limits(vmax=1.0, amax=2.0, jmax=10.0).dmax
     2.0
