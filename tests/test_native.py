@@ -12,6 +12,7 @@ import pytest
 
 import controller.trajectory as trajectory
 from controller.trajectory import native, planner, profile
+from controller.trajectory import sync as sync_module
 from controller.trajectory.types import Limits, PlanningError, State
 
 COMPILED, WHY = native.compiled_modules()
@@ -54,8 +55,8 @@ def test_compiled_and_pure_plans_are_the_same_to_the_last_bit() -> None:
     ends = [1.0, -2.0, 0.5]
     lim = Limits(vmax=1.0, amax=2.0, jmax=10.0)
     for sync in ("phase", "time"):
-        ours_sync = planner.plan_sync(starts, ends, lim, sync)
-        theirs_sync = fast.plan_sync(starts, ends, lim, sync)
+        ours_sync = sync_module.plan_sync(starts, ends, lim, sync)
+        theirs_sync = COMPILED["sync"].plan_sync(starts, ends, lim, sync)
         assert [t.duration for t in theirs_sync] == [t.duration for t in ours_sync]
 
 
@@ -76,7 +77,7 @@ def test_the_compiled_planner_refuses_bad_input_with_the_same_errors() -> None:
     with pytest.raises(PlanningError, match="minimum_duration"):
         fast.plan_move(State(), 1.0, lim, minimum_duration="long")
     with pytest.raises(PlanningError, match="sync"):
-        fast.plan_sync([State()], [1.0], lim, sync=3)
+        COMPILED["sync"].plan_sync([State()], [1.0], lim, sync=3)
     with pytest.raises(PlanningError, match="velocity"):
         fast.plan_velocity(State(), None, lim)
 

@@ -11,22 +11,17 @@ else as the pure-Python source: ``IMPLEMENTATION`` says which (``native.py``).
 """
 
 from controller.trajectory.native import compiled_modules
-from controller.trajectory.planner import (
-    SYNC_MODES,
-    plan_move,
-    plan_sync,
-    plan_velocity,
-    sync_mode,
-)
+from controller.trajectory.planner import plan_move, plan_velocity
 from controller.trajectory.profile import Segment, Trajectory
+from controller.trajectory.sync import SYNC_MODES, plan_sync, sync_mode
 from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State
 
 _compiled, IMPLEMENTATION = compiled_modules()
 if _compiled is not None:
     plan_move = _compiled["planner"].plan_move
-    plan_sync = _compiled["planner"].plan_sync
+    plan_sync = _compiled["sync"].plan_sync
     plan_velocity = _compiled["planner"].plan_velocity
-    sync_mode = _compiled["planner"].sync_mode
+    sync_mode = _compiled["sync"].sync_mode
     Segment = _compiled["profile"].Segment  # type: ignore[misc]
     Trajectory = _compiled["profile"].Trajectory  # type: ignore[misc]
 

@@ -1,106 +1,42 @@
-"""Time-optimal planning: point-to-point moves, speed changes and multi-axis synchronization.
+"""Time-optimal planning of one axis, the public entry points: point-to-point moves (the least
+time, ``solver.py``; or a given time, by a slower cruise or lowered limits, skipping the
+durations no move can take) and speed changes. Multi-axis synchronization is ``sync.py``.
 
-A move from a state inside the limits to rest at the target has one of two forms:
-
-    cruise:    transition to (+-vmax, 0), cruise at +-vmax, transition to rest
-    no cruise: push at full jerk (and then at the acceleration limit) for a time tau in the
-               direction of the target, then the least-time transition to rest
-
-With tau = 0 the move is a plain stop; the distance grows with tau until the stop would have
-to pass vmax, which is where the cruise form takes over. So the distance fixes the form, the
-direction and tau, found by a bracketed root search. Pushing toward the target from a state
-moving away from it is how the axis first brakes and reverses.
-
-A start outside the limits (|a| above its limit, or a speed that will pass vmax whatever the
-axis does) first brakes at full jerk until it is back inside, without reversing.
-
-Planning happens in normalized units (jmax = amax = 1) so the numerics do not depend on
-whether the user works in metres or in drive counts.
+Every public function checks its inputs itself, so a wrong value is a PlanningError naming
+it, compiled or not.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import replace
 
-from controller.trajectory.poly import evaluate
 from controller.trajectory.profile import Trajectory
-from controller.trajectory.roots import first_quadratic_root, quadratic_roots
 from controller.trajectory.shapes import (
     Pieces,
     duration,
-    extent_slope,
-    integrate,
-    rest_transition,
     stop_velocity,
-    to_moving,
     transition,
-    transition_extent,
 )
-from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State, check_number
+from controller.trajectory.solver import (
+    LANDING_SCAN,
+    ROOT_ITERATIONS,
+    MoveSolver,
+    Normalized,
+    bisect_edge,
+    normalized,
+    solve_bracketed,
+    solver_for,
+)
+from controller.trajectory.types import Limits, PlanningError, State, check_number
 
-# Segments shorter than this (normalized time) are rounding noise, not motion.
-_MIN_PIECE = 1e-13
-# The end is exact to this, relative to the positions (see _illinois).
-_END_TOL = 1e-10
-_FLAT_MISS = 1e-6  # of the move: a plain transition missing by less is the move (direction)
-_POSITION_ULPS = 64  # or by less than this many units in the last place of the positions
-_ROOT_ITERATIONS = 200
-# A move arriving moving: the push is scanned at this many points for its first landing.
-_LANDING_SCAN = 48
 # The longest plan accepted (about 116 days): beyond it the limits, not the distance, are
 # what is wrong (vmax 1e-300 mm/s would plan a move of 1e301 s).
 MAX_DURATION_S = 1e7
-# A start state this many times beyond the limits is not a state the axis can be in.
-_MAX_START_RATIO = 1e9
 
 
-class _Normalized:
-    """Scales between user units and the planner's units where jmax = amax = 1."""
-
-    __slots__ = ("a", "dmax", "j", "p", "t", "v", "vmax")
-
-    def __init__(self, limits: Limits) -> None:
-        self.t = limits.amax / limits.jmax  # time to reach amax at full jerk
-        self.a = limits.amax
-        self.v = limits.amax * self.t
-        self.p = self.v * self.t
-        self.j = limits.jmax
-        self.vmax = limits.vmax / self.v
-        self.dmax = limits.decel / limits.amax
-
-    @property
-    def holds(self) -> tuple[float, float]:
-        """The accelerations a hold keeps, in user units: amax and dmax."""
-        return (self.a, self.a * self.dmax)
-
-    def to_user(self, pieces: Pieces) -> Pieces:
-        """``pieces`` in user units, rounding noise dropped and pieces of one jerk joined."""
-        out: Pieces = []
-        for t, j in pieces:
-            if t <= _MIN_PIECE:
-                continue
-            if out and out[-1][1] == j * self.j:
-                out[-1] = (out[-1][0] + t * self.t, j * self.j)
-            else:
-                out.append((t * self.t, j * self.j))
-        return out
-
-
-def _truncate(pieces: Pieces, tau: float) -> Pieces:
-    """The first ``tau`` seconds of ``pieces``."""
-    out = []
-    for t, j in pieces:
-        if tau <= 0.0:
-            break
-        out.append((min(t, tau), j))
-        tau -= t
-    return out
-
-
-def _check_state(start: object) -> State:
+def check_state(start: object) -> State:
     if isinstance(start, State):
         return start
     if isinstance(start, tuple | list) and 1 <= len(start) <= 3:
@@ -108,455 +44,13 @@ def _check_state(start: object) -> State:
     raise PlanningError(f"start must be a State(p, v, a), got {start!r}")
 
 
-def _check_limits(limits: object) -> Limits:
+def check_limits(limits: object) -> Limits:
     if not isinstance(limits, Limits):
         raise PlanningError(f"limits must be a Limits, got {limits!r}")
     return limits
 
 
-class _MoveSolver:
-    """The least-time move over distance ``d`` from (v0, a0), in normalized units."""
-
-    __slots__ = ("a", "a_end", "brake", "d", "dmax", "p_scale", "stop_d", "v", "v_end", "vmax")
-
-    def __init__(self, v0: float, a0: float, d: float, vmax: float, dmax: float,
-                 p_scale: float = 0.0, v_end: float = 0.0,
-                 a_end: float = 0.0) -> None:  # fmt: skip
-        """``p_scale``: the size of the start and target positions (the end's precision is
-        relative to them); ``v_end`` and ``a_end``: the state at the target."""
-        self.vmax, self.dmax = vmax, dmax
-        self.p_scale = p_scale
-        self.v_end = v_end
-        self.a_end = a_end
-        self.brake = self._brake(v0, a0)
-        self.stop_d = math.nan  # the plain stop's distance, once direction() has measured it
-        p, self.v, self.a = integrate(self.brake, 0.0, v0, a0)
-        self.d = d - p
-
-    def _brake(self, v: float, a: float) -> Pieces:
-        """Full-jerk pieces that bring a state outside the limits back inside."""
-        pieces: Pieces = []
-        a_limit = 1.0 if a * v >= 0.0 else self.dmax  # speeding up, or slowing down
-        if abs(a) > a_limit:
-            pieces.append(((abs(a) - a_limit) / 1.0, -math.copysign(1.0, a)))
-            _, v, a = integrate(pieces, 0.0, v, a)
-        v_stop = stop_velocity(v, a, 1.0)
-        if abs(v_stop) > self.vmax:
-            # Slow to where a full-jerk release would end exactly at vmax; keep the direction.
-            pieces += transition(v, a, math.copysign(self.vmax, v_stop), 1.0, 1.0, self.dmax)[:-1]
-        return pieces
-
-    def to_end(self, v: float, a: float) -> Pieces:
-        """The least-time transition to the end state (rest, for a plain move)."""
-        return transition(v, a, self.v_end, 1.0, 1.0, self.dmax, self.a_end)
-
-    def _to_end_distance(self, v: float, a: float) -> float:
-        if a == 0.0 and self.v_end == 0.0 and self.a_end == 0.0:  # a stop from a cruise
-            return math.copysign(rest_transition(abs(v), 1.0, self.dmax)[0], v)
-        return transition_extent(v, a, self.v_end, 1.0, 1.0, self.dmax, self.a_end)[0]
-
-    def cruise_time(self, vp: float) -> tuple[float, float]:
-        """How long ``cruise_move(vp)`` takes (after the brake), its cruise allowed to be
-        shorter than 0 so that the time is continuous in vp, and the time's slope in |vp|
-        (a root search's function).
-
-        The slope in closed form: raising the speed shortens the cruise and lengthens each
-        transition, which nets -(peak1 / 2 + peak2 / 2 + cruise) / |vp| (``extent_slope``,
-        and a transition's time grows by 1 / peak per unit of speed). The transition to the
-        end is measured run backwards (from the end velocity to vp, amax and dmax swapped:
-        the same time and distance), so that its peak is the one next to the cruise.
-        """
-        d1, t1, peak1 = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)
-        if self.a_end == 0.0:
-            d2, t2, peak2 = transition_extent(self.v_end, 0.0, vp, 1.0, self.dmax, 1.0)
-        else:  # backwards in time a is the same, v and jerk turn: mirrored, (v_end, -a_end)
-            low = min(1.0, self.dmax)  # the one limit of a transition to a moving end
-            d2, t2, peak2 = transition_extent(self.v_end, -self.a_end, vp, 1.0, low, low)
-        cruise = (self.d - d1 - d2) / vp
-        return t1 + t2 + cruise, -(0.5 * (peak1 + peak2) + cruise) / abs(vp)
-
-    def cruise_length(self, vp: float) -> float:
-        """How long ``cruise_move(vp)`` cruises (below 0: the transitions alone overshoot)."""
-        dist = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)[0]
-        return (self.d - dist - self._to_end_distance(vp, 0.0)) / vp if vp != 0.0 else 0.0
-
-    def cruise_move(self, vp: float, rounding: bool = False) -> Pieces | None:
-        """Transition to (vp, 0), cruise, transition to the end; None if the cruise would be
-        shorter than 0 (``rounding``: it can be only by rounding, take it as 0)."""
-        cruise = self.cruise_length(vp)
-        if cruise < 0.0:
-            if not rounding:
-                return None
-            cruise = 0.0
-        first = transition(self.v, self.a, vp, 1.0, 1.0, self.dmax)
-        return [*self.brake, *first, (cruise, 0.0), *self.to_end(vp, 0.0)]
-
-    def _end_shaped(self, v: float, a: float, shape: float) -> Pieces | None:
-        """The transition to the end state: the least-time one (``shape`` 0), or the one that
-        first pushes up (+1, +2) or down (-1, -2) with a peak above 0 (1) or below it (2);
-        None if that one cannot reach the end state (see ``shapes.to_moving``: with an end
-        acceleration another one may land a move sooner)."""
-        if shape == 0.0:
-            return self.to_end(v, a)
-        return to_moving(v, a, self.v_end, self.a_end, 1.0, min(1.0, self.dmax),
-                         math.copysign(1.0, shape), abs(shape) == 2.0)  # fmt: skip
-
-    def pushed(self, push: Pieces, tau: float, shape: float = 0.0) -> Pieces:
-        """Pushing for ``tau`` then the transition to the end (of ``shape``, which the
-        caller has found to reach it)."""
-        head = _truncate(push, tau)
-        _, v, a = integrate(head, 0.0, self.v, self.a)
-        tail = self._end_shaped(v, a, shape)
-        assert tail is not None
-        return head + tail
-
-    def pushed_miss(self, push: Pieces, tau: float, shape: float = 0.0) -> float:
-        """How far ``pushed(push, tau, shape)`` ends from the target (its distance minus d;
-        NaN where that shape cannot reach the end state; whether it passes vmax on the way
-        is for the landing to check, so that the miss is continuous across that edge)."""
-        p, v, a = 0.0, self.v, self.a
-        for t, j in push:
-            step = min(t, tau)
-            p, v, a = evaluate(p, v, a, j, step)
-            tau -= step
-            if tau <= 0.0:
-                break
-        if shape == 0.0:
-            return p + self._to_end_distance(v, a) - self.d
-        tail = self._end_shaped(v, a, shape)
-        return math.nan if tail is None else integrate(tail, p, v, a)[0] - self.d
-
-    def direction(self) -> float:
-        """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on
-        the target."""
-        self.stop_d = stop_d = self._to_end_distance(self.v, self.a)
-        error = stop_d - self.d
-        # A plain transition that lands within the end's tolerance of the target (and within
-        # a millionth of the move: a tiny move meant is still made) is the move: near it the
-        # distance is flat (it changes with the cube of the push), so a push found there
-        # would land no better and take longer.
-        size = max(abs(self.d), abs(stop_d))
-        rounding = _POSITION_ULPS * 2.0**-52 * self.p_scale  # what the positions can say
-        if abs(error) <= min(_END_TOL * max(size, self.p_scale),
-                             max(_FLAT_MISS * size, rounding)):  # fmt: skip
-            return 0.0
-        return 1.0 if error < 0.0 else -1.0
-
-    def solve(self) -> Pieces:
-        sign = self.direction()
-        if sign == 0.0:
-            return [*self.brake, *self.to_end(self.v, self.a)]
-        if self.v_end != 0.0 or self.a_end != 0.0:
-            return self._solve_to_velocity(sign)
-        cruise = self.cruise_move(sign * self.vmax)
-        if cruise is not None:
-            return cruise
-        peaked = self._peaked_move(sign)
-        if peaked is not None:
-            return peaked
-        push = self._push(sign)
-        tau = _illinois(
-            lambda t: self.pushed_miss(push, t),
-            0.0,
-            duration(push),
-            max(abs(self.d), self.p_scale),
-        )
-        return [*self.brake, *self.pushed(push, tau)]
-
-    def _peaked_move(self, sign: float) -> Pieces | None:
-        """The move that peaks at a speed below vmax, where it turns from the transition to
-        that speed straight into the stop: the peak speed solved by Newton's method on the
-        distance (closed-form slope, ``extent_slope``), kept inside a shrinking bracket. A
-        last cruise, shorter than rounding, takes up what is left, so the move ends on
-        the target by construction. None where the peak form cannot land on the target:
-        an axis already slowing toward the target, whose stop undershoots but whose
-        slowest peak overshoots (the push takes that case)."""
-        v_stop = stop_velocity(self.v, self.a, 1.0)
-        scale = max(abs(self.d), self.p_scale)
-        tol = 1e-15 * scale
-
-        def miss(speed: float) -> tuple[float, float]:
-            """(distance missed, its slope) peaking at ``speed`` in direction ``sign``."""
-            d1, _, peak1 = transition_extent(self.v, self.a, sign * speed, 1.0, 1.0, self.dmax)
-            d2, peak2 = rest_transition(speed, 1.0, self.dmax)
-            f = sign * d1 + d2 - sign * self.d
-            if peak1 <= 0.0 or peak2 <= 0.0:
-                return f, math.inf
-            return f, extent_slope(speed, peak1, 1.0) + extent_slope(speed, peak2, 1.0)
-
-        lo, hi = max(0.0, sign * v_stop), self.vmax
-        if sign * self.a >= 0.0 or sign * v_stop <= 0.0:
-            # The slowest peak is the plain stop (direction() measured it short of the target).
-            f_lo = sign * (self.stop_d - self.d)
-        else:
-            f_lo = miss(lo)[0]
-            if f_lo > tol:
-                return None
-        # A first guess as for a move from rest over what the slowest peak leaves: a peak
-        # speed u from rest and back covers 2 u**1.5, or u (1 + u) once amax = 1 is held.
-        rest = abs(f_lo)
-        extra = (
-            (0.5 * rest) ** (2.0 / 3.0)
-            if rest <= 2.0
-            else 0.5 * (math.sqrt(1.0 + 4.0 * rest) - 1.0)
-        )
-        speed = _solve_bracketed(miss, lo, hi, tol, min(lo + extra, hi), below_at_lo=True)
-        return self.cruise_move(sign * speed, rounding=True)
-
-    def _push(self, sign: float) -> Pieces:
-        """Push at full jerk (then at the limit) in direction ``sign``, up to where the
-        transition to the end would pass vmax: the transition to vmax without its last
-        piece, the one that takes the push back. (Right after a brake, the transition can
-        be a lone release toward vmax: all push.)"""
-        push = transition(self.v, self.a, sign * self.vmax, 1.0, 1.0, self.dmax)
-        if push and push[-1][1] * sign < 0.0:
-            push = push[:-1]
-        return push
-
-    def _push_on(self, sign: float) -> Pieces:
-        """The push for a target with an acceleration of its own: on past where a stop
-        would pass vmax (the move ends before it stops), at full jerk to the limit and held
-        there until the speed reaches vmax. A landing whose transition to the end would
-        pass vmax is refused (``_landings``)."""
-        push = self._push(sign)
-        _, v, a = integrate(push, 0.0, self.v, self.a)
-        limit = 1.0 if sign * v >= 0.0 else min(1.0, self.dmax)
-        if sign * a < limit:
-            ramp = limit - sign * a
-            # Where the speed would reach vmax on the ramp: s v + s a t + t**2 / 2 = vmax.
-            room = self.vmax - sign * v
-            reach = first_quadratic_root(0.5, sign * a, -room, ramp) if room > 0.0 else 0.0
-            if reach is not None:
-                return [*push, (reach, sign)]
-            push = [*push, (ramp, sign)]
-            _, v, a = integrate(push[-1:], 0.0, v, a)
-        hold = (self.vmax - sign * v) / limit
-        return [*push, (max(0.0, hold), 0.0)]
-
-    def _solve_to_velocity(self, sign: float) -> Pieces:
-        """Arriving moving, the distance is not monotone in the push: several pushes (in
-        either direction) may land on the target. The least time of the cruise forms and of
-        the landing pushes in each direction (with an end acceleration, followed by each
-        shape of the transition to the end)."""
-        candidates = []
-        # A peak below 0 (shape +-2) needs the end acceleration against the shape's sign.
-        shapes = (0.0,) if self.a_end == 0.0 else (1.0, -1.0, 2.0 if self.a_end < 0.0 else -2.0)
-        for s in (sign, -sign):
-            cruise = self.cruise_move(s * self.vmax)
-            if cruise is not None:
-                candidates.append(cruise)
-            push = self._push(s) if self.a_end == 0.0 else self._push_on(s)
-            for shape in shapes:
-                candidates += [[*self.brake, *landing] for landing in self._landings(push, shape)]
-        if not candidates:  # no cruise fits and no scanned push landed (rare)
-            raise PlanningError("no profile reaches the target at the target velocity and "
-                                "acceleration")  # fmt: skip
-        return min(candidates, key=duration)
-
-    def _shape_breaks(self, push: Pieces) -> list[float]:
-        """Push times where a shape of the transition to the end state can appear or vanish
-        (``shapes.to_moving``): where the squared peak it needs, X = s (v_end - v) + (a**2 +
-        a_end**2) / 2 (s the shape's sign; a quadratic in the push time on each piece),
-        passes 0, a_end**2 or a**2, and where a passes 0 or +-a_end."""
-        breaks = []
-        t_start, v, a, a_end = 0.0, self.v, self.a, self.a_end
-        for t, j in push:
-            local = []
-            for s in (1.0, -1.0):
-                c0 = s * (self.v_end - v) + 0.5 * (a * a + a_end * a_end)
-                c1, c2 = a * j - s * a, 0.5 * (j * j - s * j)
-                for level in (0.0, a_end * a_end):
-                    local += quadratic_roots(c2, c1, c0 - level)
-                # X = a**2: s (v_end - v) + (a_end**2 - a**2) / 2 = 0.
-                local += quadratic_roots(
-                    -0.5 * (s * j + j * j),
-                    -s * a - a * j,
-                    s * (self.v_end - v) + 0.5 * (a_end * a_end - a * a),
-                )
-            if j != 0.0:
-                local += [(x - a) / j for x in (0.0, a_end, -a_end)]
-            breaks += [t_start + b for b in local if 0.0 < b < t]
-            _, v, a = evaluate(0.0, v, a, j, t)
-            t_start += t
-        return breaks
-
-    def _landings(self, push: Pieces, shape: float = 0.0) -> list[Pieces]:
-        """The pieces of every push that, followed by the transition to the end (of
-        ``shape``), lands on the target: each sign change of the distance error over the
-        push, scanned, then solved. (The shortest push is the sooner one when the end is
-        at a = 0; with an end acceleration a longer push can land sooner.)"""
-        scale = max(abs(self.d), self.p_scale)
-
-        def f(t: float) -> float:
-            return self.pushed_miss(push, t, shape)
-
-        total = duration(push)
-        ts = [total * k / _LANDING_SCAN for k in range(_LANDING_SCAN + 1)]
-        if shape != 0.0:  # a shape may reach the end state on a window narrower than a step
-            ts = _around(ts, self._shape_breaks(push))
-        samples = [(t, f(t)) for t in ts]
-        landings = []
-        # vmax, or where a start beyond it (braked back inside) is and reaches anyway
-        speed_bound = max(self.vmax, abs(self.v), abs(stop_velocity(self.v, self.a, 1.0)))
-        speed_bound *= 1.0 + 1e-12
-        for (lo, f_lo), (hi, f_hi) in itertools.pairwise(_with_edges(f, samples)):
-            if math.isnan(f_lo) or math.isnan(f_hi):
-                continue
-            if (f_lo < 0.0) != (f_hi < 0.0) or f_lo == 0.0:
-                tau = _illinois(f, lo, hi, scale)
-                # The end is as exact as the positions the move passes through: a move that
-                # runs far out and back lands to the rounding of how far it ran.
-                ran = abs(integrate(_truncate(push, tau), 0.0, self.v, self.a)[0])
-                if abs(f(tau)) <= _END_TOL * max(10.0 * scale, ran, 1e-300):
-                    pieces = self.pushed(push, tau, shape)
-                    if _peak_speed(pieces, self.v, self.a) > speed_bound:
-                        continue  # lands, but passes vmax on the way
-                    landings.append(pieces)
-                    if self.a_end == 0.0:
-                        break
-        return landings
-
-
-def _around(ts: list[float], breaks: list[float]) -> list[float]:
-    """The times ``ts`` and ``breaks`` in order, with a point halfway to each neighbour of
-    each break: a window that opens at a break and closes before the next point is seen."""
-    merged = sorted({*ts, *breaks})
-    extra = set()
-    breaks_set = set(breaks)
-    for i, t in enumerate(merged):
-        if t in breaks_set:
-            if i > 0:
-                extra.add(0.5 * (merged[i - 1] + t))
-            if i + 1 < len(merged):
-                extra.add(0.5 * (t + merged[i + 1]))
-    return sorted({*merged, *extra})
-
-
-def _peak_speed(pieces: Pieces, v: float, a: float) -> float:
-    """The highest |v| along ``pieces`` from (v, a): at their ends, or where a piece's
-    acceleration passes 0."""
-    top = abs(v)
-    for t, j in pieces:
-        if j != 0.0 and 0.0 < -a / j < t:
-            top = max(top, abs(v - 0.5 * a * a / j))
-        _, v, a = evaluate(0.0, v, a, j, t)
-        top = max(top, abs(v))
-    return top
-
-
-def _with_edges(
-    f: Callable[[float], float], samples: list[tuple[float, float]]
-) -> list[tuple[float, float]]:
-    """``samples`` of ``f`` with, between two of which one is NaN (the end state out of
-    reach of one transition shape), the edge of where it is defined, found by bisection: a
-    landing just inside that edge would fall between the samples."""
-    out = samples[:1]
-    for (lo, f_lo), (hi, f_hi) in itertools.pairwise(samples):
-        if math.isnan(f_lo) != math.isnan(f_hi):
-            good = _edge(
-                lambda t: not math.isnan(f(t)), *((lo, hi) if math.isnan(f_hi) else (hi, lo))
-            )
-            out.append((good, f(good)))
-        out.append((hi, f_hi))
-    return out
-
-
-def _edge(inside: Callable[[float], bool], good: float, bad: float) -> float:
-    """The last point on the ``good`` side of where ``inside`` turns false between ``good``
-    (inside) and ``bad`` (not), by bisection to the last bit."""
-    for _ in range(_ROOT_ITERATIONS):
-        mid = 0.5 * (good + bad)
-        if mid in (good, bad):
-            break
-        if inside(mid):
-            good = mid
-        else:
-            bad = mid
-    return good
-
-
-def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float) -> float:
-    """A root of ``f`` on [lo, hi]: regula falsi with the Illinois fix, safeguarded by bisection.
-
-    The distance can be flat over part of the bracket (pushing along the stop's own first arc
-    changes nothing), where regula falsi alone crawls; a bisection step follows any step that
-    failed to halve the bracket. The tolerance follows the scale of the problem, but never
-    exceeds _END_TOL of the positions ``p_scale``: with vmax high against amax**2/jmax f(hi)
-    is huge, and a tolerance taken from it alone ended short moves short.
-    """
-    f_lo, f_hi = f(lo), f(hi)
-    tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), _END_TOL * max(p_scale, abs(f_lo)))
-    if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
-        return lo if abs(f_lo) <= abs(f_hi) else hi
-    side = 0
-    bisect = False
-    x = lo
-    for _ in range(_ROOT_ITERATIONS):
-        width = hi - lo
-        x = 0.5 * (lo + hi) if bisect else (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
-        if not lo < x < hi:
-            x = 0.5 * (lo + hi)
-        f_x = f(x)
-        if abs(f_x) <= tol:
-            return x
-        if (f_x < 0.0) == (f_lo < 0.0):
-            lo, f_lo = x, f_x
-            if side == -1:
-                f_hi *= 0.5
-            side = -1
-        else:
-            hi, f_hi = x, f_x
-            if side == 1:
-                f_lo *= 0.5
-            side = 1
-        if hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
-            break
-        bisect = hi - lo > 0.5 * width and not bisect
-    return x
-
-
-def _solver(start: State, target: float, limits: Limits, v_end: float = 0.0,
-            a_end: float = 0.0) -> tuple[_Normalized, _MoveSolver]:  # fmt: skip
-    n = _normalized(start, limits, a_end)
-    d = (target - start.p) / n.p
-    if not math.isfinite(d):
-        raise PlanningError(f"target {target!r} is too far from {start.p!r} for these limits")
-    p_scale = max(abs(start.p), abs(target)) / n.p
-    return n, _MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax, p_scale,
-                          v_end / n.v, a_end / n.a)  # fmt: skip
-
-
-def _normalized(start: State, limits: Limits, a_end: float = 0.0) -> _Normalized:
-    """The planner's units for ``limits`` (an acceleration limit that cannot bind brought
-    down, see ``reachable``); refuses a start state far beyond them."""
-    if abs(start.a) > _MAX_START_RATIO * max(limits.amax, limits.decel):
-        raise PlanningError(f"start acceleration {start.a!r} is far beyond amax {limits.amax!r}")
-    limits = reachable(limits, start, a_end)
-    n = _Normalized(limits)
-    if abs(start.v) > _MAX_START_RATIO * max(limits.vmax, n.v):
-        raise PlanningError(f"start velocity {start.v!r} is far beyond vmax {limits.vmax!r}")
-    return n
-
-
-def reachable(limits: Limits, start: State, a_end: float = 0.0) -> Limits:
-    """``limits`` with amax or dmax far above any acceleration a plan from ``start`` (to a
-    target acceleration ``a_end``) can reach ("no limit", say 1e12) brought down to a bound
-    it never passes: the same plan, in numbers the planner can use. A transition's peak
-    acceleration is at most sqrt(jmax * dv + max(a0, a_end)**2), dv at most |v0| + vmax
-    (+ a0**2 / 2 jmax); the bound doubles that.
-
-    >>> reachable(Limits(vmax=1.0, amax=1e12, jmax=1.0), State()).amax
-    4.0
-    """
-    a0 = max(abs(start.a), abs(a_end))
-    span = limits.vmax + max(abs(start.v), limits.vmax)
-    bound = 2.0 * (math.sqrt(limits.jmax * span) + a0)
-    if limits.amax <= bound and limits.decel <= bound:
-        return limits
-    return replace(limits, amax=min(limits.amax, bound), dmax=min(limits.decel, bound))
-
-
-def _bounded(traj: Trajectory) -> Trajectory:
+def bounded(traj: Trajectory) -> Trajectory:
     """``traj`` if its duration is one a machine can run (see MAX_DURATION_S)."""
     if not traj.duration <= MAX_DURATION_S:  # also NaN
         raise PlanningError(
@@ -566,10 +60,10 @@ def _bounded(traj: Trajectory) -> Trajectory:
     return traj
 
 
-def _move_pieces(start: State, target: float, limits: Limits, v_end: float = 0.0,
-                 a_end: float = 0.0) -> tuple[_Normalized, Pieces]:  # fmt: skip
+def move_pieces(start: State, target: float, limits: Limits, v_end: float = 0.0,
+                 a_end: float = 0.0) -> tuple[Normalized, Pieces]:  # fmt: skip
     """The least-time move's pieces in user units, and the units it was planned in."""
-    n, solver = _solver(start, target, limits, v_end, a_end)
+    n, solver = solver_for(start, target, limits, v_end, a_end)
     return n, n.to_user(solver.solve())
 
 
@@ -620,9 +114,9 @@ def plan_move(start: object, target: object, limits: object, target_velocity: ob
         if not 0.0 <= wanted <= MAX_DURATION_S:
             raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
     return _plan_move(
-        _check_state(start),
+        check_state(start),
         check_number("target", target),
-        _check_limits(limits),
+        check_limits(limits),
         check_number("target_velocity", target_velocity),
         check_number("target_acceleration", target_acceleration),
         wanted,
@@ -635,13 +129,13 @@ def _plan_move(start: State, target: float, limits: Limits, v_end: float, a_end:
     if target == start.p and start.v == v_end == 0.0 and start.a == a_end == 0.0:
         traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0)
     else:
-        n, pieces = _move_pieces(start, target, limits, v_end, a_end)
-        traj = _bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
+        n, pieces = move_pieces(start, target, limits, v_end, a_end)
+        traj = bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
                                    end_v=v_end, a_scale=n.a, end_a=a_end,
                                    holds=n.holds))  # fmt: skip
     if wanted is None or wanted <= traj.duration:
         return traj
-    return _stretched(start, target, limits, wanted, v_end, a_end)
+    return stretched(start, target, limits, wanted, v_end, a_end)
 
 
 def plan_velocity(start: object, velocity: object, limits: object) -> Trajectory:
@@ -651,16 +145,16 @@ def plan_velocity(start: object, velocity: object, limits: object) -> Trajectory
     >>> round(traj.duration, 6), traj.at(10.0)[1]
     (2.0, 1.0)
     """
-    return _plan_velocity(_check_state(start), check_number("velocity", velocity),
-                          _check_limits(limits))  # fmt: skip
+    return _plan_velocity(check_state(start), check_number("velocity", velocity),
+                          check_limits(limits))  # fmt: skip
 
 
 def _plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
     if abs(velocity) > limits.vmax:
         raise PlanningError(f"velocity {velocity!r} exceeds vmax {limits.vmax!r}")
-    n = _normalized(start, limits)
+    n = normalized(start, limits)
     pieces = transition(start.v / n.v, start.a / n.a, velocity / n.v, 1.0, 1.0, n.dmax)
-    return _bounded(
+    return bounded(
         Trajectory(
             (start.p, start.v, start.a),
             n.to_user(pieces),
@@ -671,7 +165,7 @@ def _plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
     )
 
 
-def _stretched(start: State, target: float, limits: Limits, total_s: float,
+def stretched(start: State, target: float, limits: Limits, total_s: float,
                v_end: float = 0.0, a_end: float = 0.0) -> Trajectory:  # fmt: skip
     """A move to ``target`` that takes ``total_s`` (>= its least time), by a slower cruise.
 
@@ -683,7 +177,7 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
     back, which takes far longer), it takes the least time above ``total_s`` that one can
     (``_next_feasible``), as Ruckig does.
     """
-    n, solver = _solver(start, target, limits, v_end, a_end)
+    n, solver = solver_for(start, target, limits, v_end, a_end)
     origin = (start.p, start.v, start.a)
     want = total_s / n.t
     best = _by_cruise(solver, want)
@@ -699,11 +193,11 @@ def _stretched(start: State, target: float, limits: Limits, total_s: float,
         else:
             best = solver.solve()
             best.append((want - duration(best), 0.0))
-    return _bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a,
+    return bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a,
                                end_a=a_end, holds=n.holds))  # fmt: skip
 
 
-def _by_cruise(solver: _MoveSolver, want: float) -> Pieces | None:
+def _by_cruise(solver: MoveSolver, want: float) -> Pieces | None:
     """The cruise form that takes exactly ``want`` (normalized), or None: toward the target
     first; arriving moving, a cruise the other way (out and back) may be the one."""
     sign = solver.direction()
@@ -746,7 +240,7 @@ def _slowed(start: State, target: float, limits: Limits, total_s: float, v_end: 
             slow = plan(lowering, lo)
         if slow is None or slow.duration < total_s:
             continue
-        for _ in range(_ROOT_ITERATIONS):
+        for _ in range(ROOT_ITERATIONS):
             if abs(slow.duration - total_s) <= 1e-10 * total_s or hi - lo <= 4e-16 * hi:
                 break
             mid = 0.5 * (lo + hi)
@@ -762,7 +256,7 @@ def _slowed(start: State, target: float, limits: Limits, total_s: float, v_end: 
     return None
 
 
-def _next_feasible(solver: _MoveSolver, want: float) -> Pieces | None:
+def _next_feasible(solver: MoveSolver, want: float) -> Pieces | None:
     """The quickest cruise form (either way) that takes at least ``want`` (normalized,
     brake included), or None. Over each interval of speeds that can cruise the time is
     continuous, so the least above ``want`` that is not exactly it is at an interval's end
@@ -779,7 +273,7 @@ def _next_feasible(solver: _MoveSolver, want: float) -> Pieces | None:
     return solver.cruise_move(min(slower)[1], rounding=True)
 
 
-def _cruising_speeds(solver: _MoveSolver, sign: float) -> list[tuple[float, bool]]:
+def _cruising_speeds(solver: MoveSolver, sign: float) -> list[tuple[float, bool]]:
     """Speeds (> 0, from vmax down over 12 decades, and the start's and the end's own) at
     which ``solver``'s cruise form in direction ``sign`` can be (cruise >= 0), each with
     whether it ends an interval of such speeds: vmax, or where the cruise is 0 (found by
@@ -788,7 +282,7 @@ def _cruising_speeds(solver: _MoveSolver, sign: float) -> list[tuple[float, bool
     def fits(speed: float) -> bool:
         return solver.cruise_length(sign * speed) >= 0.0
 
-    scan = [solver.vmax * 10.0 ** (-12.0 * k / _LANDING_SCAN) for k in range(_LANDING_SCAN + 1)]
+    scan = [solver.vmax * 10.0 ** (-12.0 * k / LANDING_SCAN) for k in range(LANDING_SCAN + 1)]
     # Near the start's and the end's own speeds the transitions are short: the speeds that
     # can cruise may be only a narrow window around them, between two scanned speeds.
     own = (solver.v, stop_velocity(solver.v, solver.a, 1.0), solver.v_end)
@@ -798,13 +292,13 @@ def _cruising_speeds(solver: _MoveSolver, sign: float) -> list[tuple[float, bool
     out = [(scan[0], True)] if scanned[0][1] else []
     for (u_a, fit_a), (u_b, fit_b) in itertools.pairwise(scanned):
         if fit_a != fit_b:
-            out.append((_edge(fits, *((u_a, u_b) if fit_a else (u_b, u_a))), True))
+            out.append((bisect_edge(fits, *((u_a, u_b) if fit_a else (u_b, u_a))), True))
         if fit_b:
             out.append((u_b, False))
     return out
 
 
-def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None:
+def _cruise_speed(solver: MoveSolver, sign: float, want: float) -> float | None:
     """The cruise speed (> 0, in direction ``sign``) at which ``solver``'s cruise form takes
     ``want``, or None if none does. Mostly the time falls as the speed rises: halve the speed
     from vmax until the move is slow enough, then solve between the two. Arriving moving it
@@ -830,164 +324,13 @@ def _cruise_speed(solver: _MoveSolver, sign: float, want: float) -> float | None
         while miss(lo)[0] < 0.0 and lo >= 1e-12 * solver.vmax:
             hi, lo = lo, 0.5 * lo
         if lo >= 1e-12 * solver.vmax:
-            speed = _solve_bracketed(miss, lo, hi, 1e-13 * want, lo, below_at_lo=False)
+            speed = solve_bracketed(miss, lo, hi, 1e-13 * want, lo, below_at_lo=False)
             if fits(speed):
                 return speed
     scanned = [(u, miss(u)[0]) for u, _ in _cruising_speeds(solver, sign)]
     for (u_hi, f_a), (u_lo, f_b) in itertools.pairwise(scanned):
         if (f_a < 0.0) != (f_b < 0.0):
-            speed = _solve_bracketed(miss, u_lo, u_hi, 1e-13 * want, u_lo, below_at_lo=f_b < 0.0)
+            speed = solve_bracketed(miss, u_lo, u_hi, 1e-13 * want, u_lo, below_at_lo=f_b < 0.0)
             if fits(speed):
                 return speed
     return None
-
-
-def _solve_bracketed(
-    miss: Callable[[float], tuple[float, float]],
-    lo: float,
-    hi: float,
-    tol: float,
-    start: float,
-    below_at_lo: bool,
-) -> float:
-    """A root of ``miss`` (value, slope) between ``lo`` and ``hi``, where its value changes
-    sign (``below_at_lo``: it is below 0 at ``lo``), from ``start``: Newton's method kept
-    inside the shrinking bracket, bisection where it would leave it or the slope is no
-    help (0 or infinite)."""
-    speed = start
-    for _ in range(_ROOT_ITERATIONS):
-        f, slope = miss(speed)
-        if abs(f) <= tol:
-            break
-        if (f < 0.0) == below_at_lo:
-            lo = speed
-        else:
-            hi = speed
-        if hi - lo <= 4e-16 * hi:
-            break
-        if slope == 0.0 or math.isinf(slope):
-            speed = 0.5 * (lo + hi)
-            continue
-        step = speed - f / slope
-        if abs(step - speed) <= 4e-16 * speed:
-            break  # rounding: what is left is below what the values can say
-        speed = step if lo < step < hi else 0.5 * (lo + hi)
-    return speed
-
-
-SYNC_MODES = ("phase", "time")
-
-
-# Start velocities and accelerations along the line to within this (relative): a replan
-# from a state on a straight-line move is on it to rounding.
-_ON_LINE = 1e-12
-
-
-def sync_mode(starts: Sequence[State], sync: object = "phase",
-              targets: Sequence[float] | None = None) -> str:  # fmt: skip
-    """The synchronization ``plan_sync`` gives these starts: "phase" (one normalized profile,
-    a straight line) needs every axis at rest, or (given the ``targets``) moving along the
-    line to them; otherwise "time" (each axis its own profile, all arriving together)."""
-    if _check_sync(sync) != "phase":
-        return "time"
-    states = [_check_state(s) for s in starts]
-    if targets is not None and len(targets) == len(states):
-        return "phase" if _phase_start(states, list(targets)) is not None else "time"
-    return "phase" if all(s.v == 0.0 and s.a == 0.0 for s in states) else "time"
-
-
-def _check_sync(sync: object) -> str:
-    if not isinstance(sync, str) or sync not in SYNC_MODES:
-        raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)}, got {sync!r}")
-    return sync
-
-
-def _phase_start(states: list[State], targets: list[float]) -> tuple[float, float] | None:
-    """The normalized profile's start (u_v, u_a), or None if phase synchronization cannot
-    be: at rest (0, 0); moving along the line to the targets, v_i = d_i u_v and
-    a_i = d_i u_a with d_i = target_i - p_i (an axis that does not move stands still)."""
-    if all(s.v == 0.0 and s.a == 0.0 for s in states):
-        return 0.0, 0.0
-    d = [t - s.p for s, t in zip(states, targets, strict=True)]
-    lead = max(range(len(d)), key=lambda i: abs(d[i]))
-    if d[lead] == 0.0:
-        return None
-    u_v, u_a = states[lead].v / d[lead], states[lead].a / d[lead]
-    v_scale = max(abs(s.v) for s in states)
-    a_scale = max(abs(s.a) for s in states)
-    for s, di, target in zip(states, d, targets, strict=True):
-        # d_i carries the rounding of the positions it is the difference of.
-        rounding = _POSITION_ULPS * 2.0**-52 * max(abs(s.p), abs(target), abs(di))
-        if (abs(s.v - di * u_v) > _ON_LINE * v_scale + rounding * abs(u_v)
-                or abs(s.a - di * u_a) > _ON_LINE * a_scale + rounding * abs(u_a)):  # fmt: skip
-            return None
-    return u_v, u_a
-
-
-def plan_sync(
-    starts: Sequence[State],
-    targets: Sequence[float],
-    limits: Limits | Sequence[Limits],
-    sync: object = "phase",
-) -> list[Trajectory]:
-    """Moves for several axes that start together and arrive together at the earliest time.
-
-    ``limits`` is one Limits for all axes or one per axis; each axis keeps its own.
-    ``sync="phase"`` (from rest, or moving along the line to the targets): every axis
-    follows one normalized profile, so the path is the straight segment from start to
-    target; ``"time"`` (and phase from a start moving off the line, see ``sync_mode``): the
-    faster axes are stretched by a slower cruise.
-
-    >>> lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
-    >>> x, y = plan_sync([State(0.0), State(0.0)], [3.0, 4.0], lim)
-    >>> [round(p / x.at(1.0)[0], 9) for p in (x.at(1.0)[0], y.at(1.0)[0])]
-    [1.0, 1.333333333]
-    """
-    if len(starts) != len(targets):
-        raise PlanningError(f"{len(starts)} start states but {len(targets)} targets")
-    per_axis = [limits] * len(starts) if isinstance(limits, Limits) else list(limits)
-    if len(per_axis) != len(starts):
-        raise PlanningError(f"{len(starts)} axes but {len(per_axis)} limits")
-    states = [_check_state(s) for s in starts]
-    ends = [check_number("target", t) for t in targets]
-    _check_sync(sync)
-    start = _phase_start(states, ends) if sync == "phase" else None
-    if start is not None:
-        return _phase_sync(states, ends, [_check_limits(lim) for lim in per_axis], start)
-    fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
-    total_s = max((t.duration for t in fastest), default=0.0)
-    result = []
-    for traj, s, t, lim in zip(fastest, states, ends, per_axis, strict=True):
-        if traj.duration >= total_s * (1.0 - 1e-12):
-            result.append(traj)
-        else:
-            result.append(_stretched(s, t, lim, total_s))
-    return result
-
-
-def _phase_sync(
-    starts: list[State], targets: list[float], limits: list[Limits], u_start: tuple[float, float]
-) -> list[Trajectory]:
-    """Straight-line moves: axis i at p_i + d_i u(t), with u going from 0 to 1 under the
-    tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
-    for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
-    along the line: ``u_start``, see ``_phase_start``)."""
-    d = [t - s.p for s, t in zip(starts, targets, strict=True)]
-    moving = [(abs(di), lim) for di, lim in zip(d, limits, strict=True) if di != 0.0]
-    if not moving:
-        return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
-    u_limits = Limits(**{name: min(getattr(lim, "decel" if name == "dmax" else name) / m
-                                   for m, lim in moving) for name in LIMIT_NAMES})  # fmt: skip
-    _, pieces = _move_pieces(State(0.0, *u_start), 1.0, u_limits)
-    return [
-        _bounded(
-            Trajectory(
-                (s.p, s.v, s.a),
-                [(t, j * di) for t, j in pieces],
-                end_p=target,
-                end_v=0.0,
-                a_scale=reachable(lim, s).amax,
-            )
-        )
-        for s, target, di, lim in zip(starts, targets, d, limits, strict=True)
-    ]

@@ -1,0 +1,137 @@
+"""Multi-axis synchronization: every axis starts together and arrives together, each within
+its own limits; phase-synchronized (one normalized profile, a straight path) where the start
+allows, else time-synchronized (each axis stretched to the slowest).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from controller.trajectory.planner import (
+    bounded,
+    check_limits,
+    check_state,
+    move_pieces,
+    plan_move,
+    stretched,
+)
+from controller.trajectory.profile import Trajectory
+from controller.trajectory.solver import POSITION_ULPS, reachable
+from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State, check_number
+
+SYNC_MODES = ("phase", "time")
+
+
+# Start velocities and accelerations along the line to within this (relative): a replan
+# from a state on a straight-line move is on it to rounding.
+_ON_LINE = 1e-12
+
+
+def sync_mode(starts: Sequence[State], sync: object = "phase",
+              targets: Sequence[float] | None = None) -> str:  # fmt: skip
+    """The synchronization ``plan_sync`` gives these starts: "phase" (one normalized profile,
+    a straight line) needs every axis at rest, or (given the ``targets``) moving along the
+    line to them; otherwise "time" (each axis its own profile, all arriving together)."""
+    if _check_sync(sync) != "phase":
+        return "time"
+    states = [check_state(s) for s in starts]
+    if targets is not None and len(targets) == len(states):
+        return "phase" if _phase_start(states, list(targets)) is not None else "time"
+    return "phase" if all(s.v == 0.0 and s.a == 0.0 for s in states) else "time"
+
+
+def _check_sync(sync: object) -> str:
+    if not isinstance(sync, str) or sync not in SYNC_MODES:
+        raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)}, got {sync!r}")
+    return sync
+
+
+def _phase_start(states: list[State], targets: list[float]) -> tuple[float, float] | None:
+    """The normalized profile's start (u_v, u_a), or None if phase synchronization cannot
+    be: at rest (0, 0); moving along the line to the targets, v_i = d_i u_v and
+    a_i = d_i u_a with d_i = target_i - p_i (an axis that does not move stands still)."""
+    if all(s.v == 0.0 and s.a == 0.0 for s in states):
+        return 0.0, 0.0
+    d = [t - s.p for s, t in zip(states, targets, strict=True)]
+    lead = max(range(len(d)), key=lambda i: abs(d[i]))
+    if d[lead] == 0.0:
+        return None
+    u_v, u_a = states[lead].v / d[lead], states[lead].a / d[lead]
+    v_scale = max(abs(s.v) for s in states)
+    a_scale = max(abs(s.a) for s in states)
+    for s, di, target in zip(states, d, targets, strict=True):
+        # d_i carries the rounding of the positions it is the difference of.
+        rounding = POSITION_ULPS * 2.0**-52 * max(abs(s.p), abs(target), abs(di))
+        if (abs(s.v - di * u_v) > _ON_LINE * v_scale + rounding * abs(u_v)
+                or abs(s.a - di * u_a) > _ON_LINE * a_scale + rounding * abs(u_a)):  # fmt: skip
+            return None
+    return u_v, u_a
+
+
+def plan_sync(
+    starts: Sequence[State],
+    targets: Sequence[float],
+    limits: Limits | Sequence[Limits],
+    sync: object = "phase",
+) -> list[Trajectory]:
+    """Moves for several axes that start together and arrive together at the earliest time.
+
+    ``limits`` is one Limits for all axes or one per axis; each axis keeps its own.
+    ``sync="phase"`` (from rest, or moving along the line to the targets): every axis
+    follows one normalized profile, so the path is the straight segment from start to
+    target; ``"time"`` (and phase from a start moving off the line, see ``sync_mode``): the
+    faster axes are stretched by a slower cruise.
+
+    >>> lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
+    >>> x, y = plan_sync([State(0.0), State(0.0)], [3.0, 4.0], lim)
+    >>> [round(p / x.at(1.0)[0], 9) for p in (x.at(1.0)[0], y.at(1.0)[0])]
+    [1.0, 1.333333333]
+    """
+    if len(starts) != len(targets):
+        raise PlanningError(f"{len(starts)} start states but {len(targets)} targets")
+    per_axis = [limits] * len(starts) if isinstance(limits, Limits) else list(limits)
+    if len(per_axis) != len(starts):
+        raise PlanningError(f"{len(starts)} axes but {len(per_axis)} limits")
+    states = [check_state(s) for s in starts]
+    ends = [check_number("target", t) for t in targets]
+    _check_sync(sync)
+    start = _phase_start(states, ends) if sync == "phase" else None
+    if start is not None:
+        return _phase_sync(states, ends, [check_limits(lim) for lim in per_axis], start)
+    fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
+    total_s = max((t.duration for t in fastest), default=0.0)
+    result = []
+    for traj, s, t, lim in zip(fastest, states, ends, per_axis, strict=True):
+        if traj.duration >= total_s * (1.0 - 1e-12):
+            result.append(traj)
+        else:
+            result.append(stretched(s, t, lim, total_s))
+    return result
+
+
+def _phase_sync(
+    starts: list[State], targets: list[float], limits: list[Limits], u_start: tuple[float, float]
+) -> list[Trajectory]:
+    """Straight-line moves: axis i at p_i + d_i u(t), with u going from 0 to 1 under the
+    tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
+    for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
+    along the line: ``u_start``, see ``_phase_start``)."""
+    d = [t - s.p for s, t in zip(starts, targets, strict=True)]
+    moving = [(abs(di), lim) for di, lim in zip(d, limits, strict=True) if di != 0.0]
+    if not moving:
+        return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
+    u_limits = Limits(**{name: min(getattr(lim, "decel" if name == "dmax" else name) / m
+                                   for m, lim in moving) for name in LIMIT_NAMES})  # fmt: skip
+    _, pieces = move_pieces(State(0.0, *u_start), 1.0, u_limits)
+    return [
+        bounded(
+            Trajectory(
+                (s.p, s.v, s.a),
+                [(t, j * di) for t, j in pieces],
+                end_p=target,
+                end_v=0.0,
+                a_scale=reachable(lim, s).amax,
+            )
+        )
+        for s, target, di, lim in zip(starts, targets, d, limits, strict=True)
+    ]
