@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import replace
+from typing import NamedTuple
 
 from controller.trajectory.profile import Trajectory
 from controller.trajectory.shapes import (
@@ -264,16 +265,25 @@ def _next_feasible(solver: MoveSolver, want: float) -> Pieces | None:
     after_brake = want - duration(solver.brake)
     took = []
     for s in (1.0, -1.0):
-        for speed, edge in _cruising_speeds(solver, s):
-            if edge:
-                took.append((solver.cruise_time(s * speed)[0], s * speed))
+        for c in _cruising_speeds(solver, s):
+            if c.ends_interval:
+                took.append((solver.cruise_time(s * c.speed)[0], s * c.speed))
     slower = [(t, vp) for t, vp in took if t >= after_brake]
     if not slower:
         return None
     return solver.cruise_move(min(slower)[1], rounding=True)
 
 
-def _cruising_speeds(solver: MoveSolver, sign: float) -> list[tuple[float, bool]]:
+class CruiseSpeed(NamedTuple):
+    """A speed at which a move's cruise form can cruise (cruise length >= 0). The speeds that
+    can form intervals; where one ends (``ends_interval``) the move's time jumps, and the
+    durations between are blocked: no move of this form takes them."""
+
+    speed: float  # > 0, normalized
+    ends_interval: bool
+
+
+def _cruising_speeds(solver: MoveSolver, sign: float) -> list[CruiseSpeed]:
     """Speeds (> 0, from vmax down over 12 decades, and the start's and the end's own) at
     which ``solver``'s cruise form in direction ``sign`` can be (cruise >= 0), each with
     whether it ends an interval of such speeds: vmax, or where the cruise is 0 (found by
@@ -289,12 +299,13 @@ def _cruising_speeds(solver: MoveSolver, sign: float) -> list[tuple[float, bool]
     scan += [sign * v for v in own if 0.0 < sign * v < solver.vmax]
     scan.sort(reverse=True)
     scanned = [(u, fits(u)) for u in scan]
-    out = [(scan[0], True)] if scanned[0][1] else []
+    out = [CruiseSpeed(scan[0], True)] if scanned[0][1] else []
     for (u_a, fit_a), (u_b, fit_b) in itertools.pairwise(scanned):
         if fit_a != fit_b:
-            out.append((bisect_edge(fits, *((u_a, u_b) if fit_a else (u_b, u_a))), True))
+            out.append(CruiseSpeed(bisect_edge(fits, *((u_a, u_b) if fit_a else (u_b, u_a))),
+                                   True))  # fmt: skip
         if fit_b:
-            out.append((u_b, False))
+            out.append(CruiseSpeed(u_b, False))
     return out
 
 
@@ -327,7 +338,7 @@ def _cruise_speed(solver: MoveSolver, sign: float, want: float) -> float | None:
             speed = solve_bracketed(miss, lo, hi, 1e-13 * want, lo, below_at_lo=False)
             if fits(speed):
                 return speed
-    scanned = [(u, miss(u)[0]) for u, _ in _cruising_speeds(solver, sign)]
+    scanned = [(c.speed, miss(c.speed)[0]) for c in _cruising_speeds(solver, sign)]
     for (u_hi, f_a), (u_lo, f_b) in itertools.pairwise(scanned):
         if (f_a < 0.0) != (f_b < 0.0):
             speed = solve_bracketed(miss, u_lo, u_hi, 1e-13 * want, u_lo, below_at_lo=f_b < 0.0)
