@@ -404,7 +404,8 @@ class Axis:
     # -- faults ----------------------------------------------------------------------------------
 
     def _record(self, fault: Fault) -> None:
-        log.warning("axis %s: %s", self.name, fault.message)
+        # The command it ends reports it too (``extra``: the CLI prints it only there).
+        log.warning("axis %s: %s", self.name, fault.message, extra={"fault": True})
         self.ledger.count_fault()
         self.faults.append(fault)
         del self.faults[:-16]
@@ -628,6 +629,13 @@ class Axis:
 
     def _home(self, seq: int, method: int) -> Generator[None, None, None]:
         h = self.cfg.homing
+        methods = yield from self.drive.homing_methods()
+        if methods is not None and method not in methods:  # refused: nothing changed
+            self.state = AxisState.READY
+            self.refuse(seq, f"homing method {method} is not one the drive of axis "
+                        f"{self.name} has (it lists {', '.join(map(str, methods))}); "
+                        "nothing moved")  # fmt: skip
+            return
         self._enabled_ns = None  # the drive moves by itself: the setpoint tracks it
         self.traj = None
         self.homed = False

@@ -14,6 +14,7 @@ from typing import Any
 
 from controller.drive import registry
 from controller.drive.registry import DEFAULT_PROFILE
+from controller.schema import keys, setting
 from controller.trajectory import LIMIT_NAMES, Limits, PlanningError
 from controller.validate import ConfigError
 from controller.validate import boolean as _boolean
@@ -28,18 +29,41 @@ COUNTS_PER_UNIT_RANGE = (1e-6, 1e12)  # beyond these a count means nothing a dri
 
 @dataclass(frozen=True)
 class BusConfig:
-    interface: str = "virtual"
-    channel: str = "motion0"
-    bitrate: int = 1_000_000
-    master_node_id: int = 127  # the controller's own node id: its heartbeat is 0x700 + this
-    master_heartbeat_ms: int = 100  # its heartbeat period; drives watch it (0x1016)
+    interface: str = setting(
+        "virtual",
+        "python-can interface: `virtual` (the embedded "
+        "simulator), `socketcan`, `pcan`, `kvaser`, ...",
+    )
+    channel: str = setting(
+        "motion0",
+        "the bus's channel: `can0` for socketcan; any name for "
+        "virtual (commands on the same name share a bus)",
+    )
+    bitrate: int = setting(1_000_000, "the bus's bit rate (not used by `virtual`)", "bit/s")
+    master_node_id: int = setting(
+        127,
+        "the controller's own node id: its heartbeat is 0x700 + this, and drives watch it (0x1016)",
+    )
+    master_heartbeat_ms: int = setting(
+        100, "the controller's heartbeat period; a drive declares it lost after 3 periods", "ms"
+    )
 
 
 @dataclass(frozen=True)
 class LoopConfig:
-    period_ms: float = 2.0
-    realtime: str = "auto"  # "auto" | "on" | "off"
-    tpdo2_every: int = 1  # the drive sends TPDO2 every N SYNCs
+    period_ms: float = setting(
+        2.0,
+        "the control period: one SYNC and one setpoint per axis "
+        "each; 0.25..100, and 0x60C2 must hold it (1..255 times a "
+        "power of ten seconds)",
+        "ms",
+    )
+    realtime: str = setting(
+        "auto", "`SCHED_FIFO` for the loop thread: `auto` (where permitted), `on` (required), `off`"
+    )
+    tpdo2_every: int = setting(
+        1, "the drive sends TPDO2 (velocity, following error) every N SYNCs (0x1801:02)"
+    )
 
     @property
     def period_ns(self) -> int:
@@ -48,48 +72,86 @@ class LoopConfig:
 
 @dataclass(frozen=True)
 class ServiceConfig:
-    socket: str = "/run/motiond/motiond.sock"
-    allowed_groups: tuple[str, ...] = ("motion",)
-    trace_max_bytes: int = 50_000_000  # `motiond --trace` rotates its file at this size
-    enable_at_start: bool = False  # motiond enables the drives once up (else: `motion enable`)
+    socket: str = setting(
+        "/run/motiond/motiond.sock", "motiond's Unix socket (the CLI finds motiond here)"
+    )
+    allowed_groups: tuple[str, ...] = setting(
+        ("motion",), "groups whose members may connect (root and motiond's own user always may)"
+    )
+    trace_max_bytes: int = setting(
+        50_000_000, "`motiond --trace` rotates its file at this size", "bytes"
+    )
+    enable_at_start: bool = setting(
+        False, "motiond enables the drives once they answer (else `motion enable` does)"
+    )
 
 
 @dataclass(frozen=True)
 class HomingConfig:
     """CiA 402 homing (mode 6) of one axis: the drive's own search, in user units."""
 
-    method: int = 37  # 37: the current position is home (no motion)
-    speed_search: float = 10.0  # units/s, looking for the switch (0x6099:01)
-    speed_zero: float = 1.0  # units/s, for the edge or the index pulse (0x6099:02)
-    acceleration: float = 100.0  # units/s^2 (0x609A)
-    offset: float = 0.0  # the position of home, units (0x607C)
-    timeout_s: float = 60.0
-    sequence: int = 0  # `motion home`: lower numbers first, equal ones together
+    method: int = setting(
+        37,
+        "the drive's homing method (CiA 402: 1..37, negative: the "
+        "vendor's); 37: where it stands is home, no motion",
+    )
+    speed_search: float = setting(10.0, "speed looking for the switch (0x6099:01)", "unit/s")
+    speed_zero: float = setting(1.0, "speed for the edge or the index pulse (0x6099:02)", "unit/s")
+    acceleration: float = setting(100.0, "homing acceleration (0x609A)", "unit/s^2")
+    offset: float = setting(0.0, "the position home reads once homed (0x607C)", "unit")
+    timeout_s: float = setting(60.0, "a homing not done by then is stopped: a fault", "s")
+    sequence: int = setting(0, "`motion home` homes lower numbers first, equal ones together")
 
 
 @dataclass(frozen=True)
 class AxisConfig:
-    name: str = "x"
+    name: str = setting(
+        "x",
+        "what commands call the axis (`--axis`, `x=10`); default x, y, "
+        "z, a, b, c, u, v, w by place",
+        shown="x, y, ...",
+    )
     node_id: int = 1  # the drive's address on the bus (its profile's settings hold it)
-    profile: str = DEFAULT_PROFILE  # the drive profile it speaks (drive/registry.py)
-    unit: str = "mm"
-    counts_per_unit: float = 1000.0
-    invert: bool = False
-    offset: float = 0.0  # user-unit position of count 0
-    vmax: float = 100.0
-    amax: float = 1000.0
-    dmax: float = 1000.0
-    jmax: float = 10000.0
-    soft_limits: tuple[float, float] = (-1000.0, 1000.0)
-    following_error: float = 1.0  # user units
-    # A move has reached its target when the drive's position stays within this of it for
-    # position_window_ms (CiA 402 0x6067 / 0x6068 semantics); None: following_error / 10.
-    position_window: float | None = None
-    position_window_ms: float = 10.0
-    settle_s: float = 2.0  # how long a move may take to settle in the window after its plan
-    heartbeat_ms: int = 100  # the drive's sign of life comes this often
-    homing: HomingConfig = field(default_factory=HomingConfig)
-    require_homing: bool = False  # moves and jogs refused until the axis is homed
+    profile: str = setting(
+        DEFAULT_PROFILE,
+        "the drive profile it speaks; its own settings are the table `[axis.<profile>]`",
+    )
+    unit: str = setting("mm", "the user unit of every position, speed and limit of the axis")
+    counts_per_unit: float = setting(
+        1000.0, "drive position counts per unit (1e-6..1e12)", "counts/unit"
+    )
+    invert: bool = setting(False, "the drive counts the other way")
+    offset: float = setting(0.0, "the position that drive count 0 reads", "unit")
+    vmax: float = setting(100.0, "velocity limit", "unit/s")
+    amax: float = setting(1000.0, "acceleration limit while speeding up", "unit/s^2")
+    dmax: float = setting(
+        1000.0, "acceleration limit while slowing down (default: amax)", "unit/s^2", shown="amax"
+    )
+    jmax: float = setting(10000.0, "jerk limit", "unit/s^3")
+    soft_limits: tuple[float, float] = setting(
+        (-1000.0, 1000.0), "[min, max]: every plan stays inside over its whole path", "unit"
+    )
+    following_error: float = setting(
+        1.0,
+        "the most the drive's position may lag the setpoints before the axis faults and stops",
+        "unit",
+    )
+    position_window: float | None = setting(
+        None,
+        "a move is there once the drive's position stays this close to the target (0x6067)",
+        "unit",
+        shown="following_error / 10",
+    )
+    position_window_ms: float = setting(10.0, "... for this long (0x6068)", "ms")
+    settle_s: float = setting(
+        2.0,
+        "how long a move may take to settle into the window after "
+        "its plan ends (then: done, but not there)",
+        "s",
+    )
+    heartbeat_ms: int = setting(100, "the drive's heartbeat period (0x1017); 3 missed: lost", "ms")
+    homing: HomingConfig = field(default_factory=HomingConfig)  # [axis.homing]
+    require_homing: bool = setting(False, "moves and jogs are refused until the axis is homed")
     # The profile's own settings ([axis.<profile>]), validated by the profile; None: its
     # defaults with this node_id.
     settings: Any = None
@@ -126,25 +188,46 @@ class AxisConfig:
 class SimulatorConfig:
     """The virtual drive's plant, in drive counts (so it serves any axis scaling)."""
 
-    enabled: bool = True
-    kp: float = 300.0  # position loop gain, 1/s
-    kv: float = 0.95  # fraction of the velocity feed-forward the drive applies
-    velocity_bandwidth_hz: float = 150.0  # velocity loop
-    accel_limit: float = 5e7  # counts/s^2 the motor can deliver (torque limit)
-    friction: float = 2.0  # viscous friction, 1/s
-    quick_stop_decel: float = 2e6  # counts/s^2, the drive's own stop ramp
-    watchdog_periods: int = 100  # SYNC periods without SYNC before the drive faults (0x8250)
-    premapped: bool = False  # boot with the DBC's PDO mapping instead of CiA 402's predefined
-    # Found as an earlier run left it (the drive was not power-cycled): mapped as the DBC
-    # maps, watching the master, operational and sending feedback, switched off.
-    left_powered: bool = False
-    drive_modes: tuple[str, ...] = ("csp", "ip")  # what its 0x6502 lists (and homing)
-    # The machine around the motor, in counts of the drive's own (power-up) frame.
-    home_switch: int = 0  # the home switch is active at and above this position
-    negative_limit: int = -1_100_000  # limit switches: active at and beyond them
-    positive_limit: int = 1_100_000
-    index_pulse_counts: int = 4096  # the encoder's index pulse every this many counts
-    homing_travel_counts: int = 2_500_000  # a search this long without its switch: error
+    enabled: bool = setting(
+        True,
+        "run a virtual drive per axis in the controller's process "
+        '(needs bus.interface = "virtual")',
+    )
+    kp: float = setting(300.0, "its position loop gain", "1/s")
+    kv: float = setting(0.95, "the fraction of the velocity feed-forward it applies")
+    velocity_bandwidth_hz: float = setting(150.0, "its velocity loop bandwidth", "Hz")
+    accel_limit: float = setting(
+        5e7, "the acceleration its motor can deliver (torque limit)", "counts/s^2"
+    )
+    friction: float = setting(2.0, "viscous friction", "1/s")
+    quick_stop_decel: float = setting(2e6, "its own quick stop ramp", "counts/s^2")
+    watchdog_periods: int = setting(
+        100, "SYNC periods without a SYNC before it faults (EMCY 0x8250)"
+    )
+    premapped: bool = setting(
+        False, "it boots with the DBC's PDO mapping instead of CiA 402's predefined one"
+    )
+    left_powered: bool = setting(
+        False,
+        "it is found as an earlier run left it: mapped, "
+        "watching the master, operational, switched off",
+    )
+    drive_modes: tuple[str, ...] = setting(
+        ("csp", "ip"), "the modes its 0x6502 lists (homing always)"
+    )
+    home_switch: int = setting(0, "its home switch is active at and above this position", "counts")
+    negative_limit: int = setting(
+        -1_100_000, "its negative limit switch (active at and below)", "counts"
+    )
+    positive_limit: int = setting(
+        1_100_000, "its positive limit switch (active at and above)", "counts"
+    )
+    index_pulse_counts: int = setting(
+        4096, "the encoder's index pulse every this many counts", "counts"
+    )
+    homing_travel_counts: int = setting(
+        2_500_000, "a homing search this long without its switch is a homing error", "counts"
+    )
 
 
 @dataclass(frozen=True)
@@ -182,8 +265,7 @@ class Config:
 def _bus(raw: Any) -> BusConfig:
     import can  # the registry of python-can's interfaces
 
-    t = _table("bus", raw, {"interface", "channel", "bitrate", "master_node_id",
-                            "master_heartbeat_ms"})  # fmt: skip
+    t = _table("bus", raw, keys(BusConfig))
     d = BusConfig()
     interface = _string("bus.interface", t.get("interface", d.interface))
     if interface not in can.interfaces.VALID_INTERFACES:
@@ -203,7 +285,7 @@ def _bus(raw: Any) -> BusConfig:
 
 
 def _loop(raw: Any) -> LoopConfig:
-    t = _table("loop", raw, {"period_ms", "realtime", "tpdo2_every"})
+    t = _table("loop", raw, keys(LoopConfig))
     d = LoopConfig()
     period = _number("loop.period_ms", t.get("period_ms", d.period_ms), positive=True)
     if not 0.25 <= period <= 100:
@@ -216,8 +298,7 @@ def _loop(raw: Any) -> LoopConfig:
 
 
 def _service(raw: Any) -> ServiceConfig:
-    t = _table("service", raw, {"socket", "allowed_groups", "trace_max_bytes",
-                                "enable_at_start"})  # fmt: skip
+    t = _table("service", raw, keys(ServiceConfig))
     d = ServiceConfig()
     groups = t.get("allowed_groups", list(d.allowed_groups))
     if not isinstance(groups, list) or not all(isinstance(g, str) and g for g in groups):
@@ -230,11 +311,7 @@ def _service(raw: Any) -> ServiceConfig:
                                   t.get("enable_at_start", d.enable_at_start)))  # fmt: skip
 
 
-_AXIS_KEYS = {
-    "name", "profile", "unit", "counts_per_unit", "invert", "offset", "vmax", "amax", "dmax",
-    "jmax", "soft_limits", "following_error", "heartbeat_ms", "homing", "require_homing",
-    "position_window", "position_window_ms", "settle_s",
-}  # fmt: skip
+_AXIS_KEYS = keys(AxisConfig) | {"homing"}
 # A CiA 402 axis's own keys, as older configs wrote them in the axis table itself: still
 # read there, into [axis.cia402] (README "Configuration"); "protocol" is "profile" now.
 _FLAT_CIA402 = {"node_id", "sdo_writes", "pdo_mapping", "expect", "eds", "mode"}
@@ -269,8 +346,15 @@ def _profile_settings(k: str, i: int, t: dict[str, Any]) -> tuple[str, Any]:
     return name, parse_settings(where, own)
 
 
+def axis_key(i: int, raw: Any) -> str:
+    """How messages name an axis's table: by the name it was given (``axis[x]``), else by its
+    place (``axis[0]``, the first ``[[axis]]``)."""
+    name = raw.get("name") if isinstance(raw, dict) else None
+    return f"axis[{name}]" if isinstance(name, str) and name else f"axis[{i}]"
+
+
 def _axis(i: int, raw: Any) -> AxisConfig:
-    k = f"axis[{i}]"
+    k = axis_key(i, raw)
     if not isinstance(raw, dict):
         raise ConfigError(f"[{k}] must be a table, got {raw!r}")
     profile_name = raw.get("profile", raw.get("protocol", DEFAULT_PROFILE))
@@ -339,7 +423,7 @@ def _axis(i: int, raw: Any) -> AxisConfig:
 def _homing(key: str, raw: Any) -> HomingConfig:
     d = HomingConfig()
     speeds = ("speed_search", "speed_zero", "acceleration", "timeout_s")
-    t = _table(key, raw, {"method", "offset", "sequence", *speeds})
+    t = _table(key, raw, keys(HomingConfig))
     method = _integer(f"{key}.method", t.get("method", d.method), -128, 127)  # its profile's
     return HomingConfig(
         method=method,
@@ -359,8 +443,7 @@ def _simulator(raw: Any) -> SimulatorConfig:
         "index_pulse_counts",
         "homing_travel_counts",
     )
-    t = _table("simulator", raw, {"enabled", "watchdog_periods", "premapped", "left_powered",
-                                  "drive_modes", *numbers, *counts})  # fmt: skip
+    t = _table("simulator", raw, keys(SimulatorConfig))
     modes = t.get("drive_modes", list(d.drive_modes))
     if (not isinstance(modes, list) or not modes
             or any(m not in ("csp", "ip") for m in modes)):  # fmt: skip
@@ -414,7 +497,7 @@ def parse(raw: dict[str, Any], source: str = "<dict>") -> Config:
             raise ConfigError(f"axis.node_id must be unique, {twice[0]!r} is used twice "
                               f"(profile {profile})")  # fmt: skip
     for i, a in enumerate(axes):  # what its drive's own wire can hold, by its profile
-        registry.axis_check(a.profile)(f"axis[{i}]", a, loop)
+        registry.axis_check(a.profile)(axis_key(i, axes_raw[i]), a, loop)
     for a in axes:
         if a.node_id == bus.master_node_id:
             raise ConfigError(

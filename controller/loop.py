@@ -38,14 +38,36 @@ class CycleStats:
         self._lateness_ns = np.zeros(HISTORY, dtype=np.int64)
         self._work_ns = np.zeros(HISTORY, dtype=np.int64)
         self._peer_ns = np.zeros(HISTORY, dtype=np.int64)
+        self._deadline_ns = np.zeros(HISTORY, dtype=np.int64)
+        self._missed_then = np.zeros(HISTORY, dtype=np.int64)
         self._cache: dict[str, tuple[tuple[str, int], dict[str, float]]] = {}
 
-    def record(self, lateness_ns: int, work_ns: int, peer_ns: int = 0) -> None:
+    def record(self, lateness_ns: int, work_ns: int, peer_ns: int = 0,
+               deadline_ns: int = 0) -> None:  # fmt: skip
         i = self.cycles % HISTORY
         self._lateness_ns[i] = lateness_ns
         self._work_ns[i] = work_ns
         self._peer_ns[i] = peer_ns
+        self._deadline_ns[i] = deadline_ns
+        self._missed_then[i] = self.missed
         self.cycles += 1
+
+    def at(self, t_ns: int) -> tuple[int, int] | None:
+        """(cycles, missed deadlines) as they stood once the cycle due at ``t_ns`` had run:
+        the figures of a command that ended then, however long ago its report is taken (None
+        if that is older than the history)."""
+        n = min(self.cycles, HISTORY)
+        first = self.cycles - n
+        lo, hi = 0, n  # the cycles first + [0, lo) were due at or before t_ns
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if self._deadline_ns[(first + mid) % HISTORY] <= t_ns:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo == 0:
+            return None if first else (0, 0)
+        return first + lo, int(self._missed_then[(first + lo - 1) % HISTORY])
 
     def _recent(self, arr: np.ndarray) -> np.ndarray:
         return arr[: min(self.cycles, HISTORY)]
@@ -178,7 +200,7 @@ class Loop:
                     late -= skipped * period
                 peer = self.cycle(deadline) or 0
                 work = clock.now_ns() - start - peer
-                stats.record(late, work, peer)
+                stats.record(late, work, peer, deadline)
                 if self._slack_wanted:  # one attribute test a cycle; the event only when asked
                     self._slack_wanted = False
                     self._slack.set()

@@ -39,8 +39,25 @@ def open_bus(cfg: Config) -> can.BusABC:
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as err:
         raise CommunicationError(
-            f"cannot open CAN bus {cfg.bus.interface}:{cfg.bus.channel}: {err}"
+            f"cannot open CAN bus {cfg.bus.interface}:{cfg.bus.channel}: {err}{_hint(cfg, err)}"
         ) from err
+
+
+def _hint(cfg: Config, err: Exception) -> str:
+    """What to do about a bus that does not open, where the cause is a known one."""
+    text = str(err)
+    if cfg.bus.interface == "socketcan" and ("Errno 97" in text or "Address family" in text):
+        return (
+            "; this kernel has no SocketCAN (load it: modprobe can can_raw; a container "
+            'or virtual machine may not have it at all: bus.interface = "virtual" runs '
+            "on the embedded simulator)"
+        )
+    if cfg.bus.interface == "socketcan" and ("No such device" in text or "Errno 19" in text):
+        return (
+            f"; there is no interface {cfg.bus.channel!r} (ip link show; bring it up: "
+            f"ip link set {cfg.bus.channel} up type can bitrate {cfg.bus.bitrate})"
+        )
+    return ""
 
 
 class Session:
@@ -201,6 +218,11 @@ class Session:
         ended = axis.ended(seq) if seq else None
         final = axis.cmd.p if ended is None else ended[1]
         end_ns = self.clock.now_ns() if ended is None else ended[2]
+        # The loop's figures while the command ran, not up to this report.
+        cycles, missed = (None if ended is None else stats.at(end_ns)) or (
+            stats.cycles,
+            stats.missed,
+        )
         half_count = 0.5 / axis.cfg.counts_per_unit
         arrival = axis.ledger.arrival(seq) if seq else None
         actual = axis.position if arrival is None or arrival[0] is None else arrival[0]
@@ -220,8 +242,8 @@ class Session:
             "position_window": axis.cfg.window,
             "ran_s": None if given_ns is None else round((end_ns - given_ns) / 1e9, 6),
             "planned_duration_s": planned_s,
-            "cycles": stats.cycles - cycles0,
-            "missed_deadlines": stats.missed - missed0,
+            "cycles": cycles - cycles0,
+            "missed_deadlines": missed - missed0,
             "lateness_us": stats.lateness_us(),
             "work_us": stats.work_us(),
             "embedded_drive_work_us": stats.peer_us(),

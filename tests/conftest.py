@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import shutil
 import tempfile
 
 import pytest
@@ -17,6 +18,15 @@ _channels = itertools.count()
 # The embedded drives keep their positions between commands in a state file (sim/state.py):
 # the suite keeps its own, fresh each run, for every command it starts.
 os.environ["MOTION_STATE_DIR"] = tempfile.mkdtemp(prefix="motion-state-")
+# The bus locks too (each test's bus has a name of its own): not one file per test left in
+# /run/lock. Both go with the run.
+os.environ["MOTION_LOCK_DIR"] = tempfile.mkdtemp(prefix="motion-locks-")
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    for name in ("MOTION_STATE_DIR", "MOTION_LOCK_DIR"):
+        if os.environ.get(name):
+            shutil.rmtree(os.environ[name], ignore_errors=True)
 
 
 def make_config(**axis: object) -> Config:

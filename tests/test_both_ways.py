@@ -54,7 +54,9 @@ def _run(config, *args: str) -> subprocess.CompletedProcess:
 def _shape(text: str) -> str:
     """The output with every number made '#': what must be the same either way (the
     embedded simulator's own first word in direct mode aside: it is not the command's)."""
-    lines = [ln for ln in text.splitlines() if not ln.startswith("virtual drives start fresh")]
+    lines = [
+        ln for ln in text.splitlines() if not ln.startswith("warning: virtual drives start fresh")
+    ]
     return re.sub(r"-?\d+(\.\d+)?(e[-+]?\d+)?", "#", "\n".join(lines))
 
 

@@ -301,6 +301,7 @@ def test_a_lock_file_left_by_root_does_not_stop_another_user() -> None:
 
     lock_dir = Path(tempfile.mkdtemp(prefix="motion-locks-"))  # nobody may reach it
     lock_dir.chmod(0o755)
+    before = os.environ.get("MOTION_LOCK_DIR")
     os.environ["MOTION_LOCK_DIR"] = str(lock_dir)
     try:
         cfg = parse({"bus": {"channel": "left-by-root"}})
@@ -313,7 +314,43 @@ def test_a_lock_file_left_by_root_does_not_stop_another_user() -> None:
 
         assert as_nobody(take) == "locked"
     finally:
-        del os.environ["MOTION_LOCK_DIR"]
+        if before is None:
+            del os.environ["MOTION_LOCK_DIR"]
+        else:
+            os.environ["MOTION_LOCK_DIR"] = before
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["plan", "60", "--csv", "{tmp}/p.csv", "--step", "1e-9"], "give --step 8e-07 or more"),
+        (["plan", "10", "--csv", "/nonexistent/x.csv"], "'/nonexistent' does not exist"),
+        (["plan", "10", "--plot", "/nonexistent/p.png"], "'/nonexistent' does not exist"),
+        (["plan", "10", "--plot", "{tmp}/p.txt"], "give a .png, .svg or .pdf file"),
+        (["plan", "10", "--csv", "{tmp}"], "is a directory"),
+        (["plan", "10", "--step", "0.1"], "give --csv FILE too"),
+        (["trace", "{tmp}/t.asc", "--plot", "/nonexistent/x.png"], "does not exist"),
+    ],
+)
+def test_outputs_that_cannot_be_written_exit_2_before_any_work(args, message, tmp_path, capsys):
+    """Checked before anything is computed or written: no half-written file, no memory
+    exhausted by one option (a 1e-9 s step over 0.8 s once asked for 24 GB)."""
+    from controller.cli.main import main
+
+    (tmp_path / "t.asc").write_text("")
+    code = main([a.replace("{tmp}", str(tmp_path)) for a in args])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.asc"]  # nothing written
+
+
+def test_plan_says_when_a_move_there_would_be_refused(capsys) -> None:
+    from controller.cli.main import main
+
+    assert main(["plan", "5000"]) == 0
+    err = capsys.readouterr().err
+    assert "outside the soft limits [-1000, 1000] of axis x" in err and "would be refused" in err
+    assert main(["plan", "500"]) == 0 and "refused" not in capsys.readouterr().err
 
 
 def test_plan_reports_the_exact_peaks() -> None:

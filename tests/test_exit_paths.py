@@ -146,7 +146,7 @@ def test_a_signal_mid_move_stops_under_control_and_leaves_the_drive_off(signum, 
         (["move", "10", "--vmax", "1e-300"], "vmax"),  # once: a move of 1e301 s
         (["move", "10", "--vmax", "1e-7"], "more than"),  # in proportion, but 1e8 s long
         (["move", "10", "--amax", "1e300"], "exceeds the limit"),
-        (["move", "10", "--jmax", "5e-324", "--amax", "1e-300"], "Limits"),
+        (["move", "10", "--jmax", "5e-324", "--amax", "1e-300"], "amax 1e-300 is outside"),
         (["jog", "1e-300"], "vmax"),
         (["jog", "1e-5"], "more than"),  # to the soft limit: 1e8 s
         (["move", "x=1", "--dmax", "1e-12"], "dmax"),
@@ -223,7 +223,7 @@ def test_the_service_refuses_hostile_limits_and_lives_on() -> None:
                                ("move", {"target": 10.0, "dmax": 1e-12}),
                                ("move", {"target": 10.0, "vmax": 5e-324}),
                                ("move", {"targets": {"x": 1.0}, "jmax": 1e-300})):  # fmt: skip
-                with pytest.raises(Exception, match="Limits") as err:
+                with pytest.raises(Exception, match=r"vmax|amax|dmax|jmax") as err:
                     c.call(op, **fields)
                 assert getattr(err.value, "exit_code", None) == 2, err.value
             status = c.call("status")["axes"][0]

@@ -1,5 +1,5 @@
-"""The fault table (README "Reliability"): one test per row, each with its reaction and its
-detection time measured cycle by cycle on simulated time, and the recovery after it."""
+"""The fault table (docs/safety.md "Reliability"): one test per row, each with its reaction
+and its detection time measured cycle by cycle on simulated time, and the recovery after it."""
 
 from __future__ import annotations
 

@@ -173,12 +173,13 @@ def test_a_method_the_drive_lacks_is_refused_before_anything_moves() -> None:
         c.call("enable")
         drive = s.sim.drives["x"]  # type: ignore[union-attr]
         before = drive.physical_position
-        assert _run_homing(s, m) == "fault"
-        message = s.axis().faults[0].message
-        assert (
-            "homing method 3 is not supported by node 1" in message and "nothing moved" in message
-        )
+        assert _run_homing(s, m) == "refused"
+        ax = s.axis()
+        assert "homing method 3 is not one the drive of axis x has" in ax.refused_why
+        assert "nothing moved" in ax.refused_why and not ax.faults
         assert drive.physical_position == before and drive.od[(0x6060, 0)].value == 8
+        assert ax.state is AxisState.READY  # not in fault: the next homing is taken
+        assert _run_homing(s, m, method=37) == "done" and ax.homed
 
 
 def test_require_homing_refuses_moves_and_jogs_until_homed() -> None:

@@ -15,9 +15,11 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_ruff() -> None:
-    r = _run("ruff", "check", "controller", "sim", "tests", "bench", "setup.py")
+    r = _run("ruff", "check", "controller", "sim", "tests", "bench", "examples", "setup.py")
     assert r.returncode == 0, r.stdout + r.stderr
-    r = _run("ruff", "format", "--check", "controller", "sim", "tests", "bench", "setup.py")
+    r = _run(
+        "ruff", "format", "--check", "controller", "sim", "tests", "bench", "examples", "setup.py"
+    )
     assert r.returncode == 0, r.stdout + r.stderr
 
 

@@ -82,3 +82,21 @@ def test_realtime_modes() -> None:
     thread.start()
     thread.join()
     assert seen[0].startswith(("realtime SCHED_FIFO", "realtime unavailable"))
+
+
+def test_the_figures_of_a_cycle_long_ago_are_as_they_stood_then() -> None:
+    """A command's report counts the cycles and missed deadlines while it ran, not up to
+    when the report is taken (a fault's report once said 1.3 s and 3,251 cycles at 2 ms)."""
+    from controller.loop import HISTORY, CycleStats
+
+    stats = CycleStats()
+    assert stats.at(5) == (0, 0)  # nothing run yet
+    period = 2_000_000
+    for k in range(HISTORY + 1000):  # the ring wraps: the first 1000 cycles are forgotten
+        if k % 100 == 99:
+            stats.missed += 1
+        stats.record(0, 0, 0, deadline_ns=(k + 1) * period)
+    assert stats.at(500 * period) is None  # older than the history
+    assert stats.at((HISTORY + 1000) * period) == (stats.cycles, stats.missed)
+    cycles, missed = stats.at(5000 * period + period // 2)  # type: ignore[misc]
+    assert cycles == 5000 and missed == 50

@@ -292,7 +292,7 @@ def _session(cfg: Config, motor_node: int = 2) -> Iterator[tuple[Session, FloatM
 def test_unknown_profile_is_refused_naming_the_known_ones() -> None:
     with pytest.raises(
         ConfigError,
-        match=r"axis\[0\]\.profile: no drive profile 'odrive' \("
+        match=r"axis\[x\]\.profile: no drive profile 'odrive' \("
         r"known: cia402",
     ):
         _config('[simulator]\nenabled = false\n[[axis]]\nname = "x"\nprofile = "odrive"\n')
@@ -300,11 +300,11 @@ def test_unknown_profile_is_refused_naming_the_known_ones() -> None:
 
 def test_a_profile_validates_its_own_settings(float_profile) -> None:
     """The float profile's table is its own: the config knows nothing of its keys."""
-    with pytest.raises(ConfigError, match=r"axis\[1\]\.float_demo\.node_id must be in 0\.\.63"):
+    with pytest.raises(ConfigError, match=r"axis\[y\]\.float_demo\.node_id must be in 0\.\.63"):
         _config('[[axis]]\nname = "x"\n' + FLOAT_AXIS.replace("node_id = 2", "node_id = 64"))
-    with pytest.raises(ConfigError, match=r"unknown key axis\[1\]\.float_demo\.turbo"):
+    with pytest.raises(ConfigError, match=r"unknown key axis\[y\]\.float_demo\.turbo"):
         _config('[[axis]]\nname = "x"\n' + FLOAT_AXIS + "turbo = true\n")
-    with pytest.raises(ConfigError, match=r"axis\[1\]\.sdo_writes .* belongs in"):
+    with pytest.raises(ConfigError, match=r"axis\[y\]\.sdo_writes .* belongs in"):
         _config(
             '[[axis]]\nname = "x"\n'
             + FLOAT_AXIS.replace("[axis.float_demo]", "sdo_writes = []\n[axis.float_demo]")

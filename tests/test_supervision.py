@@ -32,7 +32,8 @@ def test_a_silent_drive_is_not_reset_enabled_or_moved(fault: str) -> None:
     with _session(rec) as s:
         ax = s.axis()
         motor = s.sim.drives["x"]  # type: ignore[union-attr]
-        ax.move(300.0)
+        given_ns, cycles0 = s.clock.now_ns(), s.loop.stats.cycles
+        seq = ax.move(300.0)
         s.run_until(lambda: False, 0.5)
         s.sim.inject("x", fault)  # type: ignore[union-attr]
         assert s.run_until(lambda: bool(ax.faults), 1.0)
@@ -59,6 +60,10 @@ def test_a_silent_drive_is_not_reset_enabled_or_moved(fault: str) -> None:
         standing = motor.servo.position
         s.run_until(lambda: False, 1.0)
         assert motor.servo.position == pytest.approx(standing, abs=1.0)  # counts
+        # The move's report counts the cycles it ran, not those until the report was taken.
+        report = s.report(ax, 300.0, None, cycles0=cycles0, seq=seq, given_ns=given_ns)
+        assert 0.5 < report["ran_s"] < 2.0
+        assert abs(report["cycles"] * 0.002 - report["ran_s"]) <= 0.006, report
 
 
 def test_once_the_drive_answers_again_reset_recovers() -> None:

@@ -90,6 +90,33 @@ def test_a_clean_move_is_within_every_limit(tmp_path: Path, capsys) -> None:
     assert 0 < r["bus_load_percent"] < 100
 
 
+def test_a_homing_that_re_references_the_axis_is_not_motion(tmp_path: Path, capsys) -> None:
+    """Homing (mode 6) is the drive's own motion, and at its end the position jumps to the
+    home offset; neither is the setpoint stream. A move, then a homing that makes where the
+    axis stands read 7.5, then a move from there: within every limit."""
+    config, cfg = _config(tmp_path)
+    cfg = parse({**tomllib.loads(config.read_text()),
+                 "axis": [{**tomllib.loads(config.read_text())["axis"][0],
+                           "homing": {"method": 37, "offset": 7.5}}]}, str(config))  # fmt: skip
+    trace = tmp_path / "home.asc"
+    homed: list[float] = []
+
+    def act(s: Session, m: Machine) -> None:
+        c = LocalClient(s, m)
+        c.follow(m.move("x", 50.0))
+        assert c.call("home", axis="x")["axes"][0]["outcome"] == "done"
+        homed.append(s.axis("x").position)
+        c.follow(m.move("x", 20.0))
+
+    _record(cfg, trace, act)
+    assert homed[0] == pytest.approx(7.5, abs=1e-3)  # re-referenced: 42.5 mm in one step
+    code, r = _trace(trace, config, capsys=capsys)
+    assert code == 0 and r["violations"] == [], r["violations"]
+    (x,) = r["axes"]
+    assert x["setpoint_stream"]["velocity"]["max"] == pytest.approx(100.0, rel=1e-3)
+    assert x["last_position"] == pytest.approx(20.0, abs=2e-3)
+
+
 def test_an_injected_stall_is_a_following_error_at_its_time(tmp_path: Path, capsys) -> None:
     config, cfg = _config(tmp_path)
     trace = tmp_path / "stall.asc"
@@ -157,7 +184,7 @@ def test_the_text_report_and_the_plot(tmp_path: Path, capsys) -> None:
     assert "ok: within every limit" in out and "axis x (node 1)" in out
     assert "OPERATION_ENABLED" in out and "NMT start node 1" in out
     assert plot.stat().st_size > 10_000 and plot.read_bytes()[:4] == b"\x89PNG"
-    assert main(["--config", str(config), "trace", str(trace), "--plot", "x.pdf"]) == 2
+    assert main(["--config", str(config), "trace", str(trace), "--plot", "x.txt"]) == 2
 
 
 # -- hand-built traces: one fault each, at a known time ------------------------------------------

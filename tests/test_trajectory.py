@@ -743,12 +743,12 @@ def test_sync_stretches_the_faster_axes() -> None:
 
 
 BAD = [
-    (lambda: Limits(vmax=float("nan"), amax=1, jmax=1), "Limits.vmax"),
-    (lambda: Limits(vmax=1, amax=float("inf"), jmax=1), "Limits.amax"),
-    (lambda: Limits(vmax=1, amax=1, jmax=0), "Limits.jmax"),
-    (lambda: Limits(vmax=1, amax=1, jmax=1, dmax=-2), "Limits.dmax"),
-    (lambda: Limits(vmax="1", amax=1, jmax=1), "Limits.vmax"),
-    (lambda: Limits(vmax=True, amax=1, jmax=1), "Limits.vmax"),
+    (lambda: Limits(vmax=float("nan"), amax=1, jmax=1), "vmax"),
+    (lambda: Limits(vmax=1, amax=float("inf"), jmax=1), "amax"),
+    (lambda: Limits(vmax=1, amax=1, jmax=0), "jmax"),
+    (lambda: Limits(vmax=1, amax=1, jmax=1, dmax=-2), "dmax"),
+    (lambda: Limits(vmax="1", amax=1, jmax=1), "vmax"),
+    (lambda: Limits(vmax=True, amax=1, jmax=1), "vmax"),
     (lambda: State(float("nan")), "State.p"),
     (lambda: plan_move(State(), float("inf"), Limits(vmax=1, amax=1, jmax=1)), "target"),
     (lambda: plan_move(State(), None, Limits(vmax=1, amax=1, jmax=1)), "target"),
@@ -792,7 +792,7 @@ def test_hostile_limits_are_refused_or_planned_within_them(
     try:
         lim = Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax)
     except PlanningError as err:
-        assert "Limits" in str(err)
+        assert any(name in str(err) for name in ("vmax", "amax", "jmax", "dmax")), err
         return
     start = State(3.0, v_frac * vmax, a_frac * min(amax, dmax))
     v_stop = abs(stop_velocity(start.v, start.a, jmax))

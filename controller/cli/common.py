@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import sys
 from collections.abc import Iterator
 from contextlib import nullcontext
+from pathlib import Path
 from typing import Any
 
 import can
@@ -37,12 +39,34 @@ def positive_float(text: str) -> float:
     return value
 
 
+PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def output_path(option: str, path: str, suffixes: tuple[str, ...] | None = None) -> Path:
+    """``path`` for ``option`` to write, checked before any work is done: its directory
+    exists and is writable, its suffix is one of ``suffixes``; else InputError (exit 2)."""
+    out = Path(path)
+    if suffixes is not None and out.suffix.lower() not in suffixes:
+        *most, last = suffixes
+        kinds = f"{', '.join(most)} or {last}" if most else last
+        raise InputError(f"{option} {path}: give a {kinds} file")
+    where = out.parent if str(out.parent) else Path(".")
+    if not where.is_dir():
+        raise InputError(f"{option} {path}: the directory {str(where)!r} does not exist")
+    if out.is_dir():
+        raise InputError(f"{option} {path}: is a directory, not a file")
+    if not os.access(where, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
+        raise InputError(f"{option} {path}: not writable by this user")
+    return out
+
+
 def add_limit_options(parser: argparse.ArgumentParser) -> None:
-    for name, what in (("vmax", "velocity"), ("amax", "acceleration"),
-                       ("dmax", "deceleration"), ("jmax", "jerk")):  # fmt: skip
-        parser.add_argument(
-            f"--{name}", type=positive_float, help=f"max {what} (units/s^n; default: axis config)"
-        )
+    for name, what, per in (("vmax", "velocity", "/s"), ("amax", "acceleration", "/s^2"),
+                            ("dmax", "deceleration", "/s^2"),
+                            ("jmax", "jerk", "/s^3")):  # fmt: skip
+        parser.add_argument(f"--{name}", type=positive_float, metavar="V",
+                            help=f"max {what}, in the axis's unit{per} (default: the "
+                                 f"axis's {name})")  # fmt: skip
     parser.add_argument("--axis", help="axis name (default: the first axis)")
 
 
@@ -72,6 +96,7 @@ def open_trace(path: str | None):
     """A can.Logger writing every frame to ``path`` (its suffix picks the format), or none."""
     if not path:
         return nullcontext(None)
+    output_path("--trace", path)
     try:
         return can.Logger(path)
     except (ValueError, OSError) as err:

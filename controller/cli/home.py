@@ -20,7 +20,7 @@ from controller.cli.common import command_client
 from controller.cli.move import Interrupted, _signals_interrupt
 from controller.command import fault_error
 from controller.drive.cia402_settings import HOMING_METHODS
-from controller.errors import CommunicationError, DriveFault
+from controller.errors import CommunicationError, DriveFault, InputError
 
 
 def _method(text: str) -> int:
@@ -79,6 +79,8 @@ def _exit(result: dict) -> int:
     for r in result["axes"]:
         if r["outcome"] == "fault":
             raise fault_error(r["axis"], r.get("fault"), "home")
+        if r["outcome"] == "refused":
+            raise InputError(f"home axis {r['axis']}: {r.get('refused_why') or 'refused'}")
         if r["outcome"] == "timeout":
             raise CommunicationError(f"home axis {r['axis']}: no end within its timeout")
         if r["outcome"] != "done":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import signal
 import sys
@@ -50,9 +51,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Said(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"{record.levelname.lower()}: {record.getMessage()}"
+
+
+def _log_to_stderr() -> None:
+    """Warnings and errors as ``warning: ...`` lines; an axis fault is left to the error the
+    command ends with (it names the same fault: once is enough)."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Said())
+    handler.addFilter(lambda record: not getattr(record, "fault", False))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    root.setLevel(logging.WARNING)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command != "serve" and not logging.getLogger().handlers:  # motiond logs its own way
+        _log_to_stderr()
     try:
         code = args.func(args)
         sys.stdout.flush()  # here, where a reader that went away is still caught

@@ -232,7 +232,47 @@ def _run(args: argparse.Namespace, cfg: Config, names: list[str], op: str, field
             client.call(op, dry_run=True, **fields)  # refused here: nothing was written
             client.call("enable")
         given = client.call(op, **fields)
-        return _follow(client, args, unit, given)
+        _say_before(given, cfg, unit)
+        code = _follow(client, args, unit, given)
+        if code == 0 and given["kind"] == "jog" and args.for_s is None:
+            _say_at_the_soft_limit(client.call("status"), cfg, given["axis"])
+        return code
+
+
+LONG_MOVE_S = 60.0  # a move planned longer than this is said before it starts
+
+
+def _say_before(given: dict, cfg: Config, unit: str) -> None:
+    """What a person would want to know before a command runs: that it does nothing (already
+    there), or that it will take long at these limits."""
+    planned = given.get("planned_duration_s")
+    if given["kind"] == "move" and planned == 0.0:
+        where = given.get("target")
+        what = "every axis is" if where is None else f"axis {given['axis']} is"
+        shown = "" if where is None else f" {where:.6g} {unit}"
+        print(f"note: {what} already at the target{shown}: nothing to move", file=sys.stderr)
+    elif planned is not None and planned > LONG_MOVE_S:
+        print(f"note: this {given['kind']} takes {_duration_text(planned)} at these limits "
+              "(Ctrl-C stops it under control)", file=sys.stderr)  # fmt: skip
+
+
+def _duration_text(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def _say_at_the_soft_limit(status: dict, cfg: Config, name: str) -> None:
+    """A jog ends by itself only at a soft limit: say so (else it looks like it just stopped)."""
+    axis = cfg.axis(name)
+    here = next(a for a in status["axes"] if a["name"] == name)["commanded_position"]
+    lo, hi = axis.soft_limits
+    for edge, which in ((lo, "lower"), (hi, "upper")):
+        if abs(here - edge) <= 1e-6 * (hi - lo):
+            print(f"note: the jog stopped at the {which} soft limit {edge:g} {axis.unit} of "
+                  f"axis {name}", file=sys.stderr)  # fmt: skip
 
 
 def _follow(client: Any, args: argparse.Namespace, unit: str, given: dict) -> int:

@@ -5,14 +5,26 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 
 import numpy as np
 
 from controller import config as config_mod
-from controller.cli.common import add_limit_options, finite_float, limits_from, positive_float
+from controller import plans
+from controller.cli.common import (
+    PLOT_SUFFIXES,
+    add_limit_options,
+    finite_float,
+    limits_from,
+    output_path,
+    positive_float,
+)
 from controller.errors import InputError
 from controller.trajectory import State, Trajectory, plan_move
+
+DEFAULT_STEP_S = 1e-3
+MAX_CSV_SAMPLES = 1_000_000  # about 60 MB of CSV: more is a mistake, not a need
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -24,8 +36,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--from-acceleration", type=finite_float, default=0.0, help="start accel")
     p.add_argument("--json", action="store_true", help="print the plan as JSON")
     p.add_argument("--csv", metavar="FILE", help="write t, p, v, a, j samples to FILE")
-    p.add_argument("--step", type=positive_float, default=1e-3, help="CSV sample step, s")
-    p.add_argument("--plot", metavar="FILE.png", help="plot p, v, a, j over time (matplotlib)")
+    p.add_argument("--step", type=positive_float, metavar="S",
+                   help=f"CSV sample step in seconds (default {DEFAULT_STEP_S:g}; at most "
+                        f"{MAX_CSV_SAMPLES:,} samples)")  # fmt: skip
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="plot p, v, a, j over time (.png, .svg or .pdf; matplotlib)",
+    )
     p.set_defaults(func=_do_plan)
 
 
@@ -65,7 +83,19 @@ def _print_table(summary: dict, unit: str) -> None:
         )
 
 
+def csv_samples(traj: Trajectory, step_s: float) -> int:
+    """How many rows a CSV at ``step_s`` has (InputError beyond MAX_CSV_SAMPLES)."""
+    rows = math.floor(traj.duration / step_s) + 2
+    if rows > MAX_CSV_SAMPLES:
+        least = traj.duration / (MAX_CSV_SAMPLES - 2)
+        raise InputError(f"--step {step_s:g} s gives {rows:.3g} samples over the plan's "
+                         f"{traj.duration:.6g} s, more than {MAX_CSV_SAMPLES:,}: give --step "
+                         f"{least:.2g} or more")  # fmt: skip
+    return rows
+
+
 def write_csv(traj: Trajectory, path: str, step_s: float) -> int:
+    csv_samples(traj, step_s)
     ts = np.append(np.arange(0.0, traj.duration, step_s), traj.duration)  # the end included
     samples = traj.sample(ts)
     with open(path, "w", newline="") as f:
@@ -105,14 +135,28 @@ def write_plot(traj: Trajectory, path: str, unit: str, title: str) -> None:
 
 
 def _do_plan(args: argparse.Namespace) -> int:
+    if args.step is not None and not args.csv:
+        raise InputError("--step is the CSV's sample step: give --csv FILE too")
+    step_s = DEFAULT_STEP_S if args.step is None else args.step
     cfg = config_mod.load(args.config)
     axis = cfg.axis(args.axis)
+    if args.csv:
+        output_path("--csv", args.csv)
+    if args.plot:
+        output_path("--plot", args.plot, PLOT_SUFFIXES)
     limits = limits_from(args, axis, capped=False)
     start = State(args.from_p, args.from_velocity, args.from_acceleration)
     traj = plan_move(start, args.target, limits)
-    summary = _summary(traj, args.target)
     if args.csv:
-        rows = write_csv(traj, args.csv, args.step)
+        csv_samples(traj, step_s)  # refused before anything is written
+    summary = _summary(traj, args.target)
+    try:
+        plans.check_target(axis, args.target)
+    except InputError as err:  # offline planning may go anywhere; a move may not
+        print(f"note: {err}: `motion move {args.target:g}` would be refused",
+              file=sys.stderr)  # fmt: skip
+    if args.csv:
+        rows = write_csv(traj, args.csv, step_s)
         print(f"wrote {rows} samples to {args.csv}", file=sys.stderr)
     if args.plot:
         title = (

@@ -7,14 +7,29 @@ import json
 import sys
 
 from controller import config as config_mod
-from controller.cli.common import require_service
+from controller.cli.common import finite_float, require_service
+
+MIN_INTERVAL_S = 0.02  # what the service's subscription takes
+MAX_INTERVAL_S = 3600.0
+HEADER = f"{'axis':<6} {'drive (CiA 402)':<22} {'axis':<9} {'position':>16}  {'velocity':>12}"
+
+
+def interval_s(text: str) -> float:
+    """argparse type: a refresh interval the service takes (not silently another one)."""
+    value = finite_float(text)
+    if not MIN_INTERVAL_S <= value <= MAX_INTERVAL_S:
+        raise argparse.ArgumentTypeError(f"must be {MIN_INTERVAL_S:g}..{MAX_INTERVAL_S:g} s, "
+                                         f"got {text!r}")  # fmt: skip
+    return value
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("status", help="show the axes and the loop (from motiond)")
     p.add_argument("--json", action="store_true", help="print the status as JSON")
     p.add_argument("--watch", action="store_true", help="live view until Ctrl-C")
-    p.add_argument("--interval", type=float, default=0.2, help="--watch refresh, seconds")
+    p.add_argument("--interval", type=interval_s, default=0.2, metavar="S",
+                   help=f"--watch refresh in seconds ({MIN_INTERVAL_S:g}..{MAX_INTERVAL_S:g}, "
+                        "default 0.2)")  # fmt: skip
     p.set_defaults(func=_do_status)
 
 
@@ -48,11 +63,14 @@ def _do_status(args: argparse.Namespace) -> int:
             return 0
         tty = sys.stdout.isatty() and not args.json
         try:
-            for status in client.events(max(0.02, args.interval)):
+            for status in client.events(args.interval):
                 if args.json:
                     print(json.dumps(status), flush=True)
                 elif tty:
-                    sys.stdout.write("\x1b[H\x1b[J" + format_status(status) + "\n")
+                    sys.stdout.write(
+                        f"\x1b[H\x1b[J{HEADER}\n{format_status(status)}\n"
+                        f"(every {args.interval:g} s; Ctrl-C to quit)\n"
+                    )
                     sys.stdout.flush()
                 else:
                     print(format_status(status), flush=True)

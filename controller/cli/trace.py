@@ -12,8 +12,7 @@ import json
 import sys
 
 from controller import config as config_mod
-from controller.cli.common import positive_float
-from controller.errors import InputError
+from controller.cli.common import PLOT_SUFFIXES, output_path, positive_float
 from controller.service.api import finite
 from controller.trace.analysis import TraceReport, analyse
 
@@ -37,8 +36,8 @@ def _do_trace(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.trace_config or args.config)
     names = None if args.axis is None else [cfg.axis(args.axis).name]
     gap_s = None if args.max_sync_gap_ms is None else args.max_sync_gap_ms / 1e3
-    if args.plot and not args.plot.lower().endswith((".png", ".svg")):
-        raise InputError(f"--plot {args.plot!r}: give a .png or .svg file")
+    if args.plot:
+        output_path("--plot", args.plot, PLOT_SUFFIXES)
     report = analyse(args.file, cfg, names, gap_s)
     if args.plot:
         from controller.trace.plot import write_plot

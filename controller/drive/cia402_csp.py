@@ -169,6 +169,7 @@ class Cia402Drive(DriveProtocol):
         self.sent_controlword: int | None = None  # the last one that went out (RPDO2)
         self._mode = CSP  # what bring-up and homing last wrote to 0x6060
         self._limits_written: tuple[int, int] | None = None  # 0x607D:01, :02 as written
+        self._homing_methods: tuple[int, ...] | None = None  # 0x60E3, once read
         self._setpoint: tuple[int, int] | None = None  # next setpoint (counts, counts/s)
         self.outbox: list[can.Message] = []  # bring-up frames (SDO, NMT) for the next cycle
         try:
@@ -244,15 +245,10 @@ class Cia402Drive(DriveProtocol):
 
     def home(self, method: int, speed_search: float, speed_zero: float, acceleration: float,
              offset: float, timeout_ns: int) -> Steps:  # fmt: skip
-        """CiA 402 homing: the method checked against 0x60E3 (if the drive lists its
-        methods), out of operation for the mode change (some drives refuse it while enabled),
-        0x6060 = 6 confirmed by 0x6061, the parameters, enable, a rising edge of controlword
-        bit 4, then statusword bit 12 (attained) with 10 (reached), or 13 (error)."""
-        supported = yield from self._homing_methods()
-        if supported is not None and method not in supported:
-            raise StartupError(FaultKind.HOMING, f"homing method {method} is not supported by "
-                               f"node {self.node} (it lists {', '.join(map(str, supported))}); "
-                               "nothing moved")  # fmt: skip
+        """CiA 402 homing (the axis has held the method against ``homing_methods``): out of
+        operation for the mode change (some drives refuse it while enabled), 0x6060 = 6
+        confirmed by 0x6061, the parameters, enable, a rising edge of controlword bit 4, then
+        statusword bit 12 (attained) with 10 (reached), or 13 (error)."""
         k = abs(self.scaling.counts_per_unit)
         yield from self._set_mode(HOMING)
         for index, sub, value, size in (
@@ -335,16 +331,19 @@ class Cia402Drive(DriveProtocol):
         self.request(Power.ENABLE)
         return self.view.following
 
-    def _homing_methods(self) -> Generator[None, None, list[int] | None]:
-        count = yield from self.startup.read(0x60E3, 0, optional=True)
-        if count is None:
-            return None  # the drive does not list them: it will say so itself
-        methods = []
-        for sub in range(1, count + 1):
-            m = yield from self.startup.read(0x60E3, sub, signed=True)
-            assert m is not None
-            methods.append(m)
-        return methods
+    def homing_methods(self) -> Generator[None, None, tuple[int, ...] | None]:
+        """0x60E3, read once (a drive's list does not change while it runs)."""
+        if self._homing_methods is None:
+            count = yield from self.startup.read(0x60E3, 0, optional=True)
+            if count is None:
+                return None  # the drive does not list them: it will say so itself
+            methods = []
+            for sub in range(1, count + 1):
+                m = yield from self.startup.read(0x60E3, sub, signed=True)
+                assert m is not None
+                methods.append(m)
+            self._homing_methods = tuple(methods)
+        return self._homing_methods
 
     def _until(self, done: Callable[[], bool], what: str) -> Steps:
         return wait_until(done, self.now_ns, lambda: StartupError(

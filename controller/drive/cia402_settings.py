@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from controller.schema import keys, setting
 from controller.validate import ConfigError, boolean, choice, integer, string, table
 
 if TYPE_CHECKING:
@@ -18,8 +19,6 @@ if TYPE_CHECKING:
 IDENTITY = {"vendor_id": 1, "product_code": 2, "revision": 3, "serial": 4}  # 0x1018 sub
 MODES = ("auto", "csp", "ip")
 PDO_MAPPINGS = ("dbc", "drive")
-KEYS = frozenset({"node_id", "eds", "pdo_mapping", "expect", "sdo_writes", "mode",
-                  "heartbeat_consumer"})  # fmt: skip
 _SDO_FIELDS = ("index", "subindex", "size", "value")
 INT32_MAX = 2**31 - 1
 UINT32_MAX = 2**32 - 1
@@ -28,13 +27,37 @@ HOMING_METHODS = (*range(-128, 0), *range(1, 38))  # CiA 402 (negative: the vend
 
 @dataclass(frozen=True)
 class Cia402Settings:
-    node_id: int = 1
-    eds: str | None = None  # its EDS/DCF: bring-up plans from it, `motion check` holds it
-    pdo_mapping: str = "dbc"  # "dbc": map the layout; "drive": only verify the drive's
-    expect: tuple[tuple[str, int], ...] = ()  # the identity (0x1018) it must have
-    sdo_writes: tuple[tuple[int, int, int, int], ...] = ()  # (index, subindex, size, value)
-    mode: str = "auto"  # "auto" | "csp" | "ip": cyclic synchronous or interpolated position
-    heartbeat_consumer: bool = True  # set 0x1016: the drive watches the master's heartbeat
+    node_id: int = setting(1, "the drive's node id, 1..127, unique on the bus", shown="its place")
+    eds: str | None = setting(
+        None,
+        "its EDS or DCF file (relative to the config file): "
+        "bring-up plans from it, `motion check` holds it against it",
+        shown="(none: learnt over SDO)",
+    )
+    pdo_mapping: str = setting(
+        "dbc", "`dbc`: map the PDO layout; `drive`: only verify the drive's own mapping, write none"
+    )
+    expect: tuple[tuple[str, int], ...] = setting(
+        (),
+        "the identity (0x1018) it must have: "
+        "`{vendor_id = .., product_code = .., "
+        "revision = .., serial = ..}`",
+        shown="(any)",
+    )
+    sdo_writes: tuple[tuple[int, int, int, int], ...] = setting(
+        (),
+        "extra start-up SDO writes: `[[index, subindex, size, value], ...]` or inline "
+        "tables with those keys",
+        shown="[]",
+    )
+    mode: str = setting(
+        "auto",
+        "`auto`: cyclic synchronous position where the drive lists it "
+        "(0x6502), else interpolated position; `csp` or `ip` pin it",
+    )
+    heartbeat_consumer: bool = setting(
+        True, "set 0x1016 so the drive watches the controller's heartbeat (and stops when it ends)"
+    )
 
 
 def of(axis: Any) -> Cia402Settings:
@@ -45,7 +68,7 @@ def of(axis: Any) -> Cia402Settings:
 
 def parse(key: str, raw: Any) -> Cia402Settings:
     """The settings of one CiA 402 axis from its table (``key`` names it in messages)."""
-    t = table(key, raw, set(KEYS))
+    t = table(key, raw, keys(Cia402Settings))
     d = Cia402Settings()
     raw_writes = t.get("sdo_writes", [])
     if not isinstance(raw_writes, list):

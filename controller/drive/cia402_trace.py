@@ -1,8 +1,8 @@
 """A trace decoded as CiA 402 (CSP or IP): per axis the setpoints, the statusword and position,
 the drive's following error, heartbeats, EMCY, controlwords and NMT; for the bus, the SYNC
 times. The cyclic frames are read in the layout the trace's own bring-up mapped (its SDO
-downloads), else the one ``[axis.cia402] eds`` gives, else the DBC's; the rest from the DBC. Columns
-are unpacked with numpy dtypes, so a 60 s three-axis trace decodes in milliseconds.
+downloads), else the one ``[axis.cia402] eds`` gives, else the DBC's; the rest from the DBC.
+Columns are unpacked with numpy dtypes, so a 60 s three-axis trace decodes in milliseconds.
 """
 
 from __future__ import annotations
@@ -118,6 +118,10 @@ def decode(table: FrameTable, cfg: Config, axes: tuple[AxisConfig, ...]) -> BusS
                 follow &= (words & IP_ACTIVE) != 0
             last = np.searchsorted(srows, s.actual_index, side="right") - 1
             s.following = np.where(last >= 0, follow[np.maximum(last, 0)], False)
+            # Enabled in another mode (homing: the drive's own motion, and the re-referencing
+            # at its end) is not following the setpoints.
+            s.following &= _in_cyclic_mode(_mode_changes(req_rows, req, res_rows, res),
+                                           s.actual_index)  # fmt: skip
             changes = np.flatnonzero(np.diff(state, prepend=-1) != 0)
             s.states = [(float(table.t_s[srows[k]]), order[state[k]].value) for k in changes]
             s.events += [Event(t, "state", name) for t, name in s.states]
@@ -165,6 +169,31 @@ def _sdo_values(req_rows: np.ndarray, req: np.ndarray, res_rows: np.ndarray,
             value = int(f["SDO_Data"]) & ((1 << (8 * size)) - 1)
             values[(int(f["SDO_Index"]), int(f["SDO_Subindex"]))] = value
     return values
+
+
+def _mode_changes(req_rows: np.ndarray, req: np.ndarray, res_rows: np.ndarray,
+                  res: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(rows, modes): each mode the SDO traffic set (0x6060 downloads) or read back (0x6061
+    uploads), in the order it went by."""
+    found = [(int(r), int(f["SDO_Data"]) & 0xFF)
+             for rows, frames, command, index in ((req_rows, req, 0x2F, 0x6060),
+                                                  (res_rows, res, 0x4F, 0x6061))
+             for r, f in zip(rows, frames, strict=True)
+             if int(f["SDO_Command"]) == command and int(f["SDO_Index"]) == index]  # fmt: skip
+    found.sort()
+    return (np.array([r for r, _ in found], dtype=np.int64),
+            np.array([m for _, m in found], dtype=np.int64))  # fmt: skip
+
+
+def _in_cyclic_mode(changes: tuple[np.ndarray, np.ndarray], index: np.ndarray) -> np.ndarray:
+    """Whether the drive was in a cyclic position mode (CSP or IP) when each frame at
+    ``index`` went by; before the trace shows any mode, it is taken to be."""
+    rows, modes = changes
+    last = np.searchsorted(rows, index) - 1
+    known = last >= 0
+    out = np.ones(index.shape, dtype=bool)
+    out[known] = np.isin(modes[last[known]], (CSP, IP))
+    return out
 
 
 class TracePdo:

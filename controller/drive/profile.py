@@ -221,6 +221,12 @@ class DriveProtocol(ABC):
     def configure(self) -> Steps:
         """Set the drive up for cyclic operation and start its cyclic exchange."""
 
+    def homing_methods(self) -> Generator[None, None, tuple[int, ...] | None]:
+        """The homing methods the drive lists (None: it does not say). Asked before a homing,
+        so a method the drive lacks is refused with nothing changed."""
+        return None
+        yield  # a generator, like every sequence
+
     def home(self, method: int, speed_search: float, speed_zero: float, acceleration: float,
              offset: float, timeout_ns: int) -> Steps:  # fmt: skip
         """Home the drive by its own ``method`` (speeds and acceleration in user units, the

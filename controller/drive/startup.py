@@ -204,7 +204,15 @@ class DriveStartup:
     def identify(self) -> Generator[None, None, Identity]:
         self.send(nmt_frame(self.wire, NmtCommand.PRE_OPERATIONAL, self.node))
         device: dict[str, int | None] = {}
-        device_type = yield from self.read(0x1000, 0, what="the device type")
+        try:
+            device_type = yield from self.read(0x1000, 0, what="the device type")
+        except StartupError as err:
+            if err.kind is not FaultKind.STARTUP_NO_REPLY:
+                raise
+            raise StartupError(err.kind, f"{err}: no drive answers as node {self.node}; check "
+                               f"its power, its node id, the bitrate ({self.bus.bitrate}), the "
+                               "wiring and the termination (`motion scan` lists the nodes that "
+                               "answer)") from None  # fmt: skip
         assert device_type is not None
         device["device_type"] = device_type
         if device_type & 0xFFFF != CIA402:

@@ -58,6 +58,14 @@ def peer_credentials(sock: socket.socket) -> tuple[int, int, int]:
     return pid, uid, gid
 
 
+def _group_exists(name: str) -> bool:
+    try:
+        grp.getgrnam(name)
+    except KeyError:
+        return False
+    return True
+
+
 def peer_refusal(uid: int, gid: int, allowed_groups: tuple[str, ...]) -> str | None:
     """Why this peer may not use the service, or None if it may."""
     if uid == 0 or uid == os.geteuid():
@@ -161,6 +169,11 @@ class Server:
             os.umask(old_umask)
         os.chmod(self.path, SOCKET_MODE)
         self._give_to_group()
+        missing = [n for n in self.cfg.service.allowed_groups if not _group_exists(n)]
+        if missing:
+            log.warning("service.allowed_groups names %s, which no group on this machine has: "
+                        "its members cannot be checked (create it, or correct the name)",
+                        ", ".join(map(repr, missing)))  # fmt: skip
         log.info("serving on %s", self.path)
 
     def _give_to_group(self) -> None:

@@ -248,7 +248,8 @@ class Worker:
                 "position": a.position, "offset": a.cfg.homing.offset, "unit": a.cfg.unit,
                 "duration_s": round((end_ns - cmd.given_ns) / 1e9, 6),
                 "faults": [f.as_dict() for f in a.faults],
-                "fault": fault_record(a.faults) if outcome == "fault" else None}  # fmt: skip
+                "fault": fault_record(a.faults) if outcome == "fault" else None,
+                "refused_why": a.refused_why if outcome == "refused" else None}  # fmt: skip
 
     def do_inject(self, axis: str | None, fault: str) -> dict:
         sim = self.session.sim

@@ -5,7 +5,8 @@ Times are seconds from the trace's first frame; figures are in the axis's user u
 - **Setpoints**: a CSP drive interpolates each one over the loop period T, so the stream's
   velocity is dp/T, its acceleration dv/T (the velocity offset the stream carries, else
   d2p/T2) and its jerk da/T. Only consecutive setpoints the drive followed count (its last
-  statusword before them said OPERATION_ENABLED). Each figure is held to its limit (amax while
+  statusword before them said OPERATION_ENABLED, in the cyclic mode: not homing) with no
+  lapse in between. Each figure is held to its limit (amax while
   speeding up, dmax while slowing down) plus what count quantization can add through the
   differences (1 count, or 1 count/s, per rounded value) and 1e-6 of rounding.
 - **Following error**: command minus actual, where the command is the setpoint the drive
@@ -118,7 +119,11 @@ class _AxisCheck:
         if p.size < 2:
             return {}
         follow = followed(s, s.setpoint_index)
-        pair = follow[1:] & follow[:-1]
+        # Consecutive only if the drive followed all the way between them: no feedback in
+        # between said otherwise (switched off, or in another mode, such as homing).
+        lapses = np.concatenate(([0], np.cumsum(~s.following)))
+        lapses_before = lapses[np.searchsorted(s.actual_index, s.setpoint_index)]
+        pair = follow[1:] & follow[:-1] & (lapses_before[1:] == lapses_before[:-1])
         t = s.setpoint_t[1:]
         v = np.diff(p) / T  # counts/s
         use_offset = s.setpoint_velocity is not None and bool(np.any(s.setpoint_velocity))
@@ -138,7 +143,7 @@ class _AxisCheck:
                       "setpoint velocity")  # fmt: skip
         figures["velocity"] = {"max": float(np.max(np.abs(v[sel]), initial=0.0)) / k,
                                "limit": lim.vmax}  # fmt: skip
-        a_pair = follow[1:] & follow[:-1]
+        a_pair = pair
         if not use_offset:  # from positions: three setpoints per acceleration
             a_pair = a_pair & np.concatenate(([False], pair[:-1]))
         v_mid = 0.5 * (vel[1:] + vel[:-1])

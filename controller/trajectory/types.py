@@ -11,7 +11,7 @@ class PlanningError(ValueError):
     """A trajectory cannot be planned from these inputs; the message names the bad value."""
 
 
-# The limit ratios the planner represents exactly (README "Trajectories"; the property tests
+# The limit ratios the planner represents exactly (docs/trajectories.md; the property tests
 # in tests/test_trajectory.py run them to their edges). The planner works in units where
 # amax = jmax = 1; in those units vmax is vmax * jmax / amax**2 and dmax is dmax / amax.
 LIMIT_RANGE = (1e-100, 1e100)  # each limit alone: its cube stays a normal float
@@ -62,11 +62,9 @@ class Limits:
 
     def __post_init__(self) -> None:
         for name in ("vmax", "amax", "jmax"):
-            object.__setattr__(
-                self, name, check_number(f"Limits.{name}", getattr(self, name), positive=True)
-            )
+            object.__setattr__(self, name, check_number(name, getattr(self, name), positive=True))
         dmax = self.amax if self.dmax is None else self.dmax
-        object.__setattr__(self, "dmax", check_number("Limits.dmax", dmax, positive=True))
+        object.__setattr__(self, "dmax", check_number("dmax", dmax, positive=True))
         self._check_as_a_set()
 
     def _check_as_a_set(self) -> None:
@@ -76,25 +74,26 @@ class Limits:
         lo, hi = LIMIT_RANGE
         for name, value in (("vmax", vmax), ("amax", amax), ("jmax", jmax), ("dmax", dmax)):
             if not lo <= value <= hi:
-                raise PlanningError(f"Limits.{name} {value!r} is outside {lo:g}..{hi:g}")
+                raise PlanningError(f"{name} {value!r} is outside {lo:g}..{hi:g} (what the planner "
+                                    "can represent)")  # fmt: skip
         t_unit = amax / jmax  # the time to reach amax at full jerk
         p_unit = amax * t_unit * t_unit  # the distance covered meanwhile, roughly
         if not (math.isfinite(p_unit) and p_unit > 0.0 and t_unit > 0.0):
             raise PlanningError(
-                f"Limits amax {amax!r} and jmax {jmax!r} are too far apart to plan with "
+                f"amax {amax!r} and jmax {jmax!r} are too far apart to plan with "
                 f"(amax/jmax = {t_unit:.3g} s)"
             )
         lo, hi = DMAX_RATIO_RANGE
         if not lo <= dmax / amax <= hi:
             raise PlanningError(
-                f"Limits.dmax {dmax!r} is {dmax / amax:.3g} times amax {amax!r}; the planner "
+                f"dmax {dmax!r} is {dmax / amax:.3g} times amax {amax!r}; the planner "
                 f"takes dmax/amax within {lo:g}..{hi:g}"
             )
         lo, hi = VMAX_RATIO_RANGE
         ratio = (vmax / amax) * (jmax / amax)  # in this order: no overflow on the way
         if not lo <= ratio <= hi:
             raise PlanningError(
-                f"Limits.vmax {vmax!r} is out of proportion to amax {amax!r} and jmax "
+                f"vmax {vmax!r} is out of proportion to amax {amax!r} and jmax "
                 f"{jmax!r}: vmax*jmax/amax^2 = {ratio:.3g}, the planner takes {lo:g}..{hi:g}"
             )
 
