@@ -32,6 +32,7 @@ from controller.command import Command, Snapshot
 from controller.config import Config
 from controller.errors import CommunicationError, MotionError
 from controller.machine import Machine
+from controller.results import Calls
 from controller.service import api
 from controller.service.operations import Operations
 from controller.service.worker import SNAPSHOT_S, Worker
@@ -86,7 +87,7 @@ class LocalLink:
         return self.snapshot
 
 
-class LocalClient:
+class LocalClient(Calls):
     """Requests to the operations over a ``LocalLink``, with the replies (or errors) a client
     of motiond gets: ``call(op, **fields)``."""
 

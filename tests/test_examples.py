@@ -60,3 +60,29 @@ def test_talk_to_motiond() -> None:
     finally:
         svc.stop()
         shutil.rmtree(d, ignore_errors=True)
+
+
+def test_typed_calls_say_what_became_of_each_command() -> None:
+    """The typed methods every client has (controller/results.py), on simulated time."""
+    from controller.clock import SimClock
+    from controller.direct import LocalClient
+    from controller.machine import Machine
+    from controller.session import Session
+    from tests.conftest import make_config
+
+    with Session(make_config(), clock=SimClock(), enable=False) as s, Machine(s) as m:
+        m.start()
+        client = LocalClient(s, m)
+        client.call("enable")
+        done = client.move(20.0)
+        assert done.ok and done.report is not None
+        assert done.report.reached and abs(done.report.actual_position - 20.0) < 1e-3
+        assert done.report.cycles > 0 and done.fault is None
+        jog = client.jog(-10.0, for_s=0.2)
+        assert jog.outcome == "done" and jog.report is not None and jog.report.target is None
+        status = client.status()
+        x = status.axis("x")
+        assert x.axis_state == "READY" and not x.moving and x.position is not None
+        assert x.position < 20.0 and status.cycles > 0
+        (stop,) = client.stop()
+        assert stop.outcome == "done"

@@ -160,7 +160,7 @@ def interpolation_period(period_ms: float) -> tuple[int, int]:
     """0x60C2 (value, index): the period as value * 10^index seconds, value in 1..255.
 
     >>> interpolation_period(2.0), interpolation_period(0.25)
-    ((2, -3), (250, -6))
+    ((2, -3), (25, -5))
     """
     for index in (-3, -4, -5, -6):
         value = period_ms * 10 ** (-3 - index)

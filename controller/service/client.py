@@ -10,12 +10,13 @@ from types import TracebackType
 from typing import Any
 
 from controller.errors import CommunicationError
+from controller.results import Calls, Status
 from controller.service import api
 
 CONNECT_TIMEOUT_S = 2.0
 
 
-class Client:
+class Client(Calls):
     """One connection to motiond; ``call`` sends a request and returns its result (direct
     mode's ``controller.direct.DirectClient`` answers the same requests the same way)."""
 
@@ -101,6 +102,11 @@ class Client:
             msg = self._read()
             if "event" in msg:
                 yield msg["result"]
+
+    def status_events(self, interval_s: float = 0.1) -> Iterator[Status]:
+        """``events``, typed."""
+        for status in self.events(interval_s):
+            yield Status.from_reply(status)
 
     def close(self) -> None:
         self._file.close()

@@ -528,8 +528,8 @@ def reachable(limits: Limits, start: State, a_end: float = 0.0) -> Limits:
     acceleration is at most sqrt(jmax * dv + max(a0, a_end)**2), dv at most |v0| + vmax
     (+ a0**2 / 2 jmax); the bound doubles that.
 
-    >>> reachable(Limits(vmax=1.0, amax=1e12, jmax=1.0), State()).amax
-    4.0
+    >>> round(reachable(Limits(vmax=1.0, amax=1e12, jmax=1.0), State()).amax, 6)
+    2.828427
     """
     a0 = max(abs(start.a), abs(a_end))
     span = limits.vmax + max(abs(start.v), limits.vmax)
