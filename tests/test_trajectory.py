@@ -937,3 +937,55 @@ def test_phase_sync_needs_rest_and_time_sync_is_the_fallback() -> None:
     phase = plan_sync([State(), State()], [3.0, 4.0], lim)
     time_ = plan_sync([State(), State()], [3.0, 4.0], lim, sync="time")
     assert phase[0].duration >= time_[0].duration * (1 - 1e-9)  # the line never saves time
+
+
+def test_phase_sync_from_a_start_the_line_cannot_take_keeps_each_axis_in_its_limits() -> None:
+    """Each axis inside its own limits, moving along the line, but the line's own start beyond
+    its limits (it would brake at the jerk of the tightest axis): the third axis reached 4.27
+    times its vmax. Such a start is synchronized in time instead, every axis in its limits."""
+    from controller.trajectory import sync_mode
+
+    starts = [
+        State(-0.0021141490297393846, -0.019340112797904426, -0.8649201485614055),
+        State(0.0, -0.0127935344782136, -0.5721469081980197),
+        State(0.10801200262478458, -0.003823925457365786, -0.17101193820497904),
+    ]
+    targets = [0.0954320549961909, 0.06452706545536893, 0.12729882978768348]
+    limits = [Limits(vmax=1.114668780510143, amax=0.8935039695008307, jmax=2.600727610783968),
+              Limits(vmax=0.2352891297848754, amax=3.569675151608499, jmax=24.648459158749617),
+              Limits(vmax=0.007547183668784463, amax=0.1923399736168787,
+                     jmax=4.094360236308482)]  # fmt: skip
+    assert sync_mode(starts, "phase", targets) == "phase"  # on the line...
+    assert sync_mode(starts, "phase", targets, limits) == "time"  # ...but not within it
+    trajs = plan_sync(starts, targets, limits, sync="phase")
+    ends = {round(t.duration, 9) for t in trajs}
+    assert len(ends) == 1  # they still arrive together
+    for traj, lim, target in zip(trajs, limits, targets, strict=True):
+        check_profile(traj, lim, target=target)
+
+
+def test_a_plan_beyond_a_limit_is_refused_before_it_is_returned() -> None:
+    """The planner's last check, whatever produced the plan: a segment beyond a limit is a
+    PlanningError naming it, never a trajectory."""
+    from controller.trajectory.planner import bounded
+    from controller.trajectory.profile import Trajectory
+
+    lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
+    good = plan_move(State(), 3.0, lim)
+    assert bounded(good, lim, State()) is good
+    too_fast = Trajectory((0.0, 0.0, 0.0), [(1.0, 1.0), (3.5, 0.0)])  # v reaches 4 at a = 1
+    with pytest.raises(PlanningError, match="velocity 4 beyond vmax 1"):
+        bounded(too_fast, lim, State())
+    with pytest.raises(PlanningError, match="jerk 2 beyond jmax 1"):
+        bounded(Trajectory((0.0, 0.0, 0.0), [(0.1, 2.0)]), lim, State())
+    # A start beyond the limits may come back toward them: its own figures are the bound.
+    braking = plan_move(State(0.0, 3.0, 0.0), 50.0, lim)
+    assert braking.duration > 0.0
+
+
+@pytest.mark.parametrize(
+    "bad", ["1", None, [1.0], 1j, b"1", True, __import__("decimal").Decimal(1)]
+)
+def test_plan_sync_refuses_a_target_of_the_wrong_type_naming_it(bad) -> None:
+    with pytest.raises(PlanningError, match="target"):
+        plan_sync([State(), State()], [1.0, bad], Limits(vmax=1.0, amax=1.0, jmax=1.0))

@@ -51,14 +51,47 @@ def check_limits(limits: object) -> Limits:
     return limits
 
 
-def bounded(traj: Trajectory) -> Trajectory:
-    """``traj`` if its duration is one a machine can run (see MAX_DURATION_S)."""
+def bounded(traj: Trajectory, limits: Limits, start: State) -> Trajectory:
+    """``traj`` if a machine can run it: a duration within MAX_DURATION_S, and no segment
+    beyond a limit (see ``_beyond``)."""
     if not traj.duration <= MAX_DURATION_S:  # also NaN
         raise PlanningError(
             f"the plan would take {traj.duration:.3g} s, more than {MAX_DURATION_S:g} s: "
             "the limits are too low for this move"
         )
+    why = _beyond(traj, limits, start)
+    if why is not None:
+        raise PlanningError(f"internal: the plan would pass a limit ({why}); refused, nothing "
+                            "was sent (a bug: please report it with the command)")  # fmt: skip
     return traj
+
+
+# A plan may pass a limit by this much (relative) and be rounding, not a planning error.
+_LIMIT_SLACK = 1e-7
+
+
+def _beyond(traj: Trajectory, limits: Limits, start: State) -> str | None:
+    """Which limit a segment of ``traj`` passes, or None: the last check before a plan is
+    returned, whatever produced it (a start beyond a limit may only come back toward it:
+    its own acceleration, and the speed braking it at full jerk reaches, are the bound)."""
+    j_lim = limits.jmax * (1.0 + _LIMIT_SLACK)
+    a_lim = max(limits.amax, limits.decel, abs(start.a)) * (1.0 + _LIMIT_SLACK)
+    braked = abs(stop_velocity(start.v, start.a, limits.jmax))
+    v_lim = max(limits.vmax, abs(start.v), braked) * (1.0 + _LIMIT_SLACK)
+    for seg in traj.segments:
+        t, j, v, a = seg.duration, seg.jerk, seg.v, seg.a
+        a_end = a + j * t
+        v_end = v + a * t + 0.5 * j * t * t
+        if abs(j) > j_lim:
+            return f"jerk {j:.6g} beyond jmax {limits.jmax:.6g}"
+        if max(abs(a), abs(a_end)) > a_lim:  # linear in a segment: its extremes at the ends
+            return f"acceleration {max(abs(a), abs(a_end)):.6g} beyond {a_lim:.6g}"
+        peak = max(abs(v), abs(v_end))
+        if j != 0.0 and 0.0 < -a / j < t:  # where a passes 0 inside the segment
+            peak = max(peak, abs(v - a * a / (2.0 * j)))
+        if peak > v_lim:
+            return f"velocity {peak:.6g} beyond vmax {limits.vmax:.6g}"
+    return None
 
 
 def move_pieces(start: State, target: float, limits: Limits, v_end: float = 0.0,
@@ -133,7 +166,7 @@ def _plan_move(start: State, target: float, limits: Limits, v_end: float, a_end:
         n, pieces = move_pieces(start, target, limits, v_end, a_end)
         traj = bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
                                    end_v=v_end, a_scale=n.a, end_a=a_end,
-                                   holds=n.holds))  # fmt: skip
+                                   holds=n.holds), limits, start)  # fmt: skip
     if wanted is None or wanted <= traj.duration:
         return traj
     return stretched(start, target, limits, wanted, v_end, a_end)
@@ -162,7 +195,9 @@ def _plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
             end_v=velocity,
             a_scale=n.a,
             holds=n.holds,
-        )
+        ),
+        limits,
+        start,
     )
 
 
@@ -195,7 +230,7 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
             best = solver.solve()
             best.append((want - duration(best), 0.0))
     return bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a,
-                               end_a=a_end, holds=n.holds))  # fmt: skip
+                               end_a=a_end, holds=n.holds), limits, start)  # fmt: skip
 
 
 def _by_cruise(solver: MoveSolver, want: float) -> Pieces | None:

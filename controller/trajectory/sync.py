@@ -16,6 +16,7 @@ from controller.trajectory.planner import (
     stretched,
 )
 from controller.trajectory.profile import Trajectory
+from controller.trajectory.shapes import stop_velocity
 from controller.trajectory.solver import POSITION_ULPS, reachable
 from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State, check_number
 
@@ -28,16 +29,60 @@ _ON_LINE = 1e-12
 
 
 def sync_mode(starts: Sequence[State], sync: object = "phase",
-              targets: Sequence[float] | None = None) -> str:  # fmt: skip
+              targets: Sequence[float] | None = None,
+              limits: Limits | Sequence[Limits] | None = None) -> str:  # fmt: skip
     """The synchronization ``plan_sync`` gives these starts: "phase" (one normalized profile,
     a straight line) needs every axis at rest, or (given the ``targets``) moving along the
-    line to them; otherwise "time" (each axis its own profile, all arriving together)."""
+    line to them, and (given the ``limits``) a start the line's own limits can take;
+    otherwise "time" (each axis its own profile, all arriving together)."""
     if _check_sync(sync) != "phase":
         return "time"
     states = [check_state(s) for s in starts]
     if targets is not None and len(targets) == len(states):
-        return "phase" if _phase_start(states, list(targets)) is not None else "time"
+        ends = list(targets)
+        start = _phase_start(states, ends)
+        if start is None:
+            return "time"
+        if limits is not None:
+            per_axis = _per_axis(limits, len(states))
+            return "phase" if _phase_limits(states, ends, per_axis, start) else "time"
+        return "phase"
     return "phase" if all(s.v == 0.0 and s.a == 0.0 for s in states) else "time"
+
+
+def _per_axis(limits: object, n: int) -> list[Limits]:
+    per_axis = [limits] * n if isinstance(limits, Limits) else limits
+    if not isinstance(per_axis, list | tuple) or len(per_axis) != n:
+        raise PlanningError(f"{n} axes need one Limits or {n} of them, got {limits!r}")
+    return [check_limits(lim) for lim in per_axis]
+
+
+def _u_limits(starts: list[State], targets: list[float], limits: list[Limits]) -> Limits | None:
+    """The normalized profile's limits: the tightest of the axes' limits divided by their
+    |d_i| (None when no axis moves)."""
+    moving = [(abs(t - s.p), lim) for s, t, lim in zip(starts, targets, limits, strict=True)
+              if t != s.p]  # fmt: skip
+    if not moving:
+        return None
+    return Limits(**{name: min(getattr(lim, "decel" if name == "dmax" else name) / m
+                               for m, lim in moving) for name in LIMIT_NAMES})  # fmt: skip
+
+
+def _phase_limits(starts: list[State], targets: list[float], limits: list[Limits],
+                  u_start: tuple[float, float]) -> bool:  # fmt: skip
+    """Whether the line can start where the axes are: u's start inside u's limits. Each axis
+    may be inside its own while u is not (the line brakes at the jerk of the tightest axis,
+    which may let another pass its vmax): then each axis keeps its own profile (time
+    synchronization), inside its own limits."""
+    u = _u_limits(starts, targets, limits)
+    if u is None:
+        return True
+    u_v, u_a = u_start
+    speeding_up = u_v * u_a > 0.0
+    a_limit = u.amax if speeding_up else u.decel
+    slack = 1.0 + 1e-9
+    return (abs(u_a) <= a_limit * slack and abs(u_v) <= u.vmax * slack
+            and abs(stop_velocity(u_v, u_a, u.jmax)) <= u.vmax * slack)  # fmt: skip
 
 
 def _check_sync(sync: object) -> str:
@@ -69,9 +114,9 @@ def _phase_start(states: list[State], targets: list[float]) -> tuple[float, floa
 
 
 def plan_sync(
-    starts: Sequence[State],
-    targets: Sequence[float],
-    limits: Limits | Sequence[Limits],
+    starts: object,
+    targets: object,
+    limits: object,
     sync: object = "phase",
 ) -> list[Trajectory]:
     """Moves for several axes that start together and arrive together at the earliest time.
@@ -87,17 +132,19 @@ def plan_sync(
     >>> [round(p / x.at(1.0)[0], 9) for p in (x.at(1.0)[0], y.at(1.0)[0])]
     [1.0, 1.333333333]
     """
+    # Checked here, element by element (typed arguments would let the compiled planner
+    # refuse a wrong type with a bare TypeError, or take True for 1.0).
+    if not isinstance(starts, list | tuple) or not isinstance(targets, list | tuple):
+        raise PlanningError(f"starts and targets must be lists, got {starts!r} and {targets!r}")
     if len(starts) != len(targets):
         raise PlanningError(f"{len(starts)} start states but {len(targets)} targets")
-    per_axis = [limits] * len(starts) if isinstance(limits, Limits) else list(limits)
-    if len(per_axis) != len(starts):
-        raise PlanningError(f"{len(starts)} axes but {len(per_axis)} limits")
+    per_axis = _per_axis(limits, len(starts))
     states = [check_state(s) for s in starts]
     ends = [check_number("target", t) for t in targets]
     _check_sync(sync)
     start = _phase_start(states, ends) if sync == "phase" else None
-    if start is not None:
-        return _phase_sync(states, ends, [check_limits(lim) for lim in per_axis], start)
+    if start is not None and _phase_limits(states, ends, per_axis, start):
+        return _phase_sync(states, ends, per_axis, start)
     fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
     total_s = max((t.duration for t in fastest), default=0.0)
     result = []
@@ -117,11 +164,9 @@ def _phase_sync(
     for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
     along the line: ``u_start``, see ``_phase_start``)."""
     d = [t - s.p for s, t in zip(starts, targets, strict=True)]
-    moving = [(abs(di), lim) for di, lim in zip(d, limits, strict=True) if di != 0.0]
-    if not moving:
+    u_limits = _u_limits(starts, targets, limits)
+    if u_limits is None:
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
-    u_limits = Limits(**{name: min(getattr(lim, "decel" if name == "dmax" else name) / m
-                                   for m, lim in moving) for name in LIMIT_NAMES})  # fmt: skip
     _, pieces = move_pieces(State(0.0, *u_start), 1.0, u_limits)
     return [
         bounded(
@@ -131,7 +176,9 @@ def _phase_sync(
                 end_p=target,
                 end_v=0.0,
                 a_scale=reachable(lim, s).amax,
-            )
+            ),
+            lim,
+            s,
         )
         for s, target, di, lim in zip(starts, targets, d, limits, strict=True)
     ]
