@@ -16,6 +16,7 @@ Time names: ``*_ns`` on the loop's clock; ``traj_t`` is trajectory time in secon
 from __future__ import annotations
 
 import logging
+import math
 import queue
 from collections.abc import Callable, Generator
 from enum import Enum
@@ -38,7 +39,7 @@ from controller.errors import CommunicationError, DriveFault, InputError
 from controller.faults import Fault, FaultKind
 from controller.guard import SetpointGuard
 from controller.ledger import CommandLedger, command_outcome, group_outcome, new_command_seq
-from controller.supervision import Supervisor
+from controller.supervision import FEEDBACK_CYCLES, Supervisor
 from controller.trajectory import Limits, PlanningError, State, Trajectory, plan_velocity
 
 __all__ = ["Axis", "AxisState", "QueuedCommand", "command_outcome", "group_outcome",
@@ -100,7 +101,15 @@ class Axis:
                                                  lambda: self.now_ns)  # fmt: skip
         self.feedback = self.drive.feedback
         self.ledger = CommandLedger()
-        self.supervisor = Supervisor(cfg, self.feedback, self.scaling, self.fault)
+        period_ns = self.drive.feedback_period_ns  # a drive that sends at its own rate
+        cycles = (
+            FEEDBACK_CYCLES
+            if period_ns is None
+            else max(
+                FEEDBACK_CYCLES, math.ceil(FEEDBACK_CYCLES * period_ns / config.loop.period_ns)
+            )
+        )
+        self.supervisor = Supervisor(cfg, self.feedback, self.scaling, self.fault, cycles)
         self.state = AxisState.STARTING
         self.faults: list[Fault] = []
         # Commands from other threads, applied inside the cycle. The runtime shares one queue
@@ -164,7 +173,12 @@ class Axis:
         if self.supervisor.watching:
             self.supervisor.check(now_ns)
             if self.state in ENABLED_STATES:  # (a fault just found has changed it)
-                self.supervisor.check_following(self._sent)
+                # The position is held against the setpoints when the drive has just said
+                # where it is (one that reports at its own, slower, rate is not judged on an
+                # old position); its state, every cycle.
+                self.supervisor.check_following(
+                    self._sent, self.feedback.last_feedback_ns == now_ns
+                )
         # Trajectory time advances one period per cycle: after a stall (a late, skipped cycle)
         # the profile resumes where it was instead of jumping the setpoint ahead.
         self._next_setpoint(self.cmd_ns + self.period_ns)
@@ -378,7 +392,7 @@ class Axis:
             self.drive.request(Power.OFF)
             if not self.feedback.powered:
                 return
-            if self.feedback.stale:  # it cannot confirm: the command goes out, and is said
+            if self.silent:  # it cannot confirm: the command goes out, and is said
                 silent_cycles += 1
                 if silent_cycles > 2:
                     log.error("axis %s: drive node %d is silent: told to switch off (%s), not "
@@ -786,14 +800,21 @@ class Axis:
     def switched_off(self) -> bool:
         """Off (or never on), and told to stay so; for a silent drive (``off_unconfirmed``),
         told to switch off with nobody to confirm it."""
-        fb = self.feedback
-        return ((not fb.powered or fb.stale) and self.drive.power is not _ENABLE
+        return ((not self.feedback.powered or self.silent) and self.drive.power is not _ENABLE
                 and not self.moving)  # fmt: skip
+
+    @property
+    def silent(self) -> bool:
+        """Nothing the drive says now can confirm its power state: its feedback is stale, and
+        its heartbeat (where it carries the state, as ODrive's) is not current either."""
+        fb = self.feedback
+        return fb.stale and not (fb.power_in_heartbeat
+                                 and self.supervisor.heartbeat_live(self.now_ns))  # fmt: skip
 
     @property
     def off_unconfirmed(self) -> bool:
         """Told to switch off, but the drive is silent: nobody can say it did."""
-        return self.feedback.stale and self.feedback.powered
+        return self.silent and self.feedback.powered
 
     def status(self) -> dict:
         fb = self.feedback

@@ -228,6 +228,16 @@ class SimulatorConfig:
     homing_travel_counts: int = setting(
         2_500_000, "a homing search this long without its switch is a homing error", "counts"
     )
+    odrive_encoder_rate_ms: int = setting(
+        10, "a virtual ODrive sends its encoder estimate this often", "ms"
+    )
+    odrive_watchdog_ms: int = setting(
+        500,
+        "a virtual ODrive's watchdog: closed loop ends in "
+        "WATCHDOG_TIMER_EXPIRED after this long without a frame "
+        "(0: off)",
+        "ms",
+    )
 
 
 @dataclass(frozen=True)
@@ -460,6 +470,18 @@ def _simulator(raw: Any) -> SimulatorConfig:
         drive_modes=tuple(dict.fromkeys(modes)),
         watchdog_periods=_integer(
             "simulator.watchdog_periods", t.get("watchdog_periods", d.watchdog_periods), 2, 1000
+        ),
+        odrive_encoder_rate_ms=_integer(
+            "simulator.odrive_encoder_rate_ms",
+            t.get("odrive_encoder_rate_ms", d.odrive_encoder_rate_ms),
+            1,
+            1000,
+        ),
+        odrive_watchdog_ms=_integer(
+            "simulator.odrive_watchdog_ms",
+            t.get("odrive_watchdog_ms", d.odrive_watchdog_ms),
+            0,
+            60_000,
         ),
         **{
             n: _integer(f"simulator.{n}", t.get(n, getattr(d, n)), -(2**31), 2**31 - 1)

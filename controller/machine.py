@@ -139,8 +139,9 @@ class Machine:
         absolute = {n: c[0] for n, c in checked.items()}
         limits = {n: c[1] for n, c in checked.items()}
         starts = [self._start(a) for a in axes]
-        mode = sync_mode(starts, sync, [absolute[a.name] for a in axes],
-                         [limits[a.name] for a in axes])
+        mode = sync_mode(
+            starts, sync, [absolute[a.name] for a in axes], [limits[a.name] for a in axes]
+        )
         planned = plans.sync(starts, [absolute[a.name] for a in axes],
                              [limits[a.name] for a in axes], [a.cfg for a in axes],
                              mode)  # fmt: skip

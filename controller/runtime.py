@@ -63,6 +63,7 @@ class Runtime:
         # The cyclic feedback, every cycle from every axis, goes straight into the drive's
         # feedback (the general decode builds a dict per frame): id -> (length, unpack, apply).
         self._feedback: dict[int, FastHandler] = {}
+        self._check_ids()
         self._build_feedback()
         for a in self.axes.values():
             a.drive.on_layout = self._build_feedback  # bring-up found its layout
@@ -79,6 +80,21 @@ class Runtime:
         # on simulated time, the simulated clock for every frame, so a trace shows the cycle.
         self.trace_time: Callable[[], float] = time.time
         self.trace_receive_time: Callable[[], float] | None = None
+
+    def _check_ids(self) -> None:
+        """No two parts on the bus may use one id: two axes (of one profile or two) or an axis
+        and a profile's bus-wide frames. A mixed bus is where that happens (ODrive node 4
+        uses 0x080..0x09F, CiA 402's SYNC and node 1's EMCY)."""
+        owners: dict[int, str] = {}
+        parts = [(f"the {type(p).__name__} frames", p.frame_ids()) for p in self.protocols]
+        parts += [(f"axis {a.name} ({a.cfg.profile} node {a.cfg.node_id})", a.drive.frame_ids())
+                  for a in self.axes.values()]  # fmt: skip
+        for who, ids in parts:
+            for frame_id in sorted(ids):
+                other = owners.setdefault(frame_id, who)
+                if other != who:
+                    raise ConfigError(f"{other} and {who} both use CAN id 0x{frame_id:03X}: "
+                                      "give one of them another node id")  # fmt: skip
 
     def _build_feedback(self) -> None:
         """The fast path's table, from every drive's cyclic feedback frames as they are now."""

@@ -1,10 +1,12 @@
-"""What is on the bus: every CANopen node, read-only (`motion scan`).
+"""What is on the bus: every CANopen node and every ODrive, read-only (`motion scan`).
 
-It listens for heartbeats and boot-ups, asks every node id 1..127 for its device type
+It listens for heartbeats and boot-ups (an ODrive is known by its own heartbeat, command 1
+of its id range), asks every node id 1..127 for its device type
 (0x1000) all at once, then reads the identity (0x1018) and name (0x1008, segmented) of those
 that answered, and of CiA 402 drives the modes they offer (0x6502) and their factor group
 (0x608F, 0x6091, 0x6092: a drive that scales its positions). It only reads: no node is
-started, mapped or enabled.
+started, mapped or enabled. An SDO request is never sent to an id that falls in an ODrive's
+range (0x600 + n is ODrive node 48..51's command space: a probe there would be a command).
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from dataclasses import asdict, dataclass
 
 import can
 
+from controller.config import Config
+from controller.drive import odrive_wire
 from controller.drive.nmt import nmt_state_name
 from controller.drive.sdo import SdoClient, Transfer
 from controller.drive.startup import CIA402, FACTOR_GROUP
@@ -39,6 +43,9 @@ class Node:
     name: str | None = None
     supported_modes: int | None = None  # 0x6502 of a CiA 402 drive
     factor_group: dict[str, int] | None = None  # what of 0x608F / 0x6091 / 0x6092 it has
+    profile: str = "cia402"  # "odrive": found by its heartbeat (node 0..63)
+    axis_state: str | None = None  # an ODrive's, from its heartbeat
+    axis_error: str | None = None
 
     @property
     def scales(self) -> bool:
@@ -50,11 +57,13 @@ class Node:
 
 
 def scan(bus: can.BusABC, exclude: frozenset[int] = frozenset(),
-         clock: Callable[[], int] = time.monotonic_ns) -> list[Node]:  # fmt: skip
-    """Every node that answers on ``bus`` (``exclude``: ids that are not drives, e.g. the
-    master's own), by node id."""
-    ids = [n for n in NODE_IDS if n not in exclude]
-    wire = Wire(ids)
+         clock: Callable[[], int] = time.monotonic_ns,
+         odrives: frozenset[int] = frozenset()) -> list[Node]:  # fmt: skip
+    """Every node that answers on ``bus`` (``exclude``: CANopen ids that are not drives, e.g.
+    the master's own; ``odrives``: ODrive nodes known to be there, from the config), CANopen
+    nodes by node id, then ODrives."""
+    heard: dict[int, Node] = {}  # ODrives, by their heartbeats
+    wire = Wire(list(NODE_IDS))
     sdo = SdoClient(wire, timeout_ns=PROBE_TIMEOUT_NS)
     nodes: dict[int, Node] = {}
 
@@ -66,8 +75,8 @@ def scan(bus: can.BusABC, exclude: frozenset[int] = frozenset(),
                 bus.send(queued)
             sdo.outgoing.clear()
             msg = bus.recv(0.002)
-            if msg is not None:
-                _take(msg, wire, sdo, nodes)
+            if msg is not None:  # ODrives are heard before any probe (its replies would pass)
+                _take(msg, wire, sdo, nodes, heard if not transfers else None)
             sdo.poll(clock())
 
     def ask(node_ids: list[int], index: int, sub: int) -> dict[int, Transfer]:
@@ -82,6 +91,10 @@ def scan(bus: can.BusABC, exclude: frozenset[int] = frozenset(),
         return {n: t for n, t in asked.items() if t.done and t.error is None}
 
     pump({}, LISTEN_S)
+    for o in {*odrives, *heard}:  # no SDO request into an ODrive's command space
+        exclude = exclude | {n for n in NODE_IDS if 0x580 + n in odrive_wire.node_ids(o)
+                             or 0x600 + n in odrive_wire.node_ids(o)}  # fmt: skip
+    ids = [n for n in NODE_IDS if n not in exclude]
     for n, t in ask(ids, 0x1000, 0).items():
         nodes.setdefault(n, Node(n)).device_type = t.result
     found = [n for n, node in nodes.items() if node.device_type is not None]
@@ -96,10 +109,13 @@ def scan(bus: can.BusABC, exclude: frozenset[int] = frozenset(),
         for n, t in ask(drives, index, sub).items():
             if t.result is not None:
                 nodes[n].factor_group = {**(nodes[n].factor_group or {}), what: t.result}
-    return [nodes[n] for n in sorted(nodes)]
+    return [nodes[n] for n in sorted(nodes)] + [heard[o] for o in sorted(heard)]
 
 
-def _take(msg: can.Message, wire: Wire, sdo: SdoClient, nodes: dict[int, Node]) -> None:
+def _take(msg: can.Message, wire: Wire, sdo: SdoClient, nodes: dict[int, Node],
+          heard: dict[int, Node] | None) -> None:  # fmt: skip
+    if heard is not None and _odrive_heartbeat(msg, heard):
+        return
     try:
         decoded = wire.decode(msg)
     except MalformedFrame:
@@ -115,3 +131,30 @@ def _take(msg: can.Message, wire: Wire, sdo: SdoClient, nodes: dict[int, Node]) 
         nodes.setdefault(node, Node(node)).nmt_state = (
             "PRE_OPERATIONAL" if state == 0 else nmt_state_name(state)
         )
+
+
+_ODRIVE_HEARTBEAT = odrive_wire.codec("Heartbeat")
+
+
+def _odrive_heartbeat(msg: can.Message, heard: dict[int, Node]) -> bool:
+    """An ODrive's heartbeat (its command 1, 8 bytes, a known axis state): noted. While the
+    scan listens, CANopen nodes send 1-byte heartbeats and no PDOs, so the shape tells."""
+    beat = _ODRIVE_HEARTBEAT.command
+    if (msg.is_extended_id or msg.is_remote_frame or len(msg.data) != 8
+            or odrive_wire.command_of(msg.arbitration_id) != beat):  # fmt: skip
+        return False
+    error, state, motor, encoder, controller = _ODRIVE_HEARTBEAT.unpack(msg.data)
+    # Its flag bytes are 0 or 1 (the controller's bit 7: trajectory done): a CANopen PDO
+    # that happens to land on such an id rarely looks like that.
+    if (state not in odrive_wire.STATE_NAMES or motor > 1 or encoder > 1
+            or controller & 0x7F > 1):  # fmt: skip
+        return False
+    node = odrive_wire.node_of(msg.arbitration_id)
+    heard[node] = Node(node, profile="odrive", axis_state=odrive_wire.state_name(state),
+                       axis_error=odrive_wire.error_text(error), name="ODrive")  # fmt: skip
+    return True
+
+
+def configured_odrives(cfg: Config) -> frozenset[int]:
+    """The ODrive nodes the config names (their ids get no SDO probe, heard or not)."""
+    return frozenset(a.node_id for a in cfg.axes if a.profile == "odrive")

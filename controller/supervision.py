@@ -16,13 +16,16 @@ from controller.drive.profile import Feedback
 from controller.drive.scaling import Scaling
 from controller.faults import Fault, FaultKind
 
-FEEDBACK_CYCLES = 3  # cycles without position feedback before it counts as lost
+FEEDBACK_CYCLES = 3  # cycles (or feedback periods) without position feedback: it is lost
 HEARTBEAT_PERIODS = 3  # heartbeat periods of silence before the drive counts as lost
 
 
 class Supervisor:
     def __init__(self, cfg: AxisConfig, feedback: Feedback, scaling: Scaling,
-                 raise_fault: Callable[[Fault], None]) -> None:  # fmt: skip
+                 raise_fault: Callable[[Fault], None], feedback_cycles: int = FEEDBACK_CYCLES,
+                 ) -> None:  # fmt: skip
+        """``feedback_cycles``: how many cycles without feedback mean it is lost (more than
+        FEEDBACK_CYCLES for a drive that sends it at its own, slower, rate)."""
         self.cfg = cfg
         self.feedback = feedback
         self.scaling = scaling
@@ -35,6 +38,7 @@ class Supervisor:
         self._feedback_lost = False
         self._seen_emcy = 0
         self._cycles_without_feedback = 0
+        self.feedback_cycles = feedback_cycles
         self.max_following_error = 0.0  # since the last motion command (user units)
 
     def watch(self, now_ns: int) -> None:
@@ -57,7 +61,7 @@ class Supervisor:
         if (
             fb.last_feedback_ns is None
             or fb.stale
-            or (self._cycles_without_feedback >= FEEDBACK_CYCLES)
+            or (self._cycles_without_feedback >= self.feedback_cycles)
         ):
             since = ("none received" if fb.last_feedback_ns is None
                      else f"none for {(now_ns - fb.last_feedback_ns) / 1e6:.0f} ms")  # fmt: skip
@@ -66,6 +70,10 @@ class Supervisor:
         if now_ns - heard >= self._heartbeat_timeout_ns:
             return f"no heartbeat from node {self.node} (none for {(now_ns - heard) / 1e6:.0f} ms)"
         return None
+
+    def heartbeat_live(self, now_ns: int) -> bool:
+        heard = self.feedback.last_heartbeat_ns
+        return heard is not None and now_ns - heard < self._heartbeat_timeout_ns
 
     def acknowledge_errors(self) -> None:
         """The drive's error reports so far are known (a reset or an enable cleared them)."""
@@ -89,9 +97,9 @@ class Supervisor:
             self._feedback_lost = False
         else:
             self._cycles_without_feedback += 1
-            if self._cycles_without_feedback >= FEEDBACK_CYCLES and not fb.stale:
+            if self._cycles_without_feedback >= self.feedback_cycles and not fb.stale:
                 fb.mark_stale()  # what the last frame said is not known to hold any more
-            if self._cycles_without_feedback >= FEEDBACK_CYCLES and not self._feedback_lost:
+            if self._cycles_without_feedback >= self.feedback_cycles and not self._feedback_lost:
                 self._feedback_lost = True
                 why = f" ({fb.bad_feedback})" if fb.bad_feedback else ""
                 self.raise_fault(Fault(FaultKind.FEEDBACK_LOST, f"feedback lost: no "
@@ -100,9 +108,10 @@ class Supervisor:
         if fb.emcy_count > self._seen_emcy and fb.last_emergency is not None:
             e = fb.last_emergency
             self._seen_emcy = fb.emcy_count
-            self.raise_fault(Fault(FaultKind.EMCY, f"EMCY 0x{e.code:04X}: {e.message}"))
+            self.raise_fault(Fault(FaultKind.EMCY, f"{fb.report_prefix} "
+                                   f"0x{e.code:0{fb.report_digits}X}: {e.message}"))  # fmt: skip
 
-    def check_following(self, sent: tuple[float, ...]) -> None:
+    def check_following(self, sent: tuple[float, ...], fresh: bool = True) -> None:
         """While commanding motion: the drive follows, within the following-error limit, by
         its own figure (0x60F4, where it sends it) and by ours: the position actual against
         the setpoints ``sent`` (newest first), the nearest of them, which allows the drive a
@@ -112,6 +121,8 @@ class Supervisor:
             what = "drive fault" if fb.faulted else f"drive left {fb.following_state}"
             self.raise_fault(Fault(FaultKind.DRIVE_FAULT,
                                    f"{what} (now {fb.describe_state()})"))  # fmt: skip
+            return
+        if not fresh:  # the position it said is not this cycle's
             return
         actual = fb.position_counts
         own = 0.0 if actual is None else min(abs(s - actual) for s in sent)

@@ -13,6 +13,12 @@ from controller.drive.registry import simulator_class
 from controller.errors import InputError
 
 
+def state_key(profile: str, node: int) -> str:
+    """A virtual drive's name in the state file: its node id for CiA 402 (as the file has
+    always said), profile:node for the others (node ids are per profile)."""
+    return str(node) if profile == "cia402" else f"{profile}:{node}"
+
+
 class SimRunner:
     """The virtual drives of every configured axis whose profile has one (the registry's
     ``simulator``; CiA 402's is ``sim.drive.VirtualDrive``), sharing ``bus``.
@@ -25,33 +31,35 @@ class SimRunner:
         self,
         bus: can.BusABC,
         cfg: Config,
-        positions: dict[int, int] | None = None,
-        origins: dict[int, float] | None = None,
+        positions: dict[str, int] | None = None,
+        origins: dict[str, float] | None = None,
     ) -> None:
-        """``positions``: node -> counts where each motor stands (0 when not given);
-        ``origins``: node -> the homed frame of a drive that was homed."""
+        """``positions``: state key -> counts where each motor stands (0 when not given);
+        ``origins``: state key -> the homed frame of a drive that was homed."""
         self.bus = bus
         positions = positions or {}
         self.drives = {}
+        self._keys: dict[str, str] = {}
         for axis in cfg.axes:  # each profile's own virtual drive, where it has one
             drive_class = simulator_class(axis.profile)
             if drive_class is not None:
+                key = state_key(axis.profile, axis.node_id)
+                self._keys[axis.name] = key
                 self.drives[axis.name] = drive_class(
                     bus, axis.node_id, cfg.simulator,
-                    start_position=positions.get(axis.node_id, 0))  # fmt: skip
-        for drive in self.drives.values():
-            drive.origin = (origins or {}).get(drive.node, 0.0)
+                    start_position=positions.get(key, 0))  # fmt: skip
+                self.drives[axis.name].origin = (origins or {}).get(key, 0.0)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.clock: Callable[[], int] = time.monotonic_ns
 
-    def positions(self) -> dict[int, int]:
-        """node -> counts where each motor stands now."""
-        return {d.node: d.position_counts for d in self.drives.values()}
+    def positions(self) -> dict[str, int]:
+        """state key (``state_key``) -> counts where each motor stands now."""
+        return {self._keys[name]: d.position_counts for name, d in self.drives.items()}
 
-    def origins(self) -> dict[int, float]:
-        """node -> the homed frame's origin (0.0: never homed)."""
-        return {d.node: d.origin for d in self.drives.values()}
+    def origins(self) -> dict[str, float]:
+        """state key -> the homed frame's origin (0.0: never homed)."""
+        return {self._keys[name]: d.origin for name, d in self.drives.items()}
 
     def poll(self, now_ns: int) -> None:
         for drive in self.drives.values():

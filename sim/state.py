@@ -33,12 +33,13 @@ def state_path(channel: str) -> Path:
     return state_dir() / f"virtual-drives-{re.sub(r'[^A-Za-z0-9_.-]', '_', channel)}.json"
 
 
-def load(channel: str) -> dict[int, int]:
-    """node -> position counts where the drives stood; empty when they start fresh."""
+def load(channel: str) -> dict[str, int]:
+    """drive (``runner.state_key``) -> position counts where the drives stood; empty when
+    they start fresh."""
     path = state_path(channel)
     try:
         raw = json.loads(path.read_text())
-        positions = {int(node): int(counts) for node, counts in raw.items() if node != "origins"}
+        positions = {str(key): int(counts) for key, counts in raw.items() if key != "origins"}
     except FileNotFoundError:
         log.warning("virtual drives start fresh at 0 counts (no saved state in %s)", path)
         return {}
@@ -48,16 +49,16 @@ def load(channel: str) -> dict[int, int]:
     return positions
 
 
-def load_origins(channel: str) -> dict[int, float]:
-    """node -> the homed frame's origin, for the drives that were homed (see the module)."""
+def load_origins(channel: str) -> dict[str, float]:
+    """drive -> the homed frame's origin, for the drives that were homed (see the module)."""
     try:
         raw = json.loads(state_path(channel).read_text())
-        return {int(node): float(o) for node, o in raw.get("origins", {}).items()}
+        return {str(key): float(o) for key, o in raw.get("origins", {}).items()}
     except (OSError, ValueError, TypeError, AttributeError):
         return {}
 
 
-def save(channel: str, positions: dict[int, int], origins: dict[int, float] | None = None) -> None:
+def save(channel: str, positions: dict[str, int], origins: dict[str, float] | None = None) -> None:
     path = state_path(channel)
     data: dict = {str(n): c for n, c in sorted(positions.items())}
     if origins:

@@ -196,15 +196,23 @@ def test_the_readme_config_examples_load_as_shown() -> None:
 
     blocks = re.findall(r"```toml\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
     assert blocks
+    profiles = set()
     for text in blocks:
         cfg = parse(tomllib.loads(text.replace("# ...", "")), "README.md")
-        settings = cfg.axes[0].settings
+        axis = cfg.axes[0]
+        settings = axis.settings
+        profiles.add(axis.profile)
+        if axis.profile == "odrive":
+            assert (settings.node_id, settings.firmware, settings.feedback_ms) == (3, "0.5", 10)
+            assert axis.counts_per_unit == 0.1
+            continue
         assert (settings.node_id, settings.mode, settings.expect) == (
             1,
             "auto",
             (("vendor_id", 0x9A),),
         )
         assert settings.sdo_writes == ((0x2000, 1, 2, -5), (0x2001, 0, 4, 7))
+    assert profiles == {"cia402", "odrive"}
 
 
 def test_scan_lists_the_embedded_drives_and_says_when_none_answers(tmp_path: Path) -> None:

@@ -292,10 +292,10 @@ def _session(cfg: Config, motor_node: int = 2) -> Iterator[tuple[Session, FloatM
 def test_unknown_profile_is_refused_naming_the_known_ones() -> None:
     with pytest.raises(
         ConfigError,
-        match=r"axis\[x\]\.profile: no drive profile 'odrive' \("
+        match=r"axis\[x\]\.profile: no drive profile 'ethercat' \("
         r"known: cia402",
     ):
-        _config('[simulator]\nenabled = false\n[[axis]]\nname = "x"\nprofile = "odrive"\n')
+        _config('[simulator]\nenabled = false\n[[axis]]\nname = "x"\nprofile = "ethercat"\n')
 
 
 def test_a_profile_validates_its_own_settings(float_profile) -> None:

@@ -10,7 +10,7 @@ from controller.buslock import BusLock
 from controller.cli.common import service_client
 from controller.drive.startup import factor_text, supported_modes_text
 from controller.errors import CommunicationError
-from controller.scan import Node, scan
+from controller.scan import Node, configured_odrives, scan
 from controller.session import open_bus
 from sim.runner import SimRunner
 
@@ -34,6 +34,9 @@ def _do_scan(args: argparse.Namespace) -> int:
         print(json.dumps({"nodes": [n.as_dict() for n in nodes]}, indent=2))
     else:
         for n in nodes:
+            if n.profile == "odrive":
+                print(f"odrive {n.node_id:2d}  {n.axis_state:<16} axis error {n.axis_error}")
+                continue
             ident = ("" if n.vendor_id is None else
                      f"vendor 0x{n.vendor_id:08X} product 0x{n.product_code or 0:08X} "
                      f"revision 0x{n.revision or 0:08X} serial 0x{n.serial or 0:08X}")  # fmt: skip
@@ -64,7 +67,8 @@ def _scan_direct(cfg: config_mod.Config) -> list[Node]:
             sim_bus = open_bus(cfg)
             runner = SimRunner(sim_bus, cfg)
             runner.start()
-        return scan(bus, exclude=frozenset({cfg.bus.master_node_id}))
+        return scan(bus, exclude=frozenset({cfg.bus.master_node_id}),
+                    odrives=configured_odrives(cfg))  # fmt: skip
     finally:
         if runner is not None:
             runner.stop()

@@ -87,6 +87,9 @@ class Cia402Bus(BusProtocol):
         self._heartbeat_ns = cfg.bus.master_heartbeat_ms * 1_000_000
         self._next_heartbeat_ns = 0
 
+    def frame_ids(self) -> set[int]:
+        return {0x000, 0x080, 0x700 + self.cfg.bus.master_node_id}  # NMT, SYNC, our heartbeat
+
     @classmethod
     def cyclic_load(cls, cfg: Config, axes: tuple[AxisConfig, ...]) -> list[CyclicFrame]:
         return [("SYNC", 1.0, frame_length("SYNC")),
@@ -451,6 +454,12 @@ class Cia402Drive(DriveProtocol):
             out += codec.control_frame(self.controlword, self._setpoint)
             self.sent_controlword = self.controlword
         return out
+
+    def frame_ids(self) -> set[int]:
+        """Its CiA 301 predefined connection set: EMCY, four TPDOs and RPDOs, SDO, heartbeat."""
+        n = self.node
+        return {0x80 + n, *(base + n for base in range(0x180, 0x580, 0x80)), 0x580 + n,
+                0x600 + n, 0x700 + n}  # fmt: skip
 
     def fast_feedback(self) -> dict[int, FastHandler]:
         return self.codec.feedback(self.view.handler)

@@ -120,6 +120,11 @@ class Feedback:
     # The profile's names, for messages.
     following_state: ClassVar[str] = "the enabled state"
     feedback_frame: ClassVar[str] = "position feedback"
+    report_prefix: ClassVar[str] = "EMCY"  # what the drive's own error reports are called
+    # Its heartbeat says its power state (ODrive's axis state; CiA 402's says only NMT):
+    # without position feedback it still confirms a switch-off.
+    power_in_heartbeat: ClassVar[bool] = False
+    report_digits: ClassVar[int] = 4  # hex digits of their code
 
     def describe_state(self) -> str:
         """The drive's state for a message, with what shows it."""
@@ -184,6 +189,10 @@ class BusProtocol(ABC):
     def poll(self, now_ns: int) -> None:  # noqa: B027 (most profiles have nothing to time)
         """Once per cycle after receiving: time-outs of requests in flight."""
 
+    def frame_ids(self) -> set[int]:
+        """The ids the bus part itself uses (CiA 402: NMT, SYNC, the master's heartbeat)."""
+        return set()
+
 
 class DriveProtocol(ABC):
     """One drive on the bus, as its profile speaks to it."""
@@ -210,6 +219,16 @@ class DriveProtocol(ABC):
     @property
     @abstractmethod
     def feedback(self) -> Feedback: ...
+
+    @property
+    def feedback_period_ns(self) -> int | None:
+        """How often the drive sends its position feedback, where it is not every cycle
+        (it sends at its own rate): supervision allows it that long (None: every cycle)."""
+        return None
+
+    def frame_ids(self) -> set[int]:
+        """Every 11-bit id this drive sends or receives (two axes sharing one is refused)."""
+        return set(self.fast_feedback())
 
     # -- bring-up: sequences the cycle steps; StartupError on failure --------------------------
 

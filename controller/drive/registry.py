@@ -44,6 +44,12 @@ PROFILES: dict[str, Profile] = {
         simulator="sim.drive:VirtualDrive",
         check="controller.drive.cia402_settings:check_axis",
     ),
+    "odrive": Profile(
+        drive="controller.drive.odrive:OdriveDrive",
+        settings="controller.drive.odrive_settings:parse",
+        simulator="sim.odrive:VirtualOdrive",
+        check="controller.drive.odrive_settings:check_axis",
+    ),
 }
 
 

@@ -1,4 +1,5 @@
-"""Unit scaling between user units and drive counts (int32, never wrapped)."""
+"""Unit scaling between user units and the drive's own unit: int32 counts (never wrapped), or
+an unrounded float for a drive that takes one."""
 
 from __future__ import annotations
 
@@ -36,6 +37,14 @@ class Scaling:
         if counts is None:
             raise InputError(f"velocity {velocity!r} is outside the drive's int32 count range")
         return counts
+
+    def position_units(self, position: float) -> float:
+        """A user position in the drive's own unit, unrounded (a drive that takes floats:
+        ODrive's turns)."""
+        return (position - self.offset) * self._k
+
+    def velocity_units(self, velocity: float) -> float:
+        return velocity * self._k
 
     def position(self, counts: float) -> float:
         return self.offset + counts / self._k

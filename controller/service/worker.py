@@ -212,7 +212,7 @@ class Worker:
     def do_scan_start(self) -> int:
         """Start `motion scan` on this bus (read-only SDO probes, on a second handle of it,
         from a thread: the pipe goes on answering meanwhile); its number for scan_result."""
-        from controller.scan import scan
+        from controller.scan import configured_odrives, scan
         from controller.session import open_bus
 
         token = len(self._scans) + 1
@@ -221,7 +221,9 @@ class Worker:
         def run() -> None:
             bus = open_bus(self.session.cfg)
             try:
-                found = scan(bus, exclude=frozenset({self.session.cfg.bus.master_node_id}))
+                cfg = self.session.cfg
+                found = scan(bus, exclude=frozenset({cfg.bus.master_node_id}),
+                             odrives=configured_odrives(cfg))  # fmt: skip
                 self._scans[token] = [n.as_dict() for n in found]
             except Exception as err:  # reported to the client as the scan's result
                 log.exception("scan failed")

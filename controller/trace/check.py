@@ -72,11 +72,12 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def followed(s: AxisSeries, index: np.ndarray) -> np.ndarray:
     """Whether the drive followed setpoints when the frames at ``index`` went by (its last
-    feedback before each said so)."""
-    last = np.searchsorted(s.actual_index, index) - 1
+    report of its state before each said so)."""
+    rows, flags = s.follow_timeline()
+    last = np.searchsorted(rows, index) - 1
     out = np.zeros(index.shape, dtype=bool)
     ok = last >= 0
-    out[ok] = s.following[last[ok]]
+    out[ok] = flags[last[ok]]
     return out
 
 
@@ -121,22 +122,31 @@ class _AxisCheck:
         follow = followed(s, s.setpoint_index)
         # Consecutive only if the drive followed all the way between them: no feedback in
         # between said otherwise (switched off, or in another mode, such as homing).
-        lapses = np.concatenate(([0], np.cumsum(~s.following)))
-        lapses_before = lapses[np.searchsorted(s.actual_index, s.setpoint_index)]
+        rows, flags = s.follow_timeline()
+        lapses = np.concatenate(([0], np.cumsum(~flags)))
+        lapses_before = lapses[np.searchsorted(rows, s.setpoint_index)]
         pair = follow[1:] & follow[:-1] & (lapses_before[1:] == lapses_before[:-1])
         t = s.setpoint_t[1:]
         v = np.diff(p) / T  # counts/s
-        use_offset = s.setpoint_velocity is not None and bool(np.any(s.setpoint_velocity))
+        # From the velocity the stream carries where its steps are finer than the positions'
+        # (CiA 402: counts/s against counts); from the positions where they are not (ODrive's
+        # float32 turns against its 0.001 turns/s feed-forward).
+        use_offset = (
+            s.setpoint_velocity is not None
+            and bool(np.any(s.setpoint_velocity))
+            and 2.0 * s.velocity_step / T**2 <= 4.0 * s.position_step / T**3
+        )
         if use_offset:
             assert s.setpoint_velocity is not None
-            vel, q_a, q_j = s.setpoint_velocity, 1.0 / T, 2.0 / T**2
+            vel, q_a, q_j = s.setpoint_velocity, s.velocity_step / T, 2.0 * s.velocity_step / T**2
         else:
-            vel, q_a, q_j = np.concatenate(([0.0], v)), 2.0 / T**2, 4.0 / T**3
+            step = s.position_step
+            vel, q_a, q_j = np.concatenate(([0.0], v)), 2.0 * step / T**2, 4.0 * step / T**3
         a = np.diff(vel) / T  # acceleration over each period, counts/s^2
         j = np.diff(a) / T
         lim = self.axis
         figures: dict = {}
-        v_slack = 1.0 / T
+        v_slack = s.position_step / T
         sel = pair
         self._violate("velocity", t[sel], np.abs(v[sel]) / k,
                       lim.vmax * (1 + REL_SLACK) + v_slack / k, f"{self.unit}/s",
@@ -170,7 +180,7 @@ class _AxisCheck:
         user = self.scaling.offset + p[follow] / self.k_signed
         lo, hi = lim.soft_limits
         outside = np.maximum(lo - user, user - hi)
-        self._violate("soft_limit", s.setpoint_t[follow], outside, 1.0 / k, self.unit,
+        self._violate("soft_limit", s.setpoint_t[follow], outside, s.position_step / k, self.unit,
                       "setpoint beyond the soft limits by")  # fmt: skip
         figures["quantization"] = {"velocity": v_slack / k, "acceleration": q_a / k}
         return figures
@@ -206,7 +216,7 @@ class _AxisCheck:
         s = self.s
         f = s.following
         starts = np.flatnonzero(f[1:] & ~f[:-1]) + 1
-        slack = max(2.0, self.axis.vmax * self.k * self.T)
+        slack = max(2.0 * s.position_step, self.axis.vmax * self.k * self.T)
         for i in starts:
             if latched[i] < 0:
                 continue

@@ -133,6 +133,8 @@ def write_plot(report: TraceReport, cfg: Config, path: str) -> None:
                 err.axvline(v["t_s"], color="orange", linewidth=1.0,
                             label=None if marked else "violation")  # fmt: skip
                 marked = True
+        if not s.drive_error_counts.size:
+            err.plot([], [], label="(the drive reports none)", linestyle="none")
         for p in (pos, vel, err):
             p.grid(True, alpha=0.3)
             p.legend(loc="upper right", fontsize=7, framealpha=0.8)

@@ -44,6 +44,21 @@ class AxisSeries:
     # is often set at bring-up); None: from the start of the trace.
     heartbeat_due_t: float | None = None
     states: list[tuple[float, str]] = field(default_factory=list)  # (t, state name) changes
+    # What one step of the drive's position and velocity is (the quantization the checks
+    # allow): one count and one count/s for integer drives, less for float ones.
+    position_step: float = 1.0
+    velocity_step: float = 1.0
+    # Where the drive says whether it follows, if not with its position (ODrive: in its
+    # heartbeat): the frames' indices and what each said. None: ``following`` is it.
+    state_index: np.ndarray | None = None
+    state_following: np.ndarray | None = None
+
+    def follow_timeline(self) -> tuple[np.ndarray, np.ndarray]:
+        """(frame indices, following) of the drive's reports of its state."""
+        if self.state_index is not None and self.state_following is not None:
+            return self.state_index, self.state_following
+        return self.actual_index, self.following
+
     events: list[Event] = field(default_factory=list)
 
     @property
