@@ -70,9 +70,10 @@ class OdriveFeedback(Feedback):
         super().__init__()
         self.axis_state: int | None = None
         self.axis_error = 0
+        self.error_names = w.AXIS_ERRORS  # the firmware's names of its error bits
 
     def describe_state(self) -> str:
-        return f"{self.state_name}, axis error {w.error_text(self.axis_error)}"
+        return f"{self.state_name}, axis error {w.error_text(self.axis_error, self.error_names)}"
 
 
 class OdriveBus(BusProtocol):
@@ -130,6 +131,7 @@ class OdriveDrive(DriveProtocol):
         self.node = self.settings.node_id
         bus.drives[self.node] = self
         self.fb = OdriveFeedback()
+        self.fb.error_names = w.axis_error_names(self.settings.firmware)
         self.requested_state: int | None = None
         self._requested_ns = 0
         self._pending: list[can.Message] = []
@@ -157,7 +159,8 @@ class OdriveDrive(DriveProtocol):
     def on_heartbeat(self, error: int, state: int, now_ns: int) -> None:
         fb = self.fb
         if error and error != fb.axis_error:  # a new error: reported as the drive's own
-            fb.emergency(error, state, f"{w.error_names(error)} (axis {w.state_name(state)})",
+            names = w.error_names(error, fb.error_names) if fb.error_names else "see its docs"
+            fb.emergency(error, state, f"{names} (axis {w.state_name(state)})",
                          now_ns)  # fmt: skip
         fb.axis_error, fb.axis_state = error, state
         fb.last_heartbeat_ns = now_ns
@@ -202,7 +205,7 @@ class OdriveDrive(DriveProtocol):
             self.fb.position_counts,
             {
                 "axis_state": w.state_name(self.fb.axis_state),
-                "axis_error": w.error_text(self.fb.axis_error),
+                "axis_error": w.error_text(self.fb.axis_error, self.fb.error_names),
                 "firmware": self.settings.firmware,
             },
         )
@@ -283,7 +286,7 @@ class OdriveDrive(DriveProtocol):
                 FaultKind.STARTUP,
                 (
                     f"ODrive node {self.node} keeps its error after "
-                    f"Clear_Errors: {w.error_text(self.fb.axis_error)}"
+                    f"Clear_Errors: {w.error_text(self.fb.axis_error, self.fb.error_names)}"
                 ),
             ),
         )
@@ -324,4 +327,7 @@ class OdriveDrive(DriveProtocol):
         return "Set_Axis_State IDLE"
 
     def status(self) -> dict:
-        return {"axis_error": w.error_text(self.fb.axis_error), "firmware": self.settings.firmware}
+        return {
+            "axis_error": w.error_text(self.fb.axis_error, self.fb.error_names),
+            "firmware": self.settings.firmware,
+        }

@@ -52,9 +52,17 @@ def error_names(error: int, names: dict[int, str] = AXIS_ERRORS) -> str:
     return " | ".join(parts) or "none"
 
 
-def error_text(error: int) -> str:
+def error_text(error: int, names: dict[int, str] = AXIS_ERRORS) -> str:
     """An error word with its names (``0x840 MOTOR_FAILED | WATCHDOG_TIMER_EXPIRED``)."""
-    return f"0x{error:X} {error_names(error)}" if error else "none"
+    if not error:
+        return "none"
+    return f"0x{error:X} {error_names(error, names)}" if names else f"0x{error:X}"
+
+
+def axis_error_names(firmware: str) -> dict[int, str]:
+    """The names of the Axis_Error bits: 0.5.x's; 0.6.x has another error set (shown as a
+    number: see ODrive's documentation of that firmware)."""
+    return AXIS_ERRORS if firmware == "0.5" else {}
 
 
 def state_name(state: int | None) -> str:
