@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 _TOML_TYPES = {"str": "string", "int": "integer", "float": "number", "bool": "boolean"}
 
@@ -28,6 +30,13 @@ def setting(default: Any = dataclasses.MISSING, doc: str = "", unit: str = "", *
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
+
+
+def settings_of(axis: Any, cls: type[T]) -> T:
+    """An axis config's profile settings of type ``cls`` (its defaults, at the axis's node
+    id, where it has none: an axis built in code rather than from a config table)."""
+    own = axis.settings
+    return own if isinstance(own, cls) else cls(node_id=axis.node_id)  # type: ignore[call-arg]
 
 
 def documented(cls: type) -> list[dataclasses.Field]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from controller.schema import keys, setting
+from controller.schema import keys, setting, settings_of
 from controller.validate import ConfigError, boolean, choice, integer, string, table
 
 if TYPE_CHECKING:
@@ -62,8 +62,7 @@ class Cia402Settings:
 
 def of(axis: Any) -> Cia402Settings:
     """An axis config's CiA 402 settings (the defaults, at its node id, where it has none)."""
-    own = axis.settings
-    return own if isinstance(own, Cia402Settings) else Cia402Settings(node_id=axis.node_id)
+    return settings_of(axis, Cia402Settings)
 
 
 def parse(key: str, raw: Any) -> Cia402Settings:

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from controller.schema import keys, setting
+from controller.schema import keys, setting, settings_of
 from controller.validate import ConfigError, choice, integer, number, table
 
 if TYPE_CHECKING:
@@ -67,8 +67,8 @@ class OdriveSettings:
 
 
 def of(axis: Any) -> OdriveSettings:
-    own = axis.settings
-    return own if isinstance(own, OdriveSettings) else OdriveSettings(node_id=axis.node_id)
+    """An axis config's ODrive settings."""
+    return settings_of(axis, OdriveSettings)
 
 
 def parse(key: str, raw: Any) -> OdriveSettings:

@@ -15,9 +15,9 @@ from importlib import resources
 from pathlib import Path
 
 import can
-import cantools
 from cantools.database.can import Database, Message
 
+from controller.drive.wire import load_dbc
 from controller.validate import ConfigError
 
 NODES = range(64)  # 6 bits of node id
@@ -75,14 +75,7 @@ def dbc_path() -> Path:
 
 @cache
 def database() -> Database:
-    path = dbc_path()
-    try:
-        db = cantools.database.load_file(str(path), strict=True)
-    except FileNotFoundError:
-        raise ConfigError(f"the ODrive wire format {path} is missing: the installation is "
-                          "incomplete (reinstall the package)") from None  # fmt: skip
-    assert isinstance(db, Database)
-    return db
+    return load_dbc(dbc_path())
 
 
 _CODES = {(8, False, False): "B", (8, True, False): "b", (16, False, False): "H",

@@ -38,9 +38,8 @@ def dbc_path() -> Path:
     return Path(str(resources.files("controller") / "data" / "cia402_csp.dbc"))
 
 
-@cache
-def database() -> Database:
-    path = dbc_path()
+def load_dbc(path: Path) -> Database:
+    """A DBC the package ships (strictly checked); ConfigError if it is missing or broken."""
     try:
         db = cantools.database.load_file(str(path), strict=True)
     except FileNotFoundError:
@@ -50,6 +49,11 @@ def database() -> Database:
         raise ConfigError(f"the wire format {path} cannot be read: {err}") from None
     assert isinstance(db, Database)
     return db
+
+
+@cache
+def database() -> Database:
+    return load_dbc(dbc_path())
 
 
 def frame_length(name: str) -> int:
