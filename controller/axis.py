@@ -23,7 +23,7 @@ from enum import Enum
 
 import can
 
-from controller import plans
+from controller import plans, program
 from controller.config import AxisConfig, Config
 from controller.drive.profile import (
     STEP_TIMEOUT_NS,
@@ -509,6 +509,18 @@ class Axis:
         for_ns = None if for_s is None else round(for_s * 1e9)
         return self._plan_motion(lambda start: plans.jog(start, velocity, lim, self.cfg),
                                  for_ns)  # fmt: skip
+
+    def move_chain(self, steps: list) -> int:
+        """Queue a program's moves that blend (``program.chain``): one trajectory through
+        their targets, planned from where the axis stands (it must be at rest)."""
+        self.check_can_move()
+
+        def plan(start: State) -> Trajectory:
+            if start.v != 0.0 or start.a != 0.0:
+                raise PlanningError("a blended run starts at rest; the axis is moving")
+            return program.chain(steps, self.cfg, start.p)[0]
+
+        return self._plan_motion(plan)
 
     def _plan_motion(self, plan: Callable[[State], Trajectory], for_ns: int | None = None) -> int:
         """Queue the motion ``plan(start)`` gives, planned in the cycle from the commanded

@@ -26,7 +26,7 @@ import logging
 from collections.abc import Callable, Mapping
 from types import TracebackType
 
-from controller import plans
+from controller import plans, program
 from controller.axis import Axis, AxisState
 from controller.command import Command, fault_error, fault_record
 from controller.config import AxisConfig
@@ -157,6 +157,16 @@ class Machine:
         limits = self.check_jog(name, velocity, overrides)
         return self._command("jog", (a,), {a.name: None}, for_s,
                              lambda: a.jog(velocity, limits, for_s))  # fmt: skip
+
+    def move_chain(self, name: str, steps: list) -> Command:
+        """A program's run of moves that blend (``program.chain``): one command through all
+        their targets, from where the axis stands."""
+        a = self.session.axis(name)
+        start = self._start(a)
+        traj, _passed = program.chain(steps, a.cfg, start.p)
+        end = traj.at(traj.duration)[0]
+        return self._command("move", (a,), {a.name: end}, traj.duration,
+                             lambda: a.move_chain(steps))  # fmt: skip
 
     def home(self, name: str, method: int | None = None) -> Command:
         """Start homing one axis (the drive's own method)."""

@@ -198,6 +198,13 @@ def test_the_readme_config_examples_load_as_shown() -> None:
     assert blocks
     profiles = set()
     for text in blocks:
+        if "[[step]]" in text:  # a motion program: it parses, against two axes x and y
+            from controller import program
+            from tests.conftest import make_multi_config
+
+            two = make_multi_config({"name": "x"}, {"name": "y", "cia402": {"node_id": 2}})
+            assert len(program.parse(tomllib.loads(text), two).steps) == 7
+            continue
         cfg = parse(tomllib.loads(text.replace("# ...", "")), "README.md")
         axis = cfg.axes[0]
         settings = axis.settings

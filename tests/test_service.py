@@ -467,7 +467,18 @@ def test_sigterm_stops_the_moving_axis_and_exits_0() -> None:
 # -- the API, fuzzed ---------------------------------------------------------------------------
 
 API_FUZZ_EXAMPLES = 1500  # bench/fuzz_api.py runs 10,000
-MOTION_OPS = {"move", "jog", "stop", "quickstop", "enable", "disable", "reset", "inject", "home"}
+MOTION_OPS = {
+    "move",
+    "jog",
+    "stop",
+    "quickstop",
+    "enable",
+    "disable",
+    "reset",
+    "inject",
+    "home",
+    "run",
+}
 
 _json = st.recursive(
     st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.text(max_size=20)

@@ -17,6 +17,7 @@ from controller.cli import (
     move,
     plan,
     power,
+    run,
     scan,
     serve,
     sim,
@@ -28,7 +29,8 @@ from controller.config import ConfigError
 from controller.errors import MotionError
 from controller.trajectory import PlanningError
 
-SUBCOMMANDS = (move, stop, home, status, power, inject, plan, trace, check, scan, sim, serve)
+SUBCOMMANDS = (move, stop, home, run, status, power, inject, plan, trace, check, scan, sim,
+               serve)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

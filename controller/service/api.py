@@ -104,6 +104,19 @@ def _targets(value: Any) -> dict[str, float]:
     return {_name(k): _number(v) for k, v in value.items()}
 
 
+def _program(value: Any) -> dict:
+    """A motion program (``program.py`` checks its steps, naming the one that is wrong)."""
+    if not isinstance(value, dict):
+        raise TypeError('an object with a list of steps ("step": [...])')
+    return value
+
+
+def _count(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1_000_000:
+        raise TypeError("an integer in 1..1000000")
+    return value
+
+
 def _method(value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value not in HOMING_METHODS:
         raise TypeError("a CiA 402 homing method (1..37, or negative for the drive's own)")
@@ -136,7 +149,8 @@ OPS: dict[str, tuple[dict, dict]] = {
     "reset": ({}, {"axis": _name, "enable": _boolean}),
     "status": ({}, {}),
     "scan": ({}, {}),
-    "wait": ({}, {"axis": _name, "seq": _positive, "timeout_s": _positive}),
+    "wait": ({}, {"axis": _name, "seq": _positive, "program": _count, "timeout_s": _positive}),
+    "run": ({"program": _program}, {"repeat": _count}),
     "inject": ({"fault": _name}, {"axis": _name}),
     "subscribe": ({}, {"interval_s": _positive}),
 }

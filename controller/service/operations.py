@@ -10,13 +10,17 @@ the loop's (``report``), taken once it is decided.
 
 from __future__ import annotations
 
+import asyncio
+import itertools
 from collections import OrderedDict
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from controller import program as program_mod
 from controller.command import Command, Snapshot, fault_error, fault_of, outcome
 from controller.config import Config
-from controller.errors import CommunicationError, DriveFault, InputError
+from controller.errors import CommunicationError, DriveFault, InputError, MotionError
 from controller.ledger import command_outcome
 from controller.machine import homing_groups
 from controller.service.api import Request
@@ -27,6 +31,31 @@ STOP_TIMEOUT_S = 30.0  # a controlled stop from full speed takes far less
 MAX_WAIT_S = 3600.0
 KEPT_COMMANDS = 1024  # remembered for `wait`
 SCAN_TIMEOUT_S = 30.0
+
+
+_program_ids = itertools.count(1)
+
+
+@dataclass
+class ProgramRun:
+    """A program under way: where it is, what became of its steps."""
+
+    number: int
+    program: program_mod.Program
+    repeat: int
+    repetition: int = 0
+    step: int = 0
+    outcome: str | None = None  # once ended: done, or the outcome of the step it ended in
+    error: str | None = None
+    reports: list[dict] = field(default_factory=list)
+    running: Command | None = None
+    task: Any = None
+
+    def public(self) -> dict:
+        return {"program": self.number, "done": self.outcome is not None,
+                "outcome": self.outcome, "error": self.error, "step": self.step,
+                "of": len(self.program.steps), "repetition": self.repetition,
+                "repeat": self.repeat, "reports": self.reports}  # fmt: skip
 
 
 class Link(Protocol):
@@ -53,6 +82,7 @@ class Operations:
     def __init__(self, link: Link) -> None:
         self.link = link
         self.commands: OrderedDict[int, Command] = OrderedDict()
+        self.programs: OrderedDict[int, ProgramRun] = OrderedDict()
 
     async def run(self, req: Request) -> Any:
         return await getattr(self, f"op_{req.op}")(req)
@@ -147,12 +177,14 @@ class Operations:
     async def op_home(self, req: Request) -> dict:
         """Home the axes (all by default) in homing.sequence order, each group together;
         stops at the first group that does not end "done"."""
-        names = self._names(req)
+        return await self._home(self._names(req), req.get("method"))
+
+    async def _home(self, names: list[str], method: int | None) -> dict:
         cfg = self.link.cfg
         reports = []
         for group in homing_groups([cfg.axis(n) for n in names]):
             cmds: list[Command] = await self.link.call("home", axes=group,
-                                                       method=req.get("method"))  # fmt: skip
+                                                       method=method)  # fmt: skip
             for cmd in cmds:
                 self._remember(cmd)
             for cmd in cmds:
@@ -184,9 +216,11 @@ class Operations:
         return await self.op_stop(req, quick=True)
 
     async def op_wait(self, req: Request) -> dict:
-        """Wait for command ``seq`` (or, without it, for the axes to stand still): its
-        outcome, and once decided its report."""
+        """Wait for command ``seq`` (or program ``program``; or, without either, for the axes
+        to stand still): its outcome, and once decided its report."""
         timeout_s = min(req.get("timeout_s", MAX_WAIT_S), MAX_WAIT_S)
+        if req.get("program") is not None:
+            return await self._wait_program(req.get("program"), timeout_s)
         seq = req.get("seq")
         if seq is None:
             names = self._names(req)
@@ -284,3 +318,99 @@ class Operations:
     async def op_inject(self, req: Request) -> dict:
         return await self.link.call("inject", axis=self._axis_name(req.get("axis")),
                                     fault=req.get("fault"))  # fmt: skip
+
+    # -- programs ----------------------------------------------------------------------------
+
+    async def op_run(self, req: Request) -> dict:
+        """Run a motion program (``program.py``): parsed and planned whole from where the axes
+        stand before anything moves (a refusal names the step), then run in the background,
+        step by step; ``wait`` with its number follows it."""
+        cfg = self.link.cfg
+        prog = program_mod.parse(req.get("program"), cfg)
+        repeat = req.get("repeat") or prog.repeat
+        snap = self._snapshot()
+        start = {a["name"]: a["commanded_position"] for a in snap.status["axes"]}
+        program_mod.predict(prog, cfg, start)
+        run = ProgramRun(next(_program_ids), prog, repeat)
+        run.task = asyncio.ensure_future(self._run_program(run))
+        self.programs[run.number] = run
+        while len(self.programs) > KEPT_COMMANDS:
+            self.programs.popitem(last=False)
+        return {"program": run.number, "steps": len(prog.steps), "repeat": repeat}
+
+    async def _run_program(self, run: ProgramRun) -> None:
+        try:
+            for repetition in range(1, run.repeat + 1):
+                run.repetition = repetition
+                for steps in program_mod.runs(run.program):
+                    run.step = steps[0].index
+                    outcome = await self._run_steps(run, steps)
+                    if outcome != "done":
+                        run.outcome = outcome
+                        return
+            run.outcome = "done"
+        except MotionError as err:
+            run.outcome, run.error = "refused", str(err)
+        except asyncio.CancelledError:
+            run.outcome = "cancelled"
+            raise
+
+    async def _run_steps(self, run: ProgramRun, steps: list) -> str:
+        """One run of steps (see ``program.runs``): its outcome, its steps' reports kept."""
+        first = steps[0]
+        started = self.link.now_s()
+        if first.kind == "dwell":
+            await self._dwell(first.dwell_s)
+            run.reports.append({"step": first.index, "kind": "dwell", "outcome": "done",
+                                "ran_s": round(self.link.now_s() - started, 6)})  # fmt: skip
+            return "done"
+        if first.kind == "home":
+            homed = await self._home(list(first.axes), first.method)
+            run.reports.append({"step": first.index, "kind": "home", **homed})
+            return str(homed["outcome"])
+        if first.buffer == "aborting" and run.running is not None:
+            await self._dwell(first.after_s)  # then it replaces what runs
+        cmd = await self._give(first, steps)
+        self._remember(cmd)
+        run.running = cmd
+        if len(steps) == 1 and program_mod.is_replaced_next(run.program, first):
+            run.reports.append({"step": first.index, "kind": first.kind,
+                                "outcome": "replaced by the next step"})  # fmt: skip
+            return "done"  # the next step replaces it while it runs
+        result = await self._decided(cmd, MAX_WAIT_S)
+        report = await self.link.call("report", cmd=cmd)
+        for step in steps:
+            run.reports.append({"step": step.index, "kind": step.kind, "outcome": result,
+                                "blended": step is not first, "report": report})  # fmt: skip
+        run.running = None
+        return result
+
+    async def _give(self, step: Any, steps: list) -> Command:
+        """The command of a run's first step (a chain of blended moves: one command)."""
+        limits = dict(step.limits)
+        if step.kind == "velocity":
+            ((axis, v),) = step.targets.items()
+            return await self.link.call("jog", axis=axis, velocity=v, for_s=step.for_s,
+                                        limits=limits)  # fmt: skip
+        if len(step.targets) > 1:
+            return await self.link.call("move_sync", targets=dict(step.targets),
+                                        relative=step.relative, limits=limits)  # fmt: skip
+        ((axis, target),) = step.targets.items()
+        if len(steps) > 1:
+            return await self.link.call("move_chain", axis=axis, steps=steps)
+        return await self.link.call("move", axis=axis, target=target, relative=step.relative,
+                                    limits=limits)  # fmt: skip
+
+    async def _dwell(self, seconds: float) -> None:
+        end = self.link.now_s() + seconds
+        while self.link.now_s() < end:
+            await self.link.next_snapshot()
+
+    async def _wait_program(self, number: int, timeout_s: float) -> dict:
+        run = self.programs.get(number)
+        if run is None:
+            raise InputError(f"no program {number} to wait for (unknown or too old)")
+        end = self.link.now_s() + timeout_s
+        while run.outcome is None and self.link.now_s() < end:
+            await self.link.next_snapshot()
+        return run.public()

@@ -180,6 +180,10 @@ class Worker:
             return {"axis": name}
         return self.machine.jog(name, velocity, limits, for_s)
 
+    def do_move_chain(self, axis: str, steps: list) -> Command:
+        """A program's moves that blend, as one command (``program.chain``)."""
+        return self.machine.move_chain(self.session.axis(axis).name, steps)
+
     def do_home(self, axes: list[str], method: int | None = None) -> list[Command]:
         """Start homing these axes together (the service orders the groups)."""
         return [self.machine.home(self.session.axis(n).name, method) for n in axes]

@@ -1,0 +1,383 @@
+"""Motion programs: an ordered list of steps, validated whole before anything moves, run step
+by step (`motion run FILE`, the service's ``run``).
+
+A step is a move (``move = {x = 10}``: absolute, or ``relative = true``; several axes are a
+straight coordinated segment), a velocity move for a time (``velocity = {x = 20}``, ``for_s``),
+a dwell (``dwell_s``) or a homing (``home = ["x"]`` or ``"all"``, ``method``), each with
+optional lower limits (``vmax``, ``amax``, ``dmax``, ``jmax``). How a move joins the step before
+it is its ``buffer`` mode, as PLCopen names them:
+
+- ``buffered`` (the default): it starts once the step before has arrived, at rest;
+- ``aborting``: it starts ``after_s`` seconds (0 by default) after the step before started,
+  and replaces it, replanned from wherever the axis is then;
+- ``blend_low``, ``blend_high``, ``blend_previous``, ``blend_next``: the axis passes the step
+  before's target without stopping, at the lower or higher of the two steps' velocities, the
+  previous step's, or this step's; never faster than either step's limits allow, nor so
+  fast that this step could not stop at its own target in time, and at rest where the
+  direction reverses. Every segment is time-optimal for its boundary states.
+
+Moves that blend are planned as one chain (``chain``) and run as one command; everything
+else runs as commands of its own, each waiting for the one before. Blending a coordinated
+(multi-axis) step needs synchronized moves to moving targets, which the planner does not
+have yet: it is refused, naming the step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from controller import plans
+from controller.config import AxisConfig, Config
+from controller.errors import InputError
+from controller.trajectory import (
+    LIMIT_NAMES,
+    Limits,
+    PlanningError,
+    State,
+    Trajectory,
+    plan_move,
+    plan_velocity,
+)
+from controller.validate import ConfigError, finite
+
+BUFFER_MODES = ("buffered", "aborting", "blend_low", "blend_high", "blend_previous",
+                "blend_next")  # fmt: skip
+BLENDS = BUFFER_MODES[2:]
+MAX_STEPS = 10_000
+MAX_REPEAT = 1_000_000
+STEP_KEYS = {"move", "relative", "velocity", "for_s", "dwell_s", "home", "method", "buffer",
+             "after_s", "name", *LIMIT_NAMES}  # fmt: skip
+# A blend velocity is searched down to where both segments plan; to this fraction of it.
+_BLEND_BISECTIONS = 30
+
+
+@dataclass(frozen=True)
+class Step:
+    index: int  # 1-based, as messages name it
+    kind: str  # "move", "velocity", "dwell", "home"
+    targets: dict[str, float] = field(default_factory=dict)  # move: axis -> target / velocity
+    relative: bool = False
+    for_s: float = 0.0
+    dwell_s: float = 0.0
+    axes: tuple[str, ...] = ()  # home: which
+    method: int | None = None
+    buffer: str = "buffered"
+    after_s: float = 0.0
+    limits: dict[str, float] = field(default_factory=dict)  # per-step lower limits
+    name: str = ""
+
+    def describe(self) -> str:
+        label = f" ({self.name})" if self.name else ""
+        return f"step {self.index}{label}"
+
+
+@dataclass(frozen=True)
+class Program:
+    steps: tuple[Step, ...]
+    repeat: int = 1
+
+
+def parse(raw: Any, cfg: Config) -> Program:
+    """A program from its TOML or JSON document; InputError naming the step and the field."""
+    if not isinstance(raw, dict):
+        raise InputError(f"a program is a table with [[step]] entries, got {type(raw).__name__}")
+    unknown = sorted(set(raw) - {"step", "repeat"})
+    if unknown:
+        raise InputError(f"unknown key {unknown[0]!r} in the program (known: repeat, step)")
+    steps_raw = raw.get("step")
+    if not isinstance(steps_raw, list) or not steps_raw:
+        raise InputError("a program needs one or more [[step]] tables")
+    if len(steps_raw) > MAX_STEPS:
+        raise InputError(f"a program has at most {MAX_STEPS} steps, got {len(steps_raw)}")
+    repeat = raw.get("repeat", 1)
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= MAX_REPEAT:
+        raise InputError(f"repeat must be an integer in 1..{MAX_REPEAT}, got {repeat!r}")
+    steps = tuple(_step(i + 1, s, cfg) for i, s in enumerate(steps_raw))
+    return Program(steps, repeat)
+
+
+@contextlib.contextmanager
+def _named(where: str) -> Iterator[None]:
+    """A refusal of one step's value names the step."""
+    try:
+        yield
+    except (InputError, PlanningError) as err:
+        raise InputError(f"{where}: {err}") from None
+
+
+def _number(where: str, key: str, value: Any, positive: bool = False) -> float:
+    got = finite(value)
+    if got is None or (positive and got <= 0.0):
+        want = "a positive number" if positive else "a finite number"
+        raise InputError(f"{where}: {key} must be {want}, got {value!r}")
+    return got
+
+
+def _step(index: int, raw: Any, cfg: Config) -> Step:
+    where = f"step {index}"
+    if not isinstance(raw, dict):
+        raise InputError(f"{where} must be a table, got {raw!r}")
+    unknown = sorted(set(raw) - STEP_KEYS)
+    if unknown:
+        raise InputError(
+            f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(STEP_KEYS))})"
+        )
+    kinds = [k for k in ("move", "velocity", "dwell_s", "home") if k in raw]
+    if len(kinds) != 1:
+        raise InputError(f"{where}: give exactly one of move, velocity, dwell_s, home "
+                         f"(got {', '.join(kinds) or 'none'})")  # fmt: skip
+    name = raw.get("name", "")
+    if not isinstance(name, str):
+        raise InputError(f"{where}: name must be a string, got {name!r}")
+    buffer = raw.get("buffer", "buffered")
+    if buffer not in BUFFER_MODES:
+        raise InputError(f"{where}: buffer must be one of {', '.join(BUFFER_MODES)}, got "
+                         f"{buffer!r}")  # fmt: skip
+    limits = {n: _number(where, n, raw[n], positive=True) for n in LIMIT_NAMES if n in raw}
+    common: dict[str, Any] = {"index": index, "buffer": buffer, "limits": limits, "name": name}
+    if "after_s" in raw:
+        if buffer != "aborting":
+            raise InputError(f'{where}: after_s is for buffer = "aborting"')
+        common["after_s"] = _number(where, "after_s", raw["after_s"])
+        if common["after_s"] < 0:
+            raise InputError(f"{where}: after_s must be >= 0, got {raw['after_s']!r}")
+    kind = kinds[0]
+    if kind in ("move", "velocity"):
+        table = raw[kind]
+        if not isinstance(table, dict) or not table:
+            raise InputError(f"{where}: {kind} must be a table of axis = value, got {table!r}")
+        targets = {}
+        for axis, value in table.items():
+            try:
+                cfg.axis(axis)
+            except ConfigError as err:
+                raise InputError(f"{where}: {kind}: {err}") from None
+            targets[axis] = _number(where, f"{kind}.{axis}", value)
+        if kind == "velocity":
+            if "for_s" not in raw:
+                raise InputError(f"{where}: a velocity step needs for_s (how long, seconds)")
+            if len(targets) != 1 or buffer in BLENDS:
+                raise InputError(f"{where}: a velocity step moves one axis, buffered or aborting")
+            ((axis, v),) = targets.items()
+            with _named(where):
+                plans.check_jog(cfg.axis(axis), v, cfg.axis(axis).capped_limits(**limits))
+            return Step(
+                kind="velocity",
+                targets=targets,
+                for_s=_number(where, "for_s", raw["for_s"], positive=True),
+                **common,
+            )
+        relative = raw.get("relative", False)
+        if not isinstance(relative, bool):
+            raise InputError(f"{where}: relative must be true or false, got {relative!r}")
+        for axis, target in targets.items():
+            a = cfg.axis(axis)
+            with _named(where):
+                (plans.check_distance if relative else plans.check_target)(a, target)
+                a.capped_limits(**limits)  # lower only: refused here if higher
+        if buffer in BLENDS and len(targets) > 1:
+            raise InputError(f"{where}: {buffer} on a coordinated step: blending several axes "
+                             "needs synchronized moves to moving targets, which the planner "
+                             "does not have yet; use buffered")  # fmt: skip
+        return Step(kind="move", targets=targets, relative=relative, **common)
+    for key in ("relative", "for_s", *LIMIT_NAMES):
+        if key in raw:
+            raise InputError(f"{where}: {key} is not for a {kind.removesuffix('_s')} step")
+    if buffer != "buffered":
+        raise InputError(f"{where}: a {kind.removesuffix('_s')} step is buffered (it waits "
+                         "for the step before to arrive)")  # fmt: skip
+    if kind == "dwell_s":
+        return Step(kind="dwell", dwell_s=_number(where, "dwell_s", raw["dwell_s"]),
+                    **common)  # fmt: skip
+    home = raw["home"]
+    axes = tuple(a.name for a in cfg.axes) if home == "all" else home
+    if not isinstance(axes, list | tuple) or not axes:
+        raise InputError(f'{where}: home must be a list of axes or "all", got {home!r}')
+    for axis in axes:
+        try:
+            cfg.axis(axis)
+        except (ConfigError, TypeError) as err:
+            raise InputError(f"{where}: home: {err}") from None
+    method = raw.get("method")
+    if method is not None and (isinstance(method, bool) or not isinstance(method, int)):
+        raise InputError(f"{where}: method must be an integer, got {method!r}")
+    return Step(kind="home", axes=tuple(axes), method=method, **common)
+
+
+# -- planning ----------------------------------------------------------------------------------
+
+
+def runs(program: Program) -> list[list[Step]]:
+    """The steps as they run: a move and the moves that blend into it are one run; every
+    other step a run of its own."""
+    out: list[list[Step]] = []
+    for step in program.steps:
+        blends_in = (step.kind == "move" and step.buffer in BLENDS and out
+                     and out[-1][-1].kind == "move"
+                     and set(out[-1][-1].targets) == set(step.targets))  # fmt: skip
+        if blends_in:
+            out[-1].append(step)
+        else:
+            out.append([step])
+    return out
+
+
+def predict(program: Program, cfg: Config, start: dict[str, float]) -> None:
+    """Plan every run from where the axes stand (``start``: axis -> position), as they will
+    run: InputError naming the step of the first that cannot (a target or a path beyond the
+    soft limits, limits above the axis's, a blend that cannot be planned). Nothing moves."""
+    where = dict(start)
+    for run in runs(program):
+        first = run[0]
+        if first.kind == "move":
+            missing = [a for a in first.targets if a not in where]
+            if missing:
+                raise InputError(f"{first.describe()}: the position of axis {missing[0]} is "
+                                 "not known")  # fmt: skip
+            if len(first.targets) > 1:
+                ends = coordinated_targets(first, where)
+                starts = [State(where[a]) for a in ends]
+                cfgs = [cfg.axis(a) for a in ends]
+                try:
+                    plans.sync(
+                        starts,
+                        list(ends.values()),
+                        [c.capped_limits(**first.limits) for c in cfgs],
+                        cfgs,
+                        "phase",
+                    )
+                except (PlanningError, InputError) as err:
+                    raise InputError(f"{first.describe()}: {err}") from None
+                where.update(ends)
+            else:
+                (axis,) = first.targets
+                with _named(run[-1].describe() if len(run) > 1 else first.describe()):
+                    traj, _ = chain(run, cfg.axis(axis), where[axis])
+                where[axis] = traj.at(traj.duration)[0]
+        elif first.kind == "velocity":
+            ((axis, v),) = first.targets.items()
+            a = cfg.axis(axis)
+            lim = a.capped_limits(**first.limits)
+            try:
+                traj = timed_velocity(State(where.get(axis, 0.0)), v, first.for_s, lim, a)
+            except (PlanningError, InputError) as err:
+                raise InputError(f"{first.describe()}: {err}") from None
+            where[axis] = traj.at(traj.duration)[0]
+        elif first.kind == "home":
+            for axis in first.axes:  # homed, an axis stands at its home offset
+                where[axis] = cfg.axis(axis).homing.offset
+
+
+def is_replaced_next(program: Program, step: Step) -> bool:
+    """Whether the step after ``step`` is ``aborting`` (it replaces ``step`` while it runs)."""
+    after = [s for s in program.steps if s.index == step.index + 1]
+    return bool(after) and after[0].buffer == "aborting"
+
+
+def coordinated_targets(step: Step, where: dict[str, float]) -> dict[str, float]:
+    return {a: (where[a] + t if step.relative else t) for a, t in step.targets.items()}
+
+
+def timed_velocity(start: State, velocity: float, for_s: float, limits: Limits,
+                   cfg: AxisConfig) -> Trajectory:  # fmt: skip
+    """A velocity move for a time: up to ``velocity``, cruising until ``for_s``, then to rest;
+    its whole path inside the soft limits (InputError)."""
+    up = plan_velocity(start, velocity, limits)
+    cruise_s = max(0.0, for_s - up.duration)
+    p, v, a, _ = up.at(up.duration)
+    cruise = Trajectory((p, v, a), [(cruise_s, 0.0)] if cruise_s > 0 else [])
+    p, v, a, _ = cruise.at(cruise.duration)
+    down = plan_velocity(State(p, v, a), 0.0, limits)
+    traj = up.then(cruise).then(down)
+    plans.check_path(traj, start, cfg, f"velocity move at {velocity:g} {cfg.unit}/s")
+    return traj
+
+
+def chain(run: list[Step], cfg: AxisConfig, start_p: float) -> tuple[Trajectory, list[float]]:
+    """One axis's moves that blend, planned as one trajectory from rest at ``start_p``: each
+    segment to its target at the join velocity its successor's buffer mode asks (see the
+    module), the last to rest. Returns it and the time each step's target is passed."""
+    targets, limits = [], []
+    p = start_p
+    for step in run:
+        (t,) = step.targets.values()
+        p = p + t if step.relative else t
+        targets.append(p)
+        limits.append(cfg.capped_limits(**step.limits))
+    state = State(start_p)
+    traj: Trajectory | None = None
+    passed = []
+    for k, (target, lim) in enumerate(zip(targets, limits, strict=True)):
+        v_end = 0.0
+        if k + 1 < len(run):
+            v_end = _join_velocity(run[k + 1].buffer, state.p, target, targets[k + 1], lim,
+                                   limits[k + 1])  # fmt: skip
+        segment = _segment(
+            run[k],
+            cfg,
+            state,
+            target,
+            lim,
+            v_end,
+            None if k + 1 >= len(run) else (targets[k + 1], limits[k + 1]),
+        )
+        traj = segment if traj is None else traj.then(segment)
+        passed.append(traj.duration)
+        p, v, a, _ = segment.at(segment.duration)
+        state = State(target, v, 0.0 if v == 0.0 else a)
+    assert traj is not None
+    plans.check_path(traj, State(start_p), cfg, "the move")
+    return traj, passed
+
+
+def _join_velocity(mode: str, start: float, here: float, then: float, lim: Limits,
+                   next_lim: Limits) -> float:  # fmt: skip
+    """The velocity at the join, signed, before feasibility (``_segment`` lowers it)."""
+    into, out = here - start, then - here
+    if into == 0.0 or out == 0.0 or (into > 0) != (out > 0):
+        return 0.0  # it reverses (or stands): at rest
+    v_prev, v_next = lim.vmax, next_lim.vmax
+    speed = {"blend_low": min(v_prev, v_next), "blend_high": max(v_prev, v_next),
+             "blend_previous": v_prev, "blend_next": v_next}[mode]  # fmt: skip
+    speed = min(speed, lim.vmax, next_lim.vmax)  # never faster than either step allows
+    return math.copysign(speed, into)
+
+
+def _segment(step: Step, cfg: AxisConfig, state: State, target: float, lim: Limits,
+             v_end: float, successor: tuple[float, Limits] | None) -> Trajectory:  # fmt: skip
+    """The segment to ``target`` arriving at ``v_end``, or as near it as plans: lowered by
+    bisection until the segment plans and the successor can still stop at its target from
+    the join (else a join at rest)."""
+
+    def plan(v: float) -> Trajectory | None:
+        try:
+            traj = plan_move(state, target, lim, target_velocity=v)
+            if successor is not None and v != 0.0:
+                after_target, after_lim = successor
+                stop = plan_velocity(State(target, v), 0.0, after_lim)
+                if abs(stop.at(stop.duration)[0] - target) > abs(after_target - target):
+                    return None  # it could not stop at its own target in time
+            return traj
+        except PlanningError:
+            return None
+
+    found = plan(v_end)
+    if found is not None:
+        return found
+    lo, hi = 0.0, 1.0
+    best = plan(0.0)
+    if best is None:
+        raise InputError(f"{step.describe()}: no move to {target:g} {cfg.unit} from "
+                         f"{state.p:g} {cfg.unit} can be planned")  # fmt: skip
+    for _ in range(_BLEND_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        got = plan(v_end * mid)
+        if got is not None:
+            lo, best = mid, got
+        else:
+            hi = mid
+    return best
