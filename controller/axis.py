@@ -23,7 +23,7 @@ from enum import Enum
 
 import can
 
-from controller import plans, program
+from controller import feed, plans, program
 from controller.config import AxisConfig, Config
 from controller.drive.profile import (
     STEP_TIMEOUT_NS,
@@ -137,6 +137,9 @@ class Axis:
         self.release_error: str | None = None  # why the last release failed
         self.homed = False  # homed since this controller started, and the drive kept it
         self._stop_at_ns: int | None = None  # a timed jog ends here (loop time)
+        self.feed = 1.0  # the feed override (feed.py), set by the runtime for every axis
+        # The running move's rest, replanned when the override changes: (its command, it).
+        self.remainder: tuple[int, feed.Remainder] | None = None
         self._task: Generator[None, None, None] | None = self._bring_up()
 
     @property
@@ -233,8 +236,10 @@ class Axis:
             if traj_t >= traj.duration:
                 self.traj = None
                 # A move or stop ends here (once the drive is there, _settle); a sequence's
-                # stop (disable, a fault) goes on.
-                if self._task is None and self.state in (AxisState.MOVING, AxisState.STOPPING):
+                # stop (disable, a fault) goes on; a paused move (override 0) holds, in charge.
+                paused = self.feed == 0.0 and self.fed() is not None
+                if (self._task is None and not paused
+                        and self.state in (AxisState.MOVING, AxisState.STOPPING)):  # fmt: skip
                     self.state = AxisState.READY
                     self._arriving = (self.ledger.active_seq, p, self.now_ns + self._settle_ns,
                                       None)  # fmt: skip
@@ -492,7 +497,10 @@ class Axis:
         self.check_target(target)
         self.check_can_move()
         lim = limits or self.limits
-        return self._plan_motion(lambda start: plans.move(start, target, lim, self.cfg))
+        return self._plan_motion(
+            lambda start: plans.move(start, target, lim, self.cfg),
+            rest=lambda start: feed.Legs(self.cfg, start.p, [program.Leg(target, lim)]),
+        )
 
     def jog(self, velocity: float, limits: Limits | None = None,
             for_s: float | None = None) -> int:  # fmt: skip
@@ -520,18 +528,29 @@ class Axis:
                 raise PlanningError("a blended run starts at rest; the axis is moving")
             return program.chain(steps, self.cfg, start.p)[0]
 
-        return self._plan_motion(plan)
+        return self._plan_motion(
+            plan, rest=lambda start: feed.Legs(self.cfg, start.p,
+                                               program.legs(steps, self.cfg, start.p)),
+        )  # fmt: skip
 
-    def _plan_motion(self, plan: Callable[[State], Trajectory], for_ns: int | None = None) -> int:
+    def _plan_motion(self, plan: Callable[[State], Trajectory], for_ns: int | None = None,
+                     rest: Callable[[State], feed.Remainder] | None = None) -> int:  # fmt: skip
         """Queue the motion ``plan(start)`` gives, planned in the cycle from the commanded
         state (planned here once too, so that what it cannot plan is refused at once);
-        ``for_ns``: it ends with a jerk-limited stop after this long."""
+        ``for_ns``: it ends with a jerk-limited stop after this long; ``rest``: a move under
+        the feed override, its remainder (``feed.py``) from its start."""
         plan(self.cmd)
         seq = new_command_seq()
 
         def apply() -> None:
             if self.can_start():
-                self.start_trajectory(plan(self.cmd), seq)
+                start = self.cmd
+                traj = plan(start)
+                remainder = None if rest is None else rest(start)
+                if remainder is not None and self.feed != 1.0:
+                    fed = feed.replanned(remainder, [start], self.feed, f"axis {self.name}")
+                    traj = traj if fed is None else fed[0]
+                self.start_trajectory(traj, seq, remainder)
                 if for_ns is not None:
                     self._stop_at_ns = self.now_ns + for_ns
             else:
@@ -555,8 +574,11 @@ class Axis:
     def _finished(self, seq: int) -> None:
         self.ledger.finished(seq, self._cmd[0], self.now_ns)
 
-    def start_trajectory(self, traj: Trajectory, seq: int) -> None:
-        """Follow ``traj`` from the next setpoint on (it starts at the commanded state)."""
+    def start_trajectory(self, traj: Trajectory, seq: int,
+                         remainder: feed.Remainder | None = None) -> None:  # fmt: skip
+        """Follow ``traj`` from the next setpoint on (it starts at the commanded state);
+        ``remainder``: what the feed override replans (``feed.py``)."""
+        self.remainder = None if remainder is None else (seq, remainder)
         self.traj = traj
         self.traj_start_ns = self.cmd_ns
         self.state = AxisState.MOVING
@@ -564,6 +586,18 @@ class Axis:
         self._arriving = None
         self._take_charge(seq)
         self.supervisor.max_following_error = 0.0
+
+    def fed(self) -> feed.Remainder | None:
+        """The remainder of the move running now, if it is under the feed override."""
+        rest = self.remainder
+        if rest is None or rest[0] != self.ledger.active_seq:
+            return None
+        return rest[1] if self.state is AxisState.MOVING and self._task is None else None
+
+    def follow(self, traj: Trajectory) -> None:
+        """Go on along ``traj`` (the same move, replanned), from the commanded state."""
+        self.traj = traj
+        self.traj_start_ns = self.cmd_ns
 
     def stop_now(self) -> int:
         """A jerk-limited stop, inside the cycle (e.g. another axis of the move faulted)."""
@@ -845,6 +879,7 @@ class Axis:
             "stale": fb.stale,
             "feedback_age_ms": None if fed_ns is None else round((self.now_ns - fed_ns) / 1e6, 1),
             "moving": self.moving,
+            "paused": self.feed == 0.0 and self.fed() is not None,
             "faults": [f.as_dict() for f in self.faults],
             **self.drive.status(),
             "heartbeat_age_ms": None

@@ -81,6 +81,7 @@ class LocalLink:
     async def next_snapshot(self) -> Snapshot:
         if self.session.simulated:
             self.session.run_until(lambda: False, SNAPSHOT_S)
+            await asyncio.sleep(0)  # let other requests' tasks (a program) take their turn
         else:
             await asyncio.sleep(SNAPSHOT_S)
         self._snapshot = None
@@ -166,6 +167,12 @@ class LocalClient(Calls):
         return self.call("wait", seq=cmd.seq, timeout_s=timeout_s)
 
     def close(self) -> None:
+        """(A program still running in the background is cancelled: its task ends here.)"""
+        pending = asyncio.all_tasks(self._loop)
+        for task in pending:
+            task.cancel()
+        if pending:
+            self._loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
         self._loop.close()
 
 

@@ -26,7 +26,7 @@ import logging
 from collections.abc import Callable, Mapping
 from types import TracebackType
 
-from controller import plans, program
+from controller import feed, plans, program
 from controller.axis import Axis, AxisState
 from controller.command import Command, fault_error, fault_record
 from controller.config import AxisConfig
@@ -44,6 +44,7 @@ class Machine:
     def __init__(self, session: Session) -> None:
         self.session = session
         self.runtime = session.runtime
+        self._resume_at = 1.0  # the override a resume returns to: the last above 0
 
     # -- bring-up ------------------------------------------------------------------------------
 
@@ -167,6 +168,29 @@ class Machine:
         end = traj.at(traj.duration)[0]
         return self._command("move", (a,), {a.name: end}, traj.duration,
                              lambda: a.move_chain(steps))  # fmt: skip
+
+    # -- the feed override (feed.py) -------------------------------------------------------------
+
+    def override(self, percent: float) -> dict:
+        """Set the feed override (0..150 %): every running move is replanned in the next
+        cycle, and every move after it planned under it; 0 pauses."""
+        k = feed.override_of(percent)
+        if k > 0.0:
+            self._resume_at = k
+        self.runtime.set_feed(k)
+        return feed.status(k)
+
+    def pause(self) -> dict:
+        """Bring every move under the feed to rest on its path, and hold it there."""
+        if self.runtime.feed > 0.0:
+            self._resume_at = self.runtime.feed
+        self.runtime.set_feed(0.0)
+        return feed.status(0.0)
+
+    def resume(self) -> dict:
+        """Go on from a pause at the override before it."""
+        self.runtime.set_feed(self._resume_at)
+        return feed.status(self._resume_at)
 
     def home(self, name: str, method: int | None = None) -> Command:
         """Start homing one axis (the drive's own method)."""

@@ -16,12 +16,13 @@ Units: user units and seconds, as the axis config.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from controller.config import AxisConfig
 from controller.errors import InputError
 from controller.guard import POSITION_SLACK_COUNTS
 from controller.trajectory import Limits, State, Trajectory, plan_move, plan_sync, plan_velocity
+from controller.trajectory.sync import line_limits, line_start, sync_mode
 
 REL_TOLERANCE = 1e-9  # a start this close to a limit is inside it (the planner's rounding)
 
@@ -57,7 +58,7 @@ def _jog_limits(velocity: float, limits: Limits) -> Limits:
 def move(start: State, target: float, limits: Limits, cfg: AxisConfig) -> Trajectory:
     """The move from ``start`` to ``target`` under ``limits`` (the axis's own, or lower),
     braked into them first if it must be; InputError if its path leaves the soft limits."""
-    traj = _within(start, limits, cfg, lambda s: plan_move(s, target, limits))
+    traj = within(start, limits, cfg, lambda s: plan_move(s, target, limits))
     check_path(traj, start, cfg, f"move to {target:.10g} {cfg.unit}")
     return traj
 
@@ -72,7 +73,7 @@ def jog(start: State, velocity: float, limits: Limits, cfg: AxisConfig) -> Traje
                          f"limits [{lo:g}, {hi:g}] {cfg.unit}: only motion back inside is "
                          "accepted")  # fmt: skip
     jog_limits = _jog_limits(velocity, limits)
-    traj = _within(start, jog_limits, cfg, lambda s: plan_move(s, edge, jog_limits))
+    traj = within(start, jog_limits, cfg, lambda s: plan_move(s, edge, jog_limits))
     check_path(traj, start, cfg, f"jog at {velocity:g} {cfg.unit}/s")
     return traj
 
@@ -92,6 +93,58 @@ def sync(starts: Sequence[State], targets: Sequence[float], limits: Sequence[Lim
     return trajs
 
 
+def scaled(limits: Limits, k: float, own: Limits) -> Limits:
+    """``limits`` under a feed override ``k`` (> 0): velocity by k, acceleration by k^2, jerk
+    by k^3, so the same path runs k times as fast; above 1, never beyond the axis's ``own``."""
+    return Limits(vmax=min(limits.vmax * k, own.vmax), amax=min(limits.amax * k**2, own.amax),
+                  dmax=min(limits.decel * k**2, own.decel),
+                  jmax=min(limits.jmax * k**3, own.jmax))  # fmt: skip
+
+
+def line(starts: Sequence[State], targets: Sequence[float], limits: Sequence[Limits],
+         cfgs: Sequence[AxisConfig], mode: str = "phase") -> list[Trajectory]:  # fmt: skip
+    """The rest of a coordinated move from where its axes are now, under new ``limits``: on
+    its straight line (``mode="phase"``, the axes on it), braked along the line at the axes'
+    own limits first if the new ones cannot hold from here, so it never leaves the line;
+    else time-synchronized. InputError if it cannot be planned."""
+    starts, targets = list(starts), list(targets)
+    u = line_start(starts, targets) if mode == "phase" else None
+    own = line_limits(starts, targets, [c.limits for c in cfgs])
+    new = line_limits(starts, targets, list(limits))
+    if u is None or own is None or new is None or not outside(State(0.0, *u), new):
+        return sync(starts, targets, limits, cfgs, sync_mode(starts, mode, targets, list(limits)))
+    u_v, u_a = u
+    settled = u_v + u_a * abs(u_a) / (2.0 * own.jmax)
+    brakes = _along(
+        starts,
+        targets,
+        plan_velocity(State(0.0, u_v, u_a), max(-new.vmax, min(new.vmax, settled)), own),
+    )
+    ends = [State(*b.end[:2]) for b in brakes]
+    rest = sync(ends, targets, limits, cfgs, "phase")
+    return [b.then(r) for b, r in zip(brakes, rest, strict=True)]
+
+
+def line_stop(starts: Sequence[State], targets: Sequence[float],
+              cfgs: Sequence[AxisConfig]) -> list[Trajectory]:  # fmt: skip
+    """A coordinated move's axes brought to rest on its line, at their own limits: the
+    shortest stop that keeps the path (it ends before the targets, which the move itself
+    reaches at lower or equal limits). Each axis alone where they are not on one line."""
+    starts, targets = list(starts), list(targets)
+    u = line_start(starts, targets)
+    own = line_limits(starts, targets, [c.limits for c in cfgs])
+    if u is None or own is None:
+        return [plan_velocity(s, 0.0, c.limits) for s, c in zip(starts, cfgs, strict=True)]
+    return _along(starts, targets, plan_velocity(State(0.0, *u), 0.0, own))
+
+
+def _along(starts: list[State], targets: list[float], u: Trajectory) -> list[Trajectory]:
+    """The normalized profile ``u`` (0 here, 1 at the targets) as each axis's trajectory."""
+    return [Trajectory((s.p, s.v, s.a), [(seg.duration, seg.jerk * (t - s.p))
+                                         for seg in u.segments])
+            for s, t in zip(starts, targets, strict=True)]  # fmt: skip
+
+
 def outside(state: State, limits: Limits) -> bool:
     """Whether ``limits`` cannot hold from ``state``: |v| above vmax, |a| above amax (speeding
     up) or dmax, or an acceleration that, brought to 0 at full jerk, ends above vmax."""
@@ -102,7 +155,8 @@ def outside(state: State, limits: Limits) -> bool:
     return abs(v) > limits.vmax * k or abs(a) > a_limit * k or abs(settled) > limits.vmax * k
 
 
-def _within(start: State, limits: Limits, cfg: AxisConfig, plan) -> Trajectory:
+def within(start: State, limits: Limits, cfg: AxisConfig,
+           plan: Callable[[State], Trajectory]) -> Trajectory:  # fmt: skip
     """``plan(start)``, or, from a start ``limits`` cannot hold, a braking phase at the axis's
     own limits into them (a = 0, |v| within the new vmax) and then ``plan`` from there."""
     if not outside(start, limits):

@@ -297,40 +297,59 @@ def timed_velocity(start: State, velocity: float, for_s: float, limits: Limits,
     return traj
 
 
+@dataclass(frozen=True)
+class Leg:
+    """One move of a chain: its absolute target and limits, how it joins the leg before
+    (its step's buffer mode) and what messages call it."""
+
+    target: float
+    limits: Limits
+    buffer: str = "buffered"
+    what: str = "the move"
+
+
+def legs(run: list[Step], cfg: AxisConfig, start_p: float) -> list[Leg]:
+    """A run's moves with their targets made absolute from ``start_p``."""
+    out, p = [], start_p
+    for step in run:
+        (t,) = step.targets.values()
+        p = p + t if step.relative else t
+        out.append(Leg(p, cfg.capped_limits(**step.limits), step.buffer, step.describe()))
+    return out
+
+
 def chain(run: list[Step], cfg: AxisConfig, start_p: float) -> tuple[Trajectory, list[float]]:
     """One axis's moves that blend, planned as one trajectory from rest at ``start_p``: each
     segment to its target at the join velocity its successor's buffer mode asks (see the
     module), the last to rest. Returns it and the time each step's target is passed."""
-    targets, limits = [], []
-    p = start_p
-    for step in run:
-        (t,) = step.targets.values()
-        p = p + t if step.relative else t
-        targets.append(p)
-        limits.append(cfg.capped_limits(**step.limits))
-    state = State(start_p)
+    return plan_legs(legs(run, cfg, start_p), cfg, State(start_p))
+
+
+def plan_legs(chain_legs: list[Leg], cfg: AxisConfig, start: State,
+              k: float = 1.0) -> tuple[Trajectory, list[float]]:  # fmt: skip
+    """``chain_legs`` from ``start`` (moving, after a feed override: braked into the new
+    limits first at the axis's own) with every leg's limits scaled by the override ``k``
+    (``plans.scaled``). Returns the trajectory and the time each leg's target is passed."""
+    limits = [plans.scaled(leg.limits, k, cfg.limits) if k != 1.0 else leg.limits
+              for leg in chain_legs]  # fmt: skip
+    targets = [leg.target for leg in chain_legs]
+    state = start
     traj: Trajectory | None = None
     passed = []
-    for k, (target, lim) in enumerate(zip(targets, limits, strict=True)):
+    for i, (leg, lim) in enumerate(zip(chain_legs, limits, strict=True)):
+        last = i + 1 >= len(chain_legs)
         v_end = 0.0
-        if k + 1 < len(run):
-            v_end = _join_velocity(run[k + 1].buffer, state.p, target, targets[k + 1], lim,
-                                   limits[k + 1])  # fmt: skip
-        segment = _segment(
-            run[k],
-            cfg,
-            state,
-            target,
-            lim,
-            v_end,
-            None if k + 1 >= len(run) else (targets[k + 1], limits[k + 1]),
-        )
+        if not last:
+            v_end = _join_velocity(chain_legs[i + 1].buffer, state.p, leg.target,
+                                   targets[i + 1], lim, limits[i + 1])  # fmt: skip
+        segment = _segment(leg.what, cfg, state, leg.target, lim, v_end,
+                           None if last else (targets[i + 1], limits[i + 1]))  # fmt: skip
         traj = segment if traj is None else traj.then(segment)
         passed.append(traj.duration)
-        p, v, a, _ = segment.at(segment.duration)
-        state = State(target, v, 0.0 if v == 0.0 else a)
+        _, v, a = segment.end
+        state = State(leg.target, v, 0.0 if v == 0.0 else a)
     assert traj is not None
-    plans.check_path(traj, State(start_p), cfg, "the move")
+    plans.check_path(traj, start, cfg, "the move")
     return traj, passed
 
 
@@ -347,7 +366,7 @@ def _join_velocity(mode: str, start: float, here: float, then: float, lim: Limit
     return math.copysign(speed, into)
 
 
-def _segment(step: Step, cfg: AxisConfig, state: State, target: float, lim: Limits,
+def _segment(what: str, cfg: AxisConfig, state: State, target: float, lim: Limits,
              v_end: float, successor: tuple[float, Limits] | None) -> Trajectory:  # fmt: skip
     """The segment to ``target`` arriving at ``v_end``, or as near it as plans: lowered by
     bisection until the segment plans and the successor can still stop at its target from
@@ -355,7 +374,9 @@ def _segment(step: Step, cfg: AxisConfig, state: State, target: float, lim: Limi
 
     def plan(v: float) -> Trajectory | None:
         try:
-            traj = plan_move(state, target, lim, target_velocity=v)
+            traj = plans.within(
+                state, lim, cfg, lambda s: plan_move(s, target, lim, target_velocity=v)
+            )
             if successor is not None and v != 0.0:
                 after_target, after_lim = successor
                 stop = plan_velocity(State(target, v), 0.0, after_lim)
@@ -371,7 +392,7 @@ def _segment(step: Step, cfg: AxisConfig, state: State, target: float, lim: Limi
     lo, hi = 0.0, 1.0
     best = plan(0.0)
     if best is None:
-        raise InputError(f"{step.describe()}: no move to {target:g} {cfg.unit} from "
+        raise InputError(f"{what}: no move to {target:g} {cfg.unit} from "
                          f"{state.p:g} {cfg.unit} can be planned")  # fmt: skip
     for _ in range(_BLEND_BISECTIONS):
         mid = 0.5 * (lo + hi)

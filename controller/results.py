@@ -150,3 +150,15 @@ class Calls:
 
     def status(self) -> Status:
         return Status.from_reply(self.call("status"))
+
+    def override(self, percent: float) -> dict:
+        """Set the feed override, 0..150 % (``feed.py``); once the loop has taken it."""
+        return dict(self.call("override", percent=percent))
+
+    def pause(self) -> dict:
+        """Halt every move on its path and hold it (the override to 0)."""
+        return dict(self.call("pause"))
+
+    def resume(self) -> dict:
+        """Go on after a pause, at the override before it."""
+        return dict(self.call("resume"))

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import can
 
-from controller import plans
+from controller import feed, plans
 from controller.axis import Axis, QueuedCommand, group_outcome, new_command_seq
 from controller.config import Config, ConfigError
 from controller.drive.profile import BusProtocol, FastHandler, Received, is_data_frame
@@ -60,6 +60,7 @@ class Runtime:
         self.axes = {a.name: Axis(a, cfg, protocols[a.profile], self.commands, enable)
                      for a in cfg.axes}  # fmt: skip
         self.groups: list[MoveGroup] = []
+        self.feed = 1.0  # the feed override (feed.py); set in the cycle (set_feed)
         # The cyclic feedback, every cycle from every axis, goes straight into the drive's
         # feedback (the general decode builds a dict per frame): id -> (length, unpack, apply).
         self._feedback: dict[int, FastHandler] = {}
@@ -186,18 +187,50 @@ class Runtime:
                     for a in members:  # all or none: a coordinated move never starts in part
                         a.refuse(group.seq, why)
                     return
+                start = [a.cmd for a in members]
                 trajs = plan()
+                rest = feed.Line([a.cfg for a in members], [targets[a.name] for a in members],
+                                 [limits[a.name] for a in members], sync)  # fmt: skip
+                if self.feed != 1.0:
+                    trajs = feed.replanned(rest, start, self.feed,
+                                           f"coordinated move {group.seq}") or trajs  # fmt: skip
             except Exception as err:
                 log.exception("coordinated move %d failed", group.seq)
                 for a in members:
                     a.refuse(group.seq, f"{type(err).__name__}: {err}")
                 return
             for a, traj in zip(members, trajs, strict=True):
-                a.start_trajectory(traj, group.seq)
+                a.start_trajectory(traj, group.seq, rest)
             self.groups.append(group)
 
         self.commands.put(apply)
         return group
+
+    def set_feed(self, k: float) -> None:
+        """Queue a feed override change (``feed.py``): in its cycle, every running move under
+        the feed is replanned from where its axes are; one that cannot be goes on as planned
+        (logged). ``k`` is checked by the caller (``feed.check_override``)."""
+
+        def apply() -> None:
+            self.feed = k
+            done: set[int] = set()
+            for axis in self.axes.values():
+                axis.feed = k
+            for axis in self.axes.values():
+                rest = axis.fed()
+                if rest is None or id(rest) in done:
+                    continue
+                done.add(id(rest))
+                members = [self.axes[name] for name in rest.axes()]
+                if any(a.fed() is not rest for a in members):
+                    continue  # one of its axes stops (a fault): the group stops with it
+                what = "the move of " + ", ".join(a.name for a in members)
+                trajs = feed.replanned(rest, [a.cmd for a in members], k, what)
+                if trajs is not None:
+                    for a, traj in zip(members, trajs, strict=True):
+                        a.follow(traj)
+
+        self.commands.put(apply)
 
     def group_outcome(self, group: MoveGroup) -> str | None:
         return group_outcome(

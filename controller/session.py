@@ -14,6 +14,7 @@ from types import TracebackType
 
 import can
 
+from controller import feed
 from controller.axis import Axis, AxisState
 from controller.busload import check_bus_load
 from controller.buslock import BusLock
@@ -185,6 +186,7 @@ class Session:
         stats = self.loop.stats
         return {
             "axes": [a.status() for a in self.runtime.axes.values()],
+            "feed": feed.status(self.runtime.feed),
             "loop": {
                 "period_ms": self.cfg.loop.period_ms,
                 "cycles": stats.cycles,

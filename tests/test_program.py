@@ -241,6 +241,15 @@ def test_motion_run_through_motiond_and_stop_ends_the_program_under_control(tmp_
             given = c.call("run", program={"step": [{"move": {"x": 900.0}}, {"move": {"x": 0.0}}]})
             while c.call("status")["axes"][0]["commanded_position"] < 10.0:
                 pass
+            paused = svc.motion("pause")
+            assert paused.returncode == 0 and "feed override 0 % (paused)" in paused.stdout
+            while not c.call("status")["axes"][0]["paused"]:  # at rest on the path, held
+                pass
+            assert c.call("wait", program=given["program"], timeout_s=0.2)["done"] is False
+            bad = svc.motion("override", "200")
+            assert bad.returncode == 2 and "the override must be 0..150 %" in bad.stderr
+            assert svc.motion("override", "50").stdout.strip() == "feed override 50 %"
+            assert c.call("status")["feed"] == {"override_pct": 50.0, "paused": False}
             c.call("stop")
             result = c.call("wait", program=given["program"], timeout_s=30.0)
         assert result["done"] and result["outcome"] == "superseded" and result["step"] == 1

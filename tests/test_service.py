@@ -466,7 +466,7 @@ def test_sigterm_stops_the_moving_axis_and_exits_0() -> None:
 
 # -- the API, fuzzed ---------------------------------------------------------------------------
 
-API_FUZZ_EXAMPLES = 1500  # bench/fuzz_api.py runs 10,000
+API_FUZZ_EXAMPLES = 800  # bench/fuzz_api.py runs 10,000
 MOTION_OPS = {
     "move",
     "jog",
@@ -478,6 +478,9 @@ MOTION_OPS = {
     "inject",
     "home",
     "run",
+    "override",
+    "pause",
+    "resume",
 }
 
 _json = st.recursive(

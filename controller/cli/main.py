@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 from controller.cli import (
     check,
+    feed,
     home,
     inject,
     move,
@@ -29,7 +30,7 @@ from controller.config import ConfigError
 from controller.errors import MotionError
 from controller.trajectory import PlanningError
 
-SUBCOMMANDS = (move, stop, home, run, status, power, inject, plan, trace, check, scan, sim,
+SUBCOMMANDS = (move, stop, home, run, feed, status, power, inject, plan, trace, check, scan, sim,
                serve)  # fmt: skip
 
 

@@ -151,6 +151,9 @@ OPS: dict[str, tuple[dict, dict]] = {
     "scan": ({}, {}),
     "wait": ({}, {"axis": _name, "seq": _positive, "program": _count, "timeout_s": _positive}),
     "run": ({"program": _program}, {"repeat": _count}),
+    "override": ({"percent": _number}, {}),
+    "pause": ({}, {}),
+    "resume": ({}, {}),
     "inject": ({"fault": _name}, {"axis": _name}),
     "subscribe": ({}, {"interval_s": _positive}),
 }

@@ -319,6 +319,23 @@ class Operations:
         return await self.link.call("inject", axis=self._axis_name(req.get("axis")),
                                     fault=req.get("fault"))  # fmt: skip
 
+    # -- the feed override (feed.py) ---------------------------------------------------------
+
+    async def op_override(self, req: Request) -> dict:
+        """Set the feed override, 0..150 % (0 pauses); applied in the next cycle."""
+        return await self._feed(await self.link.call("override", percent=req.get("percent")))
+
+    async def op_pause(self, req: Request) -> dict:
+        return await self._feed(await self.link.call("pause"))
+
+    async def op_resume(self, req: Request) -> dict:
+        return await self._feed(await self.link.call("resume"))
+
+    async def _feed(self, given: dict) -> dict:
+        """Once the loop has taken the change (the snapshots say so)."""
+        await self._until(lambda s: s.status["feed"] == given, STOP_TIMEOUT_S)
+        return given
+
     # -- programs ----------------------------------------------------------------------------
 
     async def op_run(self, req: Request) -> dict:
@@ -402,9 +419,14 @@ class Operations:
                                     limits=limits)  # fmt: skip
 
     async def _dwell(self, seconds: float) -> None:
-        end = self.link.now_s() + seconds
-        while self.link.now_s() < end:
-            await self.link.next_snapshot()
+        """Wait ``seconds`` of loop time, not counting time paused (the feed override at 0)."""
+        left, then = seconds, self.link.now_s()
+        while left > 0.0:
+            snap = await self.link.next_snapshot()
+            now = self.link.now_s()
+            if not snap.status["feed"]["paused"]:
+                left -= now - then
+            then = now
 
     async def _wait_program(self, number: int, timeout_s: float) -> dict:
         run = self.programs.get(number)

@@ -184,6 +184,15 @@ class Worker:
         """A program's moves that blend, as one command (``program.chain``)."""
         return self.machine.move_chain(self.session.axis(axis).name, steps)
 
+    def do_override(self, percent: float) -> dict:
+        return self.machine.override(percent)
+
+    def do_pause(self) -> dict:
+        return self.machine.pause()
+
+    def do_resume(self) -> dict:
+        return self.machine.resume()
+
     def do_home(self, axes: list[str], method: int | None = None) -> list[Command]:
         """Start homing these axes together (the service orders the groups)."""
         return [self.machine.home(self.session.axis(n).name, method) for n in axes]

@@ -40,7 +40,7 @@ def sync_mode(starts: Sequence[State], sync: object = "phase",
     states = [check_state(s) for s in starts]
     if targets is not None and len(targets) == len(states):
         ends = list(targets)
-        start = _phase_start(states, ends)
+        start = line_start(states, ends)
         if start is None:
             return "time"
         if limits is not None:
@@ -57,7 +57,7 @@ def _per_axis(limits: object, n: int) -> list[Limits]:
     return [check_limits(lim) for lim in per_axis]
 
 
-def _u_limits(starts: list[State], targets: list[float], limits: list[Limits]) -> Limits | None:
+def line_limits(starts: list[State], targets: list[float], limits: list[Limits]) -> Limits | None:
     """The normalized profile's limits: the tightest of the axes' limits divided by their
     |d_i| (None when no axis moves)."""
     moving = [(abs(t - s.p), lim) for s, t, lim in zip(starts, targets, limits, strict=True)
@@ -74,7 +74,7 @@ def _phase_limits(starts: list[State], targets: list[float], limits: list[Limits
     may be inside its own while u is not (the line brakes at the jerk of the tightest axis,
     which may let another pass its vmax): then each axis keeps its own profile (time
     synchronization), inside its own limits."""
-    u = _u_limits(starts, targets, limits)
+    u = line_limits(starts, targets, limits)
     if u is None:
         return True
     u_v, u_a = u_start
@@ -91,7 +91,7 @@ def _check_sync(sync: object) -> str:
     return sync
 
 
-def _phase_start(states: list[State], targets: list[float]) -> tuple[float, float] | None:
+def line_start(states: list[State], targets: list[float]) -> tuple[float, float] | None:
     """The normalized profile's start (u_v, u_a), or None if phase synchronization cannot
     be: at rest (0, 0); moving along the line to the targets, v_i = d_i u_v and
     a_i = d_i u_a with d_i = target_i - p_i (an axis that does not move stands still)."""
@@ -142,7 +142,7 @@ def plan_sync(
     states = [check_state(s) for s in starts]
     ends = [check_number("target", t) for t in targets]
     _check_sync(sync)
-    start = _phase_start(states, ends) if sync == "phase" else None
+    start = line_start(states, ends) if sync == "phase" else None
     if start is not None and _phase_limits(states, ends, per_axis, start):
         return _phase_sync(states, ends, per_axis, start)
     fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
@@ -162,9 +162,9 @@ def _phase_sync(
     """Straight-line moves: axis i at p_i + d_i u(t), with u going from 0 to 1 under the
     tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
     for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
-    along the line: ``u_start``, see ``_phase_start``)."""
+    along the line: ``u_start``, see ``line_start``)."""
     d = [t - s.p for s, t in zip(starts, targets, strict=True)]
-    u_limits = _u_limits(starts, targets, limits)
+    u_limits = line_limits(starts, targets, limits)
     if u_limits is None:
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
     _, pieces = move_pieces(State(0.0, *u_start), 1.0, u_limits)

@@ -1,0 +1,113 @@
+"""Feed override: what a move still has to run, replanned live when the override changes.
+
+The override k (0..1.5, `motion override PCT`) scales every move's limits as it is planned:
+velocity by k, acceleration by k^2, jerk by k^3 (``plans.scaled``), so a path runs k times
+as fast and stays the same path. A change replans the rest of every running move, in one
+cycle, from where its axes are commanded: a move or a program's blended moves to the same
+targets (``Legs``), a coordinated move along its line (``Line``). Where the new limits cannot
+hold from the state the axes are in (slowing from full speed), they are first braked into
+them at the axes' own limits, so nothing passes a configured limit during the change. At 0
+the axes come to rest on the path at their own limits (a pause) and hold there, the move still
+in charge, until a higher override resumes it from there.
+
+Jogs, stops and homing are not fed: they run at their own limits whatever the override.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Protocol
+
+from controller import plans, program
+from controller.config import AxisConfig
+from controller.errors import InputError
+from controller.trajectory import Limits, PlanningError, State, Trajectory, plan_velocity
+
+log = logging.getLogger(__name__)
+
+MAX_OVERRIDE = 1.5
+
+
+def override_of(percent: object) -> float:
+    """The override (a fraction) of ``percent`` (0..150, as users give it); InputError."""
+    ok = isinstance(percent, int | float) and not isinstance(percent, bool)
+    if not ok or not 0.0 <= percent <= MAX_OVERRIDE * 100:  # type: ignore[operator]
+        raise InputError(f"the override must be 0..{MAX_OVERRIDE * 100:g} %, got {percent!r}")
+    return float(percent) / 100.0  # type: ignore[arg-type]
+
+
+def status(k: float) -> dict:
+    """The override as status shows it."""
+    return {"override_pct": round(k * 100.0, 6), "paused": k == 0.0}
+
+
+class Remainder(Protocol):
+    """The rest of a running move, for its axes in order."""
+
+    def axes(self) -> list[str]:
+        """Its axes' names, in the order ``replan`` takes and gives them."""
+        ...
+
+    def replan(self, starts: list[State], k: float) -> list[Trajectory]:
+        """From the axes' commanded ``starts`` under override ``k`` (0: to rest on the path).
+        PlanningError or InputError if it cannot be planned."""
+        ...
+
+
+@dataclass
+class Legs:
+    """One axis's move, or a program's moves that blend (``program.plan_legs``): the legs
+    not yet passed, and where the first of them starts."""
+
+    cfg: AxisConfig
+    origin: float
+    legs: list[program.Leg]
+
+    def axes(self) -> list[str]:
+        return [self.cfg.name]
+
+    def replan(self, starts: list[State], k: float) -> list[Trajectory]:
+        (start,) = starts
+        # A leg's target is passed once the axis is at or beyond it, seen from where the
+        # leg starts (between rest points a chain moves one way only).
+        while len(self.legs) > 1:
+            leg = self.legs[0]
+            heading = leg.target - self.origin
+            if heading != 0.0 and (start.p - leg.target) * heading < 0.0:
+                break
+            self.origin = leg.target
+            self.legs.pop(0)
+        if k == 0.0:
+            return [plan_velocity(start, 0.0, self.cfg.limits)]
+        return [program.plan_legs(self.legs, self.cfg, start, k)[0]]
+
+
+@dataclass
+class Line:
+    """A coordinated move's rest: its axes' targets and the move's limits."""
+
+    cfgs: list[AxisConfig]
+    targets: list[float]
+    limits: list[Limits]
+    mode: str
+
+    def axes(self) -> list[str]:
+        return [c.name for c in self.cfgs]
+
+    def replan(self, starts: list[State], k: float) -> list[Trajectory]:
+        if k == 0.0:
+            return plans.line_stop(starts, self.targets, self.cfgs)
+        scaled = [plans.scaled(lim, k, c.limits) for lim, c in zip(self.limits, self.cfgs,
+                                                                     strict=True)]  # fmt: skip
+        return plans.line(starts, self.targets, scaled, self.cfgs, self.mode)
+
+
+def replanned(rem: Remainder, starts: list[State], k: float, what: str) -> list[Trajectory] | None:
+    """``rem`` replanned under ``k``, or None (logged) if it cannot be: it then goes on as
+    it was planned."""
+    try:
+        return rem.replan(starts, k)
+    except (PlanningError, InputError) as err:
+        log.warning("%s: the override %g %% is not applied to it: %s", what, k * 100, err)
+        return None

@@ -1,0 +1,162 @@
+"""The feed override (controller/feed.py): a change replans the running move on its path, every
+commanded sample inside the axis's limits through the change, 0 % a halt on the path that holds
+the move in charge until resumed; read off the commanded states cycle by cycle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller.clock import SimClock
+from controller.direct import LocalClient
+from controller.errors import InputError
+from controller.machine import Machine
+from controller.session import Session
+from tests.conftest import make_multi_config
+
+CFG = make_multi_config({"name": "x"}, {"name": "y", "cia402": {"node_id": 2}})
+LIM = CFG.axis("x").limits
+PERIOD_S = CFG.loop.period_ms / 1e3
+SLACK = 1e-6  # relative: rounding
+
+
+class Run:
+    """An in-process machine on the embedded simulator, recording every commanded state."""
+
+    def __init__(self) -> None:
+        self.session = Session(CFG, clock=SimClock(), enable=False)
+        self.samples: list[tuple[float, ...]] = []
+
+    def __enter__(self) -> Run:
+        self.session.__enter__()
+        self.machine = Machine(self.session).__enter__()
+        self.machine.start()
+        self.client = LocalClient(self.session, self.machine)
+        self.client.call("enable")
+        previous = self.session.runtime.on_cycle
+        x, y = self.session.axis("x"), self.session.axis("y")
+
+        def record(now_ns: int) -> None:
+            if previous is not None:
+                previous(now_ns)
+            self.samples.append((now_ns / 1e9, *x._cmd, *y._cmd))
+
+        self.session.runtime.on_cycle = record
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.machine.__exit__(*exc)
+        self.session.__exit__(*exc)
+
+    def until(self, done, timeout_s: float = 60.0) -> None:
+        assert self.session.run_until(done, timeout_s), "timed out"
+
+    def array(self) -> np.ndarray:
+        return np.array(self.samples)
+
+
+def _within_limits(t: np.ndarray, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
+    """Velocity and acceleration as commanded, and the jerk between cycles, inside the axis's
+    limits on every sample."""
+    assert np.abs(v).max() <= LIM.vmax * (1 + SLACK)
+    assert np.abs(a).max() <= max(LIM.amax, LIM.decel) * (1 + SLACK)
+    jerk = np.diff(a) / np.diff(t)
+    assert np.abs(jerk).max() <= LIM.jmax * (1 + 1e-3)
+    assert np.all(np.abs(np.diff(p)) <= np.abs(v[1:]) * PERIOD_S + LIM.amax * PERIOD_S**2)
+
+
+def test_slowing_to_half_replans_the_move_and_it_arrives_at_half_speed() -> None:
+    with Run() as r:
+        given = r.client.call("move", axis="x", target=800.0)
+        x = r.session.axis("x")
+        r.until(lambda: x.cmd.p > 100.0)
+        assert r.client.call("override", percent=50)["override_pct"] == 50
+        r.until(lambda: x.cmd.p > 300.0)
+        cruise = abs(x.cmd.v)
+        done = r.client.call("wait", seq=given["seq"])
+        assert done["outcome"] == "done"
+        assert done["report"]["actual_position"] == pytest.approx(800, abs=0.01)
+        assert cruise == pytest.approx(0.5 * LIM.vmax, rel=1e-6)
+        s = r.array()
+        _within_limits(s[:, 0], s[:, 1], s[:, 2], s[:, 3])
+        assert np.all(np.diff(s[:, 1]) >= -1e-9)  # the path is kept: never back, no overshoot
+        assert s[:, 1].max() <= 800.0 + 1e-6
+        # A move given now is planned under the override too.
+        r.client.call("move", axis="x", target=700.0)
+        r.until(lambda: abs(x.cmd.v) > 0.45 * LIM.vmax or not x.moving, 30.0)
+        r.until(lambda: not x.moving)
+        assert r.array()[:, 2].min() >= -0.5 * LIM.vmax * (1 + SLACK)
+
+
+def test_pause_halts_on_the_path_holds_the_move_and_resume_goes_on_from_there() -> None:
+    with Run() as r:
+        given = r.client.call("move", axis="x", target=-600.0)
+        x = r.session.axis("x")
+        r.until(lambda: x.cmd.p < -200.0)
+        r.client.call("pause")
+        r.until(lambda: x.cmd.v == 0.0 and x.cmd.a == 0.0)
+        held = x.cmd.p
+        assert -600.0 < held < -200.0
+        status = r.client.call("status")
+        assert status["feed"] == {"override_pct": 0.0, "paused": True}
+        assert status["axes"][0]["paused"] is True and status["axes"][0]["axis_state"] == "MOVING"
+        r.session.run_until(lambda: False, 1.0)  # held: the move stays in charge, undecided
+        assert x.cmd.p == held and x.ledger.active_seq == given["seq"]
+        r.client.call("resume")
+        done = r.client.call("wait", seq=given["seq"])
+        assert done["outcome"] == "done"
+        assert done["report"]["actual_position"] == pytest.approx(-600, abs=0.01)
+        s = r.array()
+        _within_limits(s[:, 0], s[:, 1], s[:, 2], s[:, 3])
+        assert np.all(np.diff(s[:, 1]) <= 1e-9) and s[:, 1].min() >= -600.0 - 1e-6
+
+
+def test_a_coordinated_move_slowed_and_sped_up_stays_on_its_line() -> None:
+    with Run() as r:
+        given = r.client.call("move", targets={"x": 600.0, "y": 300.0})
+        x = r.session.axis("x")
+        r.until(lambda: x.cmd.p > 150.0)  # at full speed (x leads): slowing must brake first
+        r.client.call("override", percent=20)
+        r.until(lambda: x.cmd.p > 250.0)
+        r.client.call("override", percent=150)  # above 100: capped at the axes' own limits
+        done = r.client.call("wait", seq=given["seq"])
+        assert done["outcome"] == "done"
+        s = r.array()
+        for col in (1, 4):  # x and y, each inside its limits
+            _within_limits(s[:, 0], s[:, col], s[:, col + 1], s[:, col + 2])
+        np.testing.assert_allclose(s[:, 4], s[:, 1] / 2.0, atol=1e-6)  # y = x / 2 throughout
+        assert s[-1, 1] == pytest.approx(600.0) and s[-1, 4] == pytest.approx(300.0)
+
+
+def test_a_blended_program_paused_between_waypoints_resumes_without_going_back() -> None:
+    with Run() as r:
+        steps = [{"move": {"x": 200.0}}, {"move": {"x": 400.0}, "buffer": "blend_high"},
+                 {"move": {"x": 100.0}, "buffer": "blend_low"}]  # fmt: skip
+        number = r.client.call("run", program={"step": steps})["program"]
+        x = r.session.axis("x")
+
+        def follow(done) -> None:  # the program runs while the client waits on it
+            while not done():
+                r.client.call("wait", program=number, timeout_s=0.01)
+
+        follow(lambda: x.cmd.p > 190.0)  # just before the first waypoint, at speed
+        r.client.call("pause")
+        follow(lambda: x.cmd.v == 0.0 and x.cmd.a == 0.0)
+        assert 190.0 < x.cmd.p < 400.0  # on the path: past the first waypoint, maybe
+        r.client.call("override", percent=80)  # resumes, at 80 %
+        while not (result := r.client.call("wait", program=number))["done"]:
+            pass
+        assert result["outcome"] == "done"
+        s = r.array()
+        _within_limits(s[:, 0], s[:, 1], s[:, 2], s[:, 3])
+        top = int(np.argmax(s[:, 1]))
+        assert s[top, 1] == pytest.approx(400.0, abs=1e-6)  # out to 400 and back, no detour
+        assert np.all(np.diff(s[: top + 1, 1]) >= -1e-9) and np.all(np.diff(s[top:, 1]) <= 1e-9)
+
+
+@pytest.mark.parametrize("percent", [-1, 150.5, float("nan"), "fast", True, None])
+def test_a_bad_override_is_refused_and_changes_nothing(percent) -> None:
+    with Run() as r:
+        with pytest.raises(InputError, match=r"override|percent"):
+            r.client.call("override", percent=percent)
+        assert r.client.call("status")["feed"] == {"override_pct": 100.0, "paused": False}
