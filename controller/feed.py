@@ -4,7 +4,8 @@ The override k (0..1.5, `motion override PCT`) scales every move's limits as it 
 velocity by k, acceleration by k^2, jerk by k^3 (``plans.scaled``), so a path runs k times
 as fast and stays the same path. A change replans the rest of every running move, in one
 cycle, from where its axes are commanded: a move or a program's blended moves to the same
-targets (``Legs``), a coordinated move along its line (``Line``). Where the new limits cannot
+targets (``Legs``), a coordinated move along its line (``Line``), a path with blended
+corners from its next straight part on (``PathRest``). Where the new limits cannot
 hold from the state the axes are in (slowing from full speed), they are first braked into
 them at the axes' own limits, so nothing passes a configured limit during the change. At 0
 the axes come to rest on the path at their own limits (a pause) and hold there, the move still
@@ -19,7 +20,7 @@ import logging
 from dataclasses import dataclass
 from typing import Protocol
 
-from controller import plans, program
+from controller import blend, plans, program
 from controller.config import AxisConfig
 from controller.errors import InputError
 from controller.trajectory import Limits, PlanningError, State, Trajectory, plan_velocity
@@ -49,10 +50,16 @@ class Remainder(Protocol):
         """Its axes' names, in the order ``replan`` takes and gives them."""
         ...
 
-    def replan(self, starts: list[State], k: float) -> list[Trajectory]:
-        """From the axes' commanded ``starts`` under override ``k`` (0: to rest on the path).
-        PlanningError or InputError if it cannot be planned."""
+    def replan(self, starts: list[State], k: float, elapsed_s: float) -> list[Trajectory]:
+        """From the axes' commanded ``starts``, ``elapsed_s`` into what they run, under
+        override ``k`` (0: to rest on the path). PlanningError or InputError if it cannot be
+        planned; NotNow if not in this cycle."""
         ...
+
+
+class NotNow(Exception):
+    """A remainder that cannot be replanned in this cycle (a path inside a blend, where it
+    is on no straight line): tried again every cycle until it can."""
 
 
 @dataclass
@@ -67,7 +74,7 @@ class Legs:
     def axes(self) -> list[str]:
         return [self.cfg.name]
 
-    def replan(self, starts: list[State], k: float) -> list[Trajectory]:
+    def replan(self, starts: list[State], k: float, elapsed_s: float) -> list[Trajectory]:
         (start,) = starts
         # A leg's target is passed once the axis is at or beyond it, seen from where the
         # leg starts (between rest points a chain moves one way only).
@@ -95,7 +102,7 @@ class Line:
     def axes(self) -> list[str]:
         return [c.name for c in self.cfgs]
 
-    def replan(self, starts: list[State], k: float) -> list[Trajectory]:
+    def replan(self, starts: list[State], k: float, elapsed_s: float) -> list[Trajectory]:
         if k == 0.0:
             return plans.line_stop(starts, self.targets, self.cfgs)
         scaled = [plans.scaled(lim, k, c.limits) for lim, c in zip(self.limits, self.cfgs,
@@ -103,11 +110,44 @@ class Line:
         return plans.line(starts, self.targets, scaled, self.cfgs, self.mode)
 
 
-def replanned(rem: Remainder, starts: list[State], k: float, what: str) -> list[Trajectory] | None:
+@dataclass
+class PathRest:
+    """A program's coordinated steps with blended corners (``blend.py``): replanned where
+    the path is straight (the segment it is on, and what follows), never inside a blend."""
+
+    cfgs: list[AxisConfig]
+    plan: program.PathPlan
+    path: blend.Path | None  # as it runs now; None while a pause's stop runs or holds
+    first: int = 0  # the plan's segment the running path (or the stop) is on
+
+    def axes(self) -> list[str]:
+        return self.plan.names
+
+    def replan(self, starts: list[State], k: float, elapsed_s: float) -> list[Trajectory]:
+        first = self.first
+        if self.path is not None:
+            on = self.path.segment_at(elapsed_s)
+            if on is None:
+                raise NotNow
+            first += on
+        if k == 0.0:  # on the segment's line, short of its waypoint
+            trajs = plans.line_stop(starts, self.plan.waypoints[first], self.cfgs)
+            self.path, self.first = None, first
+            return trajs
+        limits = [[plans.scaled(lim, k, c.limits) for lim, c in zip(row, self.cfgs, strict=True)]
+                  for row in self.plan.limits[first:]]  # fmt: skip
+        path = blend.plan_path(starts, self.plan.waypoints[first:], limits, self.cfgs,
+                               self.plan.tolerances[first:])  # fmt: skip
+        self.path, self.first = path, first
+        return path.trajs
+
+
+def replanned(rem: Remainder, starts: list[State], k: float, what: str,
+              elapsed_s: float = 0.0) -> list[Trajectory] | None:  # fmt: skip
     """``rem`` replanned under ``k``, or None (logged) if it cannot be: it then goes on as
-    it was planned."""
+    it was planned. NotNow passes through."""
     try:
-        return rem.replan(starts, k)
+        return rem.replan(starts, k, elapsed_s)
     except (PlanningError, InputError) as err:
         log.warning("%s: the override %g %% is not applied to it: %s", what, k * 100, err)
         return None

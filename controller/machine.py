@@ -192,6 +192,16 @@ class Machine:
         self.runtime.set_feed(self._resume_at)
         return feed.status(self._resume_at)
 
+    def move_path(self, steps: list) -> Command:
+        """A program's coordinated steps with blended corners (``program.path``): one command
+        along the whole path, from where the axes stand."""
+        axes = [self.session.axis(n) for n in steps[0].targets]
+        plan, path = program.path(steps, self.session.cfg, {a.name: self._start(a) for a in axes})
+        return self._command("move", tuple(axes), dict(zip(plan.names, plan.waypoints[-1],
+                                                           strict=True)),
+                             path.trajs[0].duration, lambda: self.runtime.move_path(steps).seq,
+                             sync="phase")  # fmt: skip
+
     def home(self, name: str, method: int | None = None) -> Command:
         """Start homing one axis (the drive's own method)."""
         a = self.session.axis(name)

@@ -16,10 +16,14 @@ it is its ``buffer`` mode, as PLCopen names them:
   fast that this step could not stop at its own target in time, and at rest where the
   direction reverses. Every segment is time-optimal for its boundary states.
 
-Moves that blend are planned as one chain (``chain``) and run as one command; everything
-else runs as commands of its own, each waiting for the one before. Blending a coordinated
-(multi-axis) step needs synchronized moves to moving targets, which the planner does not
-have yet: it is refused, naming the step.
+A coordinated (multi-axis) step blends the corner at the step before's target with
+``blend_tolerance = P``: the path passes the corner at most P (user units) from it, straight
+outside the blend (``blend.py``, as LinuxCNC's G64 P); the step before must move the same
+axes. The PLCopen modes name a join velocity, which a corner does not have: on a coordinated
+step they are refused, pointing to blend_tolerance.
+
+Moves that blend are planned as one chain (``chain``, ``path``) and run as one command;
+everything else runs as commands of its own, each waiting for the one before.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from controller import plans
+from controller import blend, plans
 from controller.config import AxisConfig, Config
 from controller.errors import InputError
 from controller.trajectory import (
@@ -50,9 +54,9 @@ BLENDS = BUFFER_MODES[2:]
 MAX_STEPS = 10_000
 MAX_REPEAT = 1_000_000
 STEP_KEYS = {"move", "relative", "velocity", "for_s", "dwell_s", "home", "method", "buffer",
-             "after_s", "name", *LIMIT_NAMES}  # fmt: skip
-# A blend velocity is searched down to where both segments plan; to this fraction of it.
-_BLEND_BISECTIONS = 30
+             "after_s", "name", "blend_tolerance", *LIMIT_NAMES}  # fmt: skip
+# A blend velocity is searched down to where both segments plan, in this many halvings.
+_BLEND_BISECTIONS = 12
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,7 @@ class Step:
     after_s: float = 0.0
     limits: dict[str, float] = field(default_factory=dict)  # per-step lower limits
     name: str = ""
+    blend_tolerance: float = 0.0  # a coordinated step: how far from the corner it may pass
 
     def describe(self) -> str:
         label = f" ({self.name})" if self.name else ""
@@ -96,8 +101,10 @@ def parse(raw: Any, cfg: Config) -> Program:
     repeat = raw.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= MAX_REPEAT:
         raise InputError(f"repeat must be an integer in 1..{MAX_REPEAT}, got {repeat!r}")
-    steps = tuple(_step(i + 1, s, cfg) for i, s in enumerate(steps_raw))
-    return Program(steps, repeat)
+    steps: list[Step] = []
+    for i, raw_step in enumerate(steps_raw):
+        steps.append(_step(i + 1, raw_step, cfg, steps[-1] if steps else None))
+    return Program(tuple(steps), repeat)
 
 
 @contextlib.contextmanager
@@ -117,7 +124,7 @@ def _number(where: str, key: str, value: Any, positive: bool = False) -> float:
     return got
 
 
-def _step(index: int, raw: Any, cfg: Config) -> Step:
+def _step(index: int, raw: Any, cfg: Config, before: Step | None) -> Step:
     where = f"step {index}"
     if not isinstance(raw, dict):
         raise InputError(f"{where} must be a table, got {raw!r}")
@@ -180,9 +187,26 @@ def _step(index: int, raw: Any, cfg: Config) -> Step:
                 (plans.check_distance if relative else plans.check_target)(a, target)
                 a.capped_limits(**limits)  # lower only: refused here if higher
         if buffer in BLENDS and len(targets) > 1:
-            raise InputError(f"{where}: {buffer} on a coordinated step: blending several axes "
-                             "needs synchronized moves to moving targets, which the planner "
-                             "does not have yet; use buffered")  # fmt: skip
+            raise InputError(f"{where}: {buffer} names a join velocity, which a coordinated "
+                             "corner does not have: blend it with blend_tolerance = how far "
+                             f"from the corner ({cfg.axis(next(iter(targets))).unit}) the path "
+                             "may pass")  # fmt: skip
+        if "blend_tolerance" in raw:
+            tolerance = _number(where, "blend_tolerance", raw["blend_tolerance"])
+            if tolerance < 0.0:
+                raise InputError(f"{where}: blend_tolerance must be >= 0, got {tolerance!r}")
+            if len(targets) < 2:
+                raise InputError(f"{where}: blend_tolerance is for a coordinated step; one "
+                                 "axis blends with buffer = blend_low (or _high, _previous, "
+                                 "_next)")  # fmt: skip
+            same = (
+                before is not None and before.kind == "move" and set(before.targets) == set(targets)
+            )
+            if not same or buffer != "buffered":
+                raise InputError(f"{where}: blend_tolerance blends the corner with the step "
+                                 f"before, which must be a move of the same axes "
+                                 f"({', '.join(targets)}), and takes no buffer mode")  # fmt: skip
+            common["blend_tolerance"] = tolerance
         return Step(kind="move", targets=targets, relative=relative, **common)
     for key in ("relative", "for_s", *LIMIT_NAMES):
         if key in raw:
@@ -216,8 +240,8 @@ def runs(program: Program) -> list[list[Step]]:
     other step a run of its own."""
     out: list[list[Step]] = []
     for step in program.steps:
-        blends_in = (step.kind == "move" and step.buffer in BLENDS and out
-                     and out[-1][-1].kind == "move"
+        blends_in = (step.kind == "move" and (step.buffer in BLENDS or step.blend_tolerance > 0)
+                     and out and out[-1][-1].kind == "move"
                      and set(out[-1][-1].targets) == set(step.targets))  # fmt: skip
         if blends_in:
             out[-1].append(step)
@@ -226,30 +250,37 @@ def runs(program: Program) -> list[list[Step]]:
     return out
 
 
-def predict(program: Program, cfg: Config, start: dict[str, float]) -> None:
+def predict(program: Program, cfg: Config, start: dict[str, float]) -> list[float | None]:
     """Plan every run from where the axes stand (``start``: axis -> position), as they will
     run: InputError naming the step of the first that cannot (a target or a path beyond the
-    soft limits, limits above the axis's, a blend that cannot be planned). Nothing moves."""
+    soft limits, limits above the axis's, a blend that cannot be planned). Nothing moves.
+    Returns each run's planned seconds (None for a homing: the drive's own)."""
     where = dict(start)
+    planned: list[float | None] = []
     for run in runs(program):
         first = run[0]
+        planned.append(first.dwell_s if first.kind == "dwell" else None)
         if first.kind == "move":
             missing = [a for a in first.targets if a not in where]
             if missing:
                 raise InputError(f"{first.describe()}: the position of axis {missing[0]} is "
                                  "not known")  # fmt: skip
-            if len(first.targets) > 1:
+            if len(run) > 1 and len(first.targets) > 1:
+                plan, planned_path = path(run, cfg, {a: State(where[a]) for a in first.targets})
+                where.update(zip(plan.names, plan.waypoints[-1], strict=True))
+                planned[-1] = planned_path.trajs[0].duration
+            elif len(first.targets) > 1:
                 ends = coordinated_targets(first, where)
                 starts = [State(where[a]) for a in ends]
                 cfgs = [cfg.axis(a) for a in ends]
                 try:
-                    plans.sync(
+                    planned[-1] = plans.sync(
                         starts,
                         list(ends.values()),
                         [c.capped_limits(**first.limits) for c in cfgs],
                         cfgs,
                         "phase",
-                    )
+                    )[0].duration
                 except (PlanningError, InputError) as err:
                     raise InputError(f"{first.describe()}: {err}") from None
                 where.update(ends)
@@ -258,6 +289,7 @@ def predict(program: Program, cfg: Config, start: dict[str, float]) -> None:
                 with _named(run[-1].describe() if len(run) > 1 else first.describe()):
                     traj, _ = chain(run, cfg.axis(axis), where[axis])
                 where[axis] = traj.at(traj.duration)[0]
+                planned[-1] = traj.duration
         elif first.kind == "velocity":
             ((axis, v),) = first.targets.items()
             a = cfg.axis(axis)
@@ -267,9 +299,42 @@ def predict(program: Program, cfg: Config, start: dict[str, float]) -> None:
             except (PlanningError, InputError) as err:
                 raise InputError(f"{first.describe()}: {err}") from None
             where[axis] = traj.at(traj.duration)[0]
+            planned[-1] = traj.duration
         elif first.kind == "home":
             for axis in first.axes:  # homed, an axis stands at its home offset
                 where[axis] = cfg.axis(axis).homing.offset
+    return planned
+
+
+@dataclass(frozen=True)
+class PathPlan:
+    """A run of coordinated steps as ``blend.plan_path`` takes it."""
+
+    names: list[str]
+    waypoints: list[list[float]]  # per step, per axis (absolute)
+    limits: list[list[Limits]]  # per step, per axis
+    tolerances: list[float]  # per corner
+
+    @staticmethod
+    def of(run: list[Step], cfg: Config, where: dict[str, float]) -> PathPlan:
+        names = list(run[0].targets)
+        here = dict(where)
+        waypoints, limits = [], []
+        for step in run:
+            here.update(coordinated_targets(step, here))
+            waypoints.append([here[n] for n in names])
+            limits.append([cfg.axis(n).capped_limits(**step.limits) for n in names])
+        return PathPlan(names, waypoints, limits, [s.blend_tolerance for s in run[1:]])
+
+
+def path(run: list[Step], cfg: Config, starts: dict[str, State]) -> tuple[PathPlan, blend.Path]:
+    """A run of coordinated steps, their corners blended (``blend.py``), from ``starts``;
+    InputError naming the last step if it cannot be planned."""
+    plan = PathPlan.of(run, cfg, {n: s.p for n, s in starts.items()})
+    with _named(run[-1].describe()):
+        return plan, blend.plan_path([starts[n] for n in plan.names], plan.waypoints,
+                                           plan.limits, [cfg.axis(n) for n in plan.names],
+                                           plan.tolerances)  # fmt: skip
 
 
 def is_replaced_next(program: Program, step: Step) -> bool:
@@ -386,6 +451,10 @@ def _segment(what: str, cfg: AxisConfig, state: State, target: float, lim: Limit
         except PlanningError:
             return None
 
+    # The join cannot be faster than full acceleration reaches by the target, nor than the
+    # successor can stop from within its distance: both bounds first, then a bisection.
+    v_end = math.copysign(min(abs(v_end), _reachable(state, target, lim, v_end),
+                              _stoppable(successor, target)), v_end)  # fmt: skip
     found = plan(v_end)
     if found is not None:
         return found
@@ -402,3 +471,28 @@ def _segment(what: str, cfg: AxisConfig, state: State, target: float, lim: Limit
         else:
             hi = mid
     return best
+
+
+def _reachable(state: State, target: float, lim: Limits, v_end: float) -> float:
+    """The speed full acceleration toward ``v_end`` reaches by ``target`` (inf: no bound)."""
+    if v_end == 0.0:
+        return 0.0
+    try:
+        speeding = plan_velocity(state, v_end, lim)
+    except PlanningError:
+        return math.inf
+    t = speeding.time_at_position(target)
+    return math.inf if t is None else abs(speeding.at(t)[1])
+
+
+def _stoppable(successor: tuple[float, Limits] | None, target: float) -> float:
+    """The speed from which the successor stops within its distance (by symmetry: the speed
+    full deceleration, run backwards from rest, reaches over that distance)."""
+    if successor is None:
+        return math.inf
+    after_target, after_lim = successor
+    distance = abs(after_target - target)
+    mirrored = Limits(vmax=after_lim.vmax, amax=after_lim.decel, jmax=after_lim.jmax)
+    speeding = plan_velocity(State(0.0), after_lim.vmax, mirrored)
+    t = speeding.time_at_position(distance)
+    return math.inf if t is None else abs(speeding.at(t)[1])

@@ -11,21 +11,24 @@ from __future__ import annotations
 import logging
 import queue
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 import can
 
-from controller import feed, plans
+from controller import feed, plans, program
 from controller.axis import Axis, QueuedCommand, group_outcome, new_command_seq
 from controller.config import Config, ConfigError
 from controller.drive.profile import BusProtocol, FastHandler, Received, is_data_frame
 from controller.drive.registry import profile_class
 from controller.errors import InputError
 from controller.faults import Fault, FaultKind
-from controller.trajectory import Limits
+from controller.trajectory import Limits, Trajectory
 
 log = logging.getLogger(__name__)
+
+# A group's plan, made in the cycle: each axis's trajectory, and what the feed replans.
+GroupPlan = Callable[[], tuple[list[Trajectory], feed.Remainder]]
 
 SEND_RETRIES = 1  # per frame, within the cycle
 SEND_FAIL_CYCLES = 3  # consecutive failing cycles before the bus is declared lost
@@ -61,6 +64,7 @@ class Runtime:
                      for a in cfg.axes}  # fmt: skip
         self.groups: list[MoveGroup] = []
         self.feed = 1.0  # the feed override (feed.py); set in the cycle (set_feed)
+        self._feed_waiting: list[feed.Remainder] = []  # replans a blend put off (NotNow)
         # The cyclic feedback, every cycle from every axis, goes straight into the drive's
         # feedback (the general decode builds a dict per frame): id -> (length, unpack, apply).
         self._feedback: dict[int, FastHandler] = {}
@@ -138,6 +142,8 @@ class Runtime:
                 command()
             except Exception:  # commands refuse themselves; this is the last line
                 log.exception("a command failed in the cycle")
+        if self._feed_waiting:
+            self._refeed(self._feed_waiting)
         for axis in self.axes.values():
             try:
                 axis.update(now_ns)
@@ -162,22 +168,46 @@ class Runtime:
         """Queue a move of several axes planned with plan_sync: all start in the same cycle
         and arrive together. Checked here (soft limits, enabled), planned in the cycle from
         each axis's commanded state."""
+        members = self._members(targets)
+        for a in members:
+            a.check_target(targets[a.name])
+
+        def plan() -> tuple[list[Trajectory], feed.Remainder]:
+            trajs = plans.sync([a.cmd for a in members], [targets[a.name] for a in members],
+                               [limits[a.name] for a in members], [a.cfg for a in members],
+                               sync)  # fmt: skip
+            return trajs, feed.Line([a.cfg for a in members], [targets[a.name] for a in members],
+                                    [limits[a.name] for a in members], sync)  # fmt: skip
+
+        return self._queue_group(members, plan)
+
+    def move_path(self, run: list) -> MoveGroup:
+        """Queue a program's coordinated steps with blended corners (``program.path``): one
+        motion of their axes, planned in the cycle from where they are commanded."""
+        members = self._members(run[0].targets)
+
+        def plan() -> tuple[list[Trajectory], feed.Remainder]:
+            steps, path = program.path(run, self.cfg, {a.name: a.cmd for a in members})
+            return path.trajs, feed.PathRest([a.cfg for a in members], steps, path)
+
+        return self._queue_group(members, plan)
+
+    def _members(self, names: Iterable[str]) -> list[Axis]:
         members = []
-        for name, target in targets.items():
+        for name in names:
             axis = self.axes.get(name)
             if axis is None:
                 raise InputError(f"no axis named {name!r} (configured: {', '.join(self.axes)})")
-            axis.check_target(target)
             axis.check_can_move()
             members.append(axis)
+        return members
+
+    def _queue_group(self, members: list[Axis], plan: GroupPlan) -> MoveGroup:
+        """Queue a motion of several axes: planned here once (refused at once if it cannot
+        be), then in the cycle from their commanded states, under the feed override; all
+        start in that cycle, or none does."""
         group = MoveGroup(new_command_seq(), {a.name: a.fault_count for a in members})
-
-        def plan() -> list:
-            return plans.sync([a.cmd for a in members], [targets[a.name] for a in members],
-                              [limits[a.name] for a in members], [a.cfg for a in members],
-                              sync)  # fmt: skip
-
-        plan()  # refused here, at once, if it cannot be planned
+        plan()
 
         def apply() -> None:
             try:
@@ -188,9 +218,7 @@ class Runtime:
                         a.refuse(group.seq, why)
                     return
                 start = [a.cmd for a in members]
-                trajs = plan()
-                rest = feed.Line([a.cfg for a in members], [targets[a.name] for a in members],
-                                 [limits[a.name] for a in members], sync)  # fmt: skip
+                trajs, rest = plan()
                 if self.feed != 1.0:
                     trajs = feed.replanned(rest, start, self.feed,
                                            f"coordinated move {group.seq}") or trajs  # fmt: skip
@@ -209,28 +237,43 @@ class Runtime:
     def set_feed(self, k: float) -> None:
         """Queue a feed override change (``feed.py``): in its cycle, every running move under
         the feed is replanned from where its axes are; one that cannot be goes on as planned
-        (logged). ``k`` is checked by the caller (``feed.check_override``)."""
+        (logged); one that cannot be in this cycle (inside a blend), in the first that can.
+        ``k`` is checked by the caller (``feed.override_of``)."""
 
         def apply() -> None:
             self.feed = k
-            done: set[int] = set()
             for axis in self.axes.values():
                 axis.feed = k
-            for axis in self.axes.values():
-                rest = axis.fed()
-                if rest is None or id(rest) in done:
-                    continue
-                done.add(id(rest))
-                members = [self.axes[name] for name in rest.axes()]
-                if any(a.fed() is not rest for a in members):
-                    continue  # one of its axes stops (a fault): the group stops with it
-                what = "the move of " + ", ".join(a.name for a in members)
-                trajs = feed.replanned(rest, [a.cmd for a in members], k, what)
-                if trajs is not None:
-                    for a, traj in zip(members, trajs, strict=True):
-                        a.follow(traj)
+            self._refeed(None)
 
         self.commands.put(apply)
+
+    def _refeed(self, only: list[feed.Remainder] | None) -> None:
+        """Replan the running moves under the feed (``only`` these, if given)."""
+        waiting: list[feed.Remainder] = []
+        seen: set[int] = set()
+        for axis in self.axes.values():
+            rest = axis.fed()
+            if rest is None or id(rest) in seen:
+                continue
+            seen.add(id(rest))
+            if only is not None and not any(rest is r for r in only):
+                continue
+            members = [self.axes[name] for name in rest.axes()]
+            if any(a.fed() is not rest for a in members):
+                continue  # one of its axes stops (a fault): the group stops with it
+            what = "the move of " + ", ".join(a.name for a in members)
+            lead = members[0]
+            try:
+                trajs = feed.replanned(rest, [a.cmd for a in members], self.feed, what,
+                                       (lead.cmd_ns - lead.traj_start_ns) / 1e9)  # fmt: skip
+            except feed.NotNow:
+                waiting.append(rest)
+                continue
+            if trajs is not None:
+                for a, traj in zip(members, trajs, strict=True):
+                    a.follow(traj)
+        self._feed_waiting = waiting
 
     def group_outcome(self, group: MoveGroup) -> str | None:
         return group_outcome(

@@ -203,7 +203,9 @@ def test_the_readme_config_examples_load_as_shown() -> None:
             from tests.conftest import make_multi_config
 
             two = make_multi_config({"name": "x"}, {"name": "y", "cia402": {"node_id": 2}})
-            assert len(program.parse(tomllib.loads(text), two).steps) == 7
+            prog = program.parse(tomllib.loads(text), two)
+            assert len(prog.steps) == text.count("[[step]]")
+            program.predict(prog, two, {"x": 0.0, "y": 0.0})  # and plans from the origin
             continue
         cfg = parse(tomllib.loads(text.replace("# ...", "")), "README.md")
         axis = cfg.axes[0]

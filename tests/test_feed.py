@@ -160,3 +160,30 @@ def test_a_bad_override_is_refused_and_changes_nothing(percent) -> None:
         with pytest.raises(InputError, match=r"override|percent"):
             r.client.call("override", percent=percent)
         assert r.client.call("status")["feed"] == {"override_pct": 100.0, "paused": False}
+
+
+def test_a_pause_inside_a_blended_corner_halts_just_after_it_on_the_next_line() -> None:
+    with Run() as r:
+        steps = [{"move": {"x": 100.0, "y": 0.0}},
+                 {"move": {"x": 100.0, "y": 100.0}, "blend_tolerance": 2.0}]  # fmt: skip
+        number = r.client.call("run", program={"step": steps})["program"]
+        x, y = r.session.axis("x"), r.session.axis("y")
+
+        def follow(done) -> None:
+            while not done():
+                r.client.call("wait", program=number, timeout_s=0.002)
+
+        follow(lambda: y.cmd.p > 0.0 and x.cmd.v > 1.0)  # inside the blend: both move
+        r.client.call("pause")
+        follow(lambda: x.cmd.v == y.cmd.v == 0.0 and x.cmd.a == y.cmd.a == 0.0)
+        assert x.cmd.p == pytest.approx(100.0, abs=1e-9) and 0.0 < y.cmd.p < 100.0  # on x = 100
+        r.client.call("resume")
+        while not (result := r.client.call("wait", program=number))["done"]:
+            pass
+        assert result["outcome"] == "done"
+        s = r.array()
+        for col in (1, 4):
+            _within_limits(s[:, 0], s[:, col], s[:, col + 1], s[:, col + 2])
+        corner = np.hypot(s[:, 1] - 100.0, s[:, 4]).min()
+        assert 1.0 < corner <= 2.0 + 1e-9  # the corner was blended, within its tolerance
+        assert s[-1, 1] == pytest.approx(100.0) and s[-1, 4] == pytest.approx(100.0)

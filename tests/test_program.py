@@ -35,7 +35,16 @@ def _steps(*steps: dict) -> program.Program:
         ([{"move": {"x": 1}, "speed": 3}], "step 1: unknown key 'speed'"),
         ([{"move": {"x": 1}, "dwell_s": 1}], "step 1: give exactly one of move"),
         ([{"move": {"x": 1}}, {"move": {"x": 2}, "buffer": "smooth"}], "step 2: buffer must be"),
-        ([{"move": {"x": 1, "y": 1}, "buffer": "blend_low"}], "blending several axes"),
+        ([{"move": {"x": 1, "y": 1}, "buffer": "blend_low"}], "blend it with blend_tolerance"),
+        ([{"move": {"x": 1}}, {"move": {"x": 2}, "blend_tolerance": 1}], "for a coordinated step"),
+        (
+            [{"move": {"x": 1}}, {"move": {"x": 2, "y": 1}, "blend_tolerance": 1}],
+            "which must be a move of the same axes",
+        ),
+        (
+            [{"move": {"x": 1, "y": 0}}, {"move": {"x": 2, "y": 1}, "blend_tolerance": -1}],
+            "blend_tolerance must be >= 0",
+        ),
         ([{"move": {"x": 5000}}], "step 1: target 5000 mm is outside the soft limits"),
         ([{"move": {"x": 1}, "vmax": 500}], "vmax 500 mm/s exceeds the limit 100"),
         ([{"move": {"x": 1}, "after_s": 1}], 'after_s is for buffer = "aborting"'),
@@ -239,13 +248,24 @@ def test_motion_run_through_motiond_and_stop_ends_the_program_under_control(tmp_
         assert "step 1 of 4" in r.stderr  # progress
         with svc.client() as c:  # a long program, stopped: it ends in the step it was in
             given = c.call("run", program={"step": [{"move": {"x": 900.0}}, {"move": {"x": 0.0}}]})
-            while c.call("status")["axes"][0]["commanded_position"] < 10.0:
+            while (status := c.call("status"))["axes"][0]["commanded_position"] < 10.0:
                 pass
+            (running,) = status["programs"]
+            assert running["program"] == given["program"] and (running["step"], running["of"]) == (
+                1,
+                2,
+            )
+            assert 9.0 < running["time_left_s"] < 20.0  # 900 mm out and back at 100 mm/s
             paused = svc.motion("pause")
             assert paused.returncode == 0 and "feed override 0 % (paused)" in paused.stdout
             while not c.call("status")["axes"][0]["paused"]:  # at rest on the path, held
                 pass
             assert c.call("wait", program=given["program"], timeout_s=0.2)["done"] is False
+            assert c.call("status")["programs"][0]["time_left_s"] is None  # paused: unknown
+            shown = svc.motion("status").stdout
+            assert (
+                "feed override 0 % (paused" in shown and "program " in shown and "paused" in shown
+            )
             bad = svc.motion("override", "200")
             assert bad.returncode == 2 and "the override must be 0..150 %" in bad.stderr
             assert svc.motion("override", "50").stdout.strip() == "feed override 50 %"
@@ -256,3 +276,69 @@ def test_motion_run_through_motiond_and_stop_ends_the_program_under_control(tmp_
     finally:
         svc.stop()
         shutil.rmtree(d, ignore_errors=True)
+
+
+def _setpoints(rec: Recorder, cob_id: int) -> np.ndarray:
+    counts = [int.from_bytes(f.data[:4], "little", signed=True)
+              for f in rec.frames if f.arbitration_id == cob_id]  # fmt: skip
+    return np.array(counts, dtype=float) / 1000.0
+
+
+def _to_segment(points: np.ndarray, a: tuple, b: tuple) -> np.ndarray:
+    a_, d = np.array(a, dtype=float), np.subtract(b, a, dtype=float)
+    s = np.clip((points - a_) @ d / (d @ d), 0.0, 1.0)
+    return np.linalg.norm(points - (a_ + s[:, None] * d), axis=1)
+
+
+def test_a_coordinated_path_passes_each_corner_within_its_tolerance_straight_elsewhere(
+    tmp_path: Path,
+) -> None:
+    import can
+
+    from controller.trace.analysis import analyse
+
+    square = [(100.0, 0.0), (100.0, 100.0), (0.0, 100.0)]
+    steps = [
+        {"move": {"x": 100.0, "y": 0.0}},
+        {"move": {"x": 100.0, "y": 100.0}, "blend_tolerance": 2.0},
+        {"move": {"x": 0.0, "y": 100.0}, "blend_tolerance": 0.5},
+        {"move": {"x": 0.0, "y": 0.0}},
+    ]  # fmt: skip  (buffered: an exact stop at (0, 100))
+    rec, asc = Recorder(), tmp_path / "path.asc"
+    logger = can.Logger(str(asc))
+
+    class Both(can.Listener):  # the session takes one listener: the trace file and ``rec``
+        def on_message_received(self, msg: can.Message) -> None:
+            rec.on_message_received(msg)
+            logger.on_message_received(msg)
+
+    s = Session(CFG, clock=SimClock(), trace=Both(), enable=False)
+    with s, Machine(s) as m:
+        m.start()
+        c = LocalClient(s, m)
+        c.call("enable")
+        given = c.call("run", program={"step": steps})
+        while not (result := c.call("wait", program=given["program"], timeout_s=1.0))["done"]:
+            pass
+    logger.stop()
+    assert result["outcome"] == "done", result
+    assert [r["blended"] for r in result["reports"]] == [False, True, True, False]
+    x, y = _setpoints(rec, 0x201), _setpoints(rec, 0x202)
+    n = min(x.size, y.size)
+    pts = np.column_stack([x[:n], y[:n]])
+    near_1 = np.linalg.norm(pts - square[0], axis=1).min()
+    near_2 = np.linalg.norm(pts - square[1], axis=1).min()
+    assert 1.0 < near_1 <= 2.0 + 1e-3 and 0.2 < near_2 <= 0.5 + 1e-3  # cut, within tolerance
+    to_path = np.min([_to_segment(pts, (0.0, 0.0), square[0]),
+                      _to_segment(pts, square[0], square[1]),
+                      _to_segment(pts, square[1], square[2]),
+                      _to_segment(pts, square[2], (0.0, 0.0))], axis=0)  # fmt: skip
+    off = to_path > 2e-3  # off the programmed lines (beyond the counts' rounding): in a blend
+    zone = np.minimum(np.linalg.norm(pts - square[0], axis=1),
+                      np.linalg.norm(pts - square[1], axis=1))  # fmt: skip
+    assert off.any() and zone[off].max() < 10.0  # straight everywhere but near the corners
+    speed = np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1])) / 0.002
+    at_corner = np.linalg.norm(pts[1:] - square[0], axis=1) < 3.0
+    assert speed[at_corner].min() > 20.0  # it does not stop at a blended corner
+    summary = analyse(asc, CFG).summary  # `motion trace`: every limit held on every axis
+    assert summary["violations"] == [], summary["violations"]

@@ -42,10 +42,18 @@ def format_status(status: dict) -> str:
         line = (
             f"{a['name']:<6} {a['state']:<22} {a.get('axis_state', ''):<9} "
             f"pos {pos:>12} {unit}  v {vel:>10} {unit}/s{'  homed' if a.get('homed') else ''}"
-            f"{'  moving' if a['moving'] else ''}"
+            f"{'  moving' if a['moving'] else ''}{'  paused' if a.get('paused') else ''}"
         )
         lines.append(line)
         lines += [f"       fault {f['code']}: {f['message']}" for f in a["faults"]]
+    feed = status.get("feed", {"override_pct": 100.0, "paused": False})
+    if feed["paused"] or feed["override_pct"] != 100.0:
+        paused = " (paused: `motion resume` goes on)" if feed["paused"] else ""
+        lines.append(f"feed override {feed['override_pct']:g} %{paused}")
+    for p in status.get("programs", []):
+        left = "" if p["time_left_s"] is None else f", {p['time_left_s']:.1f} s left"
+        rep = f" (run {p['repetition']} of {p['repeat']})" if p["repeat"] > 1 else ""
+        lines.append(f"program {p['program']}: step {p['step']} of {p['of']}{rep}{left}")
     loop = status["loop"]
     lat = loop["lateness_us"]
     lines.append(f"loop {loop['period_ms']:g} ms: {loop['cycles']} cycles, "

@@ -50,12 +50,30 @@ class ProgramRun:
     reports: list[dict] = field(default_factory=list)
     running: Command | None = None
     task: Any = None
+    planned_s: list[float | None] = field(default_factory=list)  # per run (program.predict)
+    run_index: int = 0  # the run of steps under way
+    run_started_s: float = 0.0
 
-    def public(self) -> dict:
+    def public(self, now_s: float, override: float) -> dict:
+        return {**self.brief(now_s, override), "reports": self.reports}
+
+    def brief(self, now_s: float, override: float) -> dict:
+        """Where it is, for status: step, repetition, and the time left."""
+        left_s = self.time_left_s(now_s, override)
         return {"program": self.number, "done": self.outcome is not None,
                 "outcome": self.outcome, "error": self.error, "step": self.step,
                 "of": len(self.program.steps), "repetition": self.repetition,
-                "repeat": self.repeat, "reports": self.reports}  # fmt: skip
+                "repeat": self.repeat, "time_left_s": left_s}  # fmt: skip
+
+    def time_left_s(self, now_s: float, override: float) -> float | None:
+        """As planned at 100 %, over the override (None while paused, or once done); a
+        homing's time is the drive's own and not counted."""
+        if self.outcome is not None or override == 0.0:
+            return None
+        known = [p or 0.0 for p in self.planned_s]
+        this = max(0.0, known[self.run_index] - (now_s - self.run_started_s)) if known else 0.0
+        rest = sum(known[self.run_index + 1 :]) + sum(known) * (self.repeat - self.repetition)
+        return round((this + rest) / override, 3)
 
 
 class Link(Protocol):
@@ -303,7 +321,15 @@ class Operations:
     # -- status and rehearsal --------------------------------------------------------------------
 
     async def op_status(self, req: Request) -> dict:
-        return dict(self._snapshot().status)
+        return self.status_of(self._snapshot())
+
+    def status_of(self, snap: Snapshot) -> dict:
+        """A snapshot's status, and the programs under way (``ProgramRun.brief``)."""
+        override = float(snap.status["feed"]["override_pct"]) / 100.0
+        now_s = self.link.now_s()
+        programs = [run.brief(now_s, override) for run in self.programs.values()
+                    if run.outcome is None]  # fmt: skip
+        return {**snap.status, "programs": programs}
 
     async def op_scan(self, req: Request) -> dict:
         """Every CANopen node on the bus, read-only (as `motion scan` without motiond)."""
@@ -347,8 +373,8 @@ class Operations:
         repeat = req.get("repeat") or prog.repeat
         snap = self._snapshot()
         start = {a["name"]: a["commanded_position"] for a in snap.status["axes"]}
-        program_mod.predict(prog, cfg, start)
-        run = ProgramRun(next(_program_ids), prog, repeat)
+        planned = program_mod.predict(prog, cfg, start)
+        run = ProgramRun(next(_program_ids), prog, repeat, planned_s=planned)
         run.task = asyncio.ensure_future(self._run_program(run))
         self.programs[run.number] = run
         while len(self.programs) > KEPT_COMMANDS:
@@ -359,8 +385,9 @@ class Operations:
         try:
             for repetition in range(1, run.repeat + 1):
                 run.repetition = repetition
-                for steps in program_mod.runs(run.program):
-                    run.step = steps[0].index
+                for index, steps in enumerate(program_mod.runs(run.program)):
+                    run.step, run.run_index = steps[0].index, index
+                    run.run_started_s = self.link.now_s()
                     outcome = await self._run_steps(run, steps)
                     if outcome != "done":
                         run.outcome = outcome
@@ -409,6 +436,8 @@ class Operations:
             ((axis, v),) = step.targets.items()
             return await self.link.call("jog", axis=axis, velocity=v, for_s=step.for_s,
                                         limits=limits)  # fmt: skip
+        if len(step.targets) > 1 and len(steps) > 1:
+            return await self.link.call("move_path", steps=steps)
         if len(step.targets) > 1:
             return await self.link.call("move_sync", targets=dict(step.targets),
                                         relative=step.relative, limits=limits)  # fmt: skip
@@ -435,4 +464,7 @@ class Operations:
         end = self.link.now_s() + timeout_s
         while run.outcome is None and self.link.now_s() < end:
             await self.link.next_snapshot()
-        return run.public()
+        return run.public(self.link.now_s(), self._override())
+
+    def _override(self) -> float:
+        return float(self._snapshot().status["feed"]["override_pct"]) / 100.0

@@ -362,7 +362,7 @@ class Server:
         snapshot = self.link.snapshot
         assert snapshot is not None
         if self._encoded_for is not snapshot:
-            self._encoded = api.encode(snapshot.status)
+            self._encoded = api.encode(self.ops.status_of(snapshot))
             self._encoded_for = snapshot
         return self._encoded
 
@@ -378,7 +378,7 @@ class Server:
                         api.reply_error(None, "communication", "the control loop is not answering"),
                     )
                     return
-                await self._write(writer, api.event("status", snapshot.status))
+                await self._write(writer, api.event("status", self.ops.status_of(snapshot)))
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(asyncio.shield(closed), interval_s)
         finally:

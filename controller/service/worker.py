@@ -184,6 +184,10 @@ class Worker:
         """A program's moves that blend, as one command (``program.chain``)."""
         return self.machine.move_chain(self.session.axis(axis).name, steps)
 
+    def do_move_path(self, steps: list) -> Command:
+        """A program's coordinated steps with blended corners, as one command."""
+        return self.machine.move_path(steps)
+
     def do_override(self, percent: float) -> dict:
         return self.machine.override(percent)
 
