@@ -2,9 +2,10 @@
 by step (`motion run FILE`, the service's ``run``).
 
 A step is a move (``move = {x = 10}``: absolute, or ``relative = true``; several axes are a
-straight coordinated segment), a velocity move for a time (``velocity = {x = 20}``, ``for_s``),
-a dwell (``dwell_s``) or a homing (``home = ["x"]`` or ``"all"``, ``method``), each with
-optional lower limits (``vmax``, ``amax``, ``dmax``, ``jmax``). How a move joins the step before
+straight coordinated segment), a velocity move for a time or a distance (``velocity =
+{x = 20}`` with ``for_s`` or ``distance``), a dwell (``dwell_s``) or a homing (``home =
+["x"]`` or ``"all"``, ``method``), each with optional lower limits (``vmax``, ``amax``,
+``dmax``, ``jmax``). How a move joins the step before
 it is its ``buffer`` mode, as PLCopen names them:
 
 - ``buffered`` (the default): it starts once the step before has arrived, at rest;
@@ -54,7 +55,7 @@ BLENDS = BUFFER_MODES[2:]
 MAX_STEPS = 10_000
 MAX_REPEAT = 1_000_000
 STEP_KEYS = {"move", "relative", "velocity", "for_s", "dwell_s", "home", "method", "buffer",
-             "after_s", "name", "blend_tolerance", *LIMIT_NAMES}  # fmt: skip
+             "after_s", "name", "blend_tolerance", "distance", *LIMIT_NAMES}  # fmt: skip
 # A blend velocity is searched down to where both segments plan, in this many halvings.
 _BLEND_BISECTIONS = 12
 
@@ -165,11 +166,23 @@ def _step(index: int, raw: Any, cfg: Config, before: Step | None) -> Step:
                 raise InputError(f"{where}: {kind}: {err}") from None
             targets[axis] = _number(where, f"{kind}.{axis}", value)
         if kind == "velocity":
-            if "for_s" not in raw:
-                raise InputError(f"{where}: a velocity step needs for_s (how long, seconds)")
+            if ("for_s" in raw) == ("distance" in raw):
+                raise InputError(f"{where}: a velocity step needs for_s (how long, seconds) "
+                                 "or distance (how far), one of them")  # fmt: skip
             if len(targets) != 1 or buffer in BLENDS:
                 raise InputError(f"{where}: a velocity step moves one axis, buffered or aborting")
             ((axis, v),) = targets.items()
+            if "distance" in raw:  # a relative move at that velocity at most
+                distance = _number(where, "distance", raw["distance"], positive=True)
+                if v == 0.0:
+                    raise InputError(f"{where}: a velocity step for a distance needs a "
+                                     "velocity other than 0")  # fmt: skip
+                common["limits"] = {**limits, "vmax": min(abs(v), limits.get("vmax", abs(v)))}
+                with _named(where):
+                    plans.check_distance(cfg.axis(axis), distance)
+                    cfg.axis(axis).capped_limits(**common["limits"])
+                return Step(kind="move", targets={axis: math.copysign(distance, v)},
+                            relative=True, **common)  # fmt: skip
             with _named(where):
                 plans.check_jog(cfg.axis(axis), v, cfg.axis(axis).capped_limits(**limits))
             return Step(
@@ -178,6 +191,9 @@ def _step(index: int, raw: Any, cfg: Config, before: Step | None) -> Step:
                 for_s=_number(where, "for_s", raw["for_s"], positive=True),
                 **common,
             )
+        for key in ("for_s", "distance"):
+            if key in raw:
+                raise InputError(f"{where}: {key} is for a velocity step, not a move")
         relative = raw.get("relative", False)
         if not isinstance(relative, bool):
             raise InputError(f"{where}: relative must be true or false, got {relative!r}")
@@ -208,7 +224,7 @@ def _step(index: int, raw: Any, cfg: Config, before: Step | None) -> Step:
                                  f"({', '.join(targets)}), and takes no buffer mode")  # fmt: skip
             common["blend_tolerance"] = tolerance
         return Step(kind="move", targets=targets, relative=relative, **common)
-    for key in ("relative", "for_s", *LIMIT_NAMES):
+    for key in ("relative", "for_s", "distance", "blend_tolerance", *LIMIT_NAMES):
         if key in raw:
             raise InputError(f"{where}: {key} is not for a {kind.removesuffix('_s')} step")
     if buffer != "buffered":

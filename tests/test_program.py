@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -49,6 +50,10 @@ def _steps(*steps: dict) -> program.Program:
         ([{"move": {"x": 1}, "vmax": 500}], "vmax 500 mm/s exceeds the limit 100"),
         ([{"move": {"x": 1}, "after_s": 1}], 'after_s is for buffer = "aborting"'),
         ([{"velocity": {"x": 10}}], "a velocity step needs for_s"),
+        ([{"velocity": {"x": 10}, "for_s": 1, "distance": 5}], "or distance .how far., one"),
+        ([{"velocity": {"x": 0}, "distance": 5}], "a velocity other than 0"),
+        ([{"move": {"x": 1}, "for_s": 1}], "for_s is for a velocity step, not a move"),
+        ([{"dwell_s": 1, "blend_tolerance": 1}], "blend_tolerance is not for a dwell step"),
         ([{"move": {"z": 1}}], "step 1: move: no axis named 'z'"),
         ([{"move": {"x": float("nan")}}], "step 1: move.x must be a finite number"),
         ([{"dwell_s": 1, "vmax": 3}], "step 1: vmax is not for a dwell step"),
@@ -172,14 +177,17 @@ def test_aborting_dwell_home_and_velocity_steps() -> None:
         {"move": {"x": -20.0}, "buffer": "aborting", "after_s": 0.2},
         {"home": ["x"], "method": 37},
         {"move": {"x": 5.0, "y": 10.0}},
+        {"velocity": {"x": -20.0}, "distance": 15.0},
     ]})  # fmt: skip
     assert result["outcome"] == "done", result
     outcomes = {r["step"]: r["outcome"] for r in result["reports"]}
     assert outcomes == {1: "done", 2: "replaced by the next step", 3: "done", 4: "done",
-                        5: "done"}  # fmt: skip
+                        5: "done", 6: "done"}  # fmt: skip
     dwell = next(r for r in result["reports"] if r["kind"] == "dwell")
     assert dwell["ran_s"] >= 0.3
-    assert s.axis("x").homed and s.axis("x").position == pytest.approx(5.0, abs=1e-3)
+    assert s.axis("x").homed and s.axis("x").position == pytest.approx(-10.0, abs=1e-3)
+    sixth = next(r for r in result["reports"] if r["step"] == 6)["report"]
+    assert sixth["planned_duration_s"] > 15.0 / 20.0  # 15 mm at 20 mm/s at most
     assert s.axis("y").position == pytest.approx(10.0, abs=1e-3)
 
 
@@ -209,18 +217,36 @@ def test_motion_run_in_direct_mode_and_a_bad_program_exits_2(tmp_path: Path) -> 
     config = tmp_path / "config.toml"
     text = (ROOT / "config.toml").read_text()
     text = text.replace('channel = "motion0"', f'channel = "run-{tmp_path.name}"')
-    config.write_text(text.replace("/run/motiond/motiond.sock", str(tmp_path / "none.sock")))
-    good = tmp_path / "cycle.toml"
-    good.write_text('repeat = 2\n[[step]]\nmove = {x = 20.0}\n[[step]]\nmove = {x = 40.0}\n'
-                    'buffer = "blend_next"\n[[step]]\nmove = {x = 0.0}\n')  # fmt: skip
+    # Ten times the shipped speeds (direct mode runs in real time), and a second axis y.
+    for key, slow, fast in (
+        ("vmax", "100.0", "1000.0"),
+        ("amax", "1000.0", "10000.0"),
+        ("dmax", "1000.0", "10000.0"),
+        ("jmax", "10000.0", "100000.0"),
+    ):
+        text = text.replace(f"{key} = {slow} ", f"{key} = {fast} ")
+    fast = "vmax = 1000.0\namax = 10000.0\njmax = 100000.0\n"
+    config.write_text(text.replace("/run/motiond/motiond.sock", str(tmp_path / "none.sock"))
+                      + f'\n[[axis]]\nname = "y"\n{fast}[axis.cia402]\nnode_id = 2\n')  # fmt: skip
     env = {**os.environ, "MOTION_STATE_DIR": str(tmp_path)}
     cmd = [sys.executable, "-m", "controller.cli.main", "--config", str(config), "run"]
-    r = subprocess.run([*cmd, str(good), "--json"], capture_output=True, text=True,
-                       timeout=120, env=env)  # fmt: skip
+    # The README's pick-and-place program, recorded and checked by `motion trace`.
+    readme = (ROOT / "README.md").read_text()
+    pick = tmp_path / "pick.toml"
+    block = next(b for b in re.findall(r"```toml\n(.*?)```", readme, re.S)
+                 if b.startswith("# pick.toml"))  # fmt: skip
+    pick.write_text(block.replace("vmax = 80.0", "vmax = 800.0"))  # ten times, as the axes
+    trace = tmp_path / "pick.asc"
+    r = subprocess.run([*cmd, str(pick), "--trace", str(trace), "--json"], capture_output=True,
+                       text=True, timeout=120, env=env)  # fmt: skip
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
-    assert report["outcome"] == "done" and report["repetition"] == 2
-    assert len(report["reports"]) == 6 and report["reports"][1]["blended"]
+    assert report["outcome"] == "done" and report["repetition"] == 2 and report["repeat"] == 2
+    assert len(report["reports"]) == 14 and report["reports"][4]["blended"]  # step 5
+    assert {r["outcome"] for r in report["reports"]} == {"done"}
+    checked = subprocess.run([*cmd[:-1], "trace", str(trace)], capture_output=True, text=True,
+                             timeout=120, env=env)  # fmt: skip
+    assert checked.returncode == 0, checked.stdout + checked.stderr
     bad = tmp_path / "bad.toml"
     bad.write_text("[[step]]\nmove = {x = 20.0}\n[[step]]\nmove = {x = 9000.0}\n")
     untouched = tmp_path / "untouched"
