@@ -21,8 +21,7 @@ import numpy as np
 
 from controller import plans
 from controller.config import AxisConfig
-from controller.trajectory import Limits, PlanningError, State, Trajectory
-from controller.trajectory.planner import bounded
+from controller.trajectory import Limits, PlanningError, State, Trajectory, bounded
 
 # Overlaps are searched on a grid of _GRID candidates, refined _GRIDS times (to 1/_GRID**_GRIDS
 # of the room); samples per candidate for the limit and tolerance check.

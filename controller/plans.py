@@ -21,8 +21,17 @@ from collections.abc import Callable, Sequence
 from controller.config import AxisConfig
 from controller.errors import InputError
 from controller.guard import POSITION_SLACK_COUNTS
-from controller.trajectory import Limits, State, Trajectory, plan_move, plan_sync, plan_velocity
-from controller.trajectory.sync import line_limits, line_start, sync_mode
+from controller.trajectory import (
+    Limits,
+    State,
+    Trajectory,
+    line_limits,
+    line_start,
+    plan_move,
+    plan_sync,
+    plan_velocity,
+    sync_mode,
+)
 
 REL_TOLERANCE = 1e-9  # a start this close to a limit is inside it (the planner's rounding)
 

@@ -11,17 +11,22 @@ else as the pure-Python source: ``IMPLEMENTATION`` says which (``native.py``).
 """
 
 from controller.trajectory.native import compiled_modules
-from controller.trajectory.planner import plan_move, plan_velocity
+from controller.trajectory.planner import bounded, plan_move, plan_velocity
 from controller.trajectory.profile import Segment, Trajectory
-from controller.trajectory.sync import SYNC_MODES, plan_sync, sync_mode
+from controller.trajectory.sync import SYNC_MODES, line_limits, line_start, plan_sync, sync_mode
 from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State
 
 _compiled, IMPLEMENTATION = compiled_modules()
 if _compiled is not None:
+    # (mypyc drops docstrings: help() on these shows none; the sources beside them have them.
+    # A documented Python wrapper would cost about 1 us a plan, 10%.)
     plan_move = _compiled["planner"].plan_move
     plan_sync = _compiled["sync"].plan_sync
     plan_velocity = _compiled["planner"].plan_velocity
     sync_mode = _compiled["sync"].sync_mode
+    bounded = _compiled["planner"].bounded
+    line_limits = _compiled["sync"].line_limits
+    line_start = _compiled["sync"].line_start
     Segment = _compiled["profile"].Segment  # type: ignore[misc]
     Trajectory = _compiled["profile"].Trajectory  # type: ignore[misc]
 
@@ -34,6 +39,9 @@ __all__ = [
     "Segment",
     "State",
     "Trajectory",
+    "bounded",
+    "line_limits",
+    "line_start",
     "plan_move",
     "plan_sync",
     "plan_velocity",
