@@ -77,9 +77,9 @@ def test_a_killed_jog_client_does_not_leave_the_axis_jogging(service: Service) -
     jogging until `motion stop`. Its connection's end now stops it under control."""
     cmd = [sys.executable, "-m", "controller.cli.main", "--config", str(service.config),
            "jog", "--for", "2", "--", "-50"]  # fmt: skip
+    start = _axis(service)["commanded_position"]
     jog = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _until(lambda: _axis(service)["moving"])
-    time.sleep(0.3)
+    _until(lambda: _axis(service)["commanded_position"] < start - 10.0)  # well under way
     jog.kill()
     jog.wait(timeout=10)
     killed_at = time.monotonic()
@@ -93,8 +93,7 @@ def test_a_move_outlives_the_connection_that_gave_it(service: Service) -> None:
         start = _axis(service)["position"]
         reply = _request(s, {"id": 1, "op": "move", "target": 10.0, "relative": True})
         assert reply["ok"], reply
-    time.sleep(0.1)
-    with service.client() as c:
+    with service.client() as c:  # (the connection is gone; the move goes on)
         result = c.call("wait", seq=reply["result"]["seq"], timeout_s=20.0)
     assert result["outcome"] == "done"
     assert result["report"]["final_position"] == pytest.approx(start + 10.0, abs=1e-3)

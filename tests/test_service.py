@@ -295,7 +295,10 @@ def test_a_waiting_move_exits_with_the_fault_and_reset_recovers(
         assert mover.returncode == exit_code, err
         assert reason in err
         c.call("inject", fault="clear")
-        time.sleep(0.3)
+        end = time.monotonic() + 20  # the drive is heard again before the reset
+        while c.call("status")["axes"][0]["stale"]:
+            assert time.monotonic() < end, "the drive stayed silent after the injection ended"
+            time.sleep(0.02)
     r = service.motion("reset")
     assert r.returncode == 0, r.stderr
     r = service.motion("move", "0")
@@ -308,7 +311,8 @@ def test_after_a_restart_nothing_moves_until_commanded(tmp_path: Path) -> None:
     try:
         with first.client() as c:
             c.call("move", target=600.0)
-            time.sleep(0.5)
+            while c.call("status")["axes"][0]["commanded_position"] < 20.0:  # under way
+                time.sleep(0.02)
         loop_pid = first.motion("status", "--json")
         pids = [first.proc.pid, json.loads(loop_pid.stdout)["loop"]["pid"]]
         for pid in pids:  # as systemd does to a service whose watchdog ran out
@@ -449,14 +453,16 @@ def test_sigterm_stops_the_moving_axis_and_exits_0() -> None:
     try:
         with svc.client() as c:
             c.call("move", target=900.0)  # 9 s at 100 mm/s: still moving when SIGTERM comes
-            time.sleep(0.5)
-            assert c.call("status")["axes"][0]["moving"] is True
+            while (where := c.call("status")["axes"][0])["commanded_position"] < 50.0:
+                time.sleep(0.02)  # under way, at full speed
+            assert where["moving"] is True
         code, err = svc.stop()
         assert code == 0, err
         assert "DISABLED" in err.splitlines()[-1]  # stopped, then disabled
         assert not svc.socket.exists()
         stopped_at = float(err.splitlines()[-1].split(" at ")[1].split()[0])
-        assert 40.0 < stopped_at < 150.0  # a jerk-limited stop from 100 mm/s, not the target
+        # A jerk-limited stop from 100 mm/s (about 10 mm), not the target.
+        assert where["commanded_position"] < stopped_at < 300.0
         assert any(line.startswith("STOPPING=1") for _, line in svc.notify.messages)
     finally:
         if svc.proc.poll() is None:
