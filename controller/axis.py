@@ -498,7 +498,7 @@ class Axis:
         self.check_can_move()
         lim = limits or self.limits
         return self._plan_motion(
-            lambda start: plans.move(start, target, lim, self.cfg),
+            lambda start: plans.move(start, target, lim, self.cfg, self.period_ns / 1e9),
             rest=lambda start: feed.Legs(self.cfg, start.p, [program.Leg(target, lim)]),
         )
 

@@ -105,7 +105,8 @@ class Machine:
         a = self.session.axis(name)
         limits = a.cfg.capped_limits(**(overrides or {}))
         target = self.target_of(name, target, relative)
-        return target, limits, plans.move(self._start(a), target, limits, a.cfg).duration
+        period_s = self.session.cfg.loop.period_ms / 1e3
+        return target, limits, plans.move(self._start(a), target, limits, a.cfg, period_s).duration
 
     def check_jog(self, name: str, velocity: float, overrides: Mapping | None = None) -> Limits:
         """The limits of a jog, or why it is refused (it runs to the soft limit at most)."""
@@ -145,7 +146,7 @@ class Machine:
         )
         planned = plans.sync(starts, [absolute[a.name] for a in axes],
                              [limits[a.name] for a in axes], [a.cfg for a in axes],
-                             mode)  # fmt: skip
+                             mode, self.session.cfg.loop.period_ms / 1e3)  # fmt: skip
         return self._command("move", tuple(axes), dict(absolute), planned[0].duration,
                              lambda: self.runtime.move_sync(absolute, limits, mode).seq,
                              sync=mode)  # fmt: skip

@@ -16,6 +16,8 @@ Units: user units and seconds, as the axis config.
 
 from __future__ import annotations
 
+import contextlib
+import math
 from collections.abc import Callable, Sequence
 
 from controller.config import AxisConfig
@@ -23,6 +25,7 @@ from controller.errors import InputError
 from controller.guard import POSITION_SLACK_COUNTS
 from controller.trajectory import (
     Limits,
+    PlanningError,
     State,
     Trajectory,
     line_limits,
@@ -64,10 +67,14 @@ def _jog_limits(velocity: float, limits: Limits) -> Limits:
     return Limits(vmax=abs(velocity), amax=limits.amax, jmax=limits.jmax, dmax=limits.decel)
 
 
-def move(start: State, target: float, limits: Limits, cfg: AxisConfig) -> Trajectory:
+def move(start: State, target: float, limits: Limits, cfg: AxisConfig,
+         period_s: float | None = None) -> Trajectory:  # fmt: skip
     """The move from ``start`` to ``target`` under ``limits`` (the axis's own, or lower),
-    braked into them first if it must be; InputError if its path leaves the soft limits."""
-    traj = within(start, limits, cfg, lambda s: plan_move(s, target, limits))
+    braked into them first if it must be; InputError if its path leaves the soft limits.
+    ``period_s``: it lasts a whole number of loop periods (``whole_cycles``)."""
+    traj = within(start, limits, cfg,
+                  lambda s, at_least: plan_move(s, target, limits, minimum_duration=at_least),
+                  period_s)  # fmt: skip
     check_path(traj, start, cfg, f"move to {target:.10g} {cfg.unit}")
     return traj
 
@@ -82,21 +89,28 @@ def jog(start: State, velocity: float, limits: Limits, cfg: AxisConfig) -> Traje
                          f"limits [{lo:g}, {hi:g}] {cfg.unit}: only motion back inside is "
                          "accepted")  # fmt: skip
     jog_limits = _jog_limits(velocity, limits)
-    traj = within(start, jog_limits, cfg, lambda s: plan_move(s, edge, jog_limits))
+    traj = within(start, jog_limits, cfg, lambda s, _: plan_move(s, edge, jog_limits))
     check_path(traj, start, cfg, f"jog at {velocity:g} {cfg.unit}/s")
     return traj
 
 
 def sync(starts: Sequence[State], targets: Sequence[float], limits: Sequence[Limits],
-         cfgs: Sequence[AxisConfig], mode: str) -> list[Trajectory]:  # fmt: skip
+         cfgs: Sequence[AxisConfig], mode: str,
+         period_s: float | None = None) -> list[Trajectory]:  # fmt: skip
     """A coordinated move (plan_sync): refused if an axis moves beyond its command's limits
-    (braking one first would break the synchronization) or a path leaves the soft limits."""
+    (braking one first would break the synchronization) or a path leaves the soft limits.
+    ``period_s``: it lasts a whole number of loop periods, every axis ending in one cycle."""
     for start, lim, cfg in zip(starts, limits, cfgs, strict=True):
         if outside(start, lim):
             raise InputError(f"axis {cfg.name} moves at {start.v:.6g} {cfg.unit}/s, "
                              f"{start.a:.6g} {cfg.unit}/s^2: beyond the limits of this "
                              "coordinated move; stop it first, or keep its limits")  # fmt: skip
     trajs = plan_sync(list(starts), list(targets), list(limits), mode)
+    if period_s is not None and trajs:
+        total_s = whole_cycles(trajs[0].duration, period_s)
+        if total_s > trajs[0].duration:
+            with contextlib.suppress(PlanningError):  # else the least time (see whole_cycles)
+                trajs = plan_sync(list(starts), list(targets), list(limits), mode, total_s)
     for traj, start, target, cfg in zip(trajs, starts, targets, cfgs, strict=True):
         check_path(traj, start, cfg, f"coordinated move to {target:.10g} {cfg.unit}")
     return trajs
@@ -166,18 +180,43 @@ def outside(state: State, limits: Limits) -> bool:
 
 
 def within(start: State, limits: Limits, cfg: AxisConfig,
-           plan: Callable[[State], Trajectory]) -> Trajectory:  # fmt: skip
-    """``plan(start)``, or, from a start ``limits`` cannot hold, a braking phase at the axis's
-    own limits into them (a = 0, |v| within the new vmax) and then ``plan`` from there."""
-    if not outside(start, limits):
-        return plan(start)
-    own = cfg.limits
-    v, a = start.v, start.a
-    settled = v + a * abs(a) / (2.0 * own.jmax)  # where the axis's own jerk ends a
-    v_in = max(-limits.vmax, min(limits.vmax, settled))
-    brake = plan_velocity(start, v_in, own)
-    p, v_end, _ = brake.end
-    return brake.then(plan(State(p, v_end, 0.0)))
+           plan: Callable[[State, float | None], Trajectory],
+           period_s: float | None = None) -> Trajectory:  # fmt: skip
+    """``plan(start, None)``, or, from a start ``limits`` cannot hold, a braking phase at the
+    axis's own limits into them (a = 0, |v| within the new vmax) and then ``plan`` from
+    there. ``period_s``: the whole lasts a whole number of periods (``plan``'s second
+    argument: how long its part must take at least)."""
+    brake: Trajectory | None = None
+    if outside(start, limits):
+        own = cfg.limits
+        v, a = start.v, start.a
+        settled = v + a * abs(a) / (2.0 * own.jmax)  # where the axis's own jerk ends a
+        v_in = max(-limits.vmax, min(limits.vmax, settled))
+        brake = plan_velocity(start, v_in, own)
+        p, v_end, _ = brake.end
+        start = State(p, v_end, 0.0)
+    traj = plan(start, None)
+    if period_s is not None:
+        lead_s = 0.0 if brake is None else brake.duration
+        total_s = whole_cycles(lead_s + traj.duration, period_s)
+        if total_s - lead_s > traj.duration:
+            with contextlib.suppress(PlanningError):  # else the least time (see whole_cycles)
+                slower = plan(start, total_s - lead_s)
+                (lo, hi), (slow_lo, slow_hi) = traj.extent(), slower.extent()
+                slack = POSITION_SLACK_COUNTS / cfg.counts_per_unit
+                if lo - slack <= slow_lo and slow_hi <= hi + slack:  # no further than it goes
+                    traj = slower
+    return traj if brake is None else brake.then(traj)
+
+
+def whole_cycles(duration_s: float, period_s: float) -> float:
+    """``duration_s`` rounded up to a whole number of loop periods, so that a move's last
+    setpoint is its target exactly, at a cycle, and the axes of a coordinated move end in
+    the same cycle (Ruckig's discrete durations). Where the planner cannot take exactly
+    that long, the least time stands: the target is then commanded in the first cycle
+    after the profile's end."""
+    cycles = math.ceil(duration_s / period_s - 1e-9)
+    return max(cycles, 0) * period_s
 
 
 def check_path(traj: Trajectory, start: State, cfg: AxisConfig, what: str) -> None:

@@ -456,7 +456,7 @@ def _segment(what: str, cfg: AxisConfig, state: State, target: float, lim: Limit
     def plan(v: float) -> Trajectory | None:
         try:
             traj = plans.within(
-                state, lim, cfg, lambda s: plan_move(s, target, lim, target_velocity=v)
+                state, lim, cfg, lambda s, _: plan_move(s, target, lim, target_velocity=v)
             )
             if successor is not None and v != 0.0:
                 after_target, after_lim = successor

@@ -175,7 +175,7 @@ class Runtime:
         def plan() -> tuple[list[Trajectory], feed.Remainder]:
             trajs = plans.sync([a.cmd for a in members], [targets[a.name] for a in members],
                                [limits[a.name] for a in members], [a.cfg for a in members],
-                               sync)  # fmt: skip
+                               sync, self.cfg.loop.period_ms / 1e3)  # fmt: skip
             return trajs, feed.Line([a.cfg for a in members], [targets[a.name] for a in members],
                                     [limits[a.name] for a in members], sync)  # fmt: skip
 

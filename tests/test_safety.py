@@ -245,19 +245,20 @@ def test_a_command_that_fails_in_the_cycle_is_refused_and_the_loop_goes_on(monke
     with _session() as s:
         ax = s.axis()
         real = plans_mod.plan_move
-        calls = []
+        armed = []  # once the command is checked: the plans made inside the cycle fail
 
-        def fails_in_the_cycle(*args):
-            calls.append(args)
-            if len(calls) == 2:  # the plan made inside the cycle (the first checks the command)
+        def fails_in_the_cycle(*args, **kwargs):
+            if armed:
                 raise ZeroDivisionError("float division by zero")
-            return real(*args)
+            return real(*args, **kwargs)
 
         monkeypatch.setattr(plans_mod, "plan_move", fails_in_the_cycle)
         seq = ax.move(10.0)
+        armed.append(True)
         s.run_until(lambda: ax.outcome(seq, 0) is not None, 1.0)
         assert ax.outcome(seq, 0) == "refused" and "ZeroDivisionError" in ax.refused_why
         assert ax.state == AxisState.READY and not ax.faults
+        armed.clear()
         seq = ax.move(10.0)
         assert s.run_until(lambda: ax.outcome(seq, 0) == "done", 5.0)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from controller.trajectory.planner import (
+    MAX_DURATION_S,
     bounded,
     check_limits,
     check_state,
@@ -118,6 +119,7 @@ def plan_sync(
     targets: object,
     limits: object,
     sync: object = "phase",
+    minimum_duration: object = None,
 ) -> list[Trajectory]:
     """Moves for several axes that start together and arrive together at the earliest time.
 
@@ -125,7 +127,8 @@ def plan_sync(
     ``sync="phase"`` (from rest, or moving along the line to the targets): every axis
     follows one normalized profile, so the path is the straight segment from start to
     target; ``"time"`` (and phase from a start moving off the line, see ``sync_mode``): the
-    faster axes are stretched by a slower cruise.
+    faster axes are stretched by a slower cruise. ``minimum_duration``: all take at least
+    this long (the line's profile, or every axis, stretched to it).
 
     >>> lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
     >>> x, y = plan_sync([State(0.0), State(0.0)], [3.0, 4.0], lim)
@@ -142,11 +145,16 @@ def plan_sync(
     states = [check_state(s) for s in starts]
     ends = [check_number("target", t) for t in targets]
     _check_sync(sync)
+    wanted = 0.0
+    if minimum_duration is not None:
+        wanted = check_number("minimum_duration", minimum_duration)
+        if not 0.0 <= wanted <= MAX_DURATION_S:
+            raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
     start = line_start(states, ends) if sync == "phase" else None
     if start is not None and _phase_limits(states, ends, per_axis, start):
-        return _phase_sync(states, ends, per_axis, start)
+        return _phase_sync(states, ends, per_axis, start, wanted)
     fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
-    total_s = max((t.duration for t in fastest), default=0.0)
+    total_s = max(max((t.duration for t in fastest), default=0.0), wanted)
     result = []
     for traj, s, t, lim in zip(fastest, states, ends, per_axis, strict=True):
         if traj.duration >= total_s * (1.0 - 1e-12):
@@ -156,9 +164,8 @@ def plan_sync(
     return result
 
 
-def _phase_sync(
-    starts: list[State], targets: list[float], limits: list[Limits], u_start: tuple[float, float]
-) -> list[Trajectory]:
+def _phase_sync(starts: list[State], targets: list[float], limits: list[Limits],
+                u_start: tuple[float, float], wanted: float = 0.0) -> list[Trajectory]:  # fmt: skip
     """Straight-line moves: axis i at p_i + d_i u(t), with u going from 0 to 1 under the
     tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
     for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
@@ -168,6 +175,9 @@ def _phase_sync(
     if u_limits is None:
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
     _, pieces = move_pieces(State(0.0, *u_start), 1.0, u_limits)
+    if wanted > sum(t for t, _ in pieces):  # the line's profile, slower: still one line
+        slow = stretched(State(0.0, *u_start), 1.0, u_limits, wanted)
+        pieces = [(seg.duration, seg.jerk) for seg in slow.segments]
     return [
         bounded(
             Trajectory(
