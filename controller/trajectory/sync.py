@@ -120,6 +120,8 @@ def plan_sync(
     limits: object,
     sync: object = "phase",
     minimum_duration: object = None,
+    target_velocities: object = None,
+    target_accelerations: object = None,
 ) -> list[Trajectory]:
     """Moves for several axes that start together and arrive together at the earliest time.
 
@@ -127,8 +129,13 @@ def plan_sync(
     ``sync="phase"`` (from rest, or moving along the line to the targets): every axis
     follows one normalized profile, so the path is the straight segment from start to
     target; ``"time"`` (and phase from a start moving off the line, see ``sync_mode``): the
-    faster axes are stretched by a slower cruise. ``minimum_duration``: all take at least
-    this long (the line's profile, or every axis, stretched to it).
+    faster axes are stretched by a slower cruise. ``sync`` may also be one mode per axis, as
+    Ruckig's per-DoF synchronization: ``"none"`` plans that axis alone, in its own least
+    time; the others are synchronized together (in phase if all of them say "phase").
+    ``minimum_duration``: the synchronized axes take at least this long (the line's profile,
+    or every axis, stretched to it). ``target_velocities`` and ``target_accelerations``
+    (one per axis, 0 by default): the state each axis arrives in, moving; in phase only
+    where they lie along the line too (v_i = d_i u_v for one u_v), else in time.
 
     >>> lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
     >>> x, y = plan_sync([State(0.0), State(0.0)], [3.0, 4.0], lim)
@@ -141,31 +148,101 @@ def plan_sync(
         raise PlanningError(f"starts and targets must be lists, got {starts!r} and {targets!r}")
     if len(starts) != len(targets):
         raise PlanningError(f"{len(starts)} start states but {len(targets)} targets")
-    per_axis = _per_axis(limits, len(starts))
+    n = len(starts)
+    per_axis = _per_axis(limits, n)
     states = [check_state(s) for s in starts]
     ends = [check_number("target", t) for t in targets]
-    _check_sync(sync)
+    modes = _per_axis_sync(sync, n)
+    v_ends = _per_axis_numbers("target_velocities", target_velocities, n)
+    a_ends = _per_axis_numbers("target_accelerations", target_accelerations, n)
     wanted = 0.0
     if minimum_duration is not None:
         wanted = check_number("minimum_duration", minimum_duration)
         if not 0.0 <= wanted <= MAX_DURATION_S:
             raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
-    start = line_start(states, ends) if sync == "phase" else None
-    if start is not None and _phase_limits(states, ends, per_axis, start):
-        return _phase_sync(states, ends, per_axis, start, wanted)
-    fastest = [plan_move(s, t, lim) for s, t, lim in zip(states, ends, per_axis, strict=True)]
+    result: list[Trajectory | None] = [None] * n
+    together = [i for i in range(n) if modes[i] != "none"]
+    for i in range(n):
+        if modes[i] == "none":
+            result[i] = plan_move(states[i], ends[i], per_axis[i], v_ends[i], a_ends[i])
+    if together:
+        phase = all(modes[i] == "phase" for i in together)
+        planned = _synchronized([states[i] for i in together], [ends[i] for i in together],
+                                [per_axis[i] for i in together], phase, wanted,
+                                [v_ends[i] for i in together],
+                                [a_ends[i] for i in together])  # fmt: skip
+        for i, traj in zip(together, planned, strict=True):
+            result[i] = traj
+    return [traj for traj in result if traj is not None]
+
+
+def _per_axis_sync(sync: object, n: int) -> list[str]:
+    if isinstance(sync, str):
+        return [_check_sync(sync)] * n
+    if not isinstance(sync, list | tuple) or len(sync) != n:
+        raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)} or {n} of them "
+                            f"(or \"none\"), got {sync!r}")  # fmt: skip
+    for mode in sync:
+        if mode != "none":
+            _check_sync(mode)
+    return list(sync)
+
+
+def _per_axis_numbers(name: str, values: object, n: int) -> list[float]:
+    if values is None:
+        return [0.0] * n
+    if not isinstance(values, list | tuple) or len(values) != n:
+        raise PlanningError(f"{name} must be a list of {n} numbers, got {values!r}")
+    return [check_number(name, v) for v in values]
+
+
+def _synchronized(states: list[State], ends: list[float], per_axis: list[Limits], phase: bool,
+                  wanted: float, v_ends: list[float],
+                  a_ends: list[float]) -> list[Trajectory]:  # fmt: skip
+    """The axes that arrive together: in phase where the start, the end state and the line's
+    limits allow it, else in time."""
+    start = line_start(states, ends) if phase else None
+    end = _line_end(states, ends, v_ends, a_ends) if start is not None else None
+    if start is not None and end is not None and _phase_limits(states, ends, per_axis, start):
+        u_limits = line_limits(states, ends, per_axis)
+        if u_limits is None or (abs(end[0]) <= u_limits.vmax
+                                and abs(end[1]) <= min(u_limits.amax, u_limits.decel)):  # fmt: skip
+            return _phase_sync(states, ends, per_axis, start, wanted, end)
+    arrivals = list(zip(states, ends, per_axis, v_ends, a_ends, strict=True))
+    fastest = [plan_move(s, t, lim, v, a) for s, t, lim, v, a in arrivals]
     total_s = max(max((t.duration for t in fastest), default=0.0), wanted)
     result = []
-    for traj, s, t, lim in zip(fastest, states, ends, per_axis, strict=True):
+    for traj, s, t, lim, v, a in zip(fastest, states, ends, per_axis, v_ends, a_ends,
+                                     strict=True):  # fmt: skip
         if traj.duration >= total_s * (1.0 - 1e-12):
             result.append(traj)
         else:
-            result.append(stretched(s, t, lim, total_s))
+            result.append(stretched(s, t, lim, total_s, v, a))
     return result
 
 
+def _line_end(states: list[State], ends: list[float], v_ends: list[float],
+              a_ends: list[float]) -> tuple[float, float] | None:  # fmt: skip
+    """The normalized profile's end (u_v, u_a) when every axis arrives along the line
+    (v_i = d_i u_v, a_i = d_i u_a), else None."""
+    if all(v == 0.0 and a == 0.0 for v, a in zip(v_ends, a_ends, strict=True)):
+        return 0.0, 0.0
+    d = [t - s.p for s, t in zip(states, ends, strict=True)]
+    lead = max(range(len(d)), key=lambda i: abs(d[i]))
+    if d[lead] == 0.0:
+        return None
+    u = (v_ends[lead] / d[lead], a_ends[lead] / d[lead])
+    v_scale = max(abs(v) for v in v_ends)
+    a_scale = max(abs(a) for a in a_ends)
+    for di, v, a in zip(d, v_ends, a_ends, strict=True):
+        if abs(v - di * u[0]) > _ON_LINE * v_scale or abs(a - di * u[1]) > _ON_LINE * a_scale:
+            return None
+    return u
+
+
 def _phase_sync(starts: list[State], targets: list[float], limits: list[Limits],
-                u_start: tuple[float, float], wanted: float = 0.0) -> list[Trajectory]:  # fmt: skip
+                u_start: tuple[float, float], wanted: float = 0.0,
+                u_end: tuple[float, float] = (0.0, 0.0)) -> list[Trajectory]:  # fmt: skip
     """Straight-line moves: axis i at p_i + d_i u(t), with u going from 0 to 1 under the
     tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
     for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
@@ -174,9 +251,10 @@ def _phase_sync(starts: list[State], targets: list[float], limits: list[Limits],
     u_limits = line_limits(starts, targets, limits)
     if u_limits is None:
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
-    _, pieces = move_pieces(State(0.0, *u_start), 1.0, u_limits)
+    u_v, u_a = u_end
+    _, pieces = move_pieces(State(0.0, *u_start), 1.0, u_limits, u_v, u_a)
     if wanted > sum(t for t, _ in pieces):  # the line's profile, slower: still one line
-        slow = stretched(State(0.0, *u_start), 1.0, u_limits, wanted)
+        slow = stretched(State(0.0, *u_start), 1.0, u_limits, wanted, u_v, u_a)
         pieces = [(seg.duration, seg.jerk) for seg in slow.segments]
     return [
         bounded(
@@ -184,8 +262,9 @@ def _phase_sync(starts: list[State], targets: list[float], limits: list[Limits],
                 (s.p, s.v, s.a),
                 [(t, j * di) for t, j in pieces],
                 end_p=target,
-                end_v=0.0,
+                end_v=di * u_v,
                 a_scale=reachable(lim, s).amax,
+                end_a=di * u_a,
             ),
             lim,
             s,
