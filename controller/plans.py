@@ -136,13 +136,7 @@ def line(starts: Sequence[State], targets: Sequence[float], limits: Sequence[Lim
     new = line_limits(starts, targets, list(limits))
     if u is None or own is None or new is None or not outside(State(0.0, *u), new):
         return sync(starts, targets, limits, cfgs, sync_mode(starts, mode, targets, list(limits)))
-    u_v, u_a = u
-    settled = u_v + u_a * abs(u_a) / (2.0 * own.jmax)
-    brakes = _along(
-        starts,
-        targets,
-        plan_velocity(State(0.0, u_v, u_a), max(-new.vmax, min(new.vmax, settled)), own),
-    )
+    brakes = _along(starts, targets, _brake_into(State(0.0, *u), new, own))
     ends = [State(*b.end[:2]) for b in brakes]
     rest = sync(ends, targets, limits, cfgs, "phase")
     return [b.then(r) for b, r in zip(brakes, rest, strict=True)]
@@ -175,8 +169,20 @@ def outside(state: State, limits: Limits) -> bool:
     v, a = state.v, state.a
     k = 1.0 + REL_TOLERANCE
     a_limit = limits.amax if a * v > 0.0 else limits.decel
-    settled = v + a * abs(a) / (2.0 * limits.jmax)
+    settled = _settled(v, a, limits.jmax)
     return abs(v) > limits.vmax * k or abs(a) > a_limit * k or abs(settled) > limits.vmax * k
+
+
+def _settled(v: float, a: float, jmax: float) -> float:
+    """The velocity where ``a`` is brought to 0 at full jerk."""
+    return v + a * abs(a) / (2.0 * jmax)
+
+
+def _brake_into(state: State, limits: Limits, own: Limits) -> Trajectory:
+    """From a state ``limits`` cannot hold, into them at the ``own`` (larger) limits: a = 0,
+    |v| within the new vmax, as close to where the own jerk would settle it."""
+    settled = _settled(state.v, state.a, own.jmax)
+    return plan_velocity(state, max(-limits.vmax, min(limits.vmax, settled)), own)
 
 
 def within(start: State, limits: Limits, cfg: AxisConfig,
@@ -188,11 +194,7 @@ def within(start: State, limits: Limits, cfg: AxisConfig,
     argument: how long its part must take at least)."""
     brake: Trajectory | None = None
     if outside(start, limits):
-        own = cfg.limits
-        v, a = start.v, start.a
-        settled = v + a * abs(a) / (2.0 * own.jmax)  # where the axis's own jerk ends a
-        v_in = max(-limits.vmax, min(limits.vmax, settled))
-        brake = plan_velocity(start, v_in, own)
+        brake = _brake_into(start, limits, cfg.limits)
         p, v_end, _ = brake.end
         start = State(p, v_end, 0.0)
     traj = plan(start, None)

@@ -14,6 +14,7 @@ as the API sends them (``raw`` keeps the whole reply), so a field added later br
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -120,10 +121,10 @@ class Outcome:
 
 
 class Calls:
-    """Typed methods over ``call`` (mixed into every client)."""
+    """Typed methods over ``call`` (mixed into every client, which brings its own ``call``:
+    the request ``op`` with these fields, its result or the MotionError of its refusal)."""
 
-    def call(self, op: str, **fields: Any) -> Any:  # the client's own
-        raise NotImplementedError
+    call: Callable[..., Any]
 
     def _until_decided(self, given: dict, timeout_s: float) -> Outcome:
         reply = self.call("wait", seq=given["seq"], timeout_s=timeout_s)

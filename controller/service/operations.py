@@ -325,8 +325,7 @@ class Operations:
 
     def status_of(self, snap: Snapshot) -> dict:
         """A snapshot's status, and the programs under way (``ProgramRun.brief``)."""
-        override = float(snap.status["feed"]["override_pct"]) / 100.0
-        now_s = self.link.now_s()
+        now_s, override = self.link.now_s(), _override(snap)
         programs = [run.brief(now_s, override) for run in self.programs.values()
                     if run.outcome is None]  # fmt: skip
         return {**snap.status, "programs": programs}
@@ -464,7 +463,9 @@ class Operations:
         end = self.link.now_s() + timeout_s
         while run.outcome is None and self.link.now_s() < end:
             await self.link.next_snapshot()
-        return run.public(self.link.now_s(), self._override())
+        return run.public(self.link.now_s(), _override(self._snapshot()))
 
-    def _override(self) -> float:
-        return float(self._snapshot().status["feed"]["override_pct"]) / 100.0
+
+def _override(snap: Snapshot) -> float:
+    """The feed override (a fraction) a snapshot shows."""
+    return float(snap.status["feed"]["override_pct"]) / 100.0
