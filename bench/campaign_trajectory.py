@@ -10,10 +10,14 @@ spanning those, one limit sometimes set huge to mean "none"): a move from a stat
 inside the limits (symmetric, and per-direction asymmetric where the move does not reverse);
 the same arriving at a target velocity (and acceleration); a replan from a state sampled on
 a plan; arriving moving with a minimum duration of 1 to 3 times the least (Ruckig's own
-minimum_duration: that time, or where none can take it the least above it). Every
-trajectory must end at its target state as its own segments integrate (1e-9 relative), keep
-its limits (1e-9, sampled densely), and take Ruckig's time to 1e-6 (where Ruckig finds one;
-never slower). Reports counts per family and the worst cases.
+minimum_duration: that time, or where none can take it the least above it); no jerk limit
+(jmax inf, or vmax*jmax/amax^2 from 1e12 to 1e18; to rest or moving); a replan of a plan
+arriving moving (half of them accelerating) from its own state 1e-13..1e-3 of its duration
+before the end ("detour" where what is left grows by more than 1e-6 of the plan). Plans of
+any length are planned (none is refused for its duration). Every trajectory must end at its
+target state as its own segments integrate (1e-9 relative), keep its limits (1e-9, sampled
+densely), and take Ruckig's time to 1e-6 (where Ruckig finds one that ends at the target
+state; never slower). Reports counts per family and the worst cases.
 """
 
 from __future__ import annotations
@@ -39,13 +43,17 @@ FAMILIES = (
     "target_acceleration",
     "replan",
     "minimum_duration",
+    "no_jerk_limit",
+    "replan_near_end",
 )
 
 
-def _limits(rng: np.random.Generator, asymmetric: bool) -> Limits:
+def _limits(rng: np.random.Generator, asymmetric: bool, jerk_free: bool = False) -> Limits:
     amax = 10.0 ** rng.uniform(-3, 3)
     jmax = amax / 10.0 ** rng.uniform(-3, 3)  # amax/jmax: the time to reach amax
     vmax = 10.0 ** rng.uniform(-6, 9) * amax * amax / jmax  # vmax*jmax/amax^2 1e-6..1e9
+    if jerk_free:  # no jerk limit, or one so high that vmax*jmax/amax^2 is 1e12..1e18
+        jmax = math.inf if rng.random() < 0.5 else 10.0 ** rng.uniform(12, 18) * amax**2 / vmax
     if rng.random() < 0.05:
         amax = 1e12 * amax  # "no limit"
     dmax = amax * 10.0 ** rng.uniform(-1.5, 1.5) if asymmetric else None
@@ -62,11 +70,14 @@ def _start(rng: np.random.Generator, lim: Limits) -> State | None:
 
 
 def _end_ok(traj, target: float, vt: float, lim: Limits, at: float = 0.0) -> bool:
-    s = traj.segments[-1]
-    t = s.duration
-    p = s.p + t * (s.v + t * (s.a / 2 + t * s.jerk / 6))
-    v = s.v + t * (s.a + t * s.jerk / 2)
-    a = s.a + t * s.jerk
+    if not traj.segments:  # already there
+        p, v, a, _ = traj.at(0.0)
+    else:
+        s = traj.segments[-1]
+        t = s.duration
+        p = s.p + t * (s.v + t * (s.a / 2 + t * s.jerk / 6))
+        v = s.v + t * (s.a + t * s.jerk / 2)
+        a = s.a + t * s.jerk
     scale = max(1.0, abs(target), *(abs(x.p) for x in traj.segments))
     return (abs(p - target) <= 1e-9 * scale and abs(v - vt) <= 1e-9 * lim.vmax
             and abs(a - at) <= 1e-9 * lim.amax)  # fmt: skip
@@ -87,11 +98,11 @@ def run(args: tuple[int, int, int]) -> dict:
     rng = np.random.default_rng([seed, family_index])
     oracle = Oracle()
     out = {"family": family, "cases": 0, "refused": 0, "end": 0, "limits": 0, "slower": 0,
-           "faster": 0, "oracle_none": 0, "oracle_inexact": 0, "reverses": 0, "worst": [],
-           "why": {}}  # fmt: skip
+           "faster": 0, "detour": 0, "oracle_none": 0, "oracle_inexact": 0, "reverses": 0,
+           "worst": [], "why": {}}  # fmt: skip
     while out["cases"] < cases:
         try:
-            lim = _limits(rng, family == "asymmetric")
+            lim = _limits(rng, family == "asymmetric", family == "no_jerk_limit")
         except PlanningError:
             continue
         start = _start(rng, lim)
@@ -105,12 +116,17 @@ def run(args: tuple[int, int, int]) -> dict:
         start = State(start.p * scale, start.v, start.a)
         target = start.p + rng.uniform(-1, 1) * scale
         moving = family in ("target_velocity", "target_acceleration", "minimum_duration")
+        if family == "no_jerk_limit":
+            moving = rng.random() < 0.5
+        accelerating = family == "target_acceleration"
+        if family == "replan_near_end":
+            moving, accelerating = True, rng.random() < 0.5
         vt = rng.uniform(-1, 1) * lim.vmax * 0.999 if moving else 0.0
         at = 0.0
-        if family in ("target_acceleration", "minimum_duration"):
+        if accelerating or family == "minimum_duration":
             if lim.decel != lim.amax:
                 lim = Limits(vmax=lim.vmax, amax=lim.amax, jmax=lim.jmax)  # Ruckig's: one per sign
-            at = rng.uniform(-1, 1) * lim.amax * 0.999 if family == "target_acceleration" else 0.0
+            at = rng.uniform(-1, 1) * lim.amax * 0.999 if accelerating else 0.0
             if abs(vt - at * abs(at) / (2.0 * lim.jmax)) > 0.999 * lim.vmax:
                 continue  # reachable only through a speed above vmax: refused
         forward = target >= start.p
@@ -126,6 +142,16 @@ def run(args: tuple[int, int, int]) -> dict:
                 p, v, a, _ = traj.at(rng.uniform(0, traj.duration))
                 start = State(p, v, a)
                 traj = plan_move(start, target, lim)
+            if family == "replan_near_end":
+                # Replanned an instant before the end (1e-13..1e-3 of the plan): what is
+                # left is the plan's own tail, no detour.
+                base_s = traj.duration
+                left_s = base_s * 10.0 ** rng.uniform(-13, -3)
+                p, v, a, _ = traj.at(base_s - left_s)
+                start = State(p, v, a)
+                traj = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at)
+                if traj.duration - left_s > 1e-6 * base_s:
+                    out["detour"] += 1
             if family == "minimum_duration":
                 wanted = min(traj.duration * rng.uniform(1.0, 3.0), 1e7)
                 traj = plan_move(start, target, lim, target_velocity=vt, minimum_duration=wanted)
@@ -151,8 +177,12 @@ def run(args: tuple[int, int, int]) -> dict:
         if math.isnan(expected):
             out["oracle_none"] += 1
             continue
-        miss = abs(oracle.end_positions()[0] - target)
-        if miss > 1e-9 * max(abs(target - start.p), abs(target)):
+        p_end, v_end, a_end = oracle.end_states()[0]
+        if (
+            abs(p_end - target) > 1e-9 * max(abs(target - start.p), abs(target))
+            or abs(v_end - vt) > 1e-9 * lim.vmax
+            or abs(a_end - at) > 1e-9 * lim.amax
+        ):
             out["oracle_inexact"] += 1  # Ruckig ends off the target: its time is no oracle
             continue
         rel = traj.duration / expected - 1.0 if expected > 0.0 else traj.duration
@@ -184,8 +214,8 @@ def main() -> None:
     with multiprocessing.Pool(args.processes) as pool:
         results = pool.map(run, jobs)
     print("| family | cases | refused | end off | limit passed | slower than Ruckig | faster | "
-          "Ruckig found none | Ruckig off its target |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|")
+          "detour | Ruckig found none | Ruckig off its target |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for family in FAMILIES:
         rs = [r for r in results if r["family"] == family]
         if not rs:
@@ -197,12 +227,13 @@ def main() -> None:
             "limits",
             "slower",
             "faster",
+            "detour",
             "oracle_none",
             "oracle_inexact",
         )
         total = {k: sum(r[k] for r in rs) for k in keys}
         print(f"| {family} | {total['cases']} | {total['refused']} | {total['end']} | "
-              f"{total['limits']} | {total['slower']} | {total['faster']} | "
+              f"{total['limits']} | {total['slower']} | {total['faster']} | {total['detour']} | "
               f"{total['oracle_none']} | {total['oracle_inexact']} |")  # fmt: skip
         whys: dict[str, int] = {}
         for r in rs:

@@ -38,6 +38,10 @@ def test_plan_outputs(tmp_path: Path) -> None:
     assert rows[0] == "t,p,v,a,j" and float(rows[-1].split(",")[1]) == pytest.approx(10.0)
     assert png.read_bytes()[:4] == b"\x89PNG"
     assert "segment" in motion("plan", "3").stdout or "duration" in motion("plan", "3").stdout
+    # A creep of 1e-7 units/s plans (about 3 years; refused past 1e7 s once).
+    r = motion("plan", "10", "--vmax", "1e-7", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["duration_s"] == pytest.approx(1e8, rel=1e-3)
 
 
 def test_real_move_on_the_embedded_simulator(tmp_path: Path) -> None:

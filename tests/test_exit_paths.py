@@ -144,11 +144,9 @@ def test_a_signal_mid_move_stops_under_control_and_leaves_the_drive_off(signum, 
         (["move", "10", "--amax", "1e-300"], "amax"),  # once: exit 1, drive left enabled
         (["move", "10", "--vmax", "5e-324"], "vmax"),
         (["move", "10", "--vmax", "1e-300"], "vmax"),  # once: a move of 1e301 s
-        (["move", "10", "--vmax", "1e-7"], "more than"),  # in proportion, but 1e8 s long
         (["move", "10", "--amax", "1e300"], "exceeds the limit"),
         (["move", "10", "--jmax", "5e-324", "--amax", "1e-300"], "amax 1e-300 is outside"),
         (["jog", "1e-300"], "vmax"),
-        (["jog", "1e-5"], "more than"),  # to the soft limit: 1e8 s
         (["move", "x=1", "--dmax", "1e-12"], "dmax"),
     ],
 )

@@ -19,7 +19,6 @@ from controller.trajectory import (
     shapes,
     sync_mode,
 )
-from controller.trajectory.planner import MAX_DURATION_S
 from controller.trajectory.shapes import duration, stop_velocity, transition
 from tests.trajectory_oracle import Oracle, check_profile
 
@@ -63,28 +62,20 @@ def test_matches_ruckig_from_states_inside_the_limits() -> None:
 def test_never_slower_than_ruckig_from_states_outside_the_limits() -> None:
     rng = np.random.default_rng(7)
     oracle = Oracle()
-    unsolved = refused = 0
+    unsolved = 0
     for _ in range(CASES_PER_FAMILY):
         lim = _random_limits(rng)
         # Up to 3x over the velocity limit and 2x over the acceleration limit.
         start = State(0.0, rng.uniform(-3, 3) * lim.vmax, rng.uniform(-2, 2) * lim.amax)
         target = _distance(rng)
         theirs = oracle.move([(start.p, start.v, start.a)], [target], [lim])
-        try:
-            ours = plan_move(start, target, lim).duration
-        except PlanningError as err:
-            # Braking from 2 amax at a jerk of 0.03 can take years: refused, as any plan
-            # beyond MAX_DURATION_S is; Ruckig's is as long (or it finds none).
-            assert "more than" in str(err)
-            assert math.isnan(theirs) or theirs > MAX_DURATION_S * (1 - 1e-6)
-            refused += 1
-            continue
+        # (Braking from 2 amax at a jerk of 0.03 can take years: planned, as Ruckig does.)
+        ours = plan_move(start, target, lim).duration
         if math.isnan(theirs):
             unsolved += 1  # Ruckig has no answer for some extreme starts; we always do
             continue
         assert ours <= theirs * (1 + 1e-6), (start, target, lim)
     assert unsolved < CASES_PER_FAMILY // 10  # measured: about 4% at these extremes
-    assert refused < CASES_PER_FAMILY // 100
 
 
 def test_asymmetric_limits_match_ruckig_per_direction_limits() -> None:
@@ -370,7 +361,7 @@ def test_seed_equations() -> None:
     assert traj.end[0] == pytest.approx(dv * dv / 2 / (dv / traj.duration))
 
 
-@pytest.mark.parametrize("distance", [1e-12, 1e-6, 1.0, 1e6])  # 1e7 s: past MAX_DURATION_S
+@pytest.mark.parametrize("distance", [1e-12, 1e-6, 1.0, 1e6, 1e9])
 def test_extreme_distances(distance: float) -> None:
     lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
     traj = plan_move(State(1.0), 1.0 + distance, lim)
@@ -814,7 +805,7 @@ def test_hostile_limits_are_refused_or_planned_within_them(
         except PlanningError as err:
             assert str(err)
             continue
-        assert 0.0 <= traj.duration <= 1e7
+        assert 0.0 <= traj.duration < math.inf
         check_profile(traj, lim, target=end, vmax_seen=v_stop, points=201)
 
 
@@ -822,7 +813,6 @@ def test_hostile_limits_are_refused_or_planned_within_them(
     ("limits", "name"),
     [
         ((1.0, 5e-324, 1.0), "amax"),  # ZeroDivisionError once
-        ((1.0, 1.0, 1e308), "jmax"),  # ZeroDivisionError once
         ((5e-324, 1.0, 1.0), "vmax"),  # an infinite duration once
         ((100.0, 1000.0, 10000.0, 1e-12), "dmax"),  # a zero-length move with a 10 mm step
         ((100.0, 1000.0, 1e-300), "jmax"),
@@ -834,13 +824,37 @@ def test_limits_the_planner_cannot_represent_are_refused_naming_the_value(limits
         Limits(**dict(zip(_ORDER, limits, strict=False)))
 
 
-def test_a_plan_longer_than_the_bound_is_refused() -> None:
-    slow = Limits(
-        vmax=1e-6, amax=1e-6, jmax=1e-6
-    )  # in proportion, but a 1 km move would take 1e9 s
-    with pytest.raises(PlanningError, match="more than"):
-        plan_move(State(), 1000.0, slow)
-    assert plan_move(State(), 1.0, slow).duration < 1e7
+def test_plans_of_any_length_a_float_can_say() -> None:
+    """A 1 km move at 1e-6/s takes 1e9 s (it was refused past 1e7 s); 1e100 at 1e-100 takes
+    1e200 s; each ends on its target, as Ruckig's (where Ruckig plans it at all)."""
+    slow = Limits(vmax=1e-6, amax=1e-6, jmax=1e-6)
+    traj = plan_move(State(), 1000.0, slow)
+    assert traj.duration == pytest.approx(1e9 + 2.0, rel=1e-12)
+    check_profile(traj, slow, target=1000.0)
+    assert traj.duration == pytest.approx(Oracle().move([(0.0, 0.0, 0.0)], [1000.0], [slow]))
+    glacial = Limits(vmax=1e-100, amax=1e-100, jmax=1e-100)
+    traj = plan_move(State(), 1e100, glacial, minimum_duration=1e250)
+    assert traj.duration == pytest.approx(1e250) and traj.at(traj.duration)[0] == 1e100
+
+
+@pytest.mark.parametrize("jmax", [math.inf, 1e308, 1e15])
+def test_no_jerk_limit_plans_the_acceleration_limited_profile(jmax: float) -> None:
+    """jmax = inf (or any jmax with vmax*jmax/amax^2 past 1e12, refused before) is "no jerk
+    limit": the second-order profile (accelerate, cruise, brake: 10 + 1 s), exact to 1e-12,
+    as Ruckig's with max_jerk = inf; a reversal from a moving start too."""
+    lim = Limits(vmax=1.0, amax=1.0, jmax=jmax, dmax=0.5)
+    traj = plan_move(State(), 10.0, lim)
+    assert traj.duration == pytest.approx(10.0 + 0.5 + 1.0, rel=1e-11)
+    check_profile(traj, lim, target=10.0)
+    lim = Limits(vmax=1.0, amax=1.0, jmax=jmax)
+    start = State(0.3, 0.5, 0.7)
+    traj = plan_move(start, -10.0, lim, target_velocity=0.3)
+    theirs = Oracle().move([(0.3, 0.5, 0.7)], [-10.0], [lim], target_velocities=[0.3])
+    assert traj.duration == pytest.approx(theirs, rel=1e-11)
+    assert traj.at(traj.duration)[:2] == pytest.approx((-10.0, 0.3), rel=1e-12)
+    assert max(abs(s.jerk) for s in traj.segments) <= jmax
+    both = plan_sync([State(), State()], [10.0, 5.0], [lim, lim], sync="phase")
+    assert both[0].duration == pytest.approx(11.0, rel=1e-11) == both[1].duration
 
 
 def test_high_vmax_against_amax_squared_over_jmax_ends_on_target() -> None:

@@ -9,6 +9,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError
 from ruckig import Trajectory as RuckigTrajectory
 
 from controller.trajectory import Limits, Trajectory
+from controller.trajectory.types import VMAX_RATIO_RANGE
 
 _OK = (Result.Working, Result.Finished)
 
@@ -25,7 +26,13 @@ class Oracle:
     def _limits(self, limits: list[Limits], forward: list[bool]) -> None:
         # Ruckig limits acceleration per sign; a forward move speeds up with a > 0.
         self.inp.max_velocity = [lim.vmax for lim in limits]
-        self.inp.max_jerk = [lim.jmax for lim in limits]
+        # A jerk past vmax*jmax/amax^2 = 1e12 is "none" to both planners (types.planned_jmax);
+        # Ruckig takes that as inf (its second-order profiles: a finite jerk of 1e19 there
+        # crashed its process).
+        self.inp.max_jerk = [
+            math.inf if lim.vmax * lim.jmax > VMAX_RATIO_RANGE[1] * lim.amax**2 else lim.jmax
+            for lim in limits
+        ]
         self.inp.max_acceleration = [
             lim.amax if fwd else lim.decel for lim, fwd in zip(limits, forward, strict=True)
         ]
@@ -63,6 +70,12 @@ class Oracle:
         except (RuckigError, ValueError):  # ValueError: a result code the binding lacks
             return math.nan
         return float(self.out.duration) if result in _OK else math.nan
+
+    def end_states(self) -> list[tuple[float, float, float]]:
+        """Where Ruckig's last trajectory ends: (p, v, a) per axis."""
+        positions, velocities, accelerations = self.out.at_time(self.out.duration)
+        return [(float(p), float(v), float(a))
+                for p, v, a in zip(positions, velocities, accelerations, strict=True)]  # fmt: skip
 
     def end_positions(self) -> list[float]:
         """Where Ruckig's last trajectory ends (it plans to absolute tolerances: in tiny units

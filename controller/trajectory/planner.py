@@ -9,6 +9,7 @@ it, compiled or not.
 from __future__ import annotations
 
 import itertools
+import sys
 from collections.abc import Callable
 from dataclasses import replace
 from typing import NamedTuple
@@ -32,9 +33,9 @@ from controller.trajectory.solver import (
 )
 from controller.trajectory.types import Limits, PlanningError, State, check_number
 
-# The longest plan accepted (about 116 days): beyond it the limits, not the distance, are
-# what is wrong (vmax 1e-300 mm/s would plan a move of 1e301 s).
-MAX_DURATION_S = 1e7
+# The longest plan accepted: any a float can represent (as Ruckig). A move of years is the
+# user's to ask for; only a duration that overflowed (inf, NaN) is no plan.
+MAX_DURATION_S = sys.float_info.max
 
 
 def check_state(start: object) -> State:
@@ -56,7 +57,7 @@ def bounded(traj: Trajectory, limits: Limits, start: State) -> Trajectory:
     beyond a limit (see ``_beyond``)."""
     if not traj.duration <= MAX_DURATION_S:  # also NaN
         raise PlanningError(
-            f"the plan would take {traj.duration:.3g} s, more than {MAX_DURATION_S:g} s: "
+            f"the plan would take {traj.duration:.3g} s, longer than a number can say: "
             "the limits are too low for this move"
         )
     why = _beyond(traj, limits, start)
@@ -145,8 +146,8 @@ def plan_move(start: object, target: object, limits: object, target_velocity: ob
     wanted = None
     if minimum_duration is not None:
         wanted = check_number("minimum_duration", minimum_duration)
-        if not 0.0 <= wanted <= MAX_DURATION_S:
-            raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
+        if wanted < 0.0:
+            raise PlanningError(f"minimum_duration {wanted!r} must be >= 0 s")
     return _plan_move(
         check_state(start),
         check_number("target", target),

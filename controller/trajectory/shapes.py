@@ -19,6 +19,7 @@ import math
 from controller.trajectory.poly import A_DUST, evaluate
 
 Pieces = list[tuple[float, float]]  # (duration, jerk) per constant-jerk piece
+_EPS = 2.0**-52  # a float's relative rounding
 
 
 def stop_velocity(v0: float, a0: float, jmax: float) -> float:
@@ -46,6 +47,29 @@ def peak_limit(
     return min(amax, dmax)  # through v = 0 (with amax != dmax, _through_zero takes it)
 
 
+# Speeds this many units in the last place apart are one speed: a state sampled off a plan
+# carries that much rounding, and told apart they cost a dip of sqrt(dv / jmax) each way
+# (a replan an instant before a moving end went far out and back for one ulp).
+_SPEED_ULPS = 8.0
+
+
+def same_speed(v: float, w: float, scale: float = 0.0) -> bool:
+    """Whether ``v`` and ``w`` are one speed to rounding (of themselves, or of the speeds
+    ``scale`` the state they came from was computed with)."""
+    return abs(v - w) <= _SPEED_ULPS * _EPS * max(abs(v), abs(w), scale)
+
+
+def direct_velocity(v0: float, a0: float, a1: float, jmax: float) -> float:
+    """The velocity reached going straight from acceleration a0 to a1 at full jerk."""
+    return v0 + (a0 + a1) * abs(a1 - a0) / (2.0 * jmax)
+
+
+def _fall(a0: float, jmax: float) -> Pieces:
+    """The acceleration brought to 0 at full jerk: the transition to the stop velocity
+    (computed from v0 and the stop velocity the speed change is lost in rounding)."""
+    return [(abs(a0) / jmax, -math.copysign(jmax, a0))] if a0 != 0.0 else []
+
+
 def _dispatch(
     v0: float, a0: float, v_target: float, jmax: float, amax: float, dmax: float
 ) -> tuple[float, float]:
@@ -67,11 +91,14 @@ def transition(
     dmax: float,
     a_target: float = 0.0,
 ) -> Pieces:
-    """The least-time pieces from (v0, a0) to (v_target, a_target)."""
+    """The least-time pieces from (v0, a0) to (v_target, a_target) (a target speed within
+    rounding of where the acceleration alone takes the axis is that speed)."""
     if a_target != 0.0:
         pieces = to_moving(v0, a0, v_target, a_target, jmax, min(amax, dmax))
         assert pieces is not None  # the least-time shape always reaches it
         return pieces
+    if same_speed(v_target, stop_velocity(v0, a0, jmax)):
+        return _fall(a0, jmax)
     s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax)
     if alim == 0.0:
         return _through_zero(v0, a0, v_target, s, jmax, amax, dmax)
@@ -91,6 +118,9 @@ def transition_extent(
     brings to 0 (its peak; see ``extent_slope``; for ``a_target`` != 0 the last piece's
     length times jmax), without building its pieces: the planner's root searches ask for
     them many times per plan."""
+    if a_target == 0.0 and same_speed(v_target, stop_velocity(v0, a0, jmax)):
+        t = abs(a0) / jmax
+        return evaluate(0.0, v0, a0, -math.copysign(jmax, a0), t)[0], t, abs(a0)
     s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax)
     if alim == 0.0 or a_target != 0.0:
         p, v, a, t_total, last = 0.0, v0, a0, 0.0, 0.0
@@ -189,7 +219,9 @@ def to_moving(
     """
     least_time = shape == 0.0
     if least_time:
-        v_direct = v0 + (a0 + a1) * abs(a1 - a0) / (2.0 * jmax)
+        v_direct = direct_velocity(v0, a0, a1, jmax)
+        if same_speed(v1, v_direct):  # the straight ramp from a0 to a1
+            return [(abs(a1 - a0) / jmax, math.copysign(jmax, a1 - a0))]
         shape = 1.0 if v1 >= v_direct else -1.0
     j = shape * jmax
     alpha0, alpha1, dv = shape * a0, shape * a1, shape * (v1 - v0)
@@ -201,7 +233,16 @@ def to_moving(
     # (the same speed gain), and the lower one is the sooner.
     low = max(alpha0, alpha1)
     if least_time:  # its shape always reaches the target: off only by rounding at v_direct
-        peak = -root if -root >= low else max(root, low)
+        # Both ends below 0 and -root past low by the rounding of peak_sq (a sum of terms
+        # as large as ``size``): the peak is low, a straight ramp, not the long way round
+        # through the other sign (a replan an instant before a moving end took that).
+        size = jmax * (abs(v0) + abs(v1)) + alpha0 * alpha0 + alpha1 * alpha1
+        if -root >= low:
+            peak = -root
+        elif low < 0.0 and peak_sq <= low * low + 8.0 * _EPS * size:
+            peak = low
+        else:
+            peak = max(root, low)
     elif low_peak:
         if -root < low:
             return None

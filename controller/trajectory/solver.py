@@ -30,16 +30,18 @@ from controller.trajectory.poly import evaluate
 from controller.trajectory.roots import first_quadratic_root, quadratic_roots
 from controller.trajectory.shapes import (
     Pieces,
+    direct_velocity,
     duration,
     extent_slope,
     integrate,
     rest_transition,
+    same_speed,
     stop_velocity,
     to_moving,
     transition,
     transition_extent,
 )
-from controller.trajectory.types import Limits, PlanningError, State
+from controller.trajectory.types import Limits, PlanningError, State, planned_jmax
 
 # Segments shorter than this (normalized time) are rounding noise, not motion.
 _MIN_PIECE = 1e-13
@@ -109,12 +111,31 @@ class MoveSolver:
         relative to them); ``v_end`` and ``a_end``: the state at the target."""
         self.vmax, self.dmax = vmax, dmax
         self.p_scale = p_scale
-        self.v_end = v_end
+        # An end speed within the rounding of the speeds a plan runs at (vmax) of where the
+        # start's acceleration alone takes it is that speed: a replan an instant before a
+        # moving end is the plan's own last ramp, not a dip of sqrt(rounding) and back.
+        # (A move to rest stays one: the exact rest, and the quicker solve.)
+        own = stop_velocity(v0, a0, 1.0) if a_end == 0.0 else direct_velocity(v0, a0, a_end, 1.0)
+        moving = v_end != 0.0 or a_end != 0.0
+        self.v_end = own if moving and same_speed(v_end, own, vmax) else v_end
         self.a_end = a_end
         self.brake = self._brake(v0, a0)
         self.stop_d = math.nan  # the plain stop's distance, once direction() has measured it
         p, self.v, self.a = integrate(self.brake, 0.0, v0, a0)
         self.d = d - p
+        if self.brake and moving and self._direct_lands(v0, a0, d):
+            # A start whose stop would pass vmax, but that arrives moving before it
+            # must stop (the last ramp of a plan to a moving end): no brake.
+            self.brake, self.v, self.a, self.d = [], v0, a0, d
+
+    def _direct_lands(self, v0: float, a0: float, d: float) -> bool:
+        """Whether the plain transition from (v0, a0) to the end state lands on the target
+        (to the end's tolerance) without passing vmax."""
+        pieces = transition(v0, a0, self.v_end, 1.0, 1.0, self.dmax, self.a_end)
+        miss = integrate(pieces, 0.0, v0, a0)[0] - d
+        if abs(miss) > _END_TOL * max(abs(d), self.p_scale):
+            return False
+        return _peak_speed(pieces, v0, a0) <= max(self.vmax, abs(v0)) * (1.0 + 1e-12)
 
     def _brake(self, v: float, a: float) -> Pieces:
         """Full-jerk pieces that bring a state outside the limits back inside."""
@@ -382,13 +403,18 @@ class MoveSolver:
         # vmax, or where a start beyond it (braked back inside) is and reaches anyway
         speed_bound = max(self.vmax, abs(self.v), abs(stop_velocity(self.v, self.a, 1.0)))
         speed_bound *= 1.0 + 1e-12
+        # A sample on the target within rounding lands too, crossing or not: at the critical
+        # distance the longest push lands exactly (and the cruise at vmax is 0 long).
+        touch = _END_TOL * scale
         for (lo, f_lo), (hi, f_hi) in itertools.pairwise(_with_edges(f, samples)):
             if math.isnan(f_lo) or math.isnan(f_hi):
                 continue
-            if (f_lo < 0.0) != (f_hi < 0.0) or f_lo == 0.0:
-                tau = _illinois(f, lo, hi, scale)
+            if (f_lo < 0.0) != (f_hi < 0.0) or abs(f_lo) <= touch or abs(f_hi) <= touch:
                 # The end is as exact as the positions the move passes through: a move that
-                # runs far out and back lands to the rounding of how far it ran.
+                # runs far out and back lands to the rounding of how far it ran (searched
+                # to the least of that, so that a tiny move near rest lands too).
+                ran_lo = abs(integrate(_truncate(push, lo), 0.0, self.v, self.a)[0])
+                tau = _illinois(f, lo, hi, scale, _END_TOL * max(10.0 * scale, ran_lo, 1e-300))
                 ran = abs(integrate(_truncate(push, tau), 0.0, self.v, self.a)[0])
                 if abs(f(tau)) <= _END_TOL * max(10.0 * scale, ran, 1e-300):
                     pieces = self.pushed(push, tau, shape)
@@ -458,17 +484,19 @@ def bisect_edge(inside: Callable[[float], bool], good: float, bad: float) -> flo
     return good
 
 
-def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float) -> float:
+def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float,
+              tol_at_most: float = math.inf) -> float:  # fmt: skip
     """A root of ``f`` on [lo, hi]: regula falsi with the Illinois fix, safeguarded by bisection.
 
     The distance can be flat over part of the bracket (pushing along the stop's own first arc
     changes nothing), where regula falsi alone crawls; a bisection step follows any step that
     failed to halve the bracket. The tolerance follows the scale of the problem, but never
     exceeds _END_TOL of the positions ``p_scale``: with vmax high against amax**2/jmax f(hi)
-    is huge, and a tolerance taken from it alone ended short moves short.
+    is huge, and a tolerance taken from it alone ended short moves short (nor
+    ``tol_at_most``, the caller's).
     """
     f_lo, f_hi = f(lo), f(hi)
-    tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), _END_TOL * max(p_scale, abs(f_lo)))
+    tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), _END_TOL * max(p_scale, abs(f_lo)), tol_at_most)
     if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
         return lo if abs(f_lo) <= abs(f_hi) else hi
     side = 0
@@ -522,15 +550,22 @@ def normalized(start: State, limits: Limits, a_end: float = 0.0) -> Normalized:
 
 
 def reachable(limits: Limits, start: State, a_end: float = 0.0) -> Limits:
-    """``limits`` with amax or dmax far above any acceleration a plan from ``start`` (to a
-    target acceleration ``a_end``) can reach ("no limit", say 1e12) brought down to a bound
-    it never passes: the same plan, in numbers the planner can use. A transition's peak
+    """``limits`` in numbers the planner can use, planning the same motion: a jmax that
+    would pass vmax*jmax/amax^2 = 1e12 brought down to it (``types.planned_jmax``: the
+    jerk phases then last less than a duration can resolve), and an amax or dmax far above
+    any acceleration a plan from ``start`` (to a target acceleration ``a_end``) can reach
+    ("no limit", say 1e12) brought down to a bound it never passes. A transition's peak
     acceleration is at most sqrt(jmax * dv + max(a0, a_end)**2), dv at most |v0| + vmax
     (+ a0**2 / 2 jmax); the bound doubles that.
 
     >>> round(reachable(Limits(vmax=1.0, amax=1e12, jmax=1.0), State()).amax, 6)
     2.828427
+    >>> reachable(Limits(vmax=1.0, amax=1.0, jmax=math.inf), State()).jmax
+    1000000000000.0
     """
+    jmax = planned_jmax(limits.vmax, limits.amax, limits.jmax)
+    if jmax != limits.jmax:
+        limits = replace(limits, jmax=jmax)
     a0 = max(abs(start.a), abs(a_end))
     span = limits.vmax + max(abs(start.v), limits.vmax)
     bound = 2.0 * (math.sqrt(limits.jmax * span) + a0)

@@ -8,7 +8,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from controller.trajectory.planner import (
-    MAX_DURATION_S,
     bounded,
     check_limits,
     check_state,
@@ -158,8 +157,8 @@ def plan_sync(
     wanted = 0.0
     if minimum_duration is not None:
         wanted = check_number("minimum_duration", minimum_duration)
-        if not 0.0 <= wanted <= MAX_DURATION_S:
-            raise PlanningError(f"minimum_duration {wanted!r} must be in 0..{MAX_DURATION_S:g} s")
+        if wanted < 0.0:
+            raise PlanningError(f"minimum_duration {wanted!r} must be >= 0 s")
     result: list[Trajectory | None] = [None] * n
     together = [i for i in range(n) if modes[i] != "none"]
     for i in range(n):

@@ -16,9 +16,19 @@ class PlanningError(ValueError):
 # amax = jmax = 1; in those units vmax is vmax * jmax / amax**2 and dmax is dmax / amax.
 LIMIT_RANGE = (1e-100, 1e100)  # each limit alone: its cube stays a normal float
 # vmax * jmax / amax**2: below 1 amax is never reached; the planner brings such an amax
-# down to what a plan can reach (planner.reachable), so "no limit" (1e12 and more) works.
+# down to what a plan can reach (solver.reachable), so "no limit" (1e12 and more) works.
+# Above the upper end the jerk phases last under 1e-12 of the time to reach vmax, less than
+# a duration can resolve: the planner plans with jmax brought down to that ratio
+# (``planned_jmax``), the acceleration-limited profile to 1e-12, so jmax may be anything
+# larger, math.inf meaning "no jerk limit".
 VMAX_RATIO_RANGE = (1e-100, 1e12)
 DMAX_RATIO_RANGE = (1e-6, 1e6)  # dmax / amax
+
+
+def planned_jmax(vmax: float, amax: float, jmax: float) -> float:
+    """The jerk the planner plans with: ``jmax``, or lower where vmax*jmax/amax^2 would
+    pass VMAX_RATIO_RANGE's upper end (see there)."""
+    return min(jmax, VMAX_RATIO_RANGE[1] * amax * (amax / vmax))
 
 
 def check_number(name: str, value: object, *, positive: bool = False) -> float:
@@ -45,7 +55,8 @@ LIMIT_NAMES = ("vmax", "amax", "dmax", "jmax")
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Limits:
-    """Kinematic limits of one axis, all > 0 and finite, in user units and seconds.
+    """Kinematic limits of one axis, all > 0 and finite, in user units and seconds;
+    ``jmax`` may be ``math.inf``: no jerk limit, the acceleration-limited profile.
 
     ``amax`` bounds |a| while the axis speeds up, ``dmax`` while it slows down
     (``dmax`` defaults to ``amax``). Keyword-only: a positional order is too easy to get
@@ -61,8 +72,10 @@ class Limits:
     dmax: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("vmax", "amax", "jmax"):
+        for name in ("vmax", "amax"):
             object.__setattr__(self, name, check_number(name, getattr(self, name), positive=True))
+        if self.jmax != math.inf:  # "no jerk limit" (see planned_jmax)
+            object.__setattr__(self, "jmax", check_number("jmax", self.jmax, positive=True))
         dmax = self.amax if self.dmax is None else self.dmax
         object.__setattr__(self, "dmax", check_number("dmax", dmax, positive=True))
         self._check_as_a_set()
@@ -70,12 +83,13 @@ class Limits:
     def _check_as_a_set(self) -> None:
         """Refuse limits whose ratios the planner cannot represent (PlanningError naming them):
         each limit may be fine alone and the set still mean a zero-length or endless plan."""
-        vmax, amax, jmax, dmax = self.vmax, self.amax, self.jmax, self.decel
+        vmax, amax, dmax = self.vmax, self.amax, self.decel
         lo, hi = LIMIT_RANGE
-        for name, value in (("vmax", vmax), ("amax", amax), ("jmax", jmax), ("dmax", dmax)):
-            if not lo <= value <= hi:
+        for name, value in (("vmax", vmax), ("amax", amax), ("jmax", self.jmax), ("dmax", dmax)):
+            if not lo <= value <= (math.inf if name == "jmax" else hi):
                 raise PlanningError(f"{name} {value!r} is outside {lo:g}..{hi:g} (what the planner "
                                     "can represent)")  # fmt: skip
+        jmax = planned_jmax(vmax, amax, self.jmax)
         t_unit = amax / jmax  # the time to reach amax at full jerk
         p_unit = amax * t_unit * t_unit  # the distance covered meanwhile, roughly
         if not (math.isfinite(p_unit) and p_unit > 0.0 and t_unit > 0.0):
@@ -89,12 +103,12 @@ class Limits:
                 f"dmax {dmax!r} is {dmax / amax:.3g} times amax {amax!r}; the planner "
                 f"takes dmax/amax within {lo:g}..{hi:g}"
             )
-        lo, hi = VMAX_RATIO_RANGE
+        lo = VMAX_RATIO_RANGE[0]
         ratio = (vmax / amax) * (jmax / amax)  # in this order: no overflow on the way
-        if not lo <= ratio <= hi:
+        if not lo <= ratio:
             raise PlanningError(
                 f"vmax {vmax!r} is out of proportion to amax {amax!r} and jmax "
-                f"{jmax!r}: vmax*jmax/amax^2 = {ratio:.3g}, the planner takes {lo:g}..{hi:g}"
+                f"{jmax!r}: vmax*jmax/amax^2 = {ratio:.3g}, the planner takes {lo:g} or more"
             )
 
     @property

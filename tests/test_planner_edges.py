@@ -1,0 +1,93 @@
+"""Cases an audit against Ruckig 0.19 found refused or detouring (issue 25), each as it was
+reported, and the families they came from, seeded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller.trajectory import Limits, PlanningError, State, plan_move
+from tests.trajectory_oracle import Oracle, check_profile
+
+
+def _ends_at(traj, target: float, v_end: float, a_end: float = 0.0) -> None:
+    p, v, a, _ = traj.at(traj.duration)
+    assert p == pytest.approx(target, rel=1e-12, abs=1e-15)
+    assert v == pytest.approx(v_end, rel=1e-9) and a == pytest.approx(a_end, abs=1e-9)
+
+
+def test_the_critical_distance_of_a_move_to_a_moving_target_plans() -> None:
+    """There the longest push lands exactly and the cruise at vmax is 0 s long (-5e-15 by
+    rounding): both were missed and the move refused; a target 1e-9 away planned."""
+    start = State(-0.05240152304792404, -0.017203336332551025, 0.014161722881087482)
+    lim = Limits(vmax=0.3620352350660536, amax=0.01480929060944019, jmax=0.053509867437347675)
+    target, v_end = -8.883708809700323, -0.061150892804639846
+    traj = plan_move(start, target, lim, target_velocity=v_end)
+    assert traj.duration == pytest.approx(44.5468191417754, rel=1e-9)  # Ruckig's
+    _ends_at(traj, target, v_end)
+    check_profile(traj, lim)
+
+
+@pytest.mark.parametrize("distance", [1.053763145609282e-13, 1e-12, 1e-11, 1e-10])
+def test_tiny_moves_from_rest_to_a_small_target_velocity_plan(distance: float) -> None:
+    """Back a little, then forward to the speed: the landing search stopped at a miss its
+    own tolerance took (relative to the plain transition's overshoot) and the landing check
+    refused (relative to the move): refused for every distance up to 1e-10."""
+    lim = Limits(vmax=1129882.37, amax=3403.08, jmax=8808.48)
+    v_end = 0.00040818649648122955
+    traj = plan_move(State(), distance, lim, target_velocity=v_end)
+    theirs = Oracle().move([(0.0, 0.0, 0.0)], [distance], [lim], target_velocities=[v_end])
+    assert traj.duration == pytest.approx(theirs, rel=1e-6)
+    p, v, _, _ = traj.at(traj.duration)
+    assert abs(p - distance) <= 1e-10 * distance and v == pytest.approx(v_end, rel=1e-9)
+
+
+def test_a_replan_an_instant_before_a_moving_end_is_the_plans_own_last_ramp() -> None:
+    """The issue's worst: 2.68e-9 s left, planned as 2,112.79 s (the end speed one ulp off
+    the start's own took a dip and the long way round)."""
+    start = State(-42559367.18135522, 23662.222492892484, 33.413623793814345)
+    lim = Limits(vmax=36471.52511724333, amax=45.036564870561385, jmax=12.475793640021488)
+    target, v_end, a_end = -42559367.18129186, 23662.22249298195, 33.41362376040989
+    traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end)
+    assert traj.duration == pytest.approx(2.677541427633809e-09, rel=1e-6)  # Ruckig's
+
+
+def test_the_last_ramp_of_a_plan_whose_stop_would_pass_vmax_is_not_braked() -> None:
+    """Arriving accelerating toward vmax, the state a moment before the end would pass
+    vmax if it stopped: it was first braked as a start outside the limits, and took
+    0.0336 s where 8.2e-10 s was left."""
+    start = State(-0.0023759631174959076, -0.0003200957497410627, -0.08226900632696305)
+    lim = Limits(vmax=0.00041798131115644484, amax=0.10644498783564696, jmax=17.141631984807606)
+    target, v_end, a_end = -0.002375963117757597, -0.00032009581699880444, -0.08226899231308824
+    traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end)
+    assert traj.duration == pytest.approx(8.175344501588952e-10, rel=1e-3)
+
+
+def test_replans_near_the_end_of_plans_arriving_moving_take_what_is_left() -> None:
+    """The family: plans to a target velocity (and acceleration, half of them), replanned
+    from their own state 1e-13..1e-3 of their duration before the end; what is left may
+    grow by no more than 1e-6 of the plan (369 of 521 detoured, median 0.75x)."""
+    rng = np.random.default_rng(25)
+    detours = planned = 0
+    while planned < 200:
+        amax = 10.0 ** rng.uniform(-3, 3)
+        jmax = amax / 10.0 ** rng.uniform(-3, 3)
+        vmax = 10.0 ** rng.uniform(-6, 9) * amax * amax / jmax
+        lim = Limits(vmax=vmax, amax=amax, jmax=jmax)
+        v_end = rng.uniform(-1, 1) * vmax * 0.999
+        a_end = rng.uniform(-1, 1) * amax * 0.999 if rng.random() < 0.5 else 0.0
+        scale = vmax * vmax / amax + amax**3 / jmax**2
+        target = rng.uniform(-1, 1) * scale * 10.0 ** rng.uniform(-2, 2)
+        start = State(rng.uniform(-10, 10) * scale, rng.uniform(-0.5, 0.5) * vmax)
+        target += start.p
+        try:
+            traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end)
+        except PlanningError:  # a target state beyond vmax's reach (checked, refused)
+            continue
+        planned += 1
+        left_s = traj.duration * 10.0 ** rng.uniform(-13, -3)
+        p, v, a, _ = traj.at(traj.duration - left_s)
+        again = plan_move(State(p, v, a), target, lim, target_velocity=v_end,
+                          target_acceleration=a_end)  # fmt: skip
+        detours += again.duration - left_s > 1e-6 * traj.duration
+    assert detours == 0
