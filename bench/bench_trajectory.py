@@ -51,15 +51,17 @@ def main(n: int = 20_000) -> None:
     rows = [("plan_move", ours, theirs), ("at(t)", at_ours, at_theirs)]
     rows += _sync_rows(rng, n // 5)
     rows.append(_accelerating_row(rng, n // 50))
-    print("| operation | ours median | ours p99 | Ruckig median | Ruckig p99 | ratio (median) |")
-    print("|---|---|---|---|---|---|")
+    print("| operation | ours median | ours p99 | Ruckig median | Ruckig p99 | ratio (median) "
+          "| ratio (p99) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     for name, a, b in rows:
         print(f"| {name} | {np.median(a):.1f} us | {np.percentile(a, 99):.1f} us | "
               f"{np.median(b):.2f} us | {np.percentile(b, 99):.2f} us | "
-              f"{np.median(a) / np.median(b):.0f}x |")  # fmt: skip
+              f"{np.median(a) / np.median(b):.1f}x | "
+              f"{np.percentile(a, 99) / np.percentile(b, 99):.1f}x |")  # fmt: skip
     print(
         f"| sample(10,000 points) | {np.median(sample):.0f} us | "
-        f"{np.percentile(sample, 99):.0f} us | | | |"
+        f"{np.percentile(sample, 99):.0f} us | | | | |"
     )
 
 

@@ -75,23 +75,16 @@ def _beyond(traj: Trajectory, limits: Limits, start: State) -> str | None:
     """Which limit a segment of ``traj`` passes, or None: the last check before a plan is
     returned, whatever produced it (a start beyond a limit may only come back toward it:
     its own acceleration, and the speed braking it at full jerk reaches, are the bound)."""
-    j_lim = limits.jmax * (1.0 + _LIMIT_SLACK)
-    a_lim = max(limits.amax, limits.decel, abs(start.a)) * (1.0 + _LIMIT_SLACK)
+    v_top, a_top, j_top = traj.peaks()
+    a_lim = max(max(limits.amax, limits.decel), abs(start.a)) * (1.0 + _LIMIT_SLACK)
     braked = abs(stop_velocity(start.v, start.a, limits.jmax))
-    v_lim = max(limits.vmax, abs(start.v), braked) * (1.0 + _LIMIT_SLACK)
-    for seg in traj.segments:
-        t, j, v, a = seg.duration, seg.jerk, seg.v, seg.a
-        a_end = a + j * t
-        v_end = v + a * t + 0.5 * j * t * t
-        if abs(j) > j_lim:
-            return f"jerk {j:.6g} beyond jmax {limits.jmax:.6g}"
-        if max(abs(a), abs(a_end)) > a_lim:  # linear in a segment: its extremes at the ends
-            return f"acceleration {max(abs(a), abs(a_end)):.6g} beyond {a_lim:.6g}"
-        peak = max(abs(v), abs(v_end))
-        if j != 0.0 and 0.0 < -a / j < t:  # where a passes 0 inside the segment
-            peak = max(peak, abs(v - a * a / (2.0 * j)))
-        if peak > v_lim:
-            return f"velocity {peak:.6g} beyond vmax {limits.vmax:.6g}"
+    v_lim = max(max(limits.vmax, abs(start.v)), braked) * (1.0 + _LIMIT_SLACK)
+    if j_top > limits.jmax * (1.0 + _LIMIT_SLACK):
+        return f"jerk {j_top:.6g} beyond jmax {limits.jmax:.6g}"
+    if a_top > a_lim:
+        return f"acceleration {a_top:.6g} beyond {a_lim:.6g}"
+    if v_top > v_lim:
+        return f"velocity {v_top:.6g} beyond vmax {limits.vmax:.6g}"
     return None
 
 

@@ -68,7 +68,10 @@ class Trajectory:
         rounding of a ramp from a far larger acceleration).
         """
         a_dust = A_DUST * a_scale
-        hold_dust = A_DUST * max(holds) if holds else 0.0  # a ramp from the largest leaves that
+        hold_top = 0.0
+        for level in holds:  # (not max(holds): generic, boxed, in the compiled copy)
+            hold_top = max(hold_top, level)
+        hold_dust = A_DUST * hold_top  # a ramp from the largest leaves that
         p, v, a = start
         t = 0.0
         # Flat rows (p, v, a, jerk, duration), not Segment records: at() reads them every
@@ -95,7 +98,8 @@ class Trajectory:
         if end_v is not None:
             v = end_v
         self._end = (p, v, end_a)
-        self._t0, self._rows = t0, rows
+        self._t0: list[float] = t0
+        self._rows: list[tuple[float, float, float, float, float]] = rows
         self._segments: tuple[Segment, ...] | None = None
 
     @property
@@ -126,6 +130,18 @@ class Trajectory:
         chained.duration = self.duration + after.duration
         chained._end = after._end
         return chained
+
+    def peaks(self) -> tuple[float, float, float]:
+        """The highest |v|, |a| and |jerk| along the profile: at each piece's ends, and for
+        |v| also where a piece's acceleration passes 0 (a is linear in a piece)."""
+        v_top = a_top = j_top = 0.0
+        for _p, v, a, j, d in self._rows:  # (two-argument max: mypyc's unboxed one)
+            j_top = max(j_top, abs(j))
+            a_top = max(max(a_top, abs(a)), abs(a + j * d))
+            v_top = max(max(v_top, abs(v)), abs(v + d * (a + 0.5 * j * d)))
+            if j != 0.0 and 0.0 < -a / j < d:
+                v_top = max(v_top, abs(v - a * a / (2.0 * j)))
+        return v_top, a_top, j_top
 
     def extent(self) -> tuple[float, float]:
         """The lowest and the highest position the profile passes, from its start to its

@@ -49,7 +49,9 @@ def peak_limit(
 
 # Speeds this many units in the last place apart are one speed: a state sampled off a plan
 # carries that much rounding, and told apart they cost a dip of sqrt(dv / jmax) each way
-# (a replan an instant before a moving end went far out and back for one ulp).
+# (a replan an instant before a moving end went far out and back for one ulp). The callers
+# snap a target speed to the start's own (``same_speed``); the transitions then take an
+# exactly equal one as the plain ramp (``_fall``, the straight ramp in ``to_moving``).
 _SPEED_ULPS = 8.0
 
 
@@ -66,16 +68,15 @@ def direct_velocity(v0: float, a0: float, a1: float, jmax: float) -> float:
 
 def _fall(a0: float, jmax: float) -> Pieces:
     """The acceleration brought to 0 at full jerk: the transition to the stop velocity
-    (computed from v0 and the stop velocity the speed change is lost in rounding)."""
+    exactly (computed from v0 and the stop velocity, the speed change is lost in rounding)."""
     return [(abs(a0) / jmax, -math.copysign(jmax, a0))] if a0 != 0.0 else []
 
 
 def _dispatch(
-    v0: float, a0: float, v_target: float, jmax: float, amax: float, dmax: float
+    v0: float, a0: float, v_target: float, jmax: float, amax: float, dmax: float, v_stop: float
 ) -> tuple[float, float]:
     """The direction ``s`` of the transition and its one acceleration limit, or 0.0 for the
     limit where it passes through v = 0 under two (``_through_zero``)."""
-    v_stop = stop_velocity(v0, a0, jmax)
     s = 1.0 if v_target >= v_stop else -1.0
     if amax != dmax and _push_from(v0, a0, s, v_stop) < 0.0 < s * v_target:
         return s, 0.0
@@ -97,9 +98,10 @@ def transition(
         pieces = to_moving(v0, a0, v_target, a_target, jmax, min(amax, dmax))
         assert pieces is not None  # the least-time shape always reaches it
         return pieces
-    if same_speed(v_target, stop_velocity(v0, a0, jmax)):
+    v_stop = stop_velocity(v0, a0, jmax)
+    if v_target == v_stop:
         return _fall(a0, jmax)
-    s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax)
+    s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax, v_stop)
     if alim == 0.0:
         return _through_zero(v0, a0, v_target, s, jmax, amax, dmax)
     return _single_limit(v0, a0, v_target, s, jmax, alim)
@@ -118,10 +120,11 @@ def transition_extent(
     brings to 0 (its peak; see ``extent_slope``; for ``a_target`` != 0 the last piece's
     length times jmax), without building its pieces: the planner's root searches ask for
     them many times per plan."""
-    if a_target == 0.0 and same_speed(v_target, stop_velocity(v0, a0, jmax)):
+    v_stop = stop_velocity(v0, a0, jmax)
+    if a_target == 0.0 and v_target == v_stop:
         t = abs(a0) / jmax
         return evaluate(0.0, v0, a0, -math.copysign(jmax, a0), t)[0], t, abs(a0)
-    s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax)
+    s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax, v_stop)
     if alim == 0.0 or a_target != 0.0:
         p, v, a, t_total, last = 0.0, v0, a0, 0.0, 0.0
         for t, j in transition(v0, a0, v_target, jmax, amax, dmax, a_target):
@@ -220,7 +223,7 @@ def to_moving(
     least_time = shape == 0.0
     if least_time:
         v_direct = direct_velocity(v0, a0, a1, jmax)
-        if same_speed(v1, v_direct):  # the straight ramp from a0 to a1
+        if v1 == v_direct:  # the straight ramp from a0 to a1 (see _SPEED_ULPS)
             return [(abs(a1 - a0) / jmax, math.copysign(jmax, a1 - a0))]
         shape = 1.0 if v1 >= v_direct else -1.0
     j = shape * jmax
@@ -233,16 +236,7 @@ def to_moving(
     # (the same speed gain), and the lower one is the sooner.
     low = max(alpha0, alpha1)
     if least_time:  # its shape always reaches the target: off only by rounding at v_direct
-        # Both ends below 0 and -root past low by the rounding of peak_sq (a sum of terms
-        # as large as ``size``): the peak is low, a straight ramp, not the long way round
-        # through the other sign (a replan an instant before a moving end took that).
-        size = jmax * (abs(v0) + abs(v1)) + alpha0 * alpha0 + alpha1 * alpha1
-        if -root >= low:
-            peak = -root
-        elif low < 0.0 and peak_sq <= low * low + 8.0 * _EPS * size:
-            peak = low
-        else:
-            peak = max(root, low)
+        peak = -root if -root >= low else max(root, low)
     elif low_peak:
         if -root < low:
             return None

@@ -5,6 +5,7 @@ allows, else time-synchronized (each axis stretched to the slowest).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from controller.trajectory.planner import (
@@ -18,7 +19,7 @@ from controller.trajectory.planner import (
 from controller.trajectory.profile import Trajectory
 from controller.trajectory.shapes import stop_velocity
 from controller.trajectory.solver import POSITION_ULPS, reachable
-from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State, check_number
+from controller.trajectory.types import Limits, PlanningError, State, check_number
 
 SYNC_MODES = ("phase", "time")
 
@@ -45,7 +46,7 @@ def sync_mode(starts: Sequence[State], sync: object = "phase",
             return "time"
         if limits is not None:
             per_axis = _per_axis(limits, len(states))
-            return "phase" if _phase_limits(states, ends, per_axis, start) else "time"
+            return "phase" if _phase_limits(line_limits(states, ends, per_axis), start) else "time"
         return "phase"
     return "phase" if all(s.v == 0.0 and s.a == 0.0 for s in states) else "time"
 
@@ -60,21 +61,22 @@ def _per_axis(limits: object, n: int) -> list[Limits]:
 def line_limits(starts: list[State], targets: list[float], limits: list[Limits]) -> Limits | None:
     """The normalized profile's limits: the tightest of the axes' limits divided by their
     |d_i| (None when no axis moves)."""
-    moving = [(abs(t - s.p), lim) for s, t, lim in zip(starts, targets, limits, strict=True)
-              if t != s.p]  # fmt: skip
-    if not moving:
+    vmax = amax = dmax = jmax = math.inf
+    for s, t, lim in zip(starts, targets, limits, strict=True):
+        if t != s.p:
+            m = abs(t - s.p)
+            vmax, amax = min(vmax, lim.vmax / m), min(amax, lim.amax / m)
+            dmax, jmax = min(dmax, lim.decel / m), min(jmax, lim.jmax / m)
+    if vmax == math.inf:  # no axis moves
         return None
-    return Limits(**{name: min(getattr(lim, "decel" if name == "dmax" else name) / m
-                               for m, lim in moving) for name in LIMIT_NAMES})  # fmt: skip
+    return Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax)
 
 
-def _phase_limits(starts: list[State], targets: list[float], limits: list[Limits],
-                  u_start: tuple[float, float]) -> bool:  # fmt: skip
-    """Whether the line can start where the axes are: u's start inside u's limits. Each axis
-    may be inside its own while u is not (the line brakes at the jerk of the tightest axis,
-    which may let another pass its vmax): then each axis keeps its own profile (time
-    synchronization), inside its own limits."""
-    u = line_limits(starts, targets, limits)
+def _phase_limits(u: Limits | None, u_start: tuple[float, float]) -> bool:
+    """Whether the line (under ``u``, its ``line_limits``) can start where the axes are: u's
+    start inside u's limits. Each axis may be inside its own while u is not (the line
+    brakes at the jerk of the tightest axis, which may let another pass its vmax): then
+    each axis keeps its own profile (time synchronization), inside its own limits."""
     if u is None:
         return True
     u_v, u_a = u_start
@@ -202,11 +204,13 @@ def _synchronized(states: list[State], ends: list[float], per_axis: list[Limits]
     limits allow it, else in time."""
     start = line_start(states, ends) if phase else None
     end = _line_end(states, ends, v_ends, a_ends) if start is not None else None
-    if start is not None and end is not None and _phase_limits(states, ends, per_axis, start):
+    if start is not None and end is not None:
         u_limits = line_limits(states, ends, per_axis)
-        if u_limits is None or (abs(end[0]) <= u_limits.vmax
-                                and abs(end[1]) <= min(u_limits.amax, u_limits.decel)):  # fmt: skip
-            return _phase_sync(states, ends, per_axis, start, wanted, end)
+        if _phase_limits(u_limits, start) and (
+            u_limits is None
+            or (abs(end[0]) <= u_limits.vmax and abs(end[1]) <= min(u_limits.amax, u_limits.decel))
+        ):
+            return _phase_sync(states, ends, per_axis, u_limits, start, wanted, end)
     arrivals = list(zip(states, ends, per_axis, v_ends, a_ends, strict=True))
     fastest = [plan_move(s, t, lim, v, a) for s, t, lim, v, a in arrivals]
     total_s = max(max((t.duration for t in fastest), default=0.0), wanted)
@@ -240,14 +244,13 @@ def _line_end(states: list[State], ends: list[float], v_ends: list[float],
 
 
 def _phase_sync(starts: list[State], targets: list[float], limits: list[Limits],
-                u_start: tuple[float, float], wanted: float = 0.0,
+                u_limits: Limits | None, u_start: tuple[float, float], wanted: float = 0.0,
                 u_end: tuple[float, float] = (0.0, 0.0)) -> list[Trajectory]:  # fmt: skip
     """Straight-line moves: axis i at p_i + d_i u(t), with u going from 0 to 1 under the
-    tightest of the axes' limits divided by their |d_i| (speeding up is the same for u as
-    for every axis, so amax and dmax map one to one), from u's own start (at rest, or moving
-    along the line: ``u_start``, see ``line_start``)."""
+    tightest of the axes' limits divided by their |d_i| (``u_limits``; speeding up is the
+    same for u as for every axis, so amax and dmax map one to one), from u's own start (at
+    rest, or moving along the line: ``u_start``, see ``line_start``)."""
     d = [t - s.p for s, t in zip(starts, targets, strict=True)]
-    u_limits = line_limits(starts, targets, limits)
     if u_limits is None:
         return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
     u_v, u_a = u_end

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from numbers import Real
 
 
@@ -70,25 +70,38 @@ class Limits:
     amax: float
     jmax: float
     dmax: float | None = None
+    # ``dmax`` as a plain float (never None after construction): a field, not a property,
+    # because the planner reads it several times a plan.
+    decel: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("vmax", "amax"):
-            object.__setattr__(self, name, check_number(name, getattr(self, name), positive=True))
-        if self.jmax != math.inf:  # "no jerk limit" (see planned_jmax)
-            object.__setattr__(self, "jmax", check_number("jmax", self.jmax, positive=True))
-        dmax = self.amax if self.dmax is None else self.dmax
-        object.__setattr__(self, "dmax", check_number("dmax", dmax, positive=True))
+        vmax, amax, jmax = self.vmax, self.amax, self.jmax
+        dmax = amax if self.dmax is None else self.dmax
+        lo, hi = LIMIT_RANGE
+        # The common case (floats within range, jmax up to inf) without a call per field.
+        if not (type(vmax) is float and type(amax) is float and type(jmax) is float
+                and type(dmax) is float and lo <= vmax <= hi and lo <= amax <= hi
+                and lo <= dmax <= hi and lo <= jmax):  # fmt: skip
+            vmax = check_number("vmax", vmax, positive=True)
+            amax = check_number("amax", amax, positive=True)
+            if jmax != math.inf:  # "no jerk limit" (see planned_jmax)
+                jmax = check_number("jmax", jmax, positive=True)
+            dmax = check_number("dmax", dmax, positive=True)
+            for name, value in (("vmax", vmax), ("amax", amax), ("jmax", jmax), ("dmax", dmax)):
+                if not lo <= value <= (math.inf if name == "jmax" else hi):
+                    raise PlanningError(f"{name} {value!r} is outside {lo:g}..{hi:g} (what the "
+                                        "planner can represent)")  # fmt: skip
+            object.__setattr__(self, "vmax", vmax)
+            object.__setattr__(self, "amax", amax)
+            object.__setattr__(self, "jmax", jmax)
+        object.__setattr__(self, "dmax", dmax)
+        object.__setattr__(self, "decel", dmax)
         self._check_as_a_set()
 
     def _check_as_a_set(self) -> None:
         """Refuse limits whose ratios the planner cannot represent (PlanningError naming them):
         each limit may be fine alone and the set still mean a zero-length or endless plan."""
         vmax, amax, dmax = self.vmax, self.amax, self.decel
-        lo, hi = LIMIT_RANGE
-        for name, value in (("vmax", vmax), ("amax", amax), ("jmax", self.jmax), ("dmax", dmax)):
-            if not lo <= value <= (math.inf if name == "jmax" else hi):
-                raise PlanningError(f"{name} {value!r} is outside {lo:g}..{hi:g} (what the planner "
-                                    "can represent)")  # fmt: skip
         jmax = planned_jmax(vmax, amax, self.jmax)
         t_unit = amax / jmax  # the time to reach amax at full jerk
         p_unit = amax * t_unit * t_unit  # the distance covered meanwhile, roughly
@@ -111,12 +124,6 @@ class Limits:
                 f"{jmax!r}: vmax*jmax/amax^2 = {ratio:.3g}, the planner takes {lo:g} or more"
             )
 
-    @property
-    def decel(self) -> float:
-        """``dmax`` as a plain float (never None after construction)."""
-        assert self.dmax is not None
-        return self.dmax
-
 
 @dataclass(frozen=True, slots=True)
 class State:
@@ -127,5 +134,9 @@ class State:
     a: float = 0.0
 
     def __post_init__(self) -> None:
+        p, v, a = self.p, self.v, self.a
+        if (type(p) is float and type(v) is float and type(a) is float  # the common case,
+                and math.isfinite(p) and math.isfinite(v) and math.isfinite(a)):  # fmt: skip
+            return  # without a call per field (a State is made per plan and per cycle)
         for name in ("p", "v", "a"):
             object.__setattr__(self, name, check_number(f"State.{name}", getattr(self, name)))
