@@ -29,6 +29,20 @@ def test_the_planner_is_compiled_where_a_compiler_was_there_to_build_it() -> Non
 
 
 @needs_compiled
+def test_the_compiled_api_keeps_its_docstrings_and_signatures() -> None:
+    """mypyc drops docstrings: help(plan_move) showed nothing in the compiled build."""
+    import inspect
+
+    for name in ("plan_move", "plan_sync", "plan_velocity", "sync_mode", "bounded"):
+        source = getattr(planner if hasattr(planner, name) else sync_module, name)
+        exported = getattr(trajectory, name)
+        assert exported is not source and source.__doc__ and exported.__doc__ == source.__doc__
+        assert inspect.signature(exported) == inspect.signature(source)
+    assert trajectory.Trajectory.__doc__ == profile.Trajectory.__doc__
+    assert trajectory.Trajectory is COMPILED["profile"].Trajectory  # type: ignore[index]
+
+
+@needs_compiled
 def test_compiled_and_pure_plans_are_the_same_to_the_last_bit() -> None:
     """The same source, compiled: the same floating-point operations in the same order."""
     assert COMPILED is not None

@@ -10,25 +10,44 @@ else as the pure-Python source: ``IMPLEMENTATION`` says which (``native.py``).
 (100.0, 0.0)
 """
 
+import functools
+from collections.abc import Callable
+from typing import Any
+
 from controller.trajectory.native import compiled_modules
 from controller.trajectory.planner import bounded, plan_move, plan_velocity
 from controller.trajectory.profile import Segment, Trajectory
 from controller.trajectory.sync import SYNC_MODES, line_limits, line_start, plan_sync, sync_mode
 from controller.trajectory.types import LIMIT_NAMES, Limits, PlanningError, State
 
+
+def _documented(compiled: Callable[..., Any], source: Callable[..., Any]) -> Callable[..., Any]:
+    """``compiled`` under the name, docstring and signature of ``source``, its pure-Python
+    original: mypyc drops them, and help() is how a user reads the API (about 0.2 us a
+    call, 3% of a plan_move)."""
+
+    @functools.wraps(source)
+    def call(*args: Any, **kwargs: Any) -> Any:
+        return compiled(*args, **kwargs)
+
+    return call
+
+
 _compiled, IMPLEMENTATION = compiled_modules()
 if _compiled is not None:
-    # (mypyc drops docstrings: help() on these shows none; the sources beside them have them.
-    # A documented Python wrapper would cost about 1 us a plan, 10%.)
-    plan_move = _compiled["planner"].plan_move
-    plan_sync = _compiled["sync"].plan_sync
-    plan_velocity = _compiled["planner"].plan_velocity
-    sync_mode = _compiled["sync"].sync_mode
-    bounded = _compiled["planner"].bounded
-    line_limits = _compiled["sync"].line_limits
-    line_start = _compiled["sync"].line_start
-    Segment = _compiled["profile"].Segment  # type: ignore[misc]
-    Trajectory = _compiled["profile"].Trajectory  # type: ignore[misc]
+    _planner, _sync, _profile = _compiled["planner"], _compiled["sync"], _compiled["profile"]
+    plan_move = _documented(_planner.plan_move, plan_move)
+    plan_sync = _documented(_sync.plan_sync, plan_sync)
+    plan_velocity = _documented(_planner.plan_velocity, plan_velocity)
+    sync_mode = _documented(_sync.sync_mode, sync_mode)
+    bounded = _documented(_planner.bounded, bounded)
+    line_limits = _documented(_sync.line_limits, line_limits)
+    line_start = _documented(_sync.line_start, line_start)
+    # The classes take their docstrings (their methods' stay in the source: a compiled
+    # method's __doc__ cannot be set, and at() runs every cycle).
+    _profile.Segment.__doc__, _profile.Trajectory.__doc__ = Segment.__doc__, Trajectory.__doc__
+    Segment = _profile.Segment  # type: ignore[misc]
+    Trajectory = _profile.Trajectory  # type: ignore[misc]
 
 __all__ = [
     "IMPLEMENTATION",
