@@ -13,7 +13,8 @@ a plan; arriving moving with a minimum duration of 1 to 3 times the least (Rucki
 minimum_duration: that time, or where none can take it the least above it); no jerk limit
 (jmax inf, or vmax*jmax/amax^2 from 1e12 to 1e18; to rest or moving); a replan of a plan
 arriving moving (half of them accelerating) from its own state 1e-13..1e-3 of its duration
-before the end ("detour" where what is left grows by more than 1e-6 of the plan). Plans of
+before the end ("detour" where what is left grows by more than 1e-6 of the plan); tiny
+moves from rest at a position far out (1e-15..1e-9 of it: a few ulps up). Plans of
 any length are planned (none is refused for its duration). Every trajectory must end at its
 target state as its own segments integrate (1e-9 relative), keep its limits (1e-9, sampled
 densely), and take Ruckig's time to 1e-6 (where Ruckig finds one that ends at the target
@@ -45,6 +46,7 @@ FAMILIES = (
     "minimum_duration",
     "no_jerk_limit",
     "replan_near_end",
+    "tiny_at_offset",
 )
 
 
@@ -115,6 +117,9 @@ def run(args: tuple[int, int, int]) -> dict:
         )
         start = State(start.p * scale, start.v, start.a)
         target = start.p + rng.uniform(-1, 1) * scale
+        if family == "tiny_at_offset":  # from rest, 1e-15..1e-9 of a position far out
+            start = State(math.copysign(10.0 ** rng.uniform(0, 8), start.p) * scale)
+            target = start.p * (1.0 + math.copysign(10.0 ** rng.uniform(-15, -9), target))
         moving = family in ("target_velocity", "target_acceleration", "minimum_duration")
         if family == "no_jerk_limit":
             moving = rng.random() < 0.5
@@ -179,7 +184,8 @@ def run(args: tuple[int, int, int]) -> dict:
             continue
         p_end, v_end, a_end = oracle.end_states()[0]
         if (
-            abs(p_end - target) > 1e-9 * max(abs(target - start.p), abs(target))
+            # (to the move: a tiny move's oracle at 1e-9 of its position could end anywhere)
+            abs(p_end - target) > max(1e-9 * abs(target - start.p), 2.0 * math.ulp(target))
             or abs(v_end - vt) > 1e-9 * lim.vmax
             or abs(a_end - at) > 1e-9 * lim.amax
         ):

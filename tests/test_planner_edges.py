@@ -3,6 +3,8 @@ reported, and the families they came from, seeded."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -91,3 +93,16 @@ def test_replans_near_the_end_of_plans_arriving_moving_take_what_is_left() -> No
                           target_acceleration=a_end)  # fmt: skip
         detours += again.duration - left_s > 1e-6 * traj.duration
     assert detours == 0
+
+
+@pytest.mark.parametrize("position", [1.0, 1000.0, -3.7e6])
+@pytest.mark.parametrize("ulps", [1, 10, 63, 127, 1000])
+def test_a_move_of_a_few_ulps_of_its_position_is_a_move_not_a_step(position, ulps) -> None:
+    """Under 64-128 ulps of the position a move from rest was planned as a stop, 0 s long:
+    a step of that size in one cycle. Now as long as Ruckig's, to 1e-12."""
+    lim = Limits(vmax=1.0, amax=1.0, jmax=1.0)
+    target = position + ulps * math.ulp(position)
+    traj = plan_move(State(position), target, lim)
+    theirs = Oracle().move([(position, 0.0, 0.0)], [target], [lim])
+    assert traj.duration == pytest.approx(theirs, rel=1e-12) and traj.duration > 0.0
+    assert traj.at(traj.duration)[0] == target

@@ -240,7 +240,9 @@ class MoveSolver:
         # distance is flat (it changes with the cube of the push), so a push found there
         # would land no better and take longer.
         size = max(abs(self.d), abs(stop_d))
-        rounding = POSITION_ULPS * 2.0**-52 * self.p_scale  # what the positions can say
+        # What the positions can say; a plain transition that does not move at all (at
+        # rest) carries no rounding: the move is the target's distance, however small.
+        rounding = POSITION_ULPS * 2.0**-52 * self.p_scale if stop_d != 0.0 else 0.0
         if abs(error) <= min(_END_TOL * max(size, self.p_scale),
                              max(_FLAT_MISS * size, rounding)):  # fmt: skip
             return 0.0
@@ -276,8 +278,9 @@ class MoveSolver:
         an axis already slowing toward the target, whose stop undershoots but whose
         slowest peak overshoots (the push takes that case)."""
         v_stop = stop_velocity(self.v, self.a, 1.0)
-        scale = max(abs(self.d), self.p_scale)
-        tol = 1e-15 * scale
+        # To the positions' rounding, and to 1e-12 of a move far below it (a move of a few
+        # ulps of its position is still a move, and its time as exact).
+        tol = min(1e-15 * max(abs(self.d), self.p_scale), 1e-12 * abs(self.d))
 
         def miss(speed: float) -> tuple[float, float]:
             """(distance missed, its slope) peaking at ``speed`` in direction ``sign``."""
