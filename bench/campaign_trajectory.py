@@ -14,7 +14,8 @@ minimum_duration: that time, or where none can take it the least above it); no j
 (jmax inf, or vmax*jmax/amax^2 from 1e12 to 1e18; to rest or moving); a replan of a plan
 arriving moving (half of them accelerating) from its own state 1e-13..1e-3 of its duration
 before the end ("detour" where what is left grows by more than 1e-6 of the plan); tiny
-moves from rest at a position far out (1e-15..1e-9 of it: a few ulps up). Plans of
+moves from rest at a position far out (1e-15..1e-9 of it: a few ulps up); asymmetric limits
+arriving accelerating, and a minimum duration arriving accelerating. Plans of
 any length are planned (none is refused for its duration). Every trajectory must end at its
 target state as its own segments integrate (1e-9 relative), keep its limits (1e-9, sampled
 densely), and take Ruckig's time to 1e-6 (where Ruckig finds one that ends at the target
@@ -47,6 +48,8 @@ FAMILIES = (
     "no_jerk_limit",
     "replan_near_end",
     "tiny_at_offset",
+    "asymmetric_accelerating",
+    "minimum_duration_accelerating",
 )
 
 
@@ -101,10 +104,12 @@ def run(args: tuple[int, int, int]) -> dict:
     oracle = Oracle()
     out = {"family": family, "cases": 0, "refused": 0, "end": 0, "limits": 0, "slower": 0,
            "faster": 0, "detour": 0, "oracle_none": 0, "oracle_inexact": 0, "reverses": 0,
-           "worst": [], "why": {}}  # fmt: skip
+           "worst": [], "why": {}, "detours": []}  # fmt: skip
+    asymmetric = family in ("asymmetric", "asymmetric_accelerating")
+    with_duration = family in ("minimum_duration", "minimum_duration_accelerating")
     while out["cases"] < cases:
         try:
-            lim = _limits(rng, family == "asymmetric", family == "no_jerk_limit")
+            lim = _limits(rng, asymmetric, family == "no_jerk_limit")
         except PlanningError:
             continue
         start = _start(rng, lim)
@@ -120,24 +125,26 @@ def run(args: tuple[int, int, int]) -> dict:
         if family == "tiny_at_offset":  # from rest, 1e-15..1e-9 of a position far out
             start = State(math.copysign(10.0 ** rng.uniform(0, 8), start.p) * scale)
             target = start.p * (1.0 + math.copysign(10.0 ** rng.uniform(-15, -9), target))
-        moving = family in ("target_velocity", "target_acceleration", "minimum_duration")
+        accelerating = family in ("target_acceleration", "asymmetric_accelerating",
+                                  "minimum_duration_accelerating")  # fmt: skip
+        moving = accelerating or family in ("target_velocity", "minimum_duration")
         if family == "no_jerk_limit":
             moving = rng.random() < 0.5
-        accelerating = family == "target_acceleration"
         if family == "replan_near_end":
             moving, accelerating = True, rng.random() < 0.5
         vt = rng.uniform(-1, 1) * lim.vmax * 0.999 if moving else 0.0
         at = 0.0
-        if accelerating or family == "minimum_duration":
-            if lim.decel != lim.amax:
+        if accelerating or with_duration:
+            if lim.decel != lim.amax and not asymmetric:
                 lim = Limits(vmax=lim.vmax, amax=lim.amax, jmax=lim.jmax)  # Ruckig's: one per sign
-            at = rng.uniform(-1, 1) * lim.amax * 0.999 if accelerating else 0.0
+            at_limit = min(lim.amax, lim.decel)  # (the one a moving end may have)
+            at = rng.uniform(-1, 1) * at_limit * 0.999 if accelerating else 0.0
             if abs(vt - at * abs(at) / (2.0 * lim.jmax)) > 0.999 * lim.vmax:
                 continue  # reachable only through a speed above vmax: refused
         forward = target >= start.p
-        if family == "asymmetric" and (start.v * (1 if forward else -1) < 0
-                                       or stop_velocity(start.v, start.a, lim.jmax)
-                                       * (1 if forward else -1) < 0):  # fmt: skip
+        way = 1.0 if forward else -1.0
+        if asymmetric and (start.v * way < 0 or stop_velocity(start.v, start.a, lim.jmax) * way < 0
+                           or vt * way < 0):  # fmt: skip
             continue  # a reversal: Ruckig's per-sign limits are not ours
         out["cases"] += 1
         wanted = None
@@ -157,9 +164,12 @@ def run(args: tuple[int, int, int]) -> dict:
                 traj = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at)
                 if traj.duration - left_s > 1e-6 * base_s:
                     out["detour"] += 1
-            if family == "minimum_duration":
-                wanted = min(traj.duration * rng.uniform(1.0, 3.0), 1e7)
-                traj = plan_move(start, target, lim, target_velocity=vt, minimum_duration=wanted)
+                    out["detours"].append((traj.duration / left_s, repr(start), target, vt, at,
+                                           repr(lim), left_s))  # fmt: skip
+            if with_duration:
+                wanted = traj.duration * rng.uniform(1.0, 3.0)
+                traj = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at,
+                                 minimum_duration=wanted)  # fmt: skip
                 if traj.duration < wanted * (1.0 - 1e-9):
                     out["end"] += 1  # shorter than asked: counted as a wrong end
         except PlanningError as err:
@@ -171,7 +181,7 @@ def run(args: tuple[int, int, int]) -> dict:
             out["end"] += 1
         if not _limits_ok(traj, lim):
             out["limits"] += 1
-        if family == "asymmetric":
+        if asymmetric:
             v = traj.sample(np.linspace(0.0, traj.duration, 501))[1]
             if np.any(v * (1 if forward else -1) < -1e-12 * lim.vmax):
                 out["reverses"] += 1  # it overshoots and comes back: per-sign limits differ
@@ -197,7 +207,7 @@ def run(args: tuple[int, int, int]) -> dict:
         elif rel < -1e-6:
             out["faster"] += 1
         if abs(rel) > 1e-6:
-            out["worst"].append((rel, repr(start), target, vt, repr(lim), wanted))
+            out["worst"].append((rel, repr(start), target, vt, at, repr(lim), wanted))
     slowest = sorted((w for w in out["worst"] if w[0] > 0), key=lambda w: -w[0])[:3]
     out["worst"] = slowest or sorted(out["worst"], key=lambda w: -abs(w[0]))[:3]
     return out
@@ -250,6 +260,8 @@ def main() -> None:
         for r in rs:
             for w in r["worst"][:1]:
                 print(f"    worst: {w}")
+            for w in r["detours"][:1]:
+                print(f"    detour (x the time left): {w}")
 
 
 if __name__ == "__main__":

@@ -52,7 +52,7 @@ def peak_limit(
 # (a replan an instant before a moving end went far out and back for one ulp). The callers
 # snap a target speed to the start's own (``same_speed``); the transitions then take an
 # exactly equal one as the plain ramp (``_fall``, the straight ramp in ``to_moving``).
-_SPEED_ULPS = 8.0
+_SPEED_ULPS = 32.0
 
 
 def same_speed(v: float, w: float, scale: float = 0.0) -> bool:
