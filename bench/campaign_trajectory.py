@@ -19,7 +19,8 @@ arriving accelerating, and a minimum duration arriving accelerating. Plans of
 any length are planned (none is refused for its duration). Every trajectory must end at its
 target state as its own segments integrate (1e-9 relative), keep its limits (1e-9, sampled
 densely), and take Ruckig's time to 1e-6 (where Ruckig finds one that ends at the target
-state; never slower). Reports counts per family and the worst cases.
+state, and, where ours is slower, keeps the limits; never slower). Reports counts per
+family and the worst cases.
 """
 
 from __future__ import annotations
@@ -95,6 +96,17 @@ def _limits_ok(traj, lim: Limits) -> bool:
                 and np.all(np.abs(a[speeding]) <= lim.amax * (1 + 1e-9))
                 and np.all(np.abs(a[~speeding]) <= lim.decel * (1 + 1e-9) + 1e-12 * lim.amax)
                 and np.max(np.abs(j)) <= lim.jmax * (1 + 1e-9))  # fmt: skip
+
+
+def _oracle_within(oracle: Oracle, lim: Limits) -> bool:
+    """Whether Ruckig's last trajectory keeps vmax and the acceleration limits (1e-6, at
+    2,001 points): asked where ours is slower, since at extreme ratios Ruckig's can pass
+    vmax (by 2.5% with jmax = inf in one case)."""
+    for t in np.linspace(0.0, oracle.out.duration, 2001):
+        _, v, a = oracle.out.at_time(float(t))
+        if abs(v[0]) > lim.vmax * (1 + 1e-6) or abs(a[0]) > max(lim.amax, lim.decel) * (1 + 1e-6):
+            return False
+    return True
 
 
 def run(args: tuple[int, int, int]) -> dict:
@@ -202,6 +214,9 @@ def run(args: tuple[int, int, int]) -> dict:
             out["oracle_inexact"] += 1  # Ruckig ends off the target: its time is no oracle
             continue
         rel = traj.duration / expected - 1.0 if expected > 0.0 else traj.duration
+        if rel > 1e-6 and not _oracle_within(oracle, lim):
+            out["oracle_inexact"] += 1  # Ruckig's is quicker by passing a limit: no oracle
+            continue
         if rel > 1e-6:
             out["slower"] += 1
         elif rel < -1e-6:

@@ -995,6 +995,24 @@ def test_a_plan_beyond_a_limit_is_refused_before_it_is_returned() -> None:
     # A start beyond the limits may come back toward them: its own figures are the bound.
     braking = plan_move(State(0.0, 3.0, 0.0), 50.0, lim)
     assert braking.duration > 0.0
+    # amax while speeding up, dmax while slowing down (either way of travel), both where
+    # the axis passes v = 0: the check once took the larger of the two for every piece.
+    lopsided = Limits(vmax=10.0, amax=1.0, jmax=10.0, dmax=3.0)
+    speeding = Trajectory((0.0, 0.0, 0.0), [(0.2, 10.0), (1.0, 0.0), (0.2, -10.0)])  # a = 2
+    with pytest.raises(PlanningError, match="speeding up, beyond amax 1"):
+        bounded(speeding, lopsided, State())
+    slowing = Trajectory((0.0, -5.0, 0.0), [(0.2, 10.0), (1.0, 0.0), (0.2, -10.0)])  # v < 0
+    assert bounded(slowing, lopsided, State(0.0, -5.0)) is slowing
+    backwards = Trajectory((0.0, -1.0, 0.0), [(0.2, 10.0), (1.0, 0.0), (0.2, -10.0)])  # past 0
+    with pytest.raises(PlanningError, match="speeding up, beyond amax 1"):
+        bounded(backwards, lopsided, State(0.0, -1.0))
+    sharp = Limits(vmax=10.0, amax=3.0, jmax=10.0, dmax=1.0)
+    with pytest.raises(PlanningError, match="slowing down, beyond dmax 1"):
+        bounded(slowing, sharp, State(0.0, -5.0))
+    assert bounded(speeding, sharp, State()) is speeding
+    for start in (State(0.0, 2.0, -0.5), State(0.0, -3.0, 0.5), State(0.0, 0.0, 0.9)):
+        for target in (-20.0, -1.0, 1.0, 20.0):  # the planner's own plans pass, reversing too
+            plan_move(start, target, lopsided), plan_move(start, target, sharp)
 
 
 @pytest.mark.parametrize(

@@ -73,16 +73,20 @@ _LIMIT_SLACK = 1e-7
 
 def _beyond(traj: Trajectory, limits: Limits, start: State) -> str | None:
     """Which limit a segment of ``traj`` passes, or None: the last check before a plan is
-    returned, whatever produced it (a start beyond a limit may only come back toward it:
-    its own acceleration, and the speed braking it at full jerk reaches, are the bound)."""
-    v_top, a_top, j_top = traj.peaks()
-    a_lim = max(max(limits.amax, limits.decel), abs(start.a)) * (1.0 + _LIMIT_SLACK)
+    returned, whatever produced it (amax speeding up, dmax slowing down; a start beyond a
+    limit may only come back toward it: its own acceleration, and the speed braking it at
+    full jerk reaches, are the bound)."""
+    v_top, up_top, down_top, j_top = traj.peaks()
+    slack = 1.0 + _LIMIT_SLACK
+    a0 = abs(start.a)
     braked = abs(stop_velocity(start.v, start.a, limits.jmax))
-    v_lim = max(max(limits.vmax, abs(start.v)), braked) * (1.0 + _LIMIT_SLACK)
-    if j_top > limits.jmax * (1.0 + _LIMIT_SLACK):
+    v_lim = max(max(limits.vmax, abs(start.v)), braked) * slack
+    if j_top > limits.jmax * slack:
         return f"jerk {j_top:.6g} beyond jmax {limits.jmax:.6g}"
-    if a_top > a_lim:
-        return f"acceleration {a_top:.6g} beyond {a_lim:.6g}"
+    if up_top > max(limits.amax, a0) * slack:
+        return f"acceleration {up_top:.6g} speeding up, beyond amax {limits.amax:.6g}"
+    if down_top > max(limits.decel, a0) * slack:
+        return f"acceleration {down_top:.6g} slowing down, beyond dmax {limits.decel:.6g}"
     if v_top > v_lim:
         return f"velocity {v_top:.6g} beyond vmax {limits.vmax:.6g}"
     return None

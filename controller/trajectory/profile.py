@@ -21,6 +21,8 @@ from controller.trajectory.roots import first_cubic_root, first_quadratic_root, 
 # this one leaves interpreted (setup.py rewrites only dotted imports of the compiled ones).
 _evaluate_arrays: Callable[..., Any] = interpreted_poly.evaluate
 
+# Speeds carry this much rounding, relative to the highest speed before them.
+_SPEED_DUST = 64 * 2.0**-52
 # Positions carry this relative rounding (a few ulp): a turning point within it of a queried
 # position touches it.
 _POSITION_ROUNDING = 4 * 2.0**-52
@@ -131,17 +133,39 @@ class Trajectory:
         chained._end = after._end
         return chained
 
-    def peaks(self) -> tuple[float, float, float]:
-        """The highest |v|, |a| and |jerk| along the profile: at each piece's ends, and for
-        |v| also where a piece's acceleration passes 0 (a is linear in a piece)."""
-        v_top = a_top = j_top = 0.0
+    def peaks(self) -> tuple[float, float, float, float]:
+        """The highest |v|, |a| while speeding up (a v > 0), |a| while slowing down, and
+        |jerk| along the profile. a is linear in a piece and v quadratic: |a| peaks at the
+        ends of the stretches between where v passes 0 (there it bounds both: just before,
+        the axis slows; just after, it speeds up), |v| at the ends or where a passes 0. At
+        rest the side is the way the axis goes next (or came from)."""
+        v_top = up_top = down_top = j_top = 0.0
         for _p, v, a, j, d in self._rows:  # (two-argument max: mypyc's unboxed one)
+            a_end = a + j * d
+            v_end = v + d * (a + 0.5 * j * d)
             j_top = max(j_top, abs(j))
-            a_top = max(max(a_top, abs(a)), abs(a + j * d))
-            v_top = max(max(v_top, abs(v)), abs(v + d * (a + 0.5 * j * d)))
+            v_top = max(max(v_top, abs(v)), abs(v_end))
             if j != 0.0 and 0.0 < -a / j < d:
                 v_top = max(v_top, abs(v - a * a / (2.0 * j)))
-        return v_top, a_top, j_top
+            # A speed within the rounding of the speeds so far is 0: a hold that brakes to
+            # v = 0 leaves dust, which the next piece would cross at once.
+            dust = _SPEED_DUST * v_top
+            v0 = v if abs(v) > dust else 0.0
+            v1 = v_end if abs(v_end) > dust else 0.0
+            # the piece's start: the side it moves off to; its end: the side it arrives from
+            if (v0 if v0 != 0.0 else (a if a != 0.0 else j)) * a > 0.0:
+                up_top = max(up_top, abs(a))
+            else:
+                down_top = max(down_top, abs(a))
+            if (v1 if v1 != 0.0 else -(a_end if a_end != 0.0 else j)) * a_end > 0.0:
+                up_top = max(up_top, abs(a_end))
+            else:
+                down_top = max(down_top, abs(a_end))
+            for t in quadratic_roots(0.5 * j, a, v0 - (v_end - v1)):  # (dust ends: at 0, d)
+                if 1e-9 * d < t < (1.0 - 1e-9) * d:
+                    both = abs(a + j * t)
+                    up_top, down_top = max(up_top, both), max(down_top, both)
+        return v_top, up_top, down_top, j_top
 
     def extent(self) -> tuple[float, float]:
         """The lowest and the highest position the profile passes, from its start to its
