@@ -95,7 +95,7 @@ def transition(
     """The least-time pieces from (v0, a0) to (v_target, a_target) (a target speed within
     rounding of where the acceleration alone takes the axis is that speed)."""
     if a_target != 0.0:
-        pieces = to_moving(v0, a0, v_target, a_target, jmax, min(amax, dmax))
+        pieces = to_moving_in(v0, a0, v_target, a_target, jmax, amax, dmax)
         assert pieces is not None  # the least-time shape always reaches it
         return pieces
     v_stop = stop_velocity(v0, a0, jmax)
@@ -256,6 +256,36 @@ def to_moving(
     if hold < 0.0 and not least_time:
         return None  # the shape would need less than no time at the limit
     return [first, (max(0.0, hold), 0.0), ((alim - alpha1) / jmax, -j)]
+
+
+def to_moving_in(v0: float, a0: float, v1: float, a1: float, jmax: float, amax: float,
+                 dmax: float, shape: float = 0.0,
+                 low_peak: bool = False) -> Pieces | None:  # fmt: skip
+    """``to_moving`` under the limit of the side it runs on: amax where its peak speeds the
+    axis up, dmax where it slows it down, when the speed keeps one sign all the way (checked
+    on the pieces); else, or where that one cannot serve, under the lower of the two."""
+    low = min(amax, dmax)
+    if amax != dmax and v0 != 0.0 and (v0 > 0.0) == (v1 > 0.0) and v1 != 0.0:
+        s = shape if shape != 0.0 else (1.0 if v1 >= direct_velocity(v0, a0, a1, jmax) else -1.0)
+        side = amax if s * v0 > 0.0 else dmax  # the peak pushes the way the axis goes: up
+        if side > low:
+            pieces = to_moving(v0, a0, v1, a1, jmax, side, shape, low_peak)
+            if pieces is not None and _keeps_sign(pieces, v0, a0):
+                return pieces
+    return to_moving(v0, a0, v1, a1, jmax, low, shape, low_peak)
+
+
+def _keeps_sign(pieces: Pieces, v: float, a: float) -> bool:
+    """Whether the speed along ``pieces`` from (v, a) keeps the sign of v (at each piece's
+    end and where its acceleration passes 0)."""
+    sign = 1.0 if v > 0.0 else -1.0
+    for t, j in pieces:
+        if j != 0.0 and 0.0 < -a / j < t and sign * (v - 0.5 * a * a / j) <= 0.0:
+            return False
+        _, v, a = evaluate(0.0, v, a, j, t)
+        if sign * v <= 0.0:
+            return False
+    return True
 
 
 def _through_zero(

@@ -37,7 +37,7 @@ from controller.trajectory.shapes import (
     rest_transition,
     same_speed,
     stop_velocity,
-    to_moving,
+    to_moving_in,
     transition,
     transition_extent,
 )
@@ -166,16 +166,17 @@ class MoveSolver:
 
         The slope in closed form: raising the speed shortens the cruise and lengthens each
         transition, which nets -(peak1 / 2 + peak2 / 2 + cruise) / |vp| (``extent_slope``,
-        and a transition's time grows by 1 / peak per unit of speed). The transition to the
-        end is measured run backwards (from the end velocity to vp, amax and dmax swapped:
-        the same time and distance), so that its peak is the one next to the cruise.
+        and a transition's time grows by 1 / peak per unit of speed). The transition to a
+        resting end is measured run backwards (from the end velocity to vp, amax and dmax
+        swapped: the same time and distance), so that its peak is the one next to the
+        cruise; to a moving end it is built (``shapes.to_moving_in``).
         """
         d1, t1, peak1 = transition_extent(self.v, self.a, vp, 1.0, 1.0, self.dmax)
         if self.a_end == 0.0:
             d2, t2, peak2 = transition_extent(self.v_end, 0.0, vp, 1.0, self.dmax, 1.0)
-        else:  # backwards in time a is the same, v and jerk turn: mirrored, (v_end, -a_end)
-            low = min(1.0, self.dmax)  # the one limit of a transition to a moving end
-            d2, t2, peak2 = transition_extent(self.v_end, -self.a_end, vp, 1.0, low, low)
+        else:  # the transition to the moving end itself: its first piece rises to its peak
+            end = self.to_end(vp, 0.0)
+            d2, t2, peak2 = integrate(end, 0.0, vp, 0.0)[0], duration(end), end[0][0]
         cruise = (self.d - d1 - d2) / vp
         return t1 + t2 + cruise, -(0.5 * (peak1 + peak2) + cruise) / abs(vp)
 
@@ -202,8 +203,8 @@ class MoveSolver:
         acceleration another one may land a move sooner)."""
         if shape == 0.0:
             return self.to_end(v, a)
-        return to_moving(v, a, self.v_end, self.a_end, 1.0, min(1.0, self.dmax),
-                         math.copysign(1.0, shape), abs(shape) == 2.0)  # fmt: skip
+        return to_moving_in(v, a, self.v_end, self.a_end, 1.0, 1.0, self.dmax,
+                            math.copysign(1.0, shape), abs(shape) == 2.0)  # fmt: skip
 
     def pushed(self, push: Pieces, tau: float, shape: float = 0.0) -> Pieces:
         """Pushing for ``tau`` then the transition to the end (of ``shape``, which the
