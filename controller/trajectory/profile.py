@@ -145,8 +145,10 @@ class Trajectory:
             v_end = v + d * (a + 0.5 * j * d)
             j_top = max(j_top, abs(j))
             v_top = max(max(v_top, abs(v)), abs(v_end))
+            apex = v  # the speed where a passes 0 inside the piece (else its start)
             if j != 0.0 and 0.0 < -a / j < d:
-                v_top = max(v_top, abs(v - a * a / (2.0 * j)))
+                apex = v - a * a / (2.0 * j)
+                v_top = max(v_top, abs(apex))
             # A speed within the rounding of the speeds so far is 0: a hold that brakes to
             # v = 0 leaves dust, which the next piece would cross at once.
             dust = _SPEED_DUST * v_top
@@ -161,6 +163,8 @@ class Trajectory:
                 up_top = max(up_top, abs(a_end))
             else:
                 down_top = max(down_top, abs(a_end))
+            if v0 * v1 > 0.0 and apex * v0 > 0.0:
+                continue  # v keeps its sign: no crossing (most pieces; spares the roots)
             for t in quadratic_roots(0.5 * j, a, v0 - (v_end - v1)):  # (dust ends: at 0, d)
                 if 1e-9 * d < t < (1.0 - 1e-9) * d:
                     both = abs(a + j * t)
