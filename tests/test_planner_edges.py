@@ -106,3 +106,42 @@ def test_a_move_of_a_few_ulps_of_its_position_is_a_move_not_a_step(position, ulp
     theirs = Oracle().move([(position, 0.0, 0.0)], [target], [lim])
     assert traj.duration == pytest.approx(theirs, rel=1e-12) and traj.duration > 0.0
     assert traj.at(traj.duration)[0] == target
+
+
+def test_asymmetric_limits_arriving_accelerating_are_as_quick_as_ruckig() -> None:
+    """dmax != amax with a target acceleration: the transition to the moving end ran under
+    the lower of the two all the way (1,710 of 10,900 campaign cases slower, up to 2.3x);
+    now amax where it speeds the axis up, dmax where it slows it down. Moves that keep
+    their direction, as Ruckig's per-sign limits mean the same thing only then."""
+    rng = np.random.default_rng(41)
+    oracle = Oracle()
+    compared = 0
+    while compared < 150:
+        amax = 10.0 ** rng.uniform(-2, 2)
+        jmax = amax / 10.0 ** rng.uniform(-2, 2)
+        vmax = 10.0 ** rng.uniform(-1, 3) * amax * amax / jmax
+        lim = Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=amax * 10.0 ** rng.uniform(-1, 1))
+        low = min(lim.amax, lim.decel)
+        start = State(0.0, rng.uniform(0.0, 0.9) * vmax, rng.uniform(-0.5, 0.5) * low)
+        v_end, a_end = rng.uniform(0.0, 0.9) * vmax, rng.uniform(-0.9, 0.9) * low
+        target = (vmax * vmax / low + amax**3 / jmax**2) * 10.0 ** rng.uniform(-1, 1)
+        try:
+            traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end)
+        except PlanningError:  # a target state only reachable through a speed above vmax
+            continue
+        _, v, _, _ = traj.sample(np.linspace(0.0, traj.duration, 301))
+        if np.any(v < -1e-12 * vmax):
+            continue  # it reversed: per-sign limits differ from ours there
+        check_profile(traj, lim)
+        theirs = oracle.move([(0.0, start.v, start.a)], [target], [lim], [True],
+                             target_velocities=[v_end], target_accelerations=[a_end])  # fmt: skip
+        p_end, v_out, a_out = oracle.end_states()[0]
+        if (
+            math.isnan(theirs)
+            or abs(p_end - target) > 1e-9 * target
+            or abs(v_out - v_end) > 1e-9 * vmax
+            or abs(a_out - a_end) > 1e-9 * amax
+        ):
+            continue  # Ruckig found none, or its own ends off the target state
+        compared += 1
+        assert traj.duration <= theirs * (1 + 1e-6), (start, target, lim, v_end, a_end)
