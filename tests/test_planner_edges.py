@@ -145,3 +145,23 @@ def test_asymmetric_limits_arriving_accelerating_are_as_quick_as_ruckig() -> Non
             continue  # Ruckig found none, or its own ends off the target state
         compared += 1
         assert traj.duration <= theirs * (1 + 1e-6), (start, target, lim, v_end, a_end)
+
+
+@pytest.mark.parametrize("wanted", [0.1, 0.105, 0.11])
+def test_a_window_of_minimum_durations_arriving_accelerating_plans(wanted: float) -> None:
+    """0.105 s was refused (0.1 and 0.11 planned): no cruise and no lowered limit takes
+    it; two transitions joined just off a = 0 do (Ruckig: exactly 0.105 s)."""
+    start = State(0.0, 0.4901783581494227, 0.0)
+    lim = Limits(vmax=0.5126491770652879, amax=552.9378648732048, jmax=817.3295462377248)
+    target, v_end, a_end = -0.0025368687815449527, -0.009560120975647728, 22.007197865884766
+    traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end,
+                     minimum_duration=wanted)  # fmt: skip
+    assert traj.duration == pytest.approx(wanted, rel=1e-9)
+    check_profile(traj, lim)
+    last = traj.segments[-1]
+    t = last.duration
+    assert last.p + t * (last.v + t * (last.a / 2 + t * last.jerk / 6)) == pytest.approx(
+        target, abs=1e-12
+    )
+    assert last.v + t * (last.a + t * last.jerk / 2) == pytest.approx(v_end, abs=1e-12)
+    assert last.a + t * last.jerk == pytest.approx(a_end, abs=1e-9)

@@ -18,7 +18,9 @@ from controller.trajectory.profile import Trajectory
 from controller.trajectory.shapes import (
     Pieces,
     duration,
+    integrate,
     stop_velocity,
+    to_moving_in,
     transition,
 )
 from controller.trajectory.solver import (
@@ -28,6 +30,7 @@ from controller.trajectory.solver import (
     Normalized,
     bisect_edge,
     normalized,
+    peak_speed,
     solve_bracketed,
     solver_for,
 )
@@ -220,7 +223,9 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
             slowed = _slowed(start, target, limits, total_s, v_end, a_end)
             if slowed is not None:
                 return slowed
-            best = _next_feasible(solver, want)
+            best = _joined(solver, want) if a_end != 0.0 else None
+            if best is None:
+                best = _next_feasible(solver, want)
             if best is None:
                 raise PlanningError(f"no move takes {total_s:.6g} s or longer and arrives at "
                                     f"{v_end:g}/s, {a_end:g}/s^2")  # fmt: skip
@@ -229,6 +234,79 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
             best.append((want - duration(best), 0.0))
     return bounded(Trajectory(origin, n.to_user(best), end_p=target, end_v=v_end, a_scale=n.a,
                                end_a=a_end, holds=n.holds), limits, start)  # fmt: skip
+
+
+# The junction accelerations ``_joined`` scans: each sign, from the limit down over twelve
+# decades toward 0, four to a decade.
+_JUNCTIONS = 49
+
+
+def _joined(solver: MoveSolver, want: float) -> Pieces | None:
+    """Two least-time transitions, to a junction state (vm, am) and on to the end state,
+    that take exactly ``want`` (normalized, brake included), or None. Arriving
+    accelerating, durations between two cruise forms of no cruise at all can be blocked for
+    the cruise (its junction is at a = 0) and for lowered limits, yet taken by a junction
+    just off a = 0 (Ruckig's four-piece profiles; in am the family folds there, in vm it
+    does not). For each scanned vm, the am where the distance lands; where the time passes
+    ``want`` between two scanned vm on one branch, vm is bisected."""
+    after = want - duration(solver.brake)
+    low = min(1.0, solver.dmax)
+    bound = max(solver.vmax, abs(solver.v)) * (1.0 + 1e-12)
+    ams = sorted(s * low * 10.0 ** (-k / 4.0) for s in (1.0, -1.0) for k in range(_JUNCTIONS))
+
+    def join(vm: float, am: float) -> Pieces:
+        head = to_moving_in(solver.v, solver.a, vm, am, 1.0, 1.0, solver.dmax)
+        tail = to_moving_in(vm, am, solver.v_end, solver.a_end, 1.0, 1.0, solver.dmax)
+        assert head is not None and tail is not None  # the least-time shapes always reach
+        return head + tail
+
+    def miss(vm: float, am: float) -> float:
+        return integrate(join(vm, am), 0.0, solver.v, solver.a)[0] - solver.d
+
+    def landings(vm: float) -> list[tuple[float, float]]:
+        """(am, time) of each junction acceleration at speed ``vm`` that lands, within vmax."""
+        out = []
+        f_prev = miss(vm, ams[0])
+        for lo, hi in itertools.pairwise(ams):
+            f_hi = miss(vm, hi)
+            if (f_prev < 0.0) != (f_hi < 0.0):
+                am = bisect_edge(lambda x, s=f_prev < 0.0: (miss(vm, x) < 0.0) == s, lo, hi)
+                pieces = join(vm, am)
+                if peak_speed(pieces, solver.v, solver.a) <= bound:
+                    out.append((am, duration(pieces)))
+            f_prev = f_hi
+        return out
+
+    def nearest(found: list[tuple[float, float]], am: float) -> tuple[float, float] | None:
+        return min(found, key=lambda x: abs(x[0] - am)) if found else None
+
+    speeds = [solver.vmax * (2.0 * k / LANDING_SCAN - 1.0) for k in range(LANDING_SCAN + 1)]
+    before = landings(speeds[0])
+    for vm_lo, vm_hi in itertools.pairwise(speeds):
+        now = landings(vm_hi)
+        for am_lo, t_lo in before:
+            match = nearest(now, am_lo)
+            if match is None or (t_lo < after) == (match[1] < after):
+                continue
+            lo, hi, am = vm_lo, vm_hi, am_lo
+            for _ in range(ROOT_ITERATIONS):
+                mid = 0.5 * (lo + hi)
+                at = nearest(landings(mid), am)
+                if at is None or mid in (lo, hi):
+                    break
+                am = at[0]
+                if abs(at[1] - after) <= 1e-12 * want:
+                    lo = hi = mid
+                    break
+                if (at[1] < after) == (t_lo < after):
+                    lo = mid
+                else:
+                    hi = mid
+            pieces = join(0.5 * (lo + hi), am)
+            if abs(duration(pieces) - after) <= 1e-9 * want:
+                return [*solver.brake, *pieces]
+        before = now
+    return None
 
 
 def _by_cruise(solver: MoveSolver, want: float) -> Pieces | None:

@@ -135,7 +135,7 @@ class MoveSolver:
         miss = integrate(pieces, 0.0, v0, a0)[0] - d
         if abs(miss) > _END_TOL * max(abs(d), self.p_scale):
             return False
-        return _peak_speed(pieces, v0, a0) <= max(self.vmax, abs(v0)) * (1.0 + 1e-12)
+        return peak_speed(pieces, v0, a0) <= max(self.vmax, abs(v0)) * (1.0 + 1e-12)
 
     def _brake(self, v: float, a: float) -> Pieces:
         """Full-jerk pieces that bring a state outside the limits back inside."""
@@ -422,7 +422,7 @@ class MoveSolver:
                 ran = abs(integrate(_truncate(push, tau), 0.0, self.v, self.a)[0])
                 if abs(f(tau)) <= _END_TOL * max(10.0 * scale, ran, 1e-300):
                     pieces = self.pushed(push, tau, shape)
-                    if _peak_speed(pieces, self.v, self.a) > speed_bound:
+                    if peak_speed(pieces, self.v, self.a) > speed_bound:
                         continue  # lands, but passes vmax on the way
                     landings.append(pieces)
                     if self.a_end == 0.0:
@@ -445,7 +445,7 @@ def _around(ts: list[float], breaks: list[float]) -> list[float]:
     return sorted({*merged, *extra})
 
 
-def _peak_speed(pieces: Pieces, v: float, a: float) -> float:
+def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     """The highest |v| along ``pieces`` from (v, a): at their ends, or where a piece's
     acceleration passes 0."""
     top = abs(v)
