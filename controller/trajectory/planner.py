@@ -270,7 +270,12 @@ def _joined(solver: MoveSolver, want: float) -> Pieces | None:
         for lo, hi in itertools.pairwise(ams):
             f_hi = miss(vm, hi)
             if (f_prev < 0.0) != (f_hi < 0.0):
-                am = bisect_edge(lambda x, s=f_prev < 0.0: (miss(vm, x) < 0.0) == s, lo, hi)
+                short = f_prev < 0.0
+
+                def same_side(x: float, vm: float = vm, short: bool = short) -> bool:
+                    return (miss(vm, x) < 0.0) == short
+
+                am = bisect_edge(same_side, lo, hi)
                 pieces = join(vm, am)
                 if peak_speed(pieces, solver.v, solver.a) <= bound:
                     out.append((am, duration(pieces)))
