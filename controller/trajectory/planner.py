@@ -24,6 +24,7 @@ from controller.trajectory.shapes import (
     transition,
 )
 from controller.trajectory.solver import (
+    END_TOL,
     LANDING_SCAN,
     ROOT_ITERATIONS,
     MoveSolver,
@@ -252,6 +253,7 @@ def _joined(solver: MoveSolver, want: float) -> Pieces | None:
     after = want - duration(solver.brake)
     low = min(1.0, solver.dmax)
     bound = max(solver.vmax, abs(solver.v)) * (1.0 + 1e-12)
+    tol = END_TOL * max(abs(solver.d), solver.p_scale)  # the end's, as every landing's
     ams = sorted(s * low * 10.0 ** (-k / 4.0) for s in (1.0, -1.0) for k in range(_JUNCTIONS))
 
     def join(vm: float, am: float) -> Pieces:
@@ -277,7 +279,8 @@ def _joined(solver: MoveSolver, want: float) -> Pieces | None:
 
                 am = bisect_edge(same_side, lo, hi)
                 pieces = join(vm, am)
-                if peak_speed(pieces, solver.v, solver.a) <= bound:
+                # (a sign change can be a jump of the least-time shape, not a landing)
+                if abs(miss(vm, am)) <= tol and peak_speed(pieces, solver.v, solver.a) <= bound:
                     out.append((am, duration(pieces)))
             f_prev = f_hi
         return out
@@ -307,8 +310,9 @@ def _joined(solver: MoveSolver, want: float) -> Pieces | None:
                     lo = mid
                 else:
                     hi = mid
-            pieces = join(0.5 * (lo + hi), am)
-            if abs(duration(pieces) - after) <= 1e-9 * want:
+            vm = 0.5 * (lo + hi)
+            pieces = join(vm, am)
+            if abs(duration(pieces) - after) <= 1e-9 * want and abs(miss(vm, am)) <= tol:
                 return [*solver.brake, *pieces]
         before = now
     return None

@@ -46,7 +46,7 @@ from controller.trajectory.types import Limits, PlanningError, State, planned_jm
 # Segments shorter than this (normalized time) are rounding noise, not motion.
 _MIN_PIECE = 1e-13
 # The end is exact to this, relative to the positions (see _illinois).
-_END_TOL = 1e-10
+END_TOL = 1e-10
 _FLAT_MISS = 1e-6  # of the move: a plain transition missing by less is the move (direction)
 POSITION_ULPS = 64  # or by less than this many units in the last place of the positions
 ROOT_ITERATIONS = 200
@@ -133,7 +133,7 @@ class MoveSolver:
         (to the end's tolerance) without passing vmax."""
         pieces = transition(v0, a0, self.v_end, 1.0, 1.0, self.dmax, self.a_end)
         miss = integrate(pieces, 0.0, v0, a0)[0] - d
-        if abs(miss) > _END_TOL * max(abs(d), self.p_scale):
+        if abs(miss) > END_TOL * max(abs(d), self.p_scale):
             return False
         return peak_speed(pieces, v0, a0) <= max(self.vmax, abs(v0)) * (1.0 + 1e-12)
 
@@ -244,7 +244,7 @@ class MoveSolver:
         # What the positions can say; a plain transition that does not move at all (at
         # rest) carries no rounding: the move is the target's distance, however small.
         rounding = POSITION_ULPS * 2.0**-52 * self.p_scale if stop_d != 0.0 else 0.0
-        if abs(error) <= min(_END_TOL * max(size, self.p_scale),
+        if abs(error) <= min(END_TOL * max(size, self.p_scale),
                              max(_FLAT_MISS * size, rounding)):  # fmt: skip
             return 0.0
         return 1.0 if error < 0.0 else -1.0
@@ -409,7 +409,7 @@ class MoveSolver:
         speed_bound *= 1.0 + 1e-12
         # A sample on the target within rounding lands too, crossing or not: at the critical
         # distance the longest push lands exactly (and the cruise at vmax is 0 long).
-        touch = _END_TOL * scale
+        touch = END_TOL * scale
         for (lo, f_lo), (hi, f_hi) in itertools.pairwise(_with_edges(f, samples)):
             if math.isnan(f_lo) or math.isnan(f_hi):
                 continue
@@ -418,9 +418,9 @@ class MoveSolver:
                 # runs far out and back lands to the rounding of how far it ran (searched
                 # to the least of that, so that a tiny move near rest lands too).
                 ran_lo = abs(integrate(_truncate(push, lo), 0.0, self.v, self.a)[0])
-                tau = _illinois(f, lo, hi, scale, _END_TOL * max(10.0 * scale, ran_lo, 1e-300))
+                tau = _illinois(f, lo, hi, scale, END_TOL * max(10.0 * scale, ran_lo, 1e-300))
                 ran = abs(integrate(_truncate(push, tau), 0.0, self.v, self.a)[0])
-                if abs(f(tau)) <= _END_TOL * max(10.0 * scale, ran, 1e-300):
+                if abs(f(tau)) <= END_TOL * max(10.0 * scale, ran, 1e-300):
                     pieces = self.pushed(push, tau, shape)
                     if peak_speed(pieces, self.v, self.a) > speed_bound:
                         continue  # lands, but passes vmax on the way
@@ -495,12 +495,12 @@ def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float,
     The distance can be flat over part of the bracket (pushing along the stop's own first arc
     changes nothing), where regula falsi alone crawls; a bisection step follows any step that
     failed to halve the bracket. The tolerance follows the scale of the problem, but never
-    exceeds _END_TOL of the positions ``p_scale``: with vmax high against amax**2/jmax f(hi)
+    exceeds END_TOL of the positions ``p_scale``: with vmax high against amax**2/jmax f(hi)
     is huge, and a tolerance taken from it alone ended short moves short (nor
     ``tol_at_most``, the caller's).
     """
     f_lo, f_hi = f(lo), f(hi)
-    tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), _END_TOL * max(p_scale, abs(f_lo)), tol_at_most)
+    tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), END_TOL * max(p_scale, abs(f_lo)), tol_at_most)
     if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
         return lo if abs(f_lo) <= abs(f_hi) else hi
     side = 0
