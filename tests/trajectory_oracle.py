@@ -26,7 +26,7 @@ class Oracle:
     def _limits(self, limits: list[Limits], forward: list[bool]) -> None:
         # Ruckig limits acceleration per sign; a forward move speeds up with a > 0.
         self.inp.max_velocity = [lim.vmax for lim in limits]
-        # A jerk past vmax*jmax/amax^2 = 1e12 is "none" to both planners (types.planned_jmax);
+        # A jerk past vmax*jmax/amax^2 = 1e12 is "none" to both planners (shapes.planned_jmax);
         # Ruckig takes that as inf (its second-order profiles: a finite jerk of 1e19 there
         # crashed its process).
         self.inp.max_jerk = [

@@ -22,6 +22,16 @@ Pieces = list[tuple[float, float]]  # (duration, jerk) per constant-jerk piece
 _EPS = 2.0**-52  # a float's relative rounding
 
 
+# vmax * jmax / amax**2 beyond which a jerk limit is no limit (types.VMAX_RATIO_RANGE).
+JERK_RATIO_MAX = 1e12
+
+
+def planned_jmax(vmax: float, amax: float, jmax: float) -> float:
+    """The jerk the planner plans with: ``jmax``, or lower where vmax*jmax/amax^2 would
+    pass JERK_RATIO_MAX (the jerk phases then last less than a duration can resolve)."""
+    return min(jmax, JERK_RATIO_MAX * amax * (amax / vmax))
+
+
 def stop_velocity(v0: float, a0: float, jmax: float) -> float:
     """The velocity reached when the acceleration a0 is brought to 0 at full jerk."""
     return v0 + a0 * abs(a0) / (2.0 * jmax)

@@ -34,6 +34,7 @@ from controller.trajectory.shapes import (
     duration,
     extent_slope,
     integrate,
+    planned_jmax,
     rest_transition,
     same_speed,
     stop_velocity,
@@ -41,7 +42,7 @@ from controller.trajectory.shapes import (
     transition,
     transition_extent,
 )
-from controller.trajectory.types import Limits, PlanningError, State, planned_jmax
+from controller.trajectory.types import Limits, PlanningError, State
 
 # Segments shorter than this (normalized time) are rounding noise, not motion.
 _MIN_PIECE = 1e-13
@@ -555,7 +556,7 @@ def normalized(start: State, limits: Limits, a_end: float = 0.0) -> Normalized:
 
 def reachable(limits: Limits, start: State, a_end: float = 0.0) -> Limits:
     """``limits`` in numbers the planner can use, planning the same motion: a jmax that
-    would pass vmax*jmax/amax^2 = 1e12 brought down to it (``types.planned_jmax``: the
+    would pass vmax*jmax/amax^2 = 1e12 brought down to it (``shapes.planned_jmax``: the
     jerk phases then last less than a duration can resolve), and an amax or dmax far above
     any acceleration a plan from ``start`` (to a target acceleration ``a_end``) can reach
     ("no limit", say 1e12) brought down to a bound it never passes. A transition's peak

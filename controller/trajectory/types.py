@@ -6,6 +6,8 @@ import math
 from dataclasses import dataclass, field
 from numbers import Real
 
+from controller.trajectory.shapes import JERK_RATIO_MAX, planned_jmax
+
 
 class PlanningError(ValueError):
     """A trajectory cannot be planned from these inputs; the message names the bad value."""
@@ -19,16 +21,10 @@ LIMIT_RANGE = (1e-100, 1e100)  # each limit alone: its cube stays a normal float
 # down to what a plan can reach (solver.reachable), so "no limit" (1e12 and more) works.
 # Above the upper end the jerk phases last under 1e-12 of the time to reach vmax, less than
 # a duration can resolve: the planner plans with jmax brought down to that ratio
-# (``planned_jmax``), the acceleration-limited profile to 1e-12, so jmax may be anything
+# (``shapes.planned_jmax``), the acceleration-limited profile to 1e-12, so jmax may be anything
 # larger, math.inf meaning "no jerk limit".
-VMAX_RATIO_RANGE = (1e-100, 1e12)
+VMAX_RATIO_RANGE = (1e-100, JERK_RATIO_MAX)
 DMAX_RATIO_RANGE = (1e-6, 1e6)  # dmax / amax
-
-
-def planned_jmax(vmax: float, amax: float, jmax: float) -> float:
-    """The jerk the planner plans with: ``jmax``, or lower where vmax*jmax/amax^2 would
-    pass VMAX_RATIO_RANGE's upper end (see there)."""
-    return min(jmax, VMAX_RATIO_RANGE[1] * amax * (amax / vmax))
 
 
 def check_number(name: str, value: object, *, positive: bool = False) -> float:
@@ -84,7 +80,7 @@ class Limits:
                 and lo <= dmax <= hi and lo <= jmax):  # fmt: skip
             vmax = check_number("vmax", vmax, positive=True)
             amax = check_number("amax", amax, positive=True)
-            if jmax != math.inf:  # "no jerk limit" (see planned_jmax)
+            if jmax != math.inf:  # "no jerk limit" (see shapes.planned_jmax)
                 jmax = check_number("jmax", jmax, positive=True)
             dmax = check_number("dmax", dmax, positive=True)
             for name, value in (("vmax", vmax), ("amax", amax), ("jmax", jmax), ("dmax", dmax)):
