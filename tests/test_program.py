@@ -225,7 +225,11 @@ def test_motion_run_in_direct_mode_and_a_bad_program_exits_2(tmp_path: Path) -> 
         ("jmax", "10000.0", "100000.0"),
     ):
         text = text.replace(f"{key} = {slow} ", f"{key} = {fast} ")
-    fast = "vmax = 1000.0\namax = 10000.0\njmax = 100000.0\n"
+    # At 1000 mm/s a cycle the loaded machine misses is 2 mm of travel: a following error of
+    # 1 mm faulted the move (supervision is tested elsewhere; here the program is).
+    text = text.replace("following_error = 1.0 ", "following_error = 20.0\nposition_window = 0.1 ")
+    fast = ("vmax = 1000.0\namax = 10000.0\njmax = 100000.0\n"
+            "following_error = 20.0\nposition_window = 0.1\n")  # fmt: skip
     config.write_text(text.replace("/run/motiond/motiond.sock", str(tmp_path / "none.sock"))
                       + f'\n[[axis]]\nname = "y"\n{fast}[axis.cia402]\nnode_id = 2\n')  # fmt: skip
     env = {**os.environ, "MOTION_STATE_DIR": str(tmp_path)}
