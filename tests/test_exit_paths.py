@@ -498,12 +498,25 @@ def test_ctrl_c_at_any_instant_of_a_direct_request_never_hangs_it() -> None:
         given = client.call("jog", velocity=1.0)
         interrupts = 0
         thread = threading.Thread(target=interrupter)
-        thread.start()
         inside_the_loop = []
+
+        armed = [False]  # inside a request: where Ctrl-C is under test
+
+        def ctrl_c(_signum: int, _frame: object) -> None:
+            """Python's own (KeyboardInterrupt) inside a request, once; between two (a loop's
+            back edge, an except clause) it would unwind into pytest: dropped there."""
+            if armed[0]:
+                armed[0] = False
+                raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGINT, ctrl_c)
+        thread.start()
         try:
             while not done.is_set():
                 try:
+                    armed[0] = True
                     client.call("wait", seq=given["seq"], timeout_s=0.01)
+                    armed[0] = False
                 except KeyboardInterrupt as err:
                     interrupts += 1
                     tb, names = err.__traceback__, []
@@ -514,8 +527,10 @@ def test_ctrl_c_at_any_instant_of_a_direct_request_never_hangs_it() -> None:
                     if names:
                         inside_the_loop.append(names)
         finally:
+            armed[0] = False
             stop.set()
             thread.join()
+            signal.signal(signal.SIGINT, previous)
         assert not inside_the_loop, (f"{len(inside_the_loop)} of {interrupts} interrupts unwound "
                                      f"through the event loop ({inside_the_loop[0]})")  # fmt: skip
 
