@@ -224,7 +224,10 @@ def test_status_matches_the_documented_shape(service: Service) -> None:
         lines = [json.loads(watch.stdout.readline()) for _ in range(5)]  # type: ignore[union-attr]
     finally:
         watch.send_signal(signal.SIGINT)
-        assert watch.wait(timeout=10) == 0
+        # Read what it wrote meanwhile: a full pipe nobody drains would block its exit (it
+        # took more than 10 s once, on a loaded machine; a 4 s stall did not reproduce it).
+        watch.communicate(timeout=10)
+        assert watch.returncode == 0
     cycles = [line["loop"]["cycles"] for line in lines]
     assert cycles == sorted(cycles) and cycles[-1] > cycles[0]  # live, not one snapshot
 
