@@ -16,13 +16,12 @@ import numpy as np
 from controller.trajectory import poly as interpreted_poly  # for arrays, see poly.py
 from controller.trajectory.poly import A_DUST, evaluate
 from controller.trajectory.roots import first_cubic_root, first_quadratic_root, quadratic_roots
+from controller.trajectory.shapes import same_speed
 
 # The polynomial for numpy arrays: the same function, from the module a compiled copy of
 # this one leaves interpreted (setup.py rewrites only dotted imports of the compiled ones).
 _evaluate_arrays: Callable[..., Any] = interpreted_poly.evaluate
 
-# Speeds carry this much rounding, relative to the highest speed before them.
-_SPEED_DUST = 64 * 2.0**-52
 # Positions carry this relative rounding (a few ulp): a turning point within it of a queried
 # position touches it.
 _POSITION_ROUNDING = 4 * 2.0**-52
@@ -151,9 +150,8 @@ class Trajectory:
                 v_top = max(v_top, abs(apex))
             # A speed within the rounding of the speeds so far is 0: a hold that brakes to
             # v = 0 leaves dust, which the next piece would cross at once.
-            dust = _SPEED_DUST * v_top
-            v0 = v if abs(v) > dust else 0.0
-            v1 = v_end if abs(v_end) > dust else 0.0
+            v0 = 0.0 if same_speed(v, 0.0, v_top) else v
+            v1 = 0.0 if same_speed(v_end, 0.0, v_top) else v_end
             # the piece's start: the side it moves off to; its end: the side it arrives from
             if (v0 if v0 != 0.0 else (a if a != 0.0 else j)) * a > 0.0:
                 up_top = max(up_top, abs(a))
