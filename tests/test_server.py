@@ -102,9 +102,9 @@ def test_a_move_outlives_the_connection_that_gave_it(service: Service) -> None:
 def test_stop_and_status_get_through_a_flood_of_idle_connections(service: Service) -> None:
     """The issue's lockout: 256 idle connections made `motion stop` fail 'too many clients'
     for two minutes. Past the limits a connection may still ask for a stop or the status."""
-    idle = [_connect(service) for _ in range(MAX_CLIENTS_PER_UID)]
+    idle = [_served(service) for _ in range(MAX_CLIENTS_PER_UID)]
     try:
-        _until(lambda: _count_refused(service) == 1, 10.0)  # every place of this user taken
+        assert _count_refused(service) == 1  # every place of this user taken
         with service.client() as c:  # past the limit: status and stop only
             assert c.call("status")["axes"][0]["name"] == "x"
         r = service.motion("stop")
@@ -139,6 +139,20 @@ def test_a_subscriber_that_never_reads_is_cut_off(service: Service) -> None:
     deaf.close()
     with service.client() as c:
         assert c.call("status")["axes"][0]["name"] == "x"
+
+
+def _served(svc: Service) -> socket.socket:
+    """A connection the service serves in full, then left idle. An earlier test's connection
+    holds its place until the service has read its end (a few event-loop turns after the
+    client closed it, longer on a loaded machine): until then this one may be one of those
+    past the limit, so it is tried again."""
+    for _ in range(500):
+        s = _connect(svc)
+        if _request(s, {"id": 1, "op": "wait", "timeout_s": 0.001})["ok"]:
+            return s
+        s.close()
+        time.sleep(0.02)
+    raise AssertionError("no connection was served in full for 10 s")
 
 
 def _count_refused(svc: Service) -> int:
