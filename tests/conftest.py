@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import os
 import shutil
+import signal
 import tempfile
 
 import pytest
@@ -21,6 +22,12 @@ os.environ["MOTION_STATE_DIR"] = tempfile.mkdtemp(prefix="motion-state-")
 # The bus locks too (each test's bus has a name of its own): not one file per test left in
 # /run/lock. Both go with the run.
 os.environ["MOTION_LOCK_DIR"] = tempfile.mkdtemp(prefix="motion-locks-")
+# A suite started in the background by a shell without job control inherits SIGINT ignored,
+# and so does every command it starts (Python installs its Ctrl-C handler only where SIGINT
+# is not ignored): `motion status --watch` would then never see the tests' Ctrl-C. The suite
+# takes Ctrl-C back, for itself and its children, as from a terminal.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:
