@@ -20,7 +20,8 @@ def quadratic_roots(c2: float, c1: float, c0: float) -> list[float]:
     q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
     if q == 0.0:
         return [0.0]
-    return sorted((q / c2, c0 / q))
+    r1, r2 = q / c2, c0 / q
+    return [r1, r2] if r1 <= r2 else [r2, r1]
 
 
 def first_quadratic_root(c2: float, c1: float, c0: float, t_max: float) -> float | None:

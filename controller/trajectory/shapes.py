@@ -68,7 +68,7 @@ _SPEED_ULPS = 32.0
 def same_speed(v: float, w: float, scale: float = 0.0) -> bool:
     """Whether ``v`` and ``w`` are one speed to rounding (of themselves, or of the speeds
     ``scale`` the state they came from was computed with)."""
-    return abs(v - w) <= _SPEED_ULPS * _EPS * max(abs(v), abs(w), scale)
+    return abs(v - w) <= _SPEED_ULPS * _EPS * max(max(abs(v), abs(w)), scale)
 
 
 def direct_velocity(v0: float, a0: float, a1: float, jmax: float) -> float:

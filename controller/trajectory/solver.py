@@ -406,7 +406,7 @@ class MoveSolver:
         samples = [(t, f(t)) for t in ts]
         landings = []
         # vmax, or where a start beyond it (braked back inside) is and reaches anyway
-        speed_bound = max(self.vmax, abs(self.v), abs(stop_velocity(self.v, self.a, 1.0)))
+        speed_bound = max(max(self.vmax, abs(self.v)), abs(stop_velocity(self.v, self.a, 1.0)))
         speed_bound *= 1.0 + 1e-12
         # A sample on the target within rounding lands too, crossing or not: at the critical
         # distance the longest push lands exactly (and the cruise at vmax is 0 long).
@@ -419,9 +419,9 @@ class MoveSolver:
                 # runs far out and back lands to the rounding of how far it ran (searched
                 # to the least of that, so that a tiny move near rest lands too).
                 ran_lo = abs(integrate(_truncate(push, lo), 0.0, self.v, self.a)[0])
-                tau = _illinois(f, lo, hi, scale, END_TOL * max(10.0 * scale, ran_lo, 1e-300))
+                tau = _illinois(f, lo, hi, scale, END_TOL * max(max(10.0 * scale, ran_lo), 1e-300))
                 ran = abs(integrate(_truncate(push, tau), 0.0, self.v, self.a)[0])
-                if abs(f(tau)) <= END_TOL * max(10.0 * scale, ran, 1e-300):
+                if abs(f(tau)) <= END_TOL * max(max(10.0 * scale, ran), 1e-300):
                     pieces = self.pushed(push, tau, shape)
                     if peak_speed(pieces, self.v, self.a) > speed_bound:
                         continue  # lands, but passes vmax on the way
@@ -501,7 +501,8 @@ def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float,
     ``tol_at_most``, the caller's).
     """
     f_lo, f_hi = f(lo), f(hi)
-    tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), END_TOL * max(p_scale, abs(f_lo)), tol_at_most)
+    tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), END_TOL * max(p_scale, abs(f_lo)))
+    tol = min(tol, tol_at_most)
     if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
         return lo if abs(f_lo) <= abs(f_hi) else hi
     side = 0

@@ -100,19 +100,38 @@ def line_start(states: list[State], targets: list[float]) -> tuple[float, float]
     if all(s.v == 0.0 and s.a == 0.0 for s in states):
         return 0.0, 0.0
     d = [t - s.p for s, t in zip(states, targets, strict=True)]
-    lead = max(range(len(d)), key=lambda i: abs(d[i]))
+    lead = _longest(d)
     if d[lead] == 0.0:
         return None
     u_v, u_a = states[lead].v / d[lead], states[lead].a / d[lead]
-    v_scale = max(abs(s.v) for s in states)
-    a_scale = max(abs(s.a) for s in states)
+    v_scale = _largest([s.v for s in states])
+    a_scale = _largest([s.a for s in states])
     for s, di, target in zip(states, d, targets, strict=True):
         # d_i carries the rounding of the positions it is the difference of.
-        rounding = POSITION_ULPS * 2.0**-52 * max(abs(s.p), abs(target), abs(di))
+        rounding = POSITION_ULPS * 2.0**-52 * max(max(abs(s.p), abs(target)), abs(di))
         if (abs(s.v - di * u_v) > _ON_LINE * v_scale + rounding * abs(u_v)
                 or abs(s.a - di * u_a) > _ON_LINE * a_scale + rounding * abs(u_a)):  # fmt: skip
             return None
     return u_v, u_a
+
+
+# (Loops, not max() over a generator or with a key: those are the generic, boxed builtins
+# in the compiled copy.)
+def _longest(d: list[float]) -> int:
+    """The index of the largest |d_i| (the first of equals)."""
+    lead = 0
+    for i in range(1, len(d)):
+        if abs(d[i]) > abs(d[lead]):
+            lead = i
+    return lead
+
+
+def _largest(values: list[float]) -> float:
+    """The largest |value| (0 for none)."""
+    top = 0.0
+    for x in values:
+        top = max(top, abs(x))
+    return top
 
 
 def plan_sync(
@@ -231,12 +250,12 @@ def _line_end(states: list[State], ends: list[float], v_ends: list[float],
     if all(v == 0.0 and a == 0.0 for v, a in zip(v_ends, a_ends, strict=True)):
         return 0.0, 0.0
     d = [t - s.p for s, t in zip(states, ends, strict=True)]
-    lead = max(range(len(d)), key=lambda i: abs(d[i]))
+    lead = _longest(d)
     if d[lead] == 0.0:
         return None
     u = (v_ends[lead] / d[lead], a_ends[lead] / d[lead])
-    v_scale = max(abs(v) for v in v_ends)
-    a_scale = max(abs(a) for a in a_ends)
+    v_scale = _largest(v_ends)
+    a_scale = _largest(a_ends)
     for di, v, a in zip(d, v_ends, a_ends, strict=True):
         if abs(v - di * u[0]) > _ON_LINE * v_scale or abs(a - di * u[1]) > _ON_LINE * a_scale:
             return None
