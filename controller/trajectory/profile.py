@@ -6,7 +6,6 @@ position, velocity, acceleration and jerk in user units.
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -37,6 +36,22 @@ class Segment(NamedTuple):
     a: float
 
 
+class _Row:
+    """One piece as ``at`` reads it every cycle: when it starts, the state it starts from,
+    its jerk and duration (one object with its floats unboxed in the compiled copy, where a
+    tuple row took seven allocations)."""
+
+    __slots__ = ("a", "d", "j", "p", "t0", "v")
+
+    def __init__(self, t0: float, p: float, v: float, a: float, j: float, d: float) -> None:
+        self.t0 = t0
+        self.p = p
+        self.v = v
+        self.a = a
+        self.j = j
+        self.d = d
+
+
 class Trajectory:
     """Constant-jerk segments from ``start`` on; after the end it continues at constant velocity.
 
@@ -46,7 +61,7 @@ class Trajectory:
     1.0
     """
 
-    __slots__ = ("_end", "_rows", "_segments", "_t0", "duration")
+    __slots__ = ("_end", "_rows", "_segments", "duration")
 
     def __init__(
         self,
@@ -75,11 +90,9 @@ class Trajectory:
         hold_dust = A_DUST * hold_top  # a ramp from the largest leaves that
         p, v, a = start
         t = 0.0
-        # Flat rows (p, v, a, jerk, duration), not Segment records: at() reads them every
-        # cycle, and building NamedTuples cost more than the rest of a plan (``segments``
-        # builds them on demand); the start times apart, for bisect.
-        t0: list[float] = []
-        rows: list[tuple[float, float, float, float, float]] = []
+        # Rows, not Segment records: building NamedTuples cost more than the rest of a plan
+        # (``segments`` builds them on demand).
+        rows: list[_Row] = []
         for duration, jerk in pieces:
             if duration <= 0.0:
                 continue
@@ -87,8 +100,7 @@ class Trajectory:
                 for level in holds:
                     if abs(abs(a) - level) <= hold_dust:
                         a = math.copysign(level, a)
-            t0.append(t)
-            rows.append((p, v, a, jerk, duration))
+            rows.append(_Row(t, p, v, a, jerk, duration))
             t += duration
             p, v, a = evaluate(p, v, a, jerk, duration)
             if -a_dust <= a <= a_dust:
@@ -99,22 +111,22 @@ class Trajectory:
         if end_v is not None:
             v = end_v
         self._end = (p, v, end_a)
-        self._t0: list[float] = t0
-        self._rows: list[tuple[float, float, float, float, float]] = rows
+        self._rows: list[_Row] = rows
         self._segments: tuple[Segment, ...] | None = None
 
     @property
     def segments(self) -> tuple[Segment, ...]:
         """The constant-jerk pieces, each with the state it starts from."""
         if self._segments is None:
-            self._segments = tuple(Segment(d, j, p, v, a) for p, v, a, j, d in self._rows)
+            self._segments = tuple(Segment(r.d, r.j, r.p, r.v, r.a) for r in self._rows)
         return self._segments
 
     @property
     def start(self) -> tuple[float, float, float]:
         """(p, v, a) at t = 0."""
         if self._rows:
-            return self._rows[0][:3]
+            first = self._rows[0]
+            return (first.p, first.v, first.a)
         return self._end
 
     @property
@@ -126,8 +138,8 @@ class Trajectory:
         """This trajectory and then ``after``, which starts where this one ends: one chain
         (the rows as they are, so neither is integrated again)."""
         chained = Trajectory(self._end, [])
-        chained._t0 = [*self._t0, *(self.duration + t for t in after._t0)]
-        chained._rows = [*self._rows, *after._rows]
+        later = [_Row(self.duration + r.t0, r.p, r.v, r.a, r.j, r.d) for r in after._rows]
+        chained._rows = [*self._rows, *later]
         chained.duration = self.duration + after.duration
         chained._end = after._end
         return chained
@@ -139,7 +151,8 @@ class Trajectory:
         the axis slows; just after, it speeds up), |v| at the ends or where a passes 0. At
         rest the side is the way the axis goes next (or came from)."""
         v_top = up_top = down_top = j_top = 0.0
-        for _p, v, a, j, d in self._rows:  # (two-argument max: mypyc's unboxed one)
+        for row in self._rows:  # (two-argument max: mypyc's unboxed one)
+            v, a, j, d = row.v, row.a, row.j, row.d
             a_end = a + j * d
             v_end = v + d * (a + 0.5 * j * d)
             j_top = max(j_top, abs(j))
@@ -173,7 +186,8 @@ class Trajectory:
         """The lowest and the highest position the profile passes, from its start to its
         end: each piece's ends and its turning points (where the velocity crosses 0)."""
         lo = hi = self._end[0]
-        for p, v, a, j, d in self._rows:
+        for row in self._rows:
+            p, v, a, j, d = row.p, row.v, row.a, row.j, row.d
             lo, hi = min(lo, p), max(hi, p)
             for t in quadratic_roots(0.5 * j, a, v):
                 if 0.0 < t < d:
@@ -189,13 +203,20 @@ class Trajectory:
             dt = t - self.duration if t > self.duration else 0.0
             p, v, a = evaluate(p, v, a, 0.0, dt)
             return (p, v, a, 0.0)
+        rows = self._rows
         if t <= 0.0:
-            p, v, a = self._rows[0][:3]
-            return (p, v, a, 0.0)
-        i = bisect.bisect_right(self._t0, t) - 1
-        p, v, a, j, _ = self._rows[i]
-        p, v, a = evaluate(p, v, a, j, t - self._t0[i])
-        return (p, v, a, j)
+            first = rows[0]
+            return (first.p, first.v, first.a, 0.0)
+        lo, hi = 0, len(rows) - 1  # the last row that starts at or before t
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            if rows[mid].t0 <= t:
+                lo = mid
+            else:
+                hi = mid - 1
+        row = rows[lo]
+        p, v, a = evaluate(row.p, row.v, row.a, row.j, t - row.t0)
+        return (p, v, a, row.j)
 
     def sample(self, ts: np.ndarray) -> np.ndarray:
         """Vectorized ``at``: an array of shape (4, len(ts)) holding p, v, a, j."""
@@ -208,8 +229,9 @@ class Trajectory:
             out[2:] = 0.0
             return out
         # Append the after-the-end state as one more jerk-free "segment" so one formula serves.
-        t0 = np.array([*self._t0, self.duration])
-        p0, v0, a0, j0, _ = np.array([*self._rows, (*self._end, 0.0, 0.0)]).T
+        t0 = np.array([*(r.t0 for r in self._rows), self.duration])
+        p0, v0, a0, j0 = np.array([*((r.p, r.v, r.a, r.j) for r in self._rows),
+                                   (*self._end, 0.0)]).T  # fmt: skip
         idx = np.searchsorted(t0, ts, side="right") - 1
         np.maximum(idx, 0, out=idx)  # before the start: the first segment at dt = 0
         dt = ts - t0[idx]
@@ -230,7 +252,8 @@ class Trajectory:
         if not math.isfinite(p) or not math.isfinite(after):
             return None
         after = max(after, 0.0)
-        for t0, seg in zip(self._t0, self.segments, strict=True):
+        for row, seg in zip(self._rows, self.segments, strict=True):
+            t0 = row.t0
             if t0 + seg.duration < after:
                 continue
             touch = _POSITION_ROUNDING * max(abs(seg.p), abs(p))
@@ -254,7 +277,8 @@ class Trajectory:
         """The first time the profile reaches velocity ``v`` (a quadratic solve), or None."""
         if not math.isfinite(v):
             return None
-        for t0, seg in zip(self._t0, self.segments, strict=True):
+        for row, seg in zip(self._rows, self.segments, strict=True):
+            t0 = row.t0
             t = first_quadratic_root(seg.jerk / 2.0, seg.a, seg.v - v, seg.duration)
             if t is not None:
                 return t0 + t
