@@ -26,6 +26,21 @@ def _times(fn, inputs) -> np.ndarray:
     return out
 
 
+def _paired(ours, theirs, inputs, block: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """Both timed on the same inputs, in alternating blocks of ``block`` calls: this
+    machine's speed drifts by 2x over seconds, which timing all of one and then all of the
+    other would put into the ratio. Each block starts with an untimed call, so each runs
+    warm, as in a loop of its own (one call of each in turn would time both with the
+    other's code in the cache)."""
+    a, b = np.empty(len(inputs)), np.empty(len(inputs))
+    for lo in range(0, len(inputs), block):
+        chunk = inputs[lo : lo + block]
+        for fn, out in ((ours, a), (theirs, b)):
+            fn(chunk[0])
+            out[lo : lo + len(chunk)] = _times(fn, chunk)
+    return a, b
+
+
 def main(n: int = 20_000) -> None:
     rng = np.random.default_rng(0)
     lim = Limits(vmax=1.0, amax=2.0, jmax=10.0)
@@ -40,12 +55,12 @@ def main(n: int = 20_000) -> None:
         inp.target_position = [c[2]]
         otg.calculate(inp, out)
 
-    ours = _times(lambda c: plan_move(State(0.0, c[0], c[1]), c[2], lim), cases)
-    theirs = _times(ruckig_plan, cases)
+    ours, theirs = _paired(lambda c: plan_move(State(0.0, c[0], c[1]), c[2], lim), ruckig_plan,
+                           cases)  # fmt: skip
     traj = plan_move(State(), 3.0, lim)
+    otg.calculate(_rest_to(inp, 3.0), out)  # the same move, for at_time
     ts = list(rng.uniform(0, traj.duration, n))
-    at_ours = _times(traj.at, ts)
-    at_theirs = _times(out.at_time, ts)
+    at_ours, at_theirs = _paired(traj.at, out.at_time, ts)
     grid = np.linspace(0, traj.duration, 10_000)
     sample = _times(lambda _: traj.sample(grid), range(200))
     rows = [("plan_move", ours, theirs), ("at(t)", at_ours, at_theirs)]
@@ -63,6 +78,12 @@ def main(n: int = 20_000) -> None:
         f"| sample(10,000 points) | {np.median(sample):.0f} us | "
         f"{np.percentile(sample, 99):.0f} us | | | | |"
     )
+
+
+def _rest_to(inp: InputParameter, target: float) -> InputParameter:
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+    inp.target_position = [target]
+    return inp
 
 
 def _accelerating_row(rng: np.random.Generator, n: int) -> tuple[str, np.ndarray, np.ndarray]:
@@ -85,7 +106,7 @@ def _accelerating_row(rng: np.random.Generator, n: int) -> tuple[str, np.ndarray
     def ours(c) -> None:
         plan_move(State(0.0, c[0], c[1]), c[2], lim, target_velocity=c[3], target_acceleration=c[4])
 
-    return "plan_move to (p, v, a != 0)", _times(ours, cases), _times(ruckig_plan, cases)
+    return "plan_move to (p, v, a != 0)", *_paired(ours, ruckig_plan, cases)
 
 
 def _sync_rows(rng: np.random.Generator, n: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -115,8 +136,8 @@ def _sync_rows(rng: np.random.Generator, n: int) -> list[tuple[str, np.ndarray, 
             otg.calculate(inp, out)
 
         label = f"plan_sync, 3 axes, {name}" + (" (moving starts)" if moving else " (from rest)")
-        rows.append((label, _times(lambda c, mode=name: plan_sync(c[0], c[1], lim, mode), cases),
-                     _times(ruckig_sync, cases)))  # fmt: skip
+        rows.append((label, *_paired(lambda c, mode=name: plan_sync(c[0], c[1], lim, mode),
+                                     ruckig_sync, cases)))  # fmt: skip
     return rows
 
 

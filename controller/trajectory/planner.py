@@ -149,7 +149,7 @@ def plan_move(start: object, target: object, limits: object, target_velocity: ob
         wanted = check_number("minimum_duration", minimum_duration)
         if wanted < 0.0:
             raise PlanningError(f"minimum_duration {wanted!r} must be >= 0 s")
-    return _plan_move(
+    return plan_checked_move(
         check_state(start),
         check_number("target", target),
         check_limits(limits),
@@ -159,8 +159,9 @@ def plan_move(start: object, target: object, limits: object, target_velocity: ob
     )
 
 
-def _plan_move(start: State, target: float, limits: Limits, v_end: float, a_end: float,
-               wanted: float | None) -> Trajectory:  # fmt: skip
+def plan_checked_move(start: State, target: float, limits: Limits, v_end: float, a_end: float,
+                      wanted: float | None) -> Trajectory:  # fmt: skip
+    """``plan_move`` of inputs its caller has checked (``wanted``: the minimum duration)."""
     _check_target_state(v_end, a_end, limits)
     if target == start.p and start.v == v_end == 0.0 and start.a == a_end == 0.0:
         traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0)
@@ -349,7 +350,7 @@ def _slowed(start: State, target: float, limits: Limits, total_s: float, v_end: 
 
     def plan(lowering: Callable[[Limits, float], Limits], k: float) -> Trajectory | None:
         try:
-            return _plan_move(start, target, lowering(limits, k), v_end, a_end, None)
+            return plan_checked_move(start, target, lowering(limits, k), v_end, a_end, None)
         except PlanningError:  # lowered too far: a limit set or a plan out of range
             return None
 

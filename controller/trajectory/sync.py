@@ -8,12 +8,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+# (inputs checked once, here: plan_checked_move plans without checking them again)
 from controller.trajectory.planner import (
     bounded,
     check_limits,
     check_state,
     move_pieces,
-    plan_move,
+    plan_checked_move,
     stretched,
 )
 from controller.trajectory.profile import Trajectory
@@ -184,7 +185,8 @@ def plan_sync(
     together = [i for i in range(n) if modes[i] != "none"]
     for i in range(n):
         if modes[i] == "none":
-            result[i] = plan_move(states[i], ends[i], per_axis[i], v_ends[i], a_ends[i])
+            result[i] = plan_checked_move(states[i], ends[i], per_axis[i], v_ends[i],
+                                          a_ends[i], None)  # fmt: skip
     if together:
         phase = all(modes[i] == "phase" for i in together)
         planned = _synchronized([states[i] for i in together], [ends[i] for i in together],
@@ -231,7 +233,7 @@ def _synchronized(states: list[State], ends: list[float], per_axis: list[Limits]
         ):
             return _phase_sync(states, ends, per_axis, u_limits, start, wanted, end)
     arrivals = list(zip(states, ends, per_axis, v_ends, a_ends, strict=True))
-    fastest = [plan_move(s, t, lim, v, a) for s, t, lim, v, a in arrivals]
+    fastest = [plan_checked_move(s, t, lim, v, a, None) for s, t, lim, v, a in arrivals]
     total_s = max(max((t.duration for t in fastest), default=0.0), wanted)
     result = []
     for traj, s, t, lim, v, a in zip(fastest, states, ends, per_axis, v_ends, a_ends,
@@ -271,7 +273,10 @@ def _phase_sync(starts: list[State], targets: list[float], limits: list[Limits],
     rest, or moving along the line: ``u_start``, see ``line_start``)."""
     d = [t - s.p for s, t in zip(starts, targets, strict=True)]
     if u_limits is None:
-        return [plan_move(s, t, lim) for s, t, lim in zip(starts, targets, limits, strict=True)]
+        return [
+            plan_checked_move(s, t, lim, 0.0, 0.0, None)
+            for s, t, lim in zip(starts, targets, limits, strict=True)
+        ]
     u_v, u_a = u_end
     _, pieces = move_pieces(State(0.0, *u_start), 1.0, u_limits, u_v, u_a)
     if wanted > sum(t for t, _ in pieces):  # the line's profile, slower: still one line
