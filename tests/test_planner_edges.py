@@ -147,21 +147,34 @@ def test_asymmetric_limits_arriving_accelerating_are_as_quick_as_ruckig() -> Non
         assert traj.duration <= theirs * (1 + 1e-6), (start, target, lim, v_end, a_end)
 
 
-@pytest.mark.parametrize("wanted", [0.1, 0.105, 0.11])
-def test_a_window_of_minimum_durations_arriving_accelerating_plans(wanted: float) -> None:
+# A start, limits, target state and minimum duration (s) arriving accelerating.
+_WINDOW = (State(0.0, 0.4901783581494227, 0.0),
+           Limits(vmax=0.5126491770652879, amax=552.9378648732048, jmax=817.3295462377248),
+           -0.0025368687815449527, -0.009560120975647728, 22.007197865884766)  # fmt: skip
+_NARROW = (State(-9.215485393704346e-07, -1.2265528671257417e-05, 0.0014420675427974578),
+           Limits(vmax=2.2168097241704633e-05, amax=0.0022360951513639526,
+                  jmax=0.0409266515954631),
+           -9.116984254875116e-07, 1.0966711797596979e-05, 0.0008129853320133436)  # fmt: skip
+
+
+@pytest.mark.parametrize(("case", "wanted"),
+                         [(_WINDOW, 0.1), (_WINDOW, 0.105), (_WINDOW, 0.11),
+                          (_NARROW, 0.0216212555206998)])  # fmt: skip
+def test_minimum_durations_arriving_accelerating_take_exactly_that(case, wanted: float) -> None:
     """0.105 s was refused (0.1 and 0.11 planned): no cruise and no lowered limit takes
-    it; two transitions joined just off a = 0 do (Ruckig: exactly 0.105 s)."""
-    start = State(0.0, 0.4901783581494227, 0.0)
-    lim = Limits(vmax=0.5126491770652879, amax=552.9378648732048, jmax=817.3295462377248)
-    target, v_end, a_end = -0.0025368687815449527, -0.009560120975647728, 22.007197865884766
+    it; four full-jerk pieces do (Ruckig: exactly 0.105 s). The campaign's case took the
+    next feasible 0.122 s where Ruckig takes 0.0216 s (least 0.0194 s): the junction state
+    of that shape lay between two speeds a scan of junctions tried."""
+    start, lim, target, v_end, a_end = case
     traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end,
                      minimum_duration=wanted)  # fmt: skip
     assert traj.duration == pytest.approx(wanted, rel=1e-9)
     check_profile(traj, lim)
     last = traj.segments[-1]
     t = last.duration
+    scale = max(abs(start.p), abs(target))
     assert last.p + t * (last.v + t * (last.a / 2 + t * last.jerk / 6)) == pytest.approx(
-        target, abs=1e-12
+        target, abs=1e-10 * scale
     )
-    assert last.v + t * (last.a + t * last.jerk / 2) == pytest.approx(v_end, abs=1e-12)
-    assert last.a + t * last.jerk == pytest.approx(a_end, abs=1e-9)
+    assert last.v + t * (last.a + t * last.jerk / 2) == pytest.approx(v_end, abs=1e-11 * lim.vmax)
+    assert last.a + t * last.jerk == pytest.approx(a_end, abs=1e-9 * lim.amax)

@@ -9,6 +9,7 @@ it, compiled or not.
 from __future__ import annotations
 
 import itertools
+import math
 import sys
 from collections.abc import Callable
 from dataclasses import replace
@@ -20,7 +21,6 @@ from controller.trajectory.shapes import (
     duration,
     integrate,
     stop_velocity,
-    to_moving_in,
     transition,
 )
 from controller.trajectory.solver import (
@@ -225,7 +225,7 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
             slowed = _slowed(start, target, limits, total_s, v_end, a_end)
             if slowed is not None:
                 return slowed
-            best = _joined(solver, want) if a_end != 0.0 else None
+            best = _four_jerks(solver, want) if a_end != 0.0 else None
             if best is None:
                 best = _next_feasible(solver, want)
             if best is None:
@@ -238,84 +238,89 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
                                end_a=a_end, holds=n.holds), limits, start)  # fmt: skip
 
 
-# The junction accelerations ``_joined`` scans: each sign, from the limit down over twelve
-# decades toward 0, four to a decade.
-_JUNCTIONS = 49
+# The grid over a four-jerk profile's two free lengths (``_four_jerks``), and how many of
+# its best points Newton's method starts from.
+_FOUR_JERK_GRID = 24
+_FOUR_JERK_SEEDS = 4
 
 
-def _joined(solver: MoveSolver, want: float) -> Pieces | None:
-    """Two least-time transitions, to a junction state (vm, am) and on to the end state,
-    that take exactly ``want`` (normalized, brake included), or None. Arriving
-    accelerating, durations between two cruise forms of no cruise at all can be blocked for
-    the cruise (its junction is at a = 0) and for lowered limits, yet taken by a junction
-    just off a = 0 (Ruckig's four-piece profiles; in am the family folds there, in vm it
-    does not). For each scanned vm, the am where the distance lands; where the time passes
-    ``want`` between two scanned vm on one branch, vm is bisected."""
-    after = want - duration(solver.brake)
-    low = min(1.0, solver.dmax)
-    bound = max(solver.vmax, abs(solver.v)) * (1.0 + 1e-12)
-    tol = END_TOL * max(abs(solver.d), solver.p_scale)  # the end's, as every landing's
-    ams = sorted(s * low * 10.0 ** (-k / 4.0) for s in (1.0, -1.0) for k in range(_JUNCTIONS))
+def _four_jerks(solver: MoveSolver, want: float) -> Pieces | None:
+    """Four full-jerk pieces (+s, -s, +s, -s), no hold, that take exactly ``want``
+    (normalized, brake included) and arrive at the end state within the limits, or None.
+    Arriving accelerating, durations between two cruise forms of no cruise at all can be
+    taken neither by a cruise (its junction is at a = 0) nor by lowered limits, yet by
+    this shape (Ruckig's four-piece profile). With the duration T fixed, the end
+    acceleration makes the last two lengths linear in the first two (t3 = (T + e) / 2 -
+    t1, t4 = (T - e) / 2 - t2, e = s (a_end - a)): the end velocity and position are two
+    equations in (t1, t2), solved by Newton's method from the best points of a grid over
+    the lengths that are >= 0 (a window of them can be narrow: a scan of junction states
+    found it too coarsely)."""
+    total = want - duration(solver.brake)
+    v_scale = max(max(solver.vmax, abs(solver.v)), abs(solver.v_end))
+    p_scale = max(abs(solver.d), v_scale * total)
+    tol_p = END_TOL * max(abs(solver.d), solver.p_scale)
+    tol_v = 1e-10 * v_scale
+    a_bound = min(1.0, solver.dmax) * (1.0 + 1e-12)
+    v_bound = max(solver.vmax, abs(solver.v)) * (1.0 + 1e-12)
+    for s in (1.0, -1.0):
+        e = s * (solver.a_end - solver.a)
+        t1_top, t2_top = 0.5 * (total + e), 0.5 * (total - e)
+        if t1_top < 0.0 or t2_top < 0.0:
+            continue
 
-    def join(vm: float, am: float) -> Pieces:
-        head = to_moving_in(solver.v, solver.a, vm, am, 1.0, 1.0, solver.dmax)
-        tail = to_moving_in(vm, am, solver.v_end, solver.a_end, 1.0, 1.0, solver.dmax)
-        assert head is not None and tail is not None  # the least-time shapes always reach
-        return head + tail
+        def pieces(t1: float, t2: float, s: float = s, t1_top: float = t1_top,
+                   t2_top: float = t2_top) -> Pieces:  # fmt: skip
+            return [(t1, s), (t2, -s), (t1_top - t1, s), (t2_top - t2, -s)]
 
-    def miss(vm: float, am: float) -> float:
-        return integrate(join(vm, am), 0.0, solver.v, solver.a)[0] - solver.d
+        def miss(t1: float, t2: float) -> tuple[float, float]:
+            p, v, _ = integrate(pieces(t1, t2), 0.0, solver.v, solver.a)
+            return v - solver.v_end, p - solver.d
 
-    def landings(vm: float) -> list[tuple[float, float]]:
-        """(am, time) of each junction acceleration at speed ``vm`` that lands, within vmax."""
-        out = []
-        f_prev = miss(vm, ams[0])
-        for lo, hi in itertools.pairwise(ams):
-            f_hi = miss(vm, hi)
-            if (f_prev < 0.0) != (f_hi < 0.0):
-                short = f_prev < 0.0
-
-                def same_side(x: float, vm: float = vm, short: bool = short) -> bool:
-                    return (miss(vm, x) < 0.0) == short
-
-                am = bisect_edge(same_side, lo, hi)
-                pieces = join(vm, am)
-                # (a sign change can be a jump of the least-time shape, not a landing)
-                if abs(miss(vm, am)) <= tol and peak_speed(pieces, solver.v, solver.a) <= bound:
-                    out.append((am, duration(pieces)))
-            f_prev = f_hi
-        return out
-
-    def nearest(found: list[tuple[float, float]], am: float) -> tuple[float, float] | None:
-        return min(found, key=lambda x: abs(x[0] - am)) if found else None
-
-    speeds = [solver.vmax * (2.0 * k / LANDING_SCAN - 1.0) for k in range(LANDING_SCAN + 1)]
-    before = landings(speeds[0])
-    for vm_lo, vm_hi in itertools.pairwise(speeds):
-        now = landings(vm_hi)
-        for am_lo, t_lo in before:
-            match = nearest(now, am_lo)
-            if match is None or (t_lo < after) == (match[1] < after):
+        grid = []
+        for i in range(_FOUR_JERK_GRID + 1):
+            for k in range(_FOUR_JERK_GRID + 1):
+                t1, t2 = t1_top * i / _FOUR_JERK_GRID, t2_top * k / _FOUR_JERK_GRID
+                f_v, f_p = miss(t1, t2)
+                grid.append((abs(f_v) / v_scale + abs(f_p) / p_scale, t1, t2))
+        grid.sort()
+        for _, t1, t2 in grid[:_FOUR_JERK_SEEDS]:
+            found = _newton_2d(miss, t1, t2, t1_top, t2_top, tol_v, tol_p)
+            if found is None:
                 continue
-            lo, hi, am = vm_lo, vm_hi, am_lo
-            for _ in range(ROOT_ITERATIONS):
-                mid = 0.5 * (lo + hi)
-                at = nearest(landings(mid), am)
-                if at is None or mid in (lo, hi):
-                    break
-                am = at[0]
-                if abs(at[1] - after) <= 1e-12 * want:
-                    lo = hi = mid
-                    break
-                if (at[1] < after) == (t_lo < after):
-                    lo = mid
-                else:
-                    hi = mid
-            vm = 0.5 * (lo + hi)
-            pieces = join(vm, am)
-            if abs(duration(pieces) - after) <= 1e-9 * want and abs(miss(vm, am)) <= tol:
-                return [*solver.brake, *pieces]
-        before = now
+            out = pieces(*found)
+            a1 = solver.a + s * found[0]
+            a2 = a1 - s * found[1]
+            a3 = a2 + s * (t1_top - found[0])
+            if (max(max(abs(a1), abs(a2)), abs(a3)) <= a_bound
+                    and peak_speed(out, solver.v, solver.a) <= v_bound):  # fmt: skip
+                return [*solver.brake, *out]
+    return None
+
+
+def _newton_2d(miss: Callable[[float, float], tuple[float, float]], x: float, y: float,
+               x_top: float, y_top: float, tol_f: float,
+               tol_g: float) -> tuple[float, float] | None:  # fmt: skip
+    """A root (x, y) in [0, x_top] x [0, y_top] of ``miss`` = (f, g), within (tol_f,
+    tol_g), by Newton's method with a difference Jacobian, kept in the box; or None."""
+    for _ in range(40):
+        f, g = miss(x, y)
+        if abs(f) <= tol_f and abs(g) <= tol_g:
+            return x, y
+        hx = 1e-7 * max(x_top, 1e-300)
+        hy = 1e-7 * max(y_top, 1e-300)
+        xs = x - hx if x + hx > x_top else x + hx
+        ys = y - hy if y + hy > y_top else y + hy
+        f_x, g_x = miss(xs, y)
+        f_y, g_y = miss(x, ys)
+        j11, j21 = (f_x - f) / (xs - x), (g_x - g) / (xs - x)
+        j12, j22 = (f_y - f) / (ys - y), (g_y - g) / (ys - y)
+        det = j11 * j22 - j12 * j21
+        if det == 0.0 or not math.isfinite(det):
+            return None
+        dx = (f * j22 - g * j12) / det
+        dy = (g * j11 - f * j21) / det
+        x = min(max(x - dx, 0.0), x_top)
+        y = min(max(y - dy, 0.0), y_top)
     return None
 
 
