@@ -19,8 +19,9 @@ arriving accelerating, and a minimum duration arriving accelerating. Plans of
 any length are planned (none is refused for its duration). Every trajectory must end at its
 target state as its own segments integrate (1e-9 relative), keep its limits (1e-9, sampled
 densely), and take Ruckig's time to 1e-6 (where Ruckig finds one that ends at the target
-state, and, where ours is slower, keeps the limits; never slower). Reports counts per
-family and the worst cases.
+state, and, where ours is slower, keeps the limits; never slower), or to what the inputs'
+rounding means in time where that is more (``rounding_s``). Reports counts per family and
+the worst cases.
 """
 
 from __future__ import annotations
@@ -214,18 +215,30 @@ def run(args: tuple[int, int, int]) -> dict:
             out["oracle_inexact"] += 1  # Ruckig ends off the target: its time is no oracle
             continue
         rel = traj.duration / expected - 1.0 if expected > 0.0 else traj.duration
-        if rel > 1e-6 and not _oracle_within(oracle, lim):
+        beyond = abs(traj.duration - expected) > max(1e-6 * expected,
+                                                     rounding_s(start, vt, at, lim))  # fmt: skip
+        if beyond and rel > 0.0 and not _oracle_within(oracle, lim):
             out["oracle_inexact"] += 1  # Ruckig's is quicker by passing a limit: no oracle
             continue
-        if rel > 1e-6:
+        if beyond and rel > 0.0:
             out["slower"] += 1
-        elif rel < -1e-6:
+        elif beyond:
             out["faster"] += 1
-        if abs(rel) > 1e-6:
+        if beyond:
             out["worst"].append((rel, repr(start), target, vt, at, repr(lim), wanted))
     slowest = sorted((w for w in out["worst"] if w[0] > 0), key=lambda w: -w[0])[:3]
     out["worst"] = slowest or sorted(out["worst"], key=lambda w: -abs(w[0]))[:3]
     return out
+
+
+def rounding_s(start: State, vt: float, at: float, lim: Limits) -> float:
+    """The time the inputs' last bits stand for: a ramp between two accelerations (or a
+    speed change) each known to an ulp cannot be timed better than their rounding over
+    the jerk (the acceleration). A replan an instant before a moving end is such a ramp,
+    between accelerations 1e-12 of themselves apart: its length is known to 1e-5."""
+    a_top = max(abs(start.a), abs(at))
+    v_top = max(abs(start.v), abs(vt))
+    return 8.0 * sys.float_info.epsilon * (a_top / lim.jmax + v_top / lim.amax)
 
 
 def main() -> None:
