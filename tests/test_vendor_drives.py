@@ -28,7 +28,10 @@ from tests.test_axis import Recorder
 from tests.test_service import ROOT, Service, workdir
 
 _channels = itertools.count()
-PERIOD_MS = 5.0  # canopen's node answers from a thread of its own, not within the cycle
+# canopen's node answers from a thread of its own in this process, not within the cycle: on
+# a loaded machine (the suite runs a test file per core) that thread once stalled for more
+# than three 5 ms cycles, which the controller rightly judged lost feedback.
+PERIOD_MS = 10.0
 PDO_OBJECTS = range(0x1400, 0x1C00)
 
 
