@@ -211,7 +211,8 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
     Lowering the cruise speed lengthens the move continuously. Where no cruise speed gives
     exactly ``total_s`` (a move that is nearly a plain stop), the axis arrives early and rests.
     A move that must arrive moving cannot rest: it is planned under lowered limits instead
-    (``_slowed``), and where no move takes exactly that long (some lengths are blocked: a
+    (``_slowed``), or arriving accelerating as four full-jerk pieces (``_four_jerks``), and
+    where no move takes exactly that long (some lengths are blocked: a
     move arriving moving that is slower than its least time must go another way, out and
     back, which takes far longer), it takes the least time above ``total_s`` that one can
     (``_next_feasible``), as Ruckig does.
