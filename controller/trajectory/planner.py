@@ -16,7 +16,6 @@ from dataclasses import replace
 from typing import NamedTuple
 
 from controller.trajectory.profile import Trajectory
-from controller.trajectory.roots import quadratic_roots
 from controller.trajectory.shapes import (
     Pieces,
     duration,
@@ -444,31 +443,9 @@ def _cruise_speed(solver: MoveSolver, sign: float, want: float) -> float | None:
     need not (a slower cruise can mean shorter transitions), nor can every speed cruise: then
     a scan of the speeds, for a pair that both cruise and take more and less than ``want``."""
 
-    last = [math.nan, 0.0, 0.0]  # the last speed asked, its miss and slope
-    cruised = sign * solver.d  # the cruise's time is (cruised - transitions) / speed
-
     def miss(speed: float) -> tuple[float, float]:
-        """The time missed at ``speed``, and the slope that makes a Newton step land where
-        a model of the time, k u + c + cruised / u through this point with its slope, takes
-        ``want``, where that goes farther than the tangent the same way: the time is convex
-        in u, so the tangent undershoots, and the model is exact in the cruise's 1 / u and
-        nearly so in transitions that reach amax (linear in u)."""
-        if speed == last[0]:  # (the halving's last low end is where the solve starts)
-            return last[1], last[2]
         took, slope = solver.cruise_time(sign * speed)
-        f, step_slope = took - want, slope
-        k = slope + cruised / (speed * speed)
-        c = took - k * speed - cruised / speed
-        best = math.inf
-        for u in quadratic_roots(k, c - want, cruised):
-            if u > 0.0 and abs(u - speed) < abs(best - speed):
-                best = u
-        newton = -f / slope if slope != 0.0 and math.isfinite(slope) else 0.0
-        model = best - speed
-        if math.isfinite(best) and model * newton > 0.0 and abs(model) > abs(newton):
-            step_slope = -f / model  # (the farther of the two: the tangent undershoots)
-        last[0], last[1], last[2] = speed, f, step_slope
-        return f, step_slope
+        return took - want, slope
 
     def fits(speed: float) -> bool:
         return solver.cruise_length(sign * speed) >= 0.0
