@@ -21,3 +21,11 @@ def evaluate(p: float, v: float, a: float, j: float, t: float) -> tuple[float, f
         v + t * (a + t * j / 2.0),
         a + t * j,
     )
+
+
+def apex_speed(v: float, a: float, j: float, d: float) -> float:
+    """The speed where a piece from (v, a) at jerk ``j``, ``d`` long, brings a to 0 inside
+    it, else its start speed ``v``: along a piece |v| peaks at its ends or there."""
+    if j != 0.0 and 0.0 < -a / j < d:
+        return v - 0.5 * a * a / j
+    return v

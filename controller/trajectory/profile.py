@@ -13,7 +13,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from controller.trajectory import poly as interpreted_poly  # for arrays, see poly.py
-from controller.trajectory.poly import A_DUST, evaluate
+from controller.trajectory.poly import A_DUST, apex_speed, evaluate
 from controller.trajectory.roots import first_cubic_root, first_quadratic_root, quadratic_roots
 from controller.trajectory.shapes import same_speed
 
@@ -157,10 +157,8 @@ class Trajectory:
             v_end = v + d * (a + 0.5 * j * d)
             j_top = max(j_top, abs(j))
             v_top = max(max(v_top, abs(v)), abs(v_end))
-            apex = v  # the speed where a passes 0 inside the piece (else its start)
-            if j != 0.0 and 0.0 < -a / j < d:
-                apex = v - a * a / (2.0 * j)
-                v_top = max(v_top, abs(apex))
+            apex = apex_speed(v, a, j, d)  # where a passes 0 inside the piece, else v
+            v_top = max(v_top, abs(apex))
             # A speed within the rounding of the speeds so far is 0: a hold that brakes to
             # v = 0 leaves dust, which the next piece would cross at once.
             v0 = 0.0 if same_speed(v, 0.0, v_top) else v

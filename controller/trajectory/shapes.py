@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from controller.trajectory.poly import A_DUST, evaluate
+from controller.trajectory.poly import A_DUST, apex_speed, evaluate
 
 Pieces = list[tuple[float, float]]  # (duration, jerk) per constant-jerk piece
 _EPS = 2.0**-52  # a float's relative rounding
@@ -290,7 +290,7 @@ def _keeps_sign(pieces: Pieces, v: float, a: float) -> bool:
     end and where its acceleration passes 0)."""
     sign = 1.0 if v > 0.0 else -1.0
     for t, j in pieces:
-        if j != 0.0 and 0.0 < -a / j < t and sign * (v - 0.5 * a * a / j) <= 0.0:
+        if sign * apex_speed(v, a, j, t) <= 0.0:
             return False
         _, v, a = evaluate(0.0, v, a, j, t)
         if sign * v <= 0.0:

@@ -26,7 +26,7 @@ import math
 from collections.abc import Callable
 from dataclasses import replace
 
-from controller.trajectory.poly import evaluate
+from controller.trajectory.poly import apex_speed, evaluate
 from controller.trajectory.roots import first_quadratic_root, quadratic_roots
 from controller.trajectory.shapes import (
     Pieces,
@@ -451,8 +451,7 @@ def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     acceleration passes 0."""
     top = abs(v)
     for t, j in pieces:
-        if j != 0.0 and 0.0 < -a / j < t:
-            top = max(top, abs(v - 0.5 * a * a / j))
+        top = max(top, abs(apex_speed(v, a, j, t)))
         _, v, a = evaluate(0.0, v, a, j, t)
         top = max(top, abs(v))
     return top
