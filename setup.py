@@ -19,7 +19,7 @@ from setuptools import setup
 PACKAGE = Path("controller/trajectory")
 # The modules compiled, in dependency order; types.py stays interpreted (its dataclasses
 # check their fields themselves, with the errors the API promises).
-COMPILED = ("poly", "roots", "shapes", "profile", "solver", "planner", "sync")
+COMPILED = ("poly", "roots", "shapes", "ranges", "profile", "solver", "planner", "sync")
 
 
 def _native_extensions() -> list:

@@ -157,9 +157,9 @@ def line_stop(starts: Sequence[State], targets: Sequence[float],
 
 def _along(starts: list[State], targets: list[float], u: Trajectory) -> list[Trajectory]:
     """The normalized profile ``u`` (0 here, 1 at the targets) as each axis's trajectory."""
-    u_v = u.end[1]  # its end velocity pinned (0 at rest: exactly 0, not the pieces' rounding)
-    return [Trajectory((s.p, s.v, s.a), [(seg.duration, seg.jerk * (t - s.p))
-                                         for seg in u.segments], end_v=u_v * (t - s.p))
+    u_p, u_v, u_a = u.end
+    return [u.scaled((s.p, s.v, s.a), t - s.p, (s.p + u_p * (t - s.p), u_v * (t - s.p),
+                                                 u_a * (t - s.p)))
             for s, t in zip(starts, targets, strict=True)]  # fmt: skip
 
 

@@ -13,6 +13,7 @@ from controller.trajectory import (
     Limits,
     PlanningError,
     State,
+    line_limits,
     plan_move,
     plan_sync,
     plan_velocity,
@@ -951,6 +952,22 @@ def test_phase_sync_needs_rest_and_time_sync_is_the_fallback() -> None:
     phase = plan_sync([State(), State()], [3.0, 4.0], lim)
     time_ = plan_sync([State(), State()], [3.0, 4.0], lim, sync="time")
     assert phase[0].duration >= time_[0].duration * (1 - 1e-9)  # the line never saves time
+
+
+def test_phase_sync_whose_line_the_planner_cannot_represent_is_synchronized_in_time() -> None:
+    """Moves 1e101 s long: each axis plans (any length a float can say), but the line's
+    limits (each axis's over its distance) fall below what the planner represents. That was
+    a PlanningError about a vmax the user never gave; the axes now go in time."""
+    lim = Limits(vmax=1e-60, amax=1e-60, jmax=1e-60)
+    starts, targets = [State(), State()], [1e41, 2e41]
+    with pytest.raises(PlanningError, match="straight line's limits"):
+        line_limits(starts, targets, [lim, lim])
+    assert sync_mode(starts, "phase", targets, lim) == "time"
+    trajs = plan_sync(starts, targets, lim, sync="phase")
+    assert trajs[0].duration == pytest.approx(trajs[1].duration, rel=1e-12)
+    assert trajs[1].duration > 1e101
+    for traj, target in zip(trajs, targets, strict=True):
+        assert traj.end == (target, 0.0, 0.0)
 
 
 def test_phase_sync_from_a_start_the_line_cannot_take_keeps_each_axis_in_its_limits() -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 from types import ModuleType
 
 # The modules setup.py compiles (the same list there).
-COMPILED = ("poly", "roots", "shapes", "profile", "solver", "planner", "sync")
+COMPILED = ("poly", "roots", "shapes", "ranges", "profile", "solver", "planner", "sync")
 _HERE = Path(__file__).resolve().parent
 
 

@@ -45,7 +45,7 @@ MAX_DURATION_S = sys.float_info.max
 def check_state(start: object) -> State:
     if isinstance(start, State):
         return start
-    if isinstance(start, tuple | list) and 1 <= len(start) <= 3:
+    if isinstance(start, (tuple, list)) and 1 <= len(start) <= 3:
         return State(*start)
     raise PlanningError(f"start must be a State(p, v, a), got {start!r}")
 
@@ -94,13 +94,6 @@ def _beyond(traj: Trajectory, limits: Limits, start: State) -> str | None:
     if v_top > v_lim:
         return f"velocity {v_top:.6g} beyond vmax {limits.vmax:.6g}"
     return None
-
-
-def move_pieces(start: State, target: float, limits: Limits, v_end: float = 0.0,
-                 a_end: float = 0.0) -> tuple[Normalized, Pieces]:  # fmt: skip
-    """The least-time move's pieces in user units, and the units it was planned in."""
-    n, solver = solver_for(start, target, limits, v_end, a_end)
-    return n, n.to_user(solver.solve())
 
 
 def _check_target_state(v_end: float, a_end: float, limits: Limits) -> None:
@@ -162,17 +155,51 @@ def plan_move(start: object, target: object, limits: object, target_velocity: ob
 def plan_checked_move(start: State, target: float, limits: Limits, v_end: float, a_end: float,
                       wanted: float | None) -> Trajectory:  # fmt: skip
     """``plan_move`` of inputs its caller has checked (``wanted``: the minimum duration)."""
-    _check_target_state(v_end, a_end, limits)
-    if target == start.p and start.v == v_end == 0.0 and start.a == a_end == 0.0:
-        traj = Trajectory((start.p, 0.0, 0.0), [], end_p=target, end_v=0.0)
-    else:
-        n, pieces = move_pieces(start, target, limits, v_end, a_end)
-        traj = bounded(Trajectory((start.p, start.v, start.a), pieces, end_p=target,
-                                   end_v=v_end, a_scale=n.a, end_a=a_end,
-                                   holds=n.holds), limits, start)  # fmt: skip
+    move = LeastMove(start, target, limits, v_end, a_end)
+    traj = move.trajectory()
     if wanted is None or wanted <= traj.duration:
         return traj
-    return stretched(start, target, limits, wanted, v_end, a_end)
+    return move.slowed_to(wanted)
+
+
+class LeastMove:
+    """The least-time move of one axis to a target state (inputs checked by the caller, the
+    target state here), solved once: its ``duration``, then its Trajectory, or the same move
+    slowed to take longer, from that one solve (a synchronized move solves every axis, and
+    builds and checks a Trajectory only of the one it keeps)."""
+
+    __slots__ = ("a_end", "duration", "limits", "n", "pieces", "solver", "start", "target",
+                 "v_end")  # fmt: skip
+
+    def __init__(self, start: State, target: float, limits: Limits, v_end: float,
+                 a_end: float) -> None:  # fmt: skip
+        _check_target_state(v_end, a_end, limits)
+        self.start, self.target, self.limits = start, target, limits
+        self.v_end, self.a_end = v_end, a_end
+        self.n: Normalized | None = None
+        self.solver: MoveSolver | None = None
+        self.pieces: Pieces = []
+        self.duration = 0.0  # s, summed as the Trajectory sums it
+        if target == start.p and start.v == v_end == 0.0 and start.a == a_end == 0.0:
+            return  # already there, at rest
+        self.n, self.solver = solver_for(start, target, limits, v_end, a_end)
+        self.pieces = self.n.to_user(self.solver.solve())
+        for t, _ in self.pieces:
+            self.duration += t
+
+    def trajectory(self) -> Trajectory:
+        """The least-time move, checked (``bounded``)."""
+        s, n = self.start, self.n
+        if n is None:
+            return Trajectory((s.p, 0.0, 0.0), [], end_p=self.target, end_v=0.0)
+        return bounded(Trajectory((s.p, s.v, s.a), self.pieces, end_p=self.target,
+                                  end_v=self.v_end, a_scale=n.a, end_a=self.a_end,
+                                  holds=n.holds), self.limits, s)  # fmt: skip
+
+    def slowed_to(self, total_s: float) -> Trajectory:
+        """The move taking ``total_s`` (>= ``duration``), see ``stretched``."""
+        return stretched(self.start, self.target, self.limits, total_s, self.v_end,
+                         self.a_end, self.n, self.solver)  # fmt: skip
 
 
 def plan_velocity(start: object, velocity: object, limits: object) -> Trajectory:
@@ -205,7 +232,8 @@ def _plan_velocity(start: State, velocity: float, limits: Limits) -> Trajectory:
 
 
 def stretched(start: State, target: float, limits: Limits, total_s: float,
-               v_end: float = 0.0, a_end: float = 0.0) -> Trajectory:  # fmt: skip
+              v_end: float = 0.0, a_end: float = 0.0, n: Normalized | None = None,
+              solver: MoveSolver | None = None) -> Trajectory:  # fmt: skip
     """A move to ``target`` that takes ``total_s`` (>= its least time), by a slower cruise.
 
     Lowering the cruise speed lengthens the move continuously. Where no cruise speed gives
@@ -215,9 +243,11 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
     where no move takes exactly that long (some lengths are blocked: a
     move arriving moving that is slower than its least time must go another way, out and
     back, which takes far longer), it takes the least time above ``total_s`` that one can
-    (``_next_feasible``), as Ruckig does.
+    (``_next_feasible``), as Ruckig does. ``n`` and ``solver``: this move's, if the caller
+    has them (``LeastMove``).
     """
-    n, solver = solver_for(start, target, limits, v_end, a_end)
+    if n is None or solver is None:
+        n, solver = solver_for(start, target, limits, v_end, a_end)
     origin = (start.p, start.v, start.a)
     want = total_s / n.t
     best = _by_cruise(solver, want)

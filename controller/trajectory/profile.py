@@ -144,6 +144,23 @@ class Trajectory:
         chained._end = after._end
         return chained
 
+    def scaled(self, start: tuple[float, float, float], factor: float,
+               end: tuple[float, float, float]) -> Trajectory:  # fmt: skip
+        """This profile (from p = 0) times ``factor`` and shifted to ``start``'s position: one
+        axis of a straight-line move whose normalized profile this is. ``start`` and
+        ``end`` = (p, v, a) pin the first and the final state exactly (they differ from the
+        scaled ones by rounding)."""
+        out = Trajectory(end, [])
+        p0 = start[0]
+        rows = [_Row(r.t0, p0 + factor * r.p, factor * r.v, factor * r.a, factor * r.j, r.d)
+                for r in self._rows]  # fmt: skip
+        if rows:
+            first = rows[0]
+            rows[0] = _Row(0.0, p0, start[1], start[2], first.j, first.d)
+        out._rows = rows
+        out.duration = self.duration
+        return out
+
     def peaks(self) -> tuple[float, float, float, float]:
         """The highest |v|, |a| while speeding up (a v > 0), |a| while slowing down, and
         |jerk| along the profile. a is linear in a piece and v quadratic: |a| peaks at the

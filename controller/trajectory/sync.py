@@ -10,16 +10,15 @@ from collections.abc import Sequence
 
 # (inputs checked once, here: plan_checked_move plans without checking them again)
 from controller.trajectory.planner import (
-    bounded,
+    LeastMove,
     check_limits,
     check_state,
-    move_pieces,
     plan_checked_move,
-    stretched,
 )
 from controller.trajectory.profile import Trajectory
+from controller.trajectory.ranges import limits_problem
 from controller.trajectory.shapes import stop_velocity
-from controller.trajectory.solver import POSITION_ULPS, reachable
+from controller.trajectory.solver import POSITION_ULPS
 from controller.trajectory.types import Limits, PlanningError, State, check_number
 
 SYNC_MODES = ("phase", "time")
@@ -47,39 +46,63 @@ def sync_mode(starts: Sequence[State], sync: object = "phase",
             return "time"
         if limits is not None:
             per_axis = _per_axis(limits, len(states))
-            return "phase" if _phase_limits(line_limits(states, ends, per_axis), start) else "time"
+            return "phase" if _line(states, ends, per_axis, start, (0.0, 0.0))[0] else "time"
         return "phase"
-    return "phase" if all(s.v == 0.0 and s.a == 0.0 for s in states) else "time"
+    return "phase" if _at_rest(states) else "time"
 
 
 def _per_axis(limits: object, n: int) -> list[Limits]:
     per_axis = [limits] * n if isinstance(limits, Limits) else limits
-    if not isinstance(per_axis, list | tuple) or len(per_axis) != n:
+    if not isinstance(per_axis, (list, tuple)) or len(per_axis) != n:
         raise PlanningError(f"{n} axes need one Limits or {n} of them, got {limits!r}")
     return [check_limits(lim) for lim in per_axis]
 
 
 def line_limits(starts: list[State], targets: list[float], limits: list[Limits]) -> Limits | None:
     """The normalized profile's limits: the tightest of the axes' limits divided by their
-    |d_i| (None when no axis moves)."""
+    |d_i| (None when no axis moves). A PlanningError where the planner cannot plan with
+    them (``ranges.limits_problem``: moves far smaller or larger than their limits)."""
     vmax = amax = dmax = jmax = math.inf
-    for s, t, lim in zip(starts, targets, limits, strict=True):
-        if t != s.p:
-            m = abs(t - s.p)
+    if not len(starts) == len(targets) == len(limits):
+        raise PlanningError(f"{len(starts)} starts, {len(targets)} targets and {len(limits)} "
+                            "limits: one of each per axis")  # fmt: skip
+    for i in range(len(starts)):  # (an index, see _longest)
+        t, lim = targets[i], limits[i]
+        p = starts[i].p
+        if t != p:
+            m = abs(t - p)
             vmax, amax = min(vmax, lim.vmax / m), min(amax, lim.amax / m)
             dmax, jmax = min(dmax, lim.decel / m), min(jmax, lim.jmax / m)
     if vmax == math.inf:  # no axis moves
         return None
-    return Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=dmax)
+    problem = limits_problem(vmax, amax, jmax, dmax)
+    if problem is not None:
+        raise PlanningError(f"the straight line's limits: {problem}")
+    return Limits.checked(vmax, amax, jmax, dmax)
 
 
-def _phase_limits(u: Limits | None, u_start: tuple[float, float]) -> bool:
+def _line(states: list[State], ends: list[float], limits: list[Limits],
+          u_start: tuple[float, float],
+          u_end: tuple[float, float]) -> tuple[bool, Limits | None]:  # fmt: skip
+    """Whether the axes can move in phase from the line's start ``u_start`` to its end
+    ``u_end`` (its limits plannable, the start and the end inside them, see
+    ``_phase_limits``), and the line's limits (None: no axis moves)."""
+    try:
+        u = line_limits(states, ends, limits)
+    except PlanningError:
+        return False, None
+    if u is None:
+        return True, None
+    in_phase = (_phase_limits(u, u_start) and abs(u_end[0]) <= u.vmax
+                and abs(u_end[1]) <= min(u.amax, u.decel))  # fmt: skip
+    return in_phase, u
+
+
+def _phase_limits(u: Limits, u_start: tuple[float, float]) -> bool:
     """Whether the line (under ``u``, its ``line_limits``) can start where the axes are: u's
     start inside u's limits. Each axis may be inside its own while u is not (the line
     brakes at the jerk of the tightest axis, which may let another pass its vmax): then
     each axis keeps its own profile (time synchronization), inside its own limits."""
-    if u is None:
-        return True
     u_v, u_a = u_start
     speeding_up = u_v * u_a > 0.0
     a_limit = u.amax if speeding_up else u.decel
@@ -98,16 +121,17 @@ def line_start(states: list[State], targets: list[float]) -> tuple[float, float]
     """The normalized profile's start (u_v, u_a), or None if phase synchronization cannot
     be: at rest (0, 0); moving along the line to the targets, v_i = d_i u_v and
     a_i = d_i u_a with d_i = target_i - p_i (an axis that does not move stands still)."""
-    if all(s.v == 0.0 and s.a == 0.0 for s in states):
+    if _at_rest(states):
         return 0.0, 0.0
-    d = [t - s.p for s, t in zip(states, targets, strict=True)]
+    d = _distances(states, targets)
     lead = _longest(d)
     if d[lead] == 0.0:
         return None
     u_v, u_a = states[lead].v / d[lead], states[lead].a / d[lead]
     v_scale = _largest([s.v for s in states])
     a_scale = _largest([s.a for s in states])
-    for s, di, target in zip(states, d, targets, strict=True):
+    for i in range(len(d)):
+        s, di, target = states[i], d[i], targets[i]
         # d_i carries the rounding of the positions it is the difference of.
         rounding = POSITION_ULPS * 2.0**-52 * max(max(abs(s.p), abs(target)), abs(di))
         if (abs(s.v - di * u_v) > _ON_LINE * v_scale + rounding * abs(u_v)
@@ -116,8 +140,9 @@ def line_start(states: list[State], targets: list[float]) -> tuple[float, float]
     return u_v, u_a
 
 
-# (Loops, not max() over a generator or with a key: those are the generic, boxed builtins
-# in the compiled copy.)
+# (Loops, not max() or all() over a generator or max() with a key, and indices rather than
+# zip(strict=True): those are the generic, boxed builtins in the compiled copy; and
+# isinstance takes a tuple of types, as ``list | tuple`` builds a union object each call.)
 def _longest(d: list[float]) -> int:
     """The index of the largest |d_i| (the first of equals)."""
     lead = 0
@@ -125,6 +150,20 @@ def _longest(d: list[float]) -> int:
         if abs(d[i]) > abs(d[lead]):
             lead = i
     return lead
+
+
+def _distances(states: list[State], targets: list[float]) -> list[float]:
+    """d_i = target_i - p_i, one per axis."""
+    if len(states) != len(targets):
+        raise PlanningError(f"{len(states)} start states but {len(targets)} targets")
+    return [targets[i] - states[i].p for i in range(len(states))]
+
+
+def _at_rest(states: list[State]) -> bool:
+    for s in states:  # noqa: SIM110 (a loop, see above)
+        if s.v != 0.0 or s.a != 0.0:
+            return False
+    return True
 
 
 def _largest(values: list[float]) -> float:
@@ -165,7 +204,7 @@ def plan_sync(
     """
     # Checked here, element by element (typed arguments would let the compiled planner
     # refuse a wrong type with a bare TypeError, or take True for 1.0).
-    if not isinstance(starts, list | tuple) or not isinstance(targets, list | tuple):
+    if not isinstance(starts, (list, tuple)) or not isinstance(targets, (list, tuple)):
         raise PlanningError(f"starts and targets must be lists, got {starts!r} and {targets!r}")
     if len(starts) != len(targets):
         raise PlanningError(f"{len(starts)} start states but {len(targets)} targets")
@@ -181,6 +220,8 @@ def plan_sync(
         wanted = check_number("minimum_duration", minimum_duration)
         if wanted < 0.0:
             raise PlanningError(f"minimum_duration {wanted!r} must be >= 0 s")
+    if isinstance(sync, str):  # one mode for every axis (the common case)
+        return _synchronized(states, ends, per_axis, sync == "phase", wanted, v_ends, a_ends)
     result: list[Trajectory | None] = [None] * n
     together = [i for i in range(n) if modes[i] != "none"]
     for i in range(n):
@@ -201,7 +242,7 @@ def plan_sync(
 def _per_axis_sync(sync: object, n: int) -> list[str]:
     if isinstance(sync, str):
         return [_check_sync(sync)] * n
-    if not isinstance(sync, list | tuple) or len(sync) != n:
+    if not isinstance(sync, (list, tuple)) or len(sync) != n:
         raise PlanningError(f"sync must be one of {', '.join(SYNC_MODES)} or {n} of them "
                             f"(or \"none\"), got {sync!r}")  # fmt: skip
     for mode in sync:
@@ -213,7 +254,7 @@ def _per_axis_sync(sync: object, n: int) -> list[str]:
 def _per_axis_numbers(name: str, values: object, n: int) -> list[float]:
     if values is None:
         return [0.0] * n
-    if not isinstance(values, list | tuple) or len(values) != n:
+    if not isinstance(values, (list, tuple)) or len(values) != n:
         raise PlanningError(f"{name} must be a list of {n} numbers, got {values!r}")
     return [check_number(name, v) for v in values]
 
@@ -226,39 +267,35 @@ def _synchronized(states: list[State], ends: list[float], per_axis: list[Limits]
     start = line_start(states, ends) if phase else None
     end = _line_end(states, ends, v_ends, a_ends) if start is not None else None
     if start is not None and end is not None:
-        u_limits = line_limits(states, ends, per_axis)
-        if _phase_limits(u_limits, start) and (
-            u_limits is None
-            or (abs(end[0]) <= u_limits.vmax and abs(end[1]) <= min(u_limits.amax, u_limits.decel))
-        ):
+        in_phase, u_limits = _line(states, ends, per_axis, start, end)
+        if in_phase:
             return _phase_sync(states, ends, per_axis, u_limits, start, wanted, end)
-    arrivals = list(zip(states, ends, per_axis, v_ends, a_ends, strict=True))
-    fastest = [plan_checked_move(s, t, lim, v, a, None) for s, t, lim, v, a in arrivals]
-    total_s = max(max((t.duration for t in fastest), default=0.0), wanted)
-    result = []
-    for traj, s, t, lim, v, a in zip(fastest, states, ends, per_axis, v_ends, a_ends,
-                                     strict=True):  # fmt: skip
-        if traj.duration >= total_s * (1.0 - 1e-12):
-            result.append(traj)
-        else:
-            result.append(stretched(s, t, lim, total_s, v, a))
-    return result
+    moves = [LeastMove(states[i], ends[i], per_axis[i], v_ends[i], a_ends[i])
+             for i in range(len(states))]  # fmt: skip
+    total_s = wanted
+    for move in moves:
+        total_s = max(total_s, move.duration)
+    # Only the axes that set the time keep their least-time move: the others are slowed to
+    # it from their own solve, and a Trajectory is built and checked once per axis.
+    return [move.trajectory() if move.duration >= total_s * (1.0 - 1e-12)
+            else move.slowed_to(total_s) for move in moves]  # fmt: skip
 
 
 def _line_end(states: list[State], ends: list[float], v_ends: list[float],
               a_ends: list[float]) -> tuple[float, float] | None:  # fmt: skip
     """The normalized profile's end (u_v, u_a) when every axis arrives along the line
     (v_i = d_i u_v, a_i = d_i u_a), else None."""
-    if all(v == 0.0 and a == 0.0 for v, a in zip(v_ends, a_ends, strict=True)):
+    if _largest(v_ends) == 0.0 and _largest(a_ends) == 0.0:
         return 0.0, 0.0
-    d = [t - s.p for s, t in zip(states, ends, strict=True)]
+    d = _distances(states, ends)
     lead = _longest(d)
     if d[lead] == 0.0:
         return None
     u = (v_ends[lead] / d[lead], a_ends[lead] / d[lead])
     v_scale = _largest(v_ends)
     a_scale = _largest(a_ends)
-    for di, v, a in zip(d, v_ends, a_ends, strict=True):
+    for i in range(len(d)):
+        di, v, a = d[i], v_ends[i], a_ends[i]
         if abs(v - di * u[0]) > _ON_LINE * v_scale or abs(a - di * u[1]) > _ON_LINE * a_scale:
             return None
     return u
@@ -271,29 +308,17 @@ def _phase_sync(starts: list[State], targets: list[float], limits: list[Limits],
     tightest of the axes' limits divided by their |d_i| (``u_limits``; speeding up is the
     same for u as for every axis, so amax and dmax map one to one), from u's own start (at
     rest, or moving along the line: ``u_start``, see ``line_start``)."""
-    d = [t - s.p for s, t in zip(starts, targets, strict=True)]
     if u_limits is None:
-        return [
-            plan_checked_move(s, t, lim, 0.0, 0.0, None)
-            for s, t, lim in zip(starts, targets, limits, strict=True)
-        ]
+        return [plan_checked_move(starts[i], targets[i], limits[i], 0.0, 0.0, None)
+                for i in range(len(starts))]  # fmt: skip
     u_v, u_a = u_end
-    _, pieces = move_pieces(State(0.0, *u_start), 1.0, u_limits, u_v, u_a)
-    if wanted > sum(t for t, _ in pieces):  # the line's profile, slower: still one line
-        slow = stretched(State(0.0, *u_start), 1.0, u_limits, wanted, u_v, u_a)
-        pieces = [(seg.duration, seg.jerk) for seg in slow.segments]
-    return [
-        bounded(
-            Trajectory(
-                (s.p, s.v, s.a),
-                [(t, j * di) for t, j in pieces],
-                end_p=target,
-                end_v=di * u_v,
-                a_scale=reachable(lim, s).amax,
-                end_a=di * u_a,
-            ),
-            lim,
-            s,
-        )
-        for s, target, di, lim in zip(starts, targets, d, limits, strict=True)
-    ]
+    line = plan_checked_move(State(0.0, *u_start), 1.0, u_limits, u_v, u_a, wanted)
+    # Each axis's profile is the line's times d_i: its speed, acceleration (on the same side:
+    # v a scales by d_i**2) and jerk are |d_i| times the line's, and its limits at least
+    # |d_i| times the line's limits (their least over the axes). So the line's own check
+    # (``bounded``, in plan_checked_move) is every axis's.
+    out = []
+    for i in range(len(starts)):
+        s, di = starts[i], targets[i] - starts[i].p
+        out.append(line.scaled((s.p, s.v, s.a), di, (targets[i], di * u_v, di * u_a)))
+    return out

@@ -6,25 +6,16 @@ import math
 from dataclasses import dataclass, field
 from numbers import Real
 
-from controller.trajectory.shapes import JERK_RATIO_MAX, planned_jmax
+from controller.trajectory.ranges import (  # noqa: F401 (the ranges, exported here too)
+    DMAX_RATIO_RANGE,
+    LIMIT_RANGE,
+    VMAX_RATIO_RANGE,
+    limits_problem,
+)
 
 
 class PlanningError(ValueError):
     """A trajectory cannot be planned from these inputs; the message names the bad value."""
-
-
-# The limit ratios the planner represents exactly (docs/trajectories.md; the property tests
-# in tests/test_trajectory.py run them to their edges). The planner works in units where
-# amax = jmax = 1; in those units vmax is vmax * jmax / amax**2 and dmax is dmax / amax.
-LIMIT_RANGE = (1e-100, 1e100)  # each limit alone: its cube stays a normal float
-# vmax * jmax / amax**2: below 1 amax is never reached; the planner brings such an amax
-# down to what a plan can reach (solver.reachable), so "no limit" (1e12 and more) works.
-# Above the upper end the jerk phases last under 1e-12 of the time to reach vmax, less than
-# a duration can resolve: the planner plans with jmax brought down to that ratio
-# (``shapes.planned_jmax``), the acceleration-limited profile to 1e-12, so jmax may be anything
-# larger, math.inf meaning "no jerk limit".
-VMAX_RATIO_RANGE = (1e-100, JERK_RATIO_MAX)
-DMAX_RATIO_RANGE = (1e-6, 1e6)  # dmax / amax
 
 
 def check_number(name: str, value: object, *, positive: bool = False) -> float:
@@ -83,42 +74,27 @@ class Limits:
             if jmax != math.inf:  # "no jerk limit" (see shapes.planned_jmax)
                 jmax = check_number("jmax", jmax, positive=True)
             dmax = check_number("dmax", dmax, positive=True)
-            for name, value in (("vmax", vmax), ("amax", amax), ("jmax", jmax), ("dmax", dmax)):
-                if not lo <= value <= (math.inf if name == "jmax" else hi):
-                    raise PlanningError(f"{name} {value!r} is outside {lo:g}..{hi:g} (what the "
-                                        "planner can represent)")  # fmt: skip
             object.__setattr__(self, "vmax", vmax)
             object.__setattr__(self, "amax", amax)
             object.__setattr__(self, "jmax", jmax)
+        problem = limits_problem(vmax, amax, jmax, dmax)
+        if problem is not None:
+            raise PlanningError(problem)
         object.__setattr__(self, "dmax", dmax)
         object.__setattr__(self, "decel", dmax)
-        self._check_as_a_set()
 
-    def _check_as_a_set(self) -> None:
-        """Refuse limits whose ratios the planner cannot represent (PlanningError naming them):
-        each limit may be fine alone and the set still mean a zero-length or endless plan."""
-        vmax, amax, dmax = self.vmax, self.amax, self.decel
-        jmax = planned_jmax(vmax, amax, self.jmax)
-        t_unit = amax / jmax  # the time to reach amax at full jerk
-        p_unit = amax * t_unit * t_unit  # the distance covered meanwhile, roughly
-        if not (math.isfinite(p_unit) and p_unit > 0.0 and t_unit > 0.0):
-            raise PlanningError(
-                f"amax {amax!r} and jmax {jmax!r} are too far apart to plan with "
-                f"(amax/jmax = {t_unit:.3g} s)"
-            )
-        lo, hi = DMAX_RATIO_RANGE
-        if not lo <= dmax / amax <= hi:
-            raise PlanningError(
-                f"dmax {dmax!r} is {dmax / amax:.3g} times amax {amax!r}; the planner "
-                f"takes dmax/amax within {lo:g}..{hi:g}"
-            )
-        lo = VMAX_RATIO_RANGE[0]
-        ratio = (vmax / amax) * (jmax / amax)  # in this order: no overflow on the way
-        if not lo <= ratio:
-            raise PlanningError(
-                f"vmax {vmax!r} is out of proportion to amax {amax!r} and jmax "
-                f"{jmax!r}: vmax*jmax/amax^2 = {ratio:.3g}, the planner takes {lo:g} or more"
-            )
+    @classmethod
+    def checked(cls, vmax: float, amax: float, jmax: float, dmax: float) -> Limits:
+        """Limits of floats that ``ranges.limits_problem`` has passed (the planner's own,
+        derived from checked ones), without checking them again."""
+        out = object.__new__(cls)
+        setattr_ = object.__setattr__  # (frozen: the dataclass's own way in)
+        setattr_(out, "vmax", vmax)
+        setattr_(out, "amax", amax)
+        setattr_(out, "jmax", jmax)
+        setattr_(out, "dmax", dmax)
+        setattr_(out, "decel", dmax)
+        return out
 
 
 @dataclass(frozen=True, slots=True)
