@@ -22,6 +22,7 @@ from controller.errors import CommunicationError, DriveFault, MotionError
 from controller.machine import Machine
 from controller.session import Session
 from controller.trace.analysis import analyse
+from controller.trajectory import State, plan_move
 from sim.runner import SimRunner
 from tests.foreign_drive import CSP, IP, VENDOR_FILES, ForeignDrive
 from tests.test_axis import Recorder
@@ -172,7 +173,9 @@ def test_a_trace_reads_back_in_the_layout_its_bring_up_mapped(bench: Bench, tmp_
     report = analyse(trace, cfg).summary
     assert report["ok"], report["violations"]
     (axis,) = report["axes"]
-    assert axis["setpoints"] > 50 and axis["feedback"] > 50
+    # at least one setpoint and one feedback per cycle of the move (more: enable and settle)
+    cycles = plan_move(State(5.0), 15.0, cfg.axes[0].limits).duration / (PERIOD_MS / 1e3)
+    assert axis["setpoints"] >= cycles and axis["feedback"] >= cycles, (axis, cycles)
     assert axis["last_position"] == pytest.approx(15.0)
     assert axis["following_error"]["command_minus_actual"]["max"] < 1.0
 
