@@ -51,7 +51,7 @@ def test_a_replan_an_instant_before_a_moving_end_is_the_plans_own_last_ramp() ->
     lim = Limits(vmax=36471.52511724333, amax=45.036564870561385, jmax=12.475793640021488)
     target, v_end, a_end = -42559367.18129186, 23662.22249298195, 33.41362376040989
     traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end)
-    assert traj.duration == pytest.approx(2.677541427633809e-09, rel=1e-6)  # Ruckig's
+    assert traj.duration == pytest.approx(2.677541427633809e-09, rel=1e-6, abs=0.0)  # Ruckig's
 
 
 def test_the_last_ramp_of_a_plan_whose_stop_would_pass_vmax_is_not_braked() -> None:
@@ -62,7 +62,7 @@ def test_the_last_ramp_of_a_plan_whose_stop_would_pass_vmax_is_not_braked() -> N
     lim = Limits(vmax=0.00041798131115644484, amax=0.10644498783564696, jmax=17.141631984807606)
     target, v_end, a_end = -0.002375963117757597, -0.00032009581699880444, -0.08226899231308824
     traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end)
-    assert traj.duration == pytest.approx(8.175344501588952e-10, rel=1e-3)
+    assert traj.duration == pytest.approx(8.175344501588952e-10, rel=1e-3, abs=0.0)
 
 
 def test_replans_near_the_end_of_plans_arriving_moving_take_what_is_left() -> None:
@@ -95,6 +95,32 @@ def test_replans_near_the_end_of_plans_arriving_moving_take_what_is_left() -> No
     assert detours == 0
 
 
+@pytest.mark.parametrize(
+    ("start", "target", "v_end", "a_end", "limits", "left_s"),
+    [
+        (State(562.1720021674203, -13.695439341533417, 0.008167834703613076), 562.172002147099,
+         -13.695439341521304, 0.0081678347893719,
+         Limits(vmax=18.392971506858913, amax=0.011458046152779396, jmax=0.057826141457202856),
+         1.4831250853926349e-09),
+        (State(-4.147047645068451e-05, 0.35167126944456184, 1.4418700399966013),
+         -4.147047644863233e-05, 0.3516712694445704, 1.4418700400257596,
+         Limits(vmax=2.142184719253379, amax=103.53207681500086, jmax=4975.570507805831),
+         5.853671718798554e-15),
+    ],
+)  # fmt: skip
+def test_a_landing_in_a_window_that_opens_at_a_break_off_by_its_rounding(
+    start, target, v_end, a_end, limits, left_s
+) -> None:
+    """Replans of the campaign's near-the-end family (1e-9 and 6e-15 s left), where the
+    last ramp's shape reaches the end state only on a window 1e-16 s wide next to a break
+    (where it can appear), the break computed 1e-3 of the window off: a scan that takes
+    the shape's reach as constant between breaks, judged at their middle, missed it and
+    took 4,800 s and 0.05 s."""
+    traj = plan_move(start, target, limits, target_velocity=v_end, target_acceleration=a_end)
+    assert traj.duration == pytest.approx(left_s, rel=2e-3, abs=0.0)
+    _ends_at(traj, target, v_end, a_end)
+
+
 @pytest.mark.parametrize("position", [1.0, 1000.0, -3.7e6])
 @pytest.mark.parametrize("ulps", [1, 10, 63, 127, 1000])
 def test_a_move_of_a_few_ulps_of_its_position_is_a_move_not_a_step(position, ulps) -> None:
@@ -104,7 +130,7 @@ def test_a_move_of_a_few_ulps_of_its_position_is_a_move_not_a_step(position, ulp
     target = position + ulps * math.ulp(position)
     traj = plan_move(State(position), target, lim)
     theirs = Oracle().move([(position, 0.0, 0.0)], [target], [lim])
-    assert traj.duration == pytest.approx(theirs, rel=1e-12) and traj.duration > 0.0
+    assert traj.duration == pytest.approx(theirs, rel=1e-12, abs=0.0) and traj.duration > 0.0
     assert traj.at(traj.duration)[0] == target
 
 

@@ -401,9 +401,10 @@ class MoveSolver:
 
         total = duration(push)
         ts = [total * k / LANDING_SCAN for k in range(LANDING_SCAN + 1)]
-        if shape != 0.0:  # a shape may reach the end state on a window narrower than a step
-            ts = _around(ts, self._shape_breaks(push))
-        samples = [(t, f(t)) for t in ts]
+        if shape != 0.0:  # where the shape reaches the end state: between breaks
+            samples = _where_defined(f, ts, self._shape_breaks(push), total)
+        else:
+            samples = [(t, f(t)) for t in ts]
         landings = []
         # vmax, or where a start beyond it (braked back inside) is and reaches anyway
         speed_bound = max(max(self.vmax, abs(self.v)), abs(stop_velocity(self.v, self.a, 1.0)))
@@ -411,7 +412,7 @@ class MoveSolver:
         # A sample on the target within rounding lands too, crossing or not: at the critical
         # distance the longest push lands exactly (and the cruise at vmax is 0 long).
         touch = END_TOL * scale
-        for (lo, f_lo), (hi, f_hi) in itertools.pairwise(_with_edges(f, samples)):
+        for (lo, f_lo), (hi, f_hi) in itertools.pairwise(samples):
             if math.isnan(f_lo) or math.isnan(f_hi):
                 continue
             if (f_lo < 0.0) != (f_hi < 0.0) or abs(f_lo) <= touch or abs(f_hi) <= touch:
@@ -431,21 +432,6 @@ class MoveSolver:
         return landings
 
 
-def _around(ts: list[float], breaks: list[float]) -> list[float]:
-    """The times ``ts`` and ``breaks`` in order, with a point halfway to each neighbour of
-    each break: a window that opens at a break and closes before the next point is seen."""
-    merged = sorted({*ts, *breaks})
-    extra = set()
-    breaks_set = set(breaks)
-    for i, t in enumerate(merged):
-        if t in breaks_set:
-            if i > 0:
-                extra.add(0.5 * (merged[i - 1] + t))
-            if i + 1 < len(merged):
-                extra.add(0.5 * (t + merged[i + 1]))
-    return sorted({*merged, *extra})
-
-
 def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     """The highest |v| along ``pieces`` from (v, a): at their ends, or where a piece's
     acceleration passes 0."""
@@ -457,21 +443,72 @@ def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     return top
 
 
-def _with_edges(
-    f: Callable[[float], float], samples: list[tuple[float, float]]
-) -> list[tuple[float, float]]:
-    """``samples`` of ``f`` with, between two of which one is NaN (the end state out of
-    reach of one transition shape), the edge of where it is defined, found by bisection: a
-    landing just inside that edge would fall between the samples."""
-    out = samples[:1]
-    for (lo, f_lo), (hi, f_hi) in itertools.pairwise(samples):
-        if math.isnan(f_lo) != math.isnan(f_hi):
-            good = bisect_edge(
-                lambda t: not math.isnan(f(t)), *((lo, hi) if math.isnan(f_hi) else (hi, lo))
-            )
-            out.append((good, f(good)))
-        out.append((hi, f_hi))
+def _where_defined(f: Callable[[float], float], ts: list[float], breaks: list[float],
+                   total: float) -> list[tuple[float, float]]:  # fmt: skip
+    """Samples (t, f(t)) of a push's distance error for one shape of the transition to the
+    end, over [0, ``total``]. That shape reaches the end state (f is not NaN) on whole
+    intervals between the ``breaks`` (``_shape_breaks``: where its conditions on the state
+    change), to the breaks' rounding (which, with a large speed and a small change of it,
+    can be far more than the times' own). So each interval is tried at its ends and its
+    middle: one where the middle reaches it is sampled at its ends (the last point before
+    an edge, to rounding, see ``_last_defined``), its middle and the points of ``ts``
+    inside; one where only an end does, a window that opens at that break, from the end to
+    its edge (bisected), with the points of ``ts`` inside. Elsewhere one NaN sample stands
+    between the others (no landing across it)."""
+    cuts = sorted({0.0, total, *[b for b in breaks if 0.0 < b < total]})
+    at_cuts = [f(t) for t in cuts]
+    out: list[tuple[float, float]] = []
+
+    def grid(lo: float, hi: float) -> list[tuple[float, float]]:
+        return [(t, f(t)) for t in ts if lo < t < hi]
+
+    for i in range(len(cuts) - 1):
+        lo, hi = cuts[i], cuts[i + 1]
+        f_lo, f_hi = at_cuts[i], at_cuts[i + 1]
+        mid = 0.5 * (lo + hi)
+        f_mid = f(mid)
+        if not math.isnan(f_mid):
+            out += [_last_defined(f, mid, lo), *grid(lo, mid), (mid, f_mid), *grid(mid, hi),
+                    _last_defined(f, mid, hi)]  # fmt: skip
+            continue
+        if not math.isnan(f_lo):  # a window after the break at lo
+            edge = _edge(f, lo, mid, near_good=True)
+            out += [(lo, f_lo), *grid(lo, edge), (edge, f(edge))]
+        out.append((mid, f_mid))
+        if not math.isnan(f_hi):  # a window before the break at hi
+            edge = _edge(f, hi, mid, near_good=True)
+            out += [(edge, f(edge)), *grid(edge, hi), (hi, f_hi)]
     return out
+
+
+def _last_defined(f: Callable[[float], float], inside: float, end: float) -> tuple[float, float]:
+    """(t, f(t)) at the point nearest ``end`` (an interval's end) on the way from ``inside``
+    where ``f`` is defined: ``end`` itself, or, where the edge there is off by rounding,
+    the last defined point next to it (``_edge``)."""
+    f_end = f(end)
+    if not math.isnan(f_end):
+        return end, f_end
+    edge = _edge(f, inside, end, near_good=False)
+    return edge, f(edge)
+
+
+def _edge(f: Callable[[float], float], good: float, bad: float, near_good: bool) -> float:
+    """The last point from ``good`` (f defined) toward ``bad`` (NaN) where ``f`` is
+    defined, known to lie near one of them (a break, to its rounding): bracketed by
+    points ever farther from that one (a handful of ulps first), then bisected to the last
+    bit, in a few evaluations where a bisection of the whole gap takes some fifty."""
+    anchor, other = (good, bad) if near_good else (bad, good)
+
+    def inside(t: float) -> bool:
+        return not math.isnan(f(t))
+
+    last = anchor
+    for k in (48, 32, 16, 8, 1):
+        t = anchor + (other - anchor) * 2.0**-k
+        if inside(t) != near_good:  # past the edge, seen from the anchor
+            return bisect_edge(inside, last, t) if near_good else bisect_edge(inside, t, last)
+        last = t
+    return bisect_edge(inside, last, other) if near_good else bisect_edge(inside, other, last)
 
 
 def bisect_edge(inside: Callable[[float], bool], good: float, bad: float) -> float:
