@@ -355,8 +355,10 @@ class MoveSolver:
             if cruise is not None:
                 candidates.append(cruise)
             push = self._push(s) if self.a_end == 0.0 else self._push_on(s)
+            breaks = self._shape_breaks(push) if self.a_end != 0.0 else []  # (every shape's)
             for shape in shapes:
-                candidates += [[*self.brake, *landing] for landing in self._landings(push, shape)]
+                candidates += [[*self.brake, *landing]
+                               for landing in self._landings(push, shape, breaks)]  # fmt: skip
         if not candidates:  # no cruise fits and no scanned push landed (rare)
             raise PlanningError("no profile reaches the target at the target velocity and "
                                 "acceleration")  # fmt: skip
@@ -389,11 +391,13 @@ class MoveSolver:
             t_start += t
         return breaks
 
-    def _landings(self, push: Pieces, shape: float = 0.0) -> list[Pieces]:
+    def _landings(self, push: Pieces, shape: float = 0.0,
+                  breaks: list[float] | None = None) -> list[Pieces]:  # fmt: skip
         """The pieces of every push that, followed by the transition to the end (of
-        ``shape``), lands on the target: each sign change of the distance error over the
-        push, scanned, then solved. (The shortest push is the sooner one when the end is
-        at a = 0; with an end acceleration a longer push can land sooner.)"""
+        ``shape``; ``breaks``: the push's ``_shape_breaks``), lands on the target: each sign
+        change of the distance error over the push, scanned, then solved. (The shortest push
+        is the sooner one when the end is at a = 0; with an end acceleration a longer push
+        can land sooner.)"""
         scale = max(abs(self.d), self.p_scale)
 
         def f(t: float) -> float:
@@ -401,10 +405,13 @@ class MoveSolver:
 
         total = duration(push)
         ts = [total * k / LANDING_SCAN for k in range(LANDING_SCAN + 1)]
-        if shape != 0.0:  # where the shape reaches the end state: between breaks
-            samples = _where_defined(f, ts, self._shape_breaks(push), total)
-        else:
+        # (with a shape: only where it reaches the end state, between breaks)
+        if shape == 0.0:
             samples = [(t, f(t)) for t in ts]
+        else:
+            if breaks is None:
+                breaks = self._shape_breaks(push)
+            samples = self._where_defined(push, shape, ts, breaks)
         landings = []
         # vmax, or where a start beyond it (braked back inside) is and reaches anyway
         speed_bound = max(max(self.vmax, abs(self.v)), abs(stop_velocity(self.v, self.a, 1.0)))
@@ -431,6 +438,50 @@ class MoveSolver:
                         break
         return landings
 
+    def _where_defined(self, push: Pieces, shape: float, ts: list[float],
+                       breaks: list[float]) -> list[tuple[float, float]]:  # fmt: skip
+        """Samples (t, f(t)) of the distance error f (``pushed_miss``) of ``push`` for one
+        ``shape`` of the transition to the end, over the push. That shape reaches the end
+        state (f is not NaN) on whole intervals between the ``breaks`` (``_shape_breaks``:
+        where its conditions on the state change), to the breaks' rounding (which, with a
+        large speed and a small change of it, can be far more than the times' own). So each
+        interval is tried at its ends and its middle: one where the middle reaches it is
+        sampled at its ends (the last point before an edge, to rounding, see
+        ``_last_defined``), its middle and the points of ``ts`` inside; one where only an
+        end does, a window that opens at that break, from the end to its edge, with the
+        points of ``ts`` inside. Elsewhere one NaN sample stands between the others (no
+        landing across it). (f is called as the method, not a closure, where it runs most:
+        the compiled copy's unboxed call.)"""
+
+        def f(t: float) -> float:
+            return self.pushed_miss(push, t, shape)
+
+        total = duration(push)
+        cuts = sorted({0.0, total, *[b for b in breaks if 0.0 < b < total]})
+        at_cuts = [self.pushed_miss(push, t, shape) for t in cuts]
+        out: list[tuple[float, float]] = []
+
+        def grid(lo: float, hi: float) -> list[tuple[float, float]]:
+            return [(t, self.pushed_miss(push, t, shape)) for t in ts if lo < t < hi]
+
+        for i in range(len(cuts) - 1):
+            lo, hi = cuts[i], cuts[i + 1]
+            f_lo, f_hi = at_cuts[i], at_cuts[i + 1]
+            mid = 0.5 * (lo + hi)
+            f_mid = self.pushed_miss(push, mid, shape)
+            if not math.isnan(f_mid):
+                out += [_last_defined(f, mid, lo, f_lo), *grid(lo, mid), (mid, f_mid),
+                        *grid(mid, hi), _last_defined(f, mid, hi, f_hi)]  # fmt: skip
+                continue
+            if not math.isnan(f_lo):  # a window after the break at lo
+                edge = _edge(f, lo, mid, near_good=True)
+                out += [(lo, f_lo), *grid(lo, edge), (edge, self.pushed_miss(push, edge, shape))]
+            out.append((mid, f_mid))
+            if not math.isnan(f_hi):  # a window before the break at hi
+                edge = _edge(f, hi, mid, near_good=True)
+                out += [(edge, self.pushed_miss(push, edge, shape)), *grid(edge, hi), (hi, f_hi)]
+        return out
+
 
 def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     """The highest |v| along ``pieces`` from (v, a): at their ends, or where a piece's
@@ -443,49 +494,11 @@ def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     return top
 
 
-def _where_defined(f: Callable[[float], float], ts: list[float], breaks: list[float],
-                   total: float) -> list[tuple[float, float]]:  # fmt: skip
-    """Samples (t, f(t)) of a push's distance error for one shape of the transition to the
-    end, over [0, ``total``]. That shape reaches the end state (f is not NaN) on whole
-    intervals between the ``breaks`` (``_shape_breaks``: where its conditions on the state
-    change), to the breaks' rounding (which, with a large speed and a small change of it,
-    can be far more than the times' own). So each interval is tried at its ends and its
-    middle: one where the middle reaches it is sampled at its ends (the last point before
-    an edge, to rounding, see ``_last_defined``), its middle and the points of ``ts``
-    inside; one where only an end does, a window that opens at that break, from the end to
-    its edge (bisected), with the points of ``ts`` inside. Elsewhere one NaN sample stands
-    between the others (no landing across it)."""
-    cuts = sorted({0.0, total, *[b for b in breaks if 0.0 < b < total]})
-    at_cuts = [f(t) for t in cuts]
-    out: list[tuple[float, float]] = []
-
-    def grid(lo: float, hi: float) -> list[tuple[float, float]]:
-        return [(t, f(t)) for t in ts if lo < t < hi]
-
-    for i in range(len(cuts) - 1):
-        lo, hi = cuts[i], cuts[i + 1]
-        f_lo, f_hi = at_cuts[i], at_cuts[i + 1]
-        mid = 0.5 * (lo + hi)
-        f_mid = f(mid)
-        if not math.isnan(f_mid):
-            out += [_last_defined(f, mid, lo), *grid(lo, mid), (mid, f_mid), *grid(mid, hi),
-                    _last_defined(f, mid, hi)]  # fmt: skip
-            continue
-        if not math.isnan(f_lo):  # a window after the break at lo
-            edge = _edge(f, lo, mid, near_good=True)
-            out += [(lo, f_lo), *grid(lo, edge), (edge, f(edge))]
-        out.append((mid, f_mid))
-        if not math.isnan(f_hi):  # a window before the break at hi
-            edge = _edge(f, hi, mid, near_good=True)
-            out += [(edge, f(edge)), *grid(edge, hi), (hi, f_hi)]
-    return out
-
-
-def _last_defined(f: Callable[[float], float], inside: float, end: float) -> tuple[float, float]:
-    """(t, f(t)) at the point nearest ``end`` (an interval's end) on the way from ``inside``
-    where ``f`` is defined: ``end`` itself, or, where the edge there is off by rounding,
-    the last defined point next to it (``_edge``)."""
-    f_end = f(end)
+def _last_defined(f: Callable[[float], float], inside: float, end: float,
+                  f_end: float) -> tuple[float, float]:  # fmt: skip
+    """(t, f(t)) at the point nearest ``end`` (an interval's end, ``f_end`` its value) on
+    the way from ``inside`` where ``f`` is defined: ``end`` itself, or, where the edge there
+    is off by rounding, the last defined point next to it (``_edge``)."""
     if not math.isnan(f_end):
         return end, f_end
     edge = _edge(f, inside, end, near_good=False)
