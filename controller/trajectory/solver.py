@@ -53,6 +53,11 @@ POSITION_ULPS = 64  # or by less than this many units in the last place of the p
 ROOT_ITERATIONS = 200
 # A move arriving moving: the push is scanned at this many points for its first landing.
 LANDING_SCAN = 48
+# Arriving accelerating, for each shape of the last transition: this many, besides the
+# shape's breaks and the middle between each two (``_where_defined``). On 12,000 random
+# plans and the campaign's 120,000, 48 and even 1 gave the same plans: between breaks the
+# distance error had no pair of crossings a middle would not see; 8 keeps a margin.
+SHAPED_SCAN = 8
 # A start state this many times beyond the limits is not a state the axis can be in.
 _MAX_START_RATIO = 1e9
 
@@ -404,7 +409,8 @@ class MoveSolver:
             return self.pushed_miss(push, t, shape)
 
         total = duration(push)
-        ts = [total * k / LANDING_SCAN for k in range(LANDING_SCAN + 1)]
+        n_scan = LANDING_SCAN if shape == 0.0 else SHAPED_SCAN
+        ts = [total * k / n_scan for k in range(n_scan + 1)]
         # (with a shape: only where it reaches the end state, between breaks)
         if shape == 0.0:
             samples = [(t, f(t)) for t in ts]
