@@ -13,7 +13,7 @@ import math
 import sys
 from collections.abc import Callable
 from dataclasses import replace
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from controller.trajectory.profile import Trajectory
 from controller.trajectory.shapes import (
@@ -39,7 +39,7 @@ from controller.trajectory.types import Limits, PlanningError, State, check_numb
 
 # The longest plan accepted: any a float can represent (as Ruckig). A move of years is the
 # user's to ask for; only a duration that overflowed (inf, NaN) is no plan.
-MAX_DURATION_S = sys.float_info.max
+MAX_DURATION_S: Final = sys.float_info.max
 
 
 def check_state(start: object) -> State:
@@ -72,7 +72,7 @@ def bounded(traj: Trajectory, limits: Limits, start: State) -> Trajectory:
 
 
 # A plan may pass a limit by this much (relative) and be rounding, not a planning error.
-_LIMIT_SLACK = 1e-7
+_LIMIT_SLACK: Final = 1e-7
 
 
 def _beyond(traj: Trajectory, limits: Limits, start: State) -> str | None:
@@ -271,8 +271,8 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
 
 # The grid over a four-jerk profile's two free lengths (``_four_jerks``), and how many of
 # its best points Newton's method starts from.
-_FOUR_JERK_GRID = 24
-_FOUR_JERK_SEEDS = 4
+_FOUR_JERK_GRID: Final = 24
+_FOUR_JERK_SEEDS: Final = 4
 
 
 def _four_jerks(solver: MoveSolver, want: float) -> Pieces | None:

@@ -9,9 +9,11 @@ pure-Python module, which a compiled copy leaves in place).
 
 from __future__ import annotations
 
+from typing import Final
+
 # An acceleration within this of zero, relative to the acceleration limit, is rounding left
 # by a piece planned to end at a = 0: taken as 0, or a long cruise would integrate it.
-A_DUST = 1e-12
+A_DUST: Final = 1e-12
 
 
 def evaluate(p: float, v: float, a: float, j: float, t: float) -> tuple[float, float, float]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from typing import Any, Final, NamedTuple
 
 import numpy as np
 
@@ -23,7 +23,7 @@ _evaluate_arrays: Callable[..., Any] = interpreted_poly.evaluate
 
 # Positions carry this relative rounding (a few ulp): a turning point within it of a queried
 # position touches it.
-_POSITION_ROUNDING = 4 * 2.0**-52
+_POSITION_ROUNDING: Final = 4 * 2.0**-52
 
 
 class Segment(NamedTuple):

@@ -15,15 +15,16 @@ All functions here are pure float math in whatever consistent units the caller u
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from controller.trajectory.poly import A_DUST, apex_speed, evaluate
 
 Pieces = list[tuple[float, float]]  # (duration, jerk) per constant-jerk piece
-_EPS = 2.0**-52  # a float's relative rounding
+_EPS: Final = 2.0**-52  # a float's relative rounding
 
 
 # vmax * jmax / amax**2 beyond which a jerk limit is no limit (types.VMAX_RATIO_RANGE).
-JERK_RATIO_MAX = 1e12
+JERK_RATIO_MAX: Final = 1e12
 
 
 def planned_jmax(vmax: float, amax: float, jmax: float) -> float:
@@ -62,7 +63,7 @@ def peak_limit(
 # (a replan an instant before a moving end went far out and back for one ulp). The callers
 # snap a target speed to the start's own (``same_speed``); the transitions then take an
 # exactly equal one as the plain ramp (``_fall``, the straight ramp in ``to_moving``).
-_SPEED_ULPS = 32.0
+_SPEED_ULPS: Final = 32.0
 
 
 def same_speed(v: float, w: float, scale: float = 0.0) -> bool:
@@ -206,16 +207,40 @@ def _single_limit(
     return [(first, first_jerk * j), (hold, 0.0), (fall, -j)]
 
 
-def to_moving(
-    v0: float,
-    a0: float,
-    v1: float,
-    a1: float,
-    jmax: float,
-    alim: float,
-    shape: float = 0.0,
-    low_peak: bool = False,
-) -> Pieces | None:
+def to_moving(v0: float, a0: float, v1: float, a1: float, jmax: float, alim: float,
+              shape: float = 0.0, low_peak: bool = False) -> Pieces | None:  # fmt: skip
+    """``moving_times`` as pieces, None where that shape cannot reach the target state."""
+    return as_pieces(moving_times(v0, a0, v1, a1, jmax, alim, shape, low_peak))
+
+
+# A transition to a moving state as (t1, j1, hold, t2, j2): a first ramp of jerk j1, a hold,
+# a second ramp of jerk j2 (a hold or a second ramp that is not there: NaN long; j1 = 0:
+# no such transition). Unboxed numbers in the compiled copy, where pieces are a list of
+# tuples: a plan arriving accelerating evaluates it some hundred times.
+Moving = tuple[float, float, float, float, float]
+
+
+def _unreachable() -> Moving:
+    """The ``Moving`` of no transition (a function: a module-level tuple is a lookup and an
+    unboxing each time in the compiled copy)."""
+    return (math.nan, 0.0, math.nan, math.nan, 0.0)
+
+
+def as_pieces(m: Moving) -> Pieces | None:
+    """The pieces of ``m`` (see ``Moving``), or None where it cannot reach."""
+    t1, j1, hold, t2, j2 = m
+    if j1 == 0.0:
+        return None
+    out = [(t1, j1)]
+    if not math.isnan(hold):
+        out.append((hold, 0.0))
+    if not math.isnan(t2):
+        out.append((t2, j2))
+    return out
+
+
+def moving_times(v0: float, a0: float, v1: float, a1: float, jmax: float, alim: float,
+                 shape: float = 0.0, low_peak: bool = False) -> Moving:  # fmt: skip
     """The least-time transition from (v0, a0) to (v1, a1) under one limit ``alim``
     (|a1| <= alim, checked by the caller). With ``shape`` +1 or -1: the one that first
     pushes up (+1: rise to a peak, then fall to a1) or down (-1: the mirror), with the peak
@@ -234,13 +259,13 @@ def to_moving(
     if least_time:
         v_direct = direct_velocity(v0, a0, a1, jmax)
         if v1 == v_direct:  # the straight ramp from a0 to a1 (see _SPEED_ULPS)
-            return [(abs(a1 - a0) / jmax, math.copysign(jmax, a1 - a0))]
+            return (abs(a1 - a0) / jmax, math.copysign(jmax, a1 - a0), math.nan, math.nan, 0.0)
         shape = 1.0 if v1 >= v_direct else -1.0
     j = shape * jmax
     alpha0, alpha1, dv = shape * a0, shape * a1, shape * (v1 - v0)
     peak_sq = jmax * dv + 0.5 * (alpha0 * alpha0 + alpha1 * alpha1)
     if peak_sq < 0.0 and not least_time:
-        return None  # no peak gives so little speed (the least-time shape: only by rounding)
+        return _unreachable()  # no peak gives so little speed (least-time: only by rounding)
     root = math.sqrt(peak_sq) if peak_sq > 0.0 else 0.0
     # The peak is at least both ends; where both are below 0 a peak below 0 may serve too
     # (the same speed gain), and the lower one is the sooner.
@@ -249,40 +274,49 @@ def to_moving(
         peak = -root if -root >= low else max(root, low)
     elif low_peak:
         if -root < low:
-            return None
+            return _unreachable()
         peak = -root
     elif root < low:
-        return None
+        return _unreachable()
     else:
         peak = root
     if peak <= alim:
-        return [((peak - alpha0) / jmax, j), ((peak - alpha1) / jmax, -j)]
+        return ((peak - alpha0) / jmax, j, math.nan, (peak - alpha1) / jmax, -j)
     if alpha0 > alim:  # down to the limit first, at full jerk
         hold = (dv - (alpha0 * alpha0 - alpha1 * alpha1) / (2.0 * jmax)) / alim
-        first = ((alpha0 - alim) / jmax, -j)
+        t1, j1 = (alpha0 - alim) / jmax, -j
     else:
         hold = (dv - (2.0 * alim * alim - alpha0 * alpha0 - alpha1 * alpha1) / (2.0 * jmax)) / alim
-        first = ((alim - alpha0) / jmax, j)
+        t1, j1 = (alim - alpha0) / jmax, j
     if hold < 0.0 and not least_time:
-        return None  # the shape would need less than no time at the limit
-    return [first, (max(0.0, hold), 0.0), ((alim - alpha1) / jmax, -j)]
+        return _unreachable()  # the shape would need less than no time at the limit
+    return (t1, j1, max(0.0, hold), (alim - alpha1) / jmax, -j)
 
 
 def to_moving_in(v0: float, a0: float, v1: float, a1: float, jmax: float, amax: float,
                  dmax: float, shape: float = 0.0,
                  low_peak: bool = False) -> Pieces | None:  # fmt: skip
-    """``to_moving`` under the limit of the side it runs on: amax where its peak speeds the
-    axis up, dmax where it slows it down, when the speed keeps one sign all the way (checked
-    on the pieces); else, or where that one cannot serve, under the lower of the two."""
+    """``moving_in_times`` as pieces, None where that shape cannot reach the target state."""
+    return as_pieces(moving_in_times(v0, a0, v1, a1, jmax, amax, dmax, shape, low_peak))
+
+
+def moving_in_times(v0: float, a0: float, v1: float, a1: float, jmax: float, amax: float,
+                    dmax: float, shape: float = 0.0,
+                    low_peak: bool = False) -> Moving:  # fmt: skip
+    """``moving_times`` under the limit of the side it runs on: amax where its peak speeds
+    the axis up, dmax where it slows it down, when the speed keeps one sign all the way
+    (checked on the pieces); else, or where that one cannot serve, under the lower of the
+    two."""
     low = min(amax, dmax)
     if amax != dmax and v0 != 0.0 and (v0 > 0.0) == (v1 > 0.0) and v1 != 0.0:
         s = shape if shape != 0.0 else (1.0 if v1 >= direct_velocity(v0, a0, a1, jmax) else -1.0)
         side = amax if s * v0 > 0.0 else dmax  # the peak pushes the way the axis goes: up
         if side > low:
-            pieces = to_moving(v0, a0, v1, a1, jmax, side, shape, low_peak)
+            m = moving_times(v0, a0, v1, a1, jmax, side, shape, low_peak)
+            pieces = as_pieces(m)
             if pieces is not None and _keeps_sign(pieces, v0, a0):
-                return pieces
-    return to_moving(v0, a0, v1, a1, jmax, low, shape, low_peak)
+                return m
+    return moving_times(v0, a0, v1, a1, jmax, low, shape, low_peak)
 
 
 def _keeps_sign(pieces: Pieces, v: float, a: float) -> bool:
@@ -366,9 +400,16 @@ def _falls_before_zero(pieces: Pieces, u0: float, a0s: float, s: float) -> bool:
 def integrate(pieces: Pieces, p: float, v: float, a: float) -> tuple[float, float, float]:
     """The state after running ``pieces`` from (p, v, a), in normalized units (amax = 1)."""
     for t, j in pieces:
-        p, v, a = evaluate(p, v, a, j, t)
-        if abs(a) <= A_DUST:  # rounding dust (amax = 1), see poly.A_DUST
-            a = 0.0
+        p, v, a = run_piece(p, v, a, j, t)
+    return p, v, a
+
+
+def run_piece(p: float, v: float, a: float, j: float, t: float) -> tuple[float, float, float]:
+    """One piece of ``integrate``: ``evaluate``, an acceleration of rounding dust taken as 0
+    (amax = 1, see poly.A_DUST)."""
+    p, v, a = evaluate(p, v, a, j, t)
+    if abs(a) <= A_DUST:
+        a = 0.0
     return p, v, a
 
 

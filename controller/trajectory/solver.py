@@ -25,6 +25,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Final
 
 from controller.trajectory.poly import apex_speed, evaluate
 from controller.trajectory.roots import first_quadratic_root, quadratic_roots
@@ -34,8 +35,10 @@ from controller.trajectory.shapes import (
     duration,
     extent_slope,
     integrate,
+    moving_in_times,
     planned_jmax,
     rest_transition,
+    run_piece,
     same_speed,
     stop_velocity,
     to_moving_in,
@@ -45,21 +48,21 @@ from controller.trajectory.shapes import (
 from controller.trajectory.types import Limits, PlanningError, State
 
 # Segments shorter than this (normalized time) are rounding noise, not motion.
-_MIN_PIECE = 1e-13
+_MIN_PIECE: Final = 1e-13
 # The end is exact to this, relative to the positions (see _illinois).
-END_TOL = 1e-10
-_FLAT_MISS = 1e-6  # of the move: a plain transition missing by less is the move (direction)
-POSITION_ULPS = 64  # or by less than this many units in the last place of the positions
-ROOT_ITERATIONS = 200
+END_TOL: Final = 1e-10
+_FLAT_MISS: Final = 1e-6  # of the move: a plain transition missing by less is the move (direction)
+POSITION_ULPS: Final = 64  # or by less than this many units in the last place of the positions
+ROOT_ITERATIONS: Final = 200
 # A move arriving moving: the push is scanned at this many points for its first landing.
-LANDING_SCAN = 48
+LANDING_SCAN: Final = 48
 # Arriving accelerating, for each shape of the last transition: this many, besides the
 # shape's breaks and the middle between each two (``_where_defined``). On 12,000 random
 # plans and the campaign's 120,000, 48 and even 1 gave the same plans: between breaks the
 # distance error had no pair of crossings a middle would not see; 8 keeps a margin.
-SHAPED_SCAN = 8
+SHAPED_SCAN: Final = 8
 # A start state this many times beyond the limits is not a state the axis can be in.
-_MAX_START_RATIO = 1e9
+_MAX_START_RATIO: Final = 1e9
 
 
 class Normalized:
@@ -234,8 +237,18 @@ class MoveSolver:
                 break
         if shape == 0.0:
             return p + self._to_end_distance(v, a) - self.d
-        tail = self._end_shaped(v, a, shape)
-        return math.nan if tail is None else integrate(tail, p, v, a)[0] - self.d
+        # the tail as _end_shaped's, run piece by piece as integrate runs them
+        t1, j1, hold, t2, j2 = moving_in_times(v, a, self.v_end, self.a_end, 1.0, 1.0,
+                                               self.dmax, math.copysign(1.0, shape),
+                                               abs(shape) == 2.0)  # fmt: skip
+        if j1 == 0.0:
+            return math.nan
+        p, v, a = run_piece(p, v, a, j1, t1)
+        if not math.isnan(hold):
+            p, v, a = run_piece(p, v, a, 0.0, hold)
+        if not math.isnan(t2):
+            p, v, a = run_piece(p, v, a, j2, t2)
+        return p - self.d
 
     def direction(self) -> float:
         """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on

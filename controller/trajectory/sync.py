@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Final
 
 # (inputs checked once, here: plan_checked_move plans without checking them again)
 from controller.trajectory.planner import (
@@ -26,7 +27,7 @@ SYNC_MODES = ("phase", "time")
 
 # Start velocities and accelerations along the line to within this (relative): a replan
 # from a state on a straight-line move is on it to rounding.
-_ON_LINE = 1e-12
+_ON_LINE: Final = 1e-12
 
 
 def sync_mode(starts: Sequence[State], sync: object = "phase",
