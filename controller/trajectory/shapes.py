@@ -414,5 +414,8 @@ def run_piece(p: float, v: float, a: float, j: float, t: float) -> tuple[float, 
 
 
 def duration(pieces: Pieces) -> float:
-    """Total time of ``pieces``."""
-    return sum(t for t, _ in pieces)
+    """Total time of ``pieces`` (a loop: sum() over a generator is boxed, compiled)."""
+    total = 0.0
+    for t, _ in pieces:
+        total += t
+    return total

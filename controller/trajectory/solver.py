@@ -21,7 +21,6 @@ whether the user works in metres or in drive counts.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable
 from dataclasses import replace
@@ -426,11 +425,11 @@ class MoveSolver:
         ts = [total * k / n_scan for k in range(n_scan + 1)]
         # (with a shape: only where it reaches the end state, between breaks)
         if shape == 0.0:
-            samples = [(t, f(t)) for t in ts]
+            at, miss = ts, [f(t) for t in ts]
         else:
             if breaks is None:
                 breaks = self._shape_breaks(push)
-            samples = self._where_defined(push, shape, ts, breaks)
+            at, miss = self._where_defined(push, shape, ts, breaks)
         landings = []
         # vmax, or where a start beyond it (braked back inside) is and reaches anyway
         speed_bound = max(max(self.vmax, abs(self.v)), abs(stop_velocity(self.v, self.a, 1.0)))
@@ -438,7 +437,8 @@ class MoveSolver:
         # A sample on the target within rounding lands too, crossing or not: at the critical
         # distance the longest push lands exactly (and the cruise at vmax is 0 long).
         touch = END_TOL * scale
-        for (lo, f_lo), (hi, f_hi) in itertools.pairwise(samples):
+        for i in range(len(at) - 1):
+            lo, f_lo, hi, f_hi = at[i], miss[i], at[i + 1], miss[i + 1]
             if math.isnan(f_lo) or math.isnan(f_hi):
                 continue
             if (f_lo < 0.0) != (f_hi < 0.0) or abs(f_lo) <= touch or abs(f_hi) <= touch:
@@ -458,8 +458,8 @@ class MoveSolver:
         return landings
 
     def _where_defined(self, push: Pieces, shape: float, ts: list[float],
-                       breaks: list[float]) -> list[tuple[float, float]]:  # fmt: skip
-        """Samples (t, f(t)) of the distance error f (``pushed_miss``) of ``push`` for one
+                       breaks: list[float]) -> tuple[list[float], list[float]]:  # fmt: skip
+        """Sample times and the distance error f (``pushed_miss``) there, of ``push`` for one
         ``shape`` of the transition to the end, over the push. That shape reaches the end
         state (f is not NaN) on whole intervals between the ``breaks`` (``_shape_breaks``:
         where its conditions on the state change), to the breaks' rounding (which, with a
@@ -469,37 +469,64 @@ class MoveSolver:
         ``_last_defined``), its middle and the points of ``ts`` inside; one where only an
         end does, a window that opens at that break, from the end to its edge, with the
         points of ``ts`` inside. Elsewhere one NaN sample stands between the others (no
-        landing across it). (f is called as the method, not a closure, where it runs most:
-        the compiled copy's unboxed call.)"""
+        landing across it). (Two lists of floats and f called as the method, not a closure:
+        in the compiled copy, where it runs most, no tuple per sample and an unboxed call.)"""
 
         def f(t: float) -> float:
             return self.pushed_miss(push, t, shape)
 
         total = duration(push)
-        cuts = sorted({0.0, total, *[b for b in breaks if 0.0 < b < total]})
+        cuts = [0.0]
+        for b in sorted(breaks):  # (no set: hashing floats is no cheaper than the sort)
+            if cuts[-1] < b < total:
+                cuts.append(b)
+        cuts.append(total)
         at_cuts = [self.pushed_miss(push, t, shape) for t in cuts]
-        out: list[tuple[float, float]] = []
-
-        def grid(lo: float, hi: float) -> list[tuple[float, float]]:
-            return [(t, self.pushed_miss(push, t, shape)) for t in ts if lo < t < hi]
-
+        at: list[float] = []
+        miss: list[float] = []
         for i in range(len(cuts) - 1):
             lo, hi = cuts[i], cuts[i + 1]
             f_lo, f_hi = at_cuts[i], at_cuts[i + 1]
             mid = 0.5 * (lo + hi)
             f_mid = self.pushed_miss(push, mid, shape)
             if not math.isnan(f_mid):
-                out += [_last_defined(f, mid, lo, f_lo), *grid(lo, mid), (mid, f_mid),
-                        *grid(mid, hi), _last_defined(f, mid, hi, f_hi)]  # fmt: skip
+                t, f_t = _last_defined(f, mid, lo, f_lo)
+                at.append(t)
+                miss.append(f_t)
+                self._grid(push, shape, ts, lo, mid, at, miss)
+                at.append(mid)
+                miss.append(f_mid)
+                self._grid(push, shape, ts, mid, hi, at, miss)
+                t, f_t = _last_defined(f, mid, hi, f_hi)
+                at.append(t)
+                miss.append(f_t)
                 continue
             if not math.isnan(f_lo):  # a window after the break at lo
                 edge = _edge(f, lo, mid, near_good=True)
-                out += [(lo, f_lo), *grid(lo, edge), (edge, self.pushed_miss(push, edge, shape))]
-            out.append((mid, f_mid))
+                at.append(lo)
+                miss.append(f_lo)
+                self._grid(push, shape, ts, lo, edge, at, miss)
+                at.append(edge)
+                miss.append(self.pushed_miss(push, edge, shape))
+            at.append(mid)
+            miss.append(f_mid)
             if not math.isnan(f_hi):  # a window before the break at hi
                 edge = _edge(f, hi, mid, near_good=True)
-                out += [(edge, self.pushed_miss(push, edge, shape)), *grid(edge, hi), (hi, f_hi)]
-        return out
+                at.append(edge)
+                miss.append(self.pushed_miss(push, edge, shape))
+                self._grid(push, shape, ts, edge, hi, at, miss)
+                at.append(hi)
+                miss.append(f_hi)
+        return at, miss
+
+    def _grid(self, push: Pieces, shape: float, ts: list[float], lo: float, hi: float,
+              at: list[float], miss: list[float]) -> None:  # fmt: skip
+        """The points of ``ts`` strictly between ``lo`` and ``hi``, and ``pushed_miss`` there,
+        appended to ``at`` and ``miss``."""
+        for t in ts:
+            if lo < t < hi:
+                at.append(t)
+                miss.append(self.pushed_miss(push, t, shape))
 
 
 def peak_speed(pieces: Pieces, v: float, a: float) -> float:
