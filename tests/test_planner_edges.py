@@ -204,3 +204,36 @@ def test_minimum_durations_arriving_accelerating_take_exactly_that(case, wanted:
     )
     assert last.v + t * (last.a + t * last.jerk / 2) == pytest.approx(v_end, abs=1e-11 * lim.vmax)
     assert last.a + t * last.jerk == pytest.approx(a_end, abs=1e-9 * lim.amax)
+
+
+def test_a_push_judged_out_of_reach_has_no_landing_of_any_shape() -> None:
+    """Arriving accelerating, a push direction whose every landing would have to cover the
+    distance faster than its speed bound allows is not scanned (``_out_of_reach``). The
+    bound must hold: on random moves (limits over decades, half asymmetric), no push it
+    skips lands with any shape, and it does skip pushes of the longer moves."""
+    from controller.trajectory.solver import solver_for
+
+    rng = np.random.default_rng(31)
+    skipped = 0
+    for i in range(300):
+        amax = 10.0 ** rng.uniform(-2, 2)
+        jmax = amax / 10.0 ** rng.uniform(-2, 2)
+        vmax = 10.0 ** rng.uniform(-3, 3) * amax * amax / jmax
+        lim = Limits(vmax=vmax, amax=amax, jmax=jmax, dmax=amax * 10.0 ** rng.uniform(-1, 1)
+                     if i % 2 else None)  # fmt: skip
+        a_lim = min(lim.amax, lim.decel)
+        scale = vmax * vmax / amax + amax**3 / jmax**2
+        start = State(0.0, rng.uniform(-1, 1) * vmax, rng.uniform(-1, 1) * a_lim)
+        target = rng.normal() * scale * 10.0 ** rng.uniform(-2, 1)
+        v_end, a_end = rng.uniform(-0.5, 0.5) * vmax, rng.uniform(-1, 1) * a_lim
+        _, solver = solver_for(start, target, lim, v_end, a_end)
+        if solver.direction() == 0.0:
+            continue
+        for s in (1.0, -1.0):
+            push = solver._push_on(s)
+            if not solver._out_of_reach(push):
+                continue
+            skipped += 1
+            for shape in (1.0, -1.0, 2.0, -2.0):
+                assert solver._landings(push, shape) == [], (start, target, lim, s, shape)
+    assert skipped > 50

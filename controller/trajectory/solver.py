@@ -372,6 +372,8 @@ class MoveSolver:
             if cruise is not None:
                 candidates.append(cruise)
             push = self._push(s) if self.a_end == 0.0 else self._push_on(s)
+            if self.a_end != 0.0 and self._out_of_reach(push):
+                continue
             breaks = self._shape_breaks(push) if self.a_end != 0.0 else []  # (every shape's)
             for shape in shapes:
                 candidates += [[*self.brake, *landing]
@@ -380,6 +382,30 @@ class MoveSolver:
             raise PlanningError("no profile reaches the target at the target velocity and "
                                 "acceleration")  # fmt: skip
         return min(candidates, key=duration)
+
+    def _out_of_reach(self, push: Pieces) -> bool:
+        """Whether no landing of ``push`` followed by any shape of the transition to the
+        moving end (``shapes.moving_times``) can reach the target: a landing's speed stays
+        within the bound V ``_landings`` holds it to, so it covers at most V times its
+        duration, the push's and at most 3 A + |a_end| + (|v_end| + V + A**2) / low of the
+        transition's (A the larger, low the lower of the acceleration limits: its two ramps
+        run from at most A to at most A + |a_end|, its hold at least at low gains at most
+        the speed between V and v_end). Most moves long enough to cruise need no scan of
+        the pushes that way at all."""
+        speed = self._speed_bound()
+        a_top, a_low = max(1.0, self.dmax), min(1.0, self.dmax)
+        abs_a_end, abs_v_end = abs(self.a_end), abs(self.v_end)
+        tail = 3.0 * a_top + abs_a_end + (abs_v_end + speed + a_top * a_top) / a_low
+        push_s = duration(push)
+        reach = speed * (push_s + tail)
+        slack = END_TOL * max(10.0 * max(abs(self.d), self.p_scale), speed * push_s)
+        return reach + slack < abs(self.d)
+
+    def _speed_bound(self) -> float:
+        """The highest speed a landing may pass: vmax, or where a start beyond it (braked
+        back inside) is and reaches anyway."""
+        top = max(max(self.vmax, abs(self.v)), abs(stop_velocity(self.v, self.a, 1.0)))
+        return top * (1.0 + 1e-12)
 
     def _shape_breaks(self, push: Pieces) -> list[float]:
         """Push times where a shape of the transition to the end state can appear or vanish
@@ -431,9 +457,7 @@ class MoveSolver:
                 breaks = self._shape_breaks(push)
             at, miss = self._where_defined(push, shape, ts, breaks)
         landings = []
-        # vmax, or where a start beyond it (braked back inside) is and reaches anyway
-        speed_bound = max(max(self.vmax, abs(self.v)), abs(stop_velocity(self.v, self.a, 1.0)))
-        speed_bound *= 1.0 + 1e-12
+        speed_bound = self._speed_bound()
         # A sample on the target within rounding lands too, crossing or not: at the critical
         # distance the longest push lands exactly (and the cruise at vmax is 0 long).
         touch = END_TOL * scale
