@@ -385,21 +385,33 @@ class MoveSolver:
 
     def _out_of_reach(self, push: Pieces) -> bool:
         """Whether no landing of ``push`` followed by any shape of the transition to the
-        moving end (``shapes.moving_times``) can reach the target: a landing's speed stays
-        within the bound V ``_landings`` holds it to, so it covers at most V times its
-        duration, the push's and at most 3 A + |a_end| + (|v_end| + V + A**2) / low of the
-        transition's (A the larger, low the lower of the acceleration limits: its two ramps
-        run from at most A to at most A + |a_end|, its hold at least at low gains at most
-        the speed between V and v_end). Most moves long enough to cruise need no scan of
-        the pushes that way at all."""
+        moving end (``shapes.moving_times``) can reach the target. A landing's speed stays
+        within the bound V ``_landings`` holds it to. The push runs at most as far as it
+        ever gets from its start (``_push_extent``); the transition's two ramps last at
+        most 3 A + |a_end| (A the larger acceleration limit: from at most A to at most
+        A + |a_end|) and cover at most V times that; its hold, at an acceleration of at
+        least low (the lower limit) for h, runs between two speeds within V that differ by
+        low h, so it covers at most h (V - low h / 2) <= V**2 / (2 low). Most moves long
+        enough to cruise need no scan of the pushes that way at all."""
         speed = self._speed_bound()
         a_top, a_low = max(1.0, self.dmax), min(1.0, self.dmax)
-        abs_a_end, abs_v_end = abs(self.a_end), abs(self.v_end)
-        tail = 3.0 * a_top + abs_a_end + (abs_v_end + speed + a_top * a_top) / a_low
-        push_s = duration(push)
-        reach = speed * (push_s + tail)
-        slack = END_TOL * max(10.0 * max(abs(self.d), self.p_scale), speed * push_s)
+        ran = self._push_extent(push)
+        reach = ran + speed * (3.0 * a_top + abs(self.a_end)) + speed * speed / (2.0 * a_low)
+        slack = END_TOL * max(10.0 * max(abs(self.d), self.p_scale), ran)
         return reach + slack < abs(self.d)
+
+    def _push_extent(self, push: Pieces) -> float:
+        """The farthest ``push`` gets from where it starts: at its pieces' ends, or where
+        one turns (v = 0 inside it)."""
+        p, v, a = 0.0, self.v, self.a
+        far = 0.0
+        for t, j in push:
+            for turn in quadratic_roots(0.5 * j, a, v):
+                if 0.0 < turn < t:
+                    far = max(far, abs(evaluate(p, v, a, j, turn)[0]))
+            p, v, a = evaluate(p, v, a, j, t)
+            far = max(far, abs(p))
+        return far
 
     def _speed_bound(self) -> float:
         """The highest speed a landing may pass: vmax, or where a start beyond it (braked
