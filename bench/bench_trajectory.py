@@ -88,7 +88,8 @@ def _rest_to(inp: InputParameter, target: float) -> InputParameter:
 
 def _accelerating_row(rng: np.random.Generator, n: int) -> tuple[str, np.ndarray, np.ndarray]:
     """plan_move to a moving, accelerating target state (the library's rare path: every
-    transition shape after each push is scanned) against Ruckig on the same inputs."""
+    transition shape after each push that can reach is scanned) against Ruckig on the same
+    inputs."""
     lim = Limits(vmax=1.0, amax=2.0, jmax=10.0)
     cases = [
         tuple(float(x) for x in (rng.uniform(-0.9, 0.9), rng.uniform(-1, 1), rng.normal() * 3,
