@@ -374,10 +374,13 @@ class MoveSolver:
             push = self._push(s) if self.a_end == 0.0 else self._push_on(s)
             if self.a_end != 0.0 and self._out_of_reach(push):
                 continue
-            breaks = self._shape_breaks(push) if self.a_end != 0.0 else []  # (every shape's)
+            # (the breaks of each sign of shape, computed once for the shapes of that sign)
+            breaks = ([self._shape_breaks(push, 1.0), self._shape_breaks(push, -1.0)]
+                      if self.a_end != 0.0 else [[], []])  # fmt: skip
             for shape in shapes:
+                of_sign = breaks[0] if shape > 0.0 else breaks[1]
                 candidates += [[*self.brake, *landing]
-                               for landing in self._landings(push, shape, breaks)]  # fmt: skip
+                               for landing in self._landings(push, shape, of_sign)]  # fmt: skip
         if not candidates:  # no cruise fits and no scanned push landed (rare)
             raise PlanningError("no profile reaches the target at the target velocity and "
                                 "acceleration")  # fmt: skip
@@ -419,29 +422,26 @@ class MoveSolver:
         top = max(max(self.vmax, abs(self.v)), abs(stop_velocity(self.v, self.a, 1.0)))
         return top * (1.0 + 1e-12)
 
-    def _shape_breaks(self, push: Pieces) -> list[float]:
-        """Push times where a shape of the transition to the end state can appear or vanish
-        (``shapes.to_moving``): where the squared peak it needs, X = s (v_end - v) + (a**2 +
-        a_end**2) / 2 (s the shape's sign; a quadratic in the push time on each piece),
+    def _shape_breaks(self, push: Pieces, s: float) -> list[float]:
+        """Push times where a shape of sign ``s`` of the transition to the end state can
+        appear or vanish (``shapes.to_moving``): where the squared peak it needs, X = s
+        (v_end - v) + (a**2 + a_end**2) / 2 (a quadratic in the push time on each piece),
         passes 0, a_end**2 or a**2, and where a passes 0 or +-a_end."""
         breaks = []
         t_start, v, a, a_end = 0.0, self.v, self.a, self.a_end
         for t, j in push:
-            local = []
-            for s in (1.0, -1.0):
-                c0 = s * (self.v_end - v) + 0.5 * (a * a + a_end * a_end)
-                c1, c2 = a * j - s * a, 0.5 * (j * j - s * j)
-                for level in (0.0, a_end * a_end):
-                    local += quadratic_roots(c2, c1, c0 - level)
-                # X = a**2: s (v_end - v) + (a_end**2 - a**2) / 2 = 0.
-                local += quadratic_roots(
-                    -0.5 * (s * j + j * j),
-                    -s * a - a * j,
-                    s * (self.v_end - v) + 0.5 * (a_end * a_end - a * a),
-                )
+            c0 = s * (self.v_end - v) + 0.5 * (a * a + a_end * a_end)
+            c1, c2 = a * j - s * a, 0.5 * (j * j - s * j)
+            local = quadratic_roots(c2, c1, c0)
+            local += quadratic_roots(c2, c1, c0 - a_end * a_end)
+            # X = a**2: s (v_end - v) + (a_end**2 - a**2) / 2 = 0.
+            at_a = s * (self.v_end - v) + 0.5 * (a_end * a_end - a * a)
+            local += quadratic_roots(-0.5 * (s * j + j * j), -s * a - a * j, at_a)
             if j != 0.0:
                 local += [(x - a) / j for x in (0.0, a_end, -a_end)]
-            breaks += [t_start + b for b in local if 0.0 < b < t]
+            for b in local:
+                if 0.0 < b < t:
+                    breaks.append(t_start + b)
             _, v, a = evaluate(0.0, v, a, j, t)
             t_start += t
         return breaks
@@ -449,10 +449,10 @@ class MoveSolver:
     def _landings(self, push: Pieces, shape: float = 0.0,
                   breaks: list[float] | None = None) -> list[Pieces]:  # fmt: skip
         """The pieces of every push that, followed by the transition to the end (of
-        ``shape``; ``breaks``: the push's ``_shape_breaks``), lands on the target: each sign
-        change of the distance error over the push, scanned, then solved. (The shortest push
-        is the sooner one when the end is at a = 0; with an end acceleration a longer push
-        can land sooner.)"""
+        ``shape``; ``breaks``: the push's ``_shape_breaks`` of its sign), lands on the
+        target: each sign change of the distance error over the push, scanned, then solved.
+        (The shortest push is the sooner one when the end is at a = 0; with an end
+        acceleration a longer push can land sooner.)"""
         scale = max(abs(self.d), self.p_scale)
 
         def f(t: float) -> float:
@@ -466,7 +466,7 @@ class MoveSolver:
             at, miss = ts, [f(t) for t in ts]
         else:
             if breaks is None:
-                breaks = self._shape_breaks(push)
+                breaks = self._shape_breaks(push, math.copysign(1.0, shape))
             at, miss = self._where_defined(push, shape, ts, breaks)
         landings = []
         speed_bound = self._speed_bound()
