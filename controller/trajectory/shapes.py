@@ -62,7 +62,7 @@ def peak_limit(
 # carries that much rounding, and told apart they cost a dip of sqrt(dv / jmax) each way
 # (a replan an instant before a moving end went far out and back for one ulp). The callers
 # snap a target speed to the start's own (``same_speed``); the transitions then take an
-# exactly equal one as the plain ramp (``_fall``, the straight ramp in ``to_moving``).
+# exactly equal one as the plain ramp (``_fall``, the straight ramp in ``moving_times``).
 _SPEED_ULPS: Final = 32.0
 
 
@@ -207,12 +207,6 @@ def _single_limit(
     return [(first, first_jerk * j), (hold, 0.0), (fall, -j)]
 
 
-def to_moving(v0: float, a0: float, v1: float, a1: float, jmax: float, alim: float,
-              shape: float = 0.0, low_peak: bool = False) -> Pieces | None:  # fmt: skip
-    """``moving_times`` as pieces, None where that shape cannot reach the target state."""
-    return as_pieces(moving_times(v0, a0, v1, a1, jmax, alim, shape, low_peak))
-
-
 # A transition to a moving state as (t1, j1, hold, t2, j2): a first ramp of jerk j1, a hold,
 # a second ramp of jerk j2 (a hold or a second ramp that is not there: NaN long; j1 = 0:
 # no such transition). Unboxed numbers in the compiled copy, where pieces are a list of
@@ -242,9 +236,10 @@ def as_pieces(m: Moving) -> Pieces | None:
 def moving_times(v0: float, a0: float, v1: float, a1: float, jmax: float, alim: float,
                  shape: float = 0.0, low_peak: bool = False) -> Moving:  # fmt: skip
     """The least-time transition from (v0, a0) to (v1, a1) under one limit ``alim``
-    (|a1| <= alim, checked by the caller). With ``shape`` +1 or -1: the one that first
-    pushes up (+1: rise to a peak, then fall to a1) or down (-1: the mirror), with the peak
-    of the sign ``low_peak`` says; None where that one cannot reach the target state.
+    (|a1| <= alim, checked by the caller), as a ``Moving``. With ``shape`` +1 or -1: the
+    one that first pushes up (+1: rise to a peak, then fall to a1) or down (-1: the
+    mirror), with the peak of the sign ``low_peak`` says; none (j1 = 0) where that one
+    cannot reach the target state.
 
     Straight from a0 to a1 at full jerk the velocity would reach v_direct; above it the
     least-time transition rises first, below it it falls first. Without a hold the two

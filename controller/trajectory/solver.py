@@ -207,7 +207,7 @@ class MoveSolver:
     def _end_shaped(self, v: float, a: float, shape: float) -> Pieces | None:
         """The transition to the end state: the least-time one (``shape`` 0), or the one that
         first pushes up (+1, +2) or down (-1, -2) with a peak above 0 (1) or below it (2);
-        None if that one cannot reach the end state (see ``shapes.to_moving``: with an end
+        None if that one cannot reach the end state (see ``shapes.moving_times``: with an end
         acceleration another one may land a move sooner)."""
         if shape == 0.0:
             return self.to_end(v, a)
@@ -424,7 +424,7 @@ class MoveSolver:
 
     def _shape_breaks(self, push: Pieces, s: float) -> list[float]:
         """Push times where a shape of sign ``s`` of the transition to the end state can
-        appear or vanish (``shapes.to_moving``): where the squared peak it needs, X = s
+        appear or vanish (``shapes.moving_times``): where the squared peak it needs, X = s
         (v_end - v) + (a**2 + a_end**2) / 2 (a quadratic in the push time on each piece),
         passes 0, a_end**2 or a**2, and where a passes 0 or +-a_end."""
         breaks = []
