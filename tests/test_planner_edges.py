@@ -206,6 +206,22 @@ def test_minimum_durations_arriving_accelerating_take_exactly_that(case, wanted:
     assert last.a + t * last.jerk == pytest.approx(a_end, abs=1e-9 * lim.amax)
 
 
+def test_a_minimum_duration_whose_cruise_lies_in_a_window_narrower_than_the_scan() -> None:
+    """A campaign case (seed 7): arriving decelerating, the cruise speeds that can cruise
+    at all are two windows, one 0.06 of vmax's 5 wide (normalized) between two scanned
+    speeds that cannot, their cruise length falling toward both. Ruckig cruises in it and
+    takes exactly the 0.2625 s asked; that window unseen, the next feasible was 0.961 s."""
+    start = State(22.429643318746017, 0.12774617678705427, 0.07899605359056174)
+    lim = Limits(vmax=0.15536140392415895, amax=0.4139474464381397, jmax=5.521323156535833)
+    target, v_end, a_end = 22.45549579160794, 0.07154990473732205, -0.1674303023030833
+    wanted = 0.2625075320598536
+    traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end,
+                     minimum_duration=wanted)  # fmt: skip
+    assert traj.duration == pytest.approx(wanted, rel=1e-9)
+    check_profile(traj, lim)
+    _ends_at(traj, target, v_end, a_end)
+
+
 def test_a_push_judged_out_of_reach_has_no_landing_of_any_shape() -> None:
     """Arriving accelerating, a push direction whose every landing would have to cover the
     distance faster than its speed bound allows is not scanned (``_out_of_reach``). The

@@ -455,6 +455,8 @@ def _cruising_speeds(solver: MoveSolver, sign: float) -> list[CruiseSpeed]:
     own = (solver.v, stop_velocity(solver.v, solver.a, 1.0), solver.v_end)
     scan += [sign * v for v in own if 0.0 < sign * v < solver.vmax]
     scan.sort(reverse=True)
+    scan += _hidden_windows(solver, sign, scan)
+    scan.sort(reverse=True)
     scanned = [(u, fits(u)) for u in scan]
     out = [CruiseSpeed(scan[0], True)] if scanned[0][1] else []
     for (u_a, fit_a), (u_b, fit_b) in itertools.pairwise(scanned):
@@ -464,6 +466,54 @@ def _cruising_speeds(solver: MoveSolver, sign: float) -> list[CruiseSpeed]:
         if fit_b:
             out.append(CruiseSpeed(u_b, False))
     return out
+
+
+def _hidden_windows(solver: MoveSolver, sign: float, scan: list[float]) -> list[float]:
+    """Speeds that can cruise between two speeds of ``scan`` (descending) that cannot: where
+    the cruise length rises from one toward the other and falls again, it peaks in between
+    (its slope, by a difference, changes sign), and a window of speeds that can cruise may
+    lie around that peak, narrower than the step (one 0.06 of 5 wide, arriving
+    decelerating, made a minimum duration 3.7 times too slow). The peak is searched by
+    golden section, and its speed kept where it can cruise."""
+
+    def length(speed: float) -> float:
+        return solver.cruise_length(sign * speed)
+
+    def rising(speed: float) -> bool:  # with the speed
+        return length(speed * (1.0 + 1e-7)) > length(speed)
+
+    found = []
+    up = [(u, length(u) >= 0.0, rising(u)) for u in scan]
+    for (u_hi, fit_hi, rise_hi), (u_lo, fit_lo, rise_lo) in itertools.pairwise(up):
+        if not fit_hi and not fit_lo and rise_lo and not rise_hi:
+            top = _longest_cruise(length, u_lo, u_hi)
+            if top is not None:
+                found.append(top)
+    return found
+
+
+def _longest_cruise(length: Callable[[float], float], lo: float, hi: float) -> float | None:
+    """A speed in (lo, hi) where ``length`` (the cruise length) is >= 0, searched by golden
+    section toward its peak between them, or None."""
+    ratio = 0.5 * (math.sqrt(5.0) - 1.0)
+    c, d = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    f_c, f_d = length(c), length(d)
+    for _ in range(ROOT_ITERATIONS):
+        if f_c >= 0.0:
+            return c
+        if f_d >= 0.0:
+            return d
+        if hi - lo <= 1e-13 * hi:
+            break
+        if f_c > f_d:
+            hi, d, f_d = d, c, f_c
+            c = hi - ratio * (hi - lo)
+            f_c = length(c)
+        else:
+            lo, c, f_c = c, d, f_d
+            d = lo + ratio * (hi - lo)
+            f_d = length(d)
+    return None
 
 
 def _cruise_speed(solver: MoveSolver, sign: float, want: float) -> float | None:
