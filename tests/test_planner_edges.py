@@ -222,6 +222,37 @@ def test_a_minimum_duration_whose_cruise_lies_in_a_window_narrower_than_the_scan
     _ends_at(traj, target, v_end, a_end)
 
 
+@pytest.mark.parametrize(
+    ("start", "target", "v_end", "a_end", "limits", "wanted"),
+    [
+        (State(-974.3636660174343, 1.2847857780281196, -0.009197423608679797),
+         -883.9186483655645, 0.033332303911254677, -0.008179618331940003,
+         Limits(vmax=1.3886848049438811, amax=0.00986514255650908, jmax=3.101941822919464e-05),
+         143.2609239197664),
+        (State(198.802843315875, -10.526792326149206, 1.143553466555147), 175.30943883239104,
+         2.9560099631006795, 3.7337947401058917,
+         Limits(vmax=17.31390239350242, amax=3.785162313527675, jmax=2.096320591061904),
+         5.524025015192083),
+        (State(-88792356.82616377, 2094.9773612391114, 9.536946372104488), -88336727.72611246,
+         328.60923593127, 0.0,
+         Limits(vmax=3921.5824305337414, amax=160.6033730483708, jmax=0.17457568859935663),
+         308.96604982966005),
+    ],
+)  # fmt: skip
+def test_a_minimum_duration_that_holds_an_acceleration_of_its_own(
+    start, target, v_end, a_end, limits, wanted
+) -> None:
+    """Seed-7 campaign cases that no cruise, lowered limits or four ramps take: Ruckig holds
+    an acceleration at a level of its own (down past -8.7, back up to it, 80 s there, up
+    to 0, with amax 160). Four pieces with one hold take them exactly; the next feasible
+    took 1,200 s for 143, 5.81 for 5.52 and 333 for 309."""
+    traj = plan_move(start, target, limits, target_velocity=v_end, target_acceleration=a_end,
+                     minimum_duration=wanted)  # fmt: skip
+    assert traj.duration == pytest.approx(wanted, rel=1e-9)
+    check_profile(traj, limits)
+    _ends_at(traj, target, v_end, a_end)
+
+
 def test_a_push_judged_out_of_reach_has_no_landing_of_any_shape() -> None:
     """Arriving accelerating, a push direction whose every landing would have to cover the
     distance faster than its speed bound allows is not scanned (``_out_of_reach``). The

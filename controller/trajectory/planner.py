@@ -258,6 +258,8 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
                 return slowed
             best = _four_jerks(solver, want) if a_end != 0.0 else None
             if best is None:
+                best = _held_four(solver, want)
+            if best is None:
                 best = _next_feasible(solver, want)
             if best is None:
                 raise PlanningError(f"no move takes {total_s:.6g} s or longer and arrives at "
@@ -325,6 +327,77 @@ def _four_jerks(solver: MoveSolver, want: float) -> Pieces | None:
             if (max(max(abs(a1), abs(a2)), abs(a3)) <= a_bound
                     and peak_speed(out, solver.v, solver.a) <= v_bound):  # fmt: skip
                 return [*solver.brake, *out]
+    return None
+
+
+# Four full-jerk pieces of which one holds its acceleration (jerk in units of s; 0 the hold,
+# at an acceleration that is no limit): Ruckig's seven-phase profiles with three phases 0
+# long. Neighbours differ (two equal would be one piece).
+_HELD_PATTERNS = (
+    (0.0, 1.0, -1.0, 1.0), (1.0, 0.0, 1.0, -1.0), (1.0, 0.0, -1.0, 1.0),
+    (1.0, -1.0, 0.0, 1.0), (1.0, -1.0, 0.0, -1.0), (1.0, -1.0, 1.0, 0.0),
+)  # fmt: skip
+
+
+def _held_four(solver: MoveSolver, want: float) -> Pieces | None:
+    """Four full-jerk pieces, one a hold (``_HELD_PATTERNS``, either sign), that take exactly
+    ``want`` (normalized, brake included) and arrive at the end state within the limits,
+    or None: a minimum duration that neither a cruise, lowered limits nor four ramps take,
+    where Ruckig holds an acceleration at a level of its own (a campaign case: down past
+    -8.7, back up to it, 80 s there, up to 0). As in ``_four_jerks``: the duration and the
+    end acceleration fix two lengths linearly from the other two, and the end velocity and
+    position are solved by Newton's method from the best points of a grid."""
+    total = want - duration(solver.brake)
+    v_scale = max(max(solver.vmax, abs(solver.v)), abs(solver.v_end))
+    p_scale = max(abs(solver.d), v_scale * total)
+    tol_p = END_TOL * max(abs(solver.d), solver.p_scale)
+    tol_v = 1e-10 * v_scale
+    a_bound = min(1.0, solver.dmax) * (1.0 + 1e-12)
+    v_bound = max(solver.vmax, abs(solver.v)) * (1.0 + 1e-12)
+    gain = solver.a_end - solver.a
+    for pattern in _HELD_PATTERNS:
+        for s in (1.0, -1.0):
+            k = [s * x for x in pattern]
+            # Two lengths (i, j) with jerks that differ follow from the other two (f, g):
+            # x_i + x_j = total - x_f - x_g and k_i x_i + k_j x_j = gain - k_f x_f - k_g x_g.
+            i, j = (2, 3) if k[2] != k[3] else (1, 3)
+            f, g = [n for n in range(4) if n != i and n != j]
+
+            def pieces(x_f: float, x_g: float, k: list[float] = k, i: int = i, j: int = j,
+                       f: int = f, g: int = g) -> Pieces:  # fmt: skip
+                rest = total - x_f - x_g
+                x_j = (gain - k[f] * x_f - k[g] * x_g - k[i] * rest) / (k[j] - k[i])
+                x = [0.0, 0.0, 0.0, 0.0]
+                x[f], x[g], x[i], x[j] = x_f, x_g, rest - x_j, x_j
+                return [(x[n], k[n]) for n in range(4)]
+
+            def miss(x_f: float, x_g: float) -> tuple[float, float]:
+                p, v, _ = integrate(pieces(x_f, x_g), 0.0, solver.v, solver.a)
+                return v - solver.v_end, p - solver.d
+
+            grid = []
+            for m in range(_FOUR_JERK_GRID + 1):
+                for n in range(_FOUR_JERK_GRID + 1 - m):
+                    x_f, x_g = total * m / _FOUR_JERK_GRID, total * n / _FOUR_JERK_GRID
+                    if min(t for t, _ in pieces(x_f, x_g)) < 0.0:
+                        continue
+                    f_v, f_p = miss(x_f, x_g)
+                    grid.append((abs(f_v) / v_scale + abs(f_p) / p_scale, x_f, x_g))
+            grid.sort()
+            for _, x_f, x_g in grid[:_FOUR_JERK_SEEDS]:
+                found = _newton_2d(miss, x_f, x_g, total, total, tol_v, tol_p)
+                if found is None:
+                    continue
+                out = pieces(*found)
+                if min(t for t, _ in out) < -1e-12 * total:
+                    continue
+                out = [(max(0.0, t), jerk) for t, jerk in out]
+                a, top = solver.a, 0.0
+                for t, jerk in out[:-1]:
+                    a += jerk * t
+                    top = max(top, abs(a))
+                if top <= a_bound and peak_speed(out, solver.v, solver.a) <= v_bound:
+                    return [*solver.brake, *out]
     return None
 
 
