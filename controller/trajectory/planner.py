@@ -271,6 +271,37 @@ def stretched(start: State, target: float, limits: Limits, total_s: float,
                                end_a=a_end, holds=n.holds), limits, start)  # fmt: skip
 
 
+class _Fit:
+    """How a move of a fixed duration (``_four_jerks``, ``_held_four``) is solved for two
+    of its lengths: the scales and tolerances of its end velocity and position, and the
+    bounds its accelerations and speed keep (the lower of amax and dmax, conservatively)."""
+
+    def __init__(self, solver: MoveSolver, total: float) -> None:
+        self.v_scale = max(max(solver.vmax, abs(solver.v)), abs(solver.v_end))
+        self.p_scale = max(abs(solver.d), self.v_scale * total)
+        self.tol_p = END_TOL * max(abs(solver.d), solver.p_scale)
+        self.tol_v = 1e-10 * self.v_scale
+        self.a_bound = min(1.0, solver.dmax) * (1.0 + 1e-12)
+        self.v_bound = max(solver.vmax, abs(solver.v)) * (1.0 + 1e-12)
+
+    def roots(self, miss: Callable[[float, float], tuple[float, float]],
+              points: list[tuple[float, float]], x_top: float,
+              y_top: float) -> list[tuple[float, float]]:  # fmt: skip
+        """The roots of ``miss`` (end velocity and position missed) that Newton's method
+        finds from the best of ``points``, best first."""
+        grid = []
+        for x, y in points:
+            f_v, f_p = miss(x, y)
+            grid.append((abs(f_v) / self.v_scale + abs(f_p) / self.p_scale, x, y))
+        grid.sort()
+        out = []
+        for _, x, y in grid[:_FOUR_JERK_SEEDS]:
+            found = _newton_2d(miss, x, y, x_top, y_top, self.tol_v, self.tol_p)
+            if found is not None:
+                out.append(found)
+        return out
+
+
 # The grid over a four-jerk profile's two free lengths (``_four_jerks``), and how many of
 # its best points Newton's method starts from.
 _FOUR_JERK_GRID: Final = 24
@@ -289,12 +320,7 @@ def _four_jerks(solver: MoveSolver, want: float) -> Pieces | None:
     the lengths that are >= 0 (a window of them can be narrow: a scan of junction states
     found it too coarsely)."""
     total = want - duration(solver.brake)
-    v_scale = max(max(solver.vmax, abs(solver.v)), abs(solver.v_end))
-    p_scale = max(abs(solver.d), v_scale * total)
-    tol_p = END_TOL * max(abs(solver.d), solver.p_scale)
-    tol_v = 1e-10 * v_scale
-    a_bound = min(1.0, solver.dmax) * (1.0 + 1e-12)
-    v_bound = max(solver.vmax, abs(solver.v)) * (1.0 + 1e-12)
+    fit = _Fit(solver, total)
     for s in (1.0, -1.0):
         e = s * (solver.a_end - solver.a)
         t1_top, t2_top = 0.5 * (total + e), 0.5 * (total - e)
@@ -309,23 +335,18 @@ def _four_jerks(solver: MoveSolver, want: float) -> Pieces | None:
             p, v, _ = integrate(pieces(t1, t2), 0.0, solver.v, solver.a)
             return v - solver.v_end, p - solver.d
 
-        grid = []
-        for i in range(_FOUR_JERK_GRID + 1):
-            for k in range(_FOUR_JERK_GRID + 1):
-                t1, t2 = t1_top * i / _FOUR_JERK_GRID, t2_top * k / _FOUR_JERK_GRID
-                f_v, f_p = miss(t1, t2)
-                grid.append((abs(f_v) / v_scale + abs(f_p) / p_scale, t1, t2))
-        grid.sort()
-        for _, t1, t2 in grid[:_FOUR_JERK_SEEDS]:
-            found = _newton_2d(miss, t1, t2, t1_top, t2_top, tol_v, tol_p)
-            if found is None:
-                continue
+        points = [
+            (t1_top * i / _FOUR_JERK_GRID, t2_top * k / _FOUR_JERK_GRID)
+            for i in range(_FOUR_JERK_GRID + 1)
+            for k in range(_FOUR_JERK_GRID + 1)
+        ]
+        for found in fit.roots(miss, points, t1_top, t2_top):
             out = pieces(*found)
             a1 = solver.a + s * found[0]
             a2 = a1 - s * found[1]
             a3 = a2 + s * (t1_top - found[0])
-            if (max(max(abs(a1), abs(a2)), abs(a3)) <= a_bound
-                    and peak_speed(out, solver.v, solver.a) <= v_bound):  # fmt: skip
+            if (max(max(abs(a1), abs(a2)), abs(a3)) <= fit.a_bound
+                    and peak_speed(out, solver.v, solver.a) <= fit.v_bound):  # fmt: skip
                 return [*solver.brake, *out]
     return None
 
@@ -348,12 +369,7 @@ def _held_four(solver: MoveSolver, want: float) -> Pieces | None:
     end acceleration fix two lengths linearly from the other two, and the end velocity and
     position are solved by Newton's method from the best points of a grid."""
     total = want - duration(solver.brake)
-    v_scale = max(max(solver.vmax, abs(solver.v)), abs(solver.v_end))
-    p_scale = max(abs(solver.d), v_scale * total)
-    tol_p = END_TOL * max(abs(solver.d), solver.p_scale)
-    tol_v = 1e-10 * v_scale
-    a_bound = min(1.0, solver.dmax) * (1.0 + 1e-12)
-    v_bound = max(solver.vmax, abs(solver.v)) * (1.0 + 1e-12)
+    fit = _Fit(solver, total)
     gain = solver.a_end - solver.a
     for pattern in _HELD_PATTERNS:
         for s in (1.0, -1.0):
@@ -375,19 +391,13 @@ def _held_four(solver: MoveSolver, want: float) -> Pieces | None:
                 p, v, _ = integrate(pieces(x_f, x_g), 0.0, solver.v, solver.a)
                 return v - solver.v_end, p - solver.d
 
-            grid = []
+            points = []
             for m in range(_FOUR_JERK_GRID + 1):
                 for n in range(_FOUR_JERK_GRID + 1 - m):
                     x_f, x_g = total * m / _FOUR_JERK_GRID, total * n / _FOUR_JERK_GRID
-                    if min(t for t, _ in pieces(x_f, x_g)) < 0.0:
-                        continue
-                    f_v, f_p = miss(x_f, x_g)
-                    grid.append((abs(f_v) / v_scale + abs(f_p) / p_scale, x_f, x_g))
-            grid.sort()
-            for _, x_f, x_g in grid[:_FOUR_JERK_SEEDS]:
-                found = _newton_2d(miss, x_f, x_g, total, total, tol_v, tol_p)
-                if found is None:
-                    continue
+                    if min(t for t, _ in pieces(x_f, x_g)) >= 0.0:
+                        points.append((x_f, x_g))
+            for found in fit.roots(miss, points, total, total):
                 out = pieces(*found)
                 if min(t for t, _ in out) < -1e-12 * total:
                     continue
@@ -396,7 +406,7 @@ def _held_four(solver: MoveSolver, want: float) -> Pieces | None:
                 for t, jerk in out[:-1]:
                     a += jerk * t
                     top = max(top, abs(a))
-                if top <= a_bound and peak_speed(out, solver.v, solver.a) <= v_bound:
+                if top <= fit.a_bound and peak_speed(out, solver.v, solver.a) <= fit.v_bound:
                     return [*solver.brake, *out]
     return None
 
