@@ -538,10 +538,11 @@ def _cruising_speeds(solver: MoveSolver, sign: float) -> list[CruiseSpeed]:
     own = (solver.v, stop_velocity(solver.v, solver.a, 1.0), solver.v_end)
     scan += [sign * v for v in own if 0.0 < sign * v < solver.vmax]
     scan.sort(reverse=True)
-    scan += _hidden_windows(solver, sign, scan)
-    scan.sort(reverse=True)
-    scanned = [(u, fits(u)) for u in scan]
-    out = [CruiseSpeed(scan[0], True)] if scanned[0][1] else []
+    lengths = [solver.cruise_length(sign * u) for u in scan]
+    scanned = [(u, length >= 0.0) for u, length in zip(scan, lengths, strict=True)]
+    scanned += [(u, True) for u in _hidden_windows(solver, sign, scan, lengths)]
+    scanned.sort(reverse=True)
+    out = [CruiseSpeed(scanned[0][0], True)] if scanned[0][1] else []
     for (u_a, fit_a), (u_b, fit_b) in itertools.pairwise(scanned):
         if fit_a != fit_b:
             out.append(CruiseSpeed(bisect_edge(fits, *((u_a, u_b) if fit_a else (u_b, u_a))),
@@ -551,8 +552,10 @@ def _cruising_speeds(solver: MoveSolver, sign: float) -> list[CruiseSpeed]:
     return out
 
 
-def _hidden_windows(solver: MoveSolver, sign: float, scan: list[float]) -> list[float]:
-    """Speeds that can cruise between two speeds of ``scan`` (descending) that cannot: where
+def _hidden_windows(solver: MoveSolver, sign: float, scan: list[float],
+                    lengths: list[float]) -> list[float]:  # fmt: skip
+    """Speeds that can cruise between two speeds of ``scan`` (descending; ``lengths``: the
+    cruise length at each) that cannot: where
     the cruise length rises from one toward the other and falls again, it peaks in between
     (its slope, by a difference, changes sign), and a window of speeds that can cruise may
     lie around that peak, narrower than the step (one 0.06 of 5 wide, arriving
@@ -562,11 +565,10 @@ def _hidden_windows(solver: MoveSolver, sign: float, scan: list[float]) -> list[
     def length(speed: float) -> float:
         return solver.cruise_length(sign * speed)
 
-    def rising(speed: float) -> bool:  # with the speed
-        return length(speed * (1.0 + 1e-7)) > length(speed)
-
     found = []
-    up = [(u, length(u) >= 0.0, rising(u)) for u in scan]
+    # (each speed: whether it can cruise, and whether the length rises with the speed)
+    up = [(u, lu >= 0.0, length(u * (1.0 + 1e-7)) > lu)
+          for u, lu in zip(scan, lengths, strict=True)]  # fmt: skip
     for (u_hi, fit_hi, rise_hi), (u_lo, fit_lo, rise_lo) in itertools.pairwise(up):
         if not fit_hi and not fit_lo and rise_lo and not rise_hi:
             top = _longest_cruise(length, u_lo, u_hi)

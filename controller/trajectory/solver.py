@@ -29,7 +29,9 @@ from typing import Final
 from controller.trajectory.poly import apex_speed, evaluate
 from controller.trajectory.roots import first_quadratic_root, quadratic_roots
 from controller.trajectory.shapes import (
+    Moving,
     Pieces,
+    as_pieces,
     direct_velocity,
     duration,
     extent_slope,
@@ -40,7 +42,6 @@ from controller.trajectory.shapes import (
     run_piece,
     same_speed,
     stop_velocity,
-    to_moving_in,
     transition,
     transition_extent,
 )
@@ -211,8 +212,12 @@ class MoveSolver:
         acceleration another one may land a move sooner)."""
         if shape == 0.0:
             return self.to_end(v, a)
-        return to_moving_in(v, a, self.v_end, self.a_end, 1.0, 1.0, self.dmax,
-                            math.copysign(1.0, shape), abs(shape) == 2.0)  # fmt: skip
+        return as_pieces(self._shaped_times(v, a, shape))
+
+    def _shaped_times(self, v: float, a: float, shape: float) -> Moving:
+        """``_end_shaped`` of a ``shape`` != 0, as unboxed times (``shapes.Moving``)."""
+        return moving_in_times(v, a, self.v_end, self.a_end, 1.0, 1.0, self.dmax,
+                               math.copysign(1.0, shape), abs(shape) == 2.0)  # fmt: skip
 
     def pushed(self, push: Pieces, tau: float, shape: float = 0.0) -> Pieces:
         """Pushing for ``tau`` then the transition to the end (of ``shape``, which the
@@ -237,9 +242,7 @@ class MoveSolver:
         if shape == 0.0:
             return p + self._to_end_distance(v, a) - self.d
         # the tail as _end_shaped's, run piece by piece as integrate runs them
-        t1, j1, hold, t2, j2 = moving_in_times(v, a, self.v_end, self.a_end, 1.0, 1.0,
-                                               self.dmax, math.copysign(1.0, shape),
-                                               abs(shape) == 2.0)  # fmt: skip
+        t1, j1, hold, t2, j2 = self._shaped_times(v, a, shape)
         if j1 == 0.0:
             return math.nan
         p, v, a = run_piece(p, v, a, j1, t1)

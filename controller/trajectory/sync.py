@@ -286,15 +286,15 @@ def _line_end(states: list[State], ends: list[float], v_ends: list[float],
               a_ends: list[float]) -> tuple[float, float] | None:  # fmt: skip
     """The normalized profile's end (u_v, u_a) when every axis arrives along the line
     (v_i = d_i u_v, a_i = d_i u_a), else None."""
-    if _largest(v_ends) == 0.0 and _largest(a_ends) == 0.0:
+    v_scale = _largest(v_ends)
+    a_scale = _largest(a_ends)
+    if v_scale == 0.0 and a_scale == 0.0:
         return 0.0, 0.0
     d = _distances(states, ends)
     lead = _longest(d)
     if d[lead] == 0.0:
         return None
     u = (v_ends[lead] / d[lead], a_ends[lead] / d[lead])
-    v_scale = _largest(v_ends)
-    a_scale = _largest(a_ends)
     for i in range(len(d)):
         di, v, a = d[i], v_ends[i], a_ends[i]
         if abs(v - di * u[0]) > _ON_LINE * v_scale or abs(a - di * u[1]) > _ON_LINE * a_scale:
