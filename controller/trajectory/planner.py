@@ -29,6 +29,7 @@ from controller.trajectory.solver import (
     ROOT_ITERATIONS,
     MoveSolver,
     Normalized,
+    Region,
     bisect_edge,
     normalized,
     peak_speed,
@@ -523,15 +524,26 @@ class CruiseSpeed(NamedTuple):
     ends_interval: bool
 
 
+class _CruiseFits(Region):
+    """The speeds (> 0) at which ``solver``'s cruise form in direction ``sign`` fits
+    (cruise >= 0)."""
+
+    __slots__ = ("sign", "solver")
+
+    def __init__(self, solver: MoveSolver, sign: float) -> None:
+        self.solver, self.sign = solver, sign
+
+    def inside(self, t: float) -> bool:  # t: the speed
+        return self.solver.cruise_length(self.sign * t) >= 0.0
+
+
 def _cruising_speeds(solver: MoveSolver, sign: float) -> list[CruiseSpeed]:
     """Speeds (> 0, from vmax down over 12 decades, and the start's and the end's own) at
     which ``solver``'s cruise form in direction ``sign`` can be (cruise >= 0), each with
     whether it ends an interval of such speeds: vmax, or where the cruise is 0 (found by
     bisection between scanned speeds; a root of the time in between lies next to one)."""
 
-    def fits(speed: float) -> bool:
-        return solver.cruise_length(sign * speed) >= 0.0
-
+    fits = _CruiseFits(solver, sign)
     scan = [solver.vmax * 10.0 ** (-12.0 * k / LANDING_SCAN) for k in range(LANDING_SCAN + 1)]
     # Near the start's and the end's own speeds the transitions are short: the speeds that
     # can cruise may be only a narrow window around them, between two scanned speeds.
@@ -612,13 +624,11 @@ def _cruise_speed(solver: MoveSolver, sign: float, want: float) -> float | None:
         took, slope = solver.cruise_time(sign * speed)
         return took - want, slope
 
-    def fits(speed: float) -> bool:
-        return solver.cruise_length(sign * speed) >= 0.0
-
+    fits = _CruiseFits(solver, sign)
     hi = solver.vmax
     f_hi = miss(hi)[0]
     if f_hi >= 0.0:
-        if fits(hi):
+        if fits.inside(hi):
             return hi
     else:
         # The mean speed over the move: from rest, cruising at it takes longer than want
@@ -628,12 +638,12 @@ def _cruise_speed(solver: MoveSolver, sign: float, want: float) -> float | None:
             hi, lo = lo, 0.5 * lo
         if lo >= 1e-12 * solver.vmax:
             speed = solve_bracketed(miss, lo, hi, 1e-13 * want, lo, below_at_lo=False)
-            if fits(speed):
+            if fits.inside(speed):
                 return speed
     scanned = [(c.speed, miss(c.speed)[0]) for c in _cruising_speeds(solver, sign)]
     for (u_hi, f_a), (u_lo, f_b) in itertools.pairwise(scanned):
         if (f_a < 0.0) != (f_b < 0.0):
             speed = solve_bracketed(miss, u_lo, u_hi, 1e-13 * want, u_lo, below_at_lo=f_b < 0.0)
-            if fits(speed):
+            if fits.inside(speed):
                 return speed
     return None

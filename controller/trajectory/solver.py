@@ -57,7 +57,7 @@ ROOT_ITERATIONS: Final = 200
 # A move arriving moving: the push is scanned at this many points for its first landing.
 LANDING_SCAN: Final = 48
 # Arriving accelerating, for each shape of the last transition: this many, besides the
-# shape's breaks and the middle between each two (``_where_defined``). On 12,000 random
+# shape's breaks and the middle between each two (``PushMiss.where_defined``). On 12,000 random
 # plans and the campaign's 120,000, 48 and even 1 gave the same plans: between breaks the
 # distance error had no pair of crossings a middle would not see; 8 keeps a margin.
 SHAPED_SCAN: Final = 8
@@ -283,12 +283,7 @@ class MoveSolver:
         if peaked is not None:
             return peaked
         push = self._push(sign)
-        tau = _illinois(
-            lambda t: self.pushed_miss(push, t),
-            0.0,
-            duration(push),
-            max(abs(self.d), self.p_scale),
-        )
+        tau = _illinois(PushMiss(self, push), 0.0, duration(push), max(abs(self.d), self.p_scale))
         return [*self.brake, *self.pushed(push, tau)]
 
     def _peaked_move(self, sign: float) -> Pieces | None:
@@ -456,116 +451,17 @@ class MoveSolver:
         target: each sign change of the distance error over the push, scanned, then solved.
         (The shortest push is the sooner one when the end is at a = 0; with an end
         acceleration a longer push can land sooner.)"""
-        scale = max(abs(self.d), self.p_scale)
-
-        def f(t: float) -> float:
-            return self.pushed_miss(push, t, shape)
-
-        total = duration(push)
-        n_scan = LANDING_SCAN if shape == 0.0 else SHAPED_SCAN
-        ts = [total * k / n_scan for k in range(n_scan + 1)]
-        # (with a shape: only where it reaches the end state, between breaks)
+        scan = PushMiss(self, push, shape)
         if shape == 0.0:
-            at, miss = ts, [f(t) for t in ts]
-        else:
+            for k in range(LANDING_SCAN + 1):
+                scan.sample(scan.total * k / LANDING_SCAN)
+                if scan.landings:
+                    break  # the shortest push that lands
+        else:  # only where the shape reaches the end state, between breaks
             if breaks is None:
                 breaks = self._shape_breaks(push, math.copysign(1.0, shape))
-            at, miss = self._where_defined(push, shape, ts, breaks)
-        landings = []
-        speed_bound = self._speed_bound()
-        # A sample on the target within rounding lands too, crossing or not: at the critical
-        # distance the longest push lands exactly (and the cruise at vmax is 0 long).
-        touch = END_TOL * scale
-        for i in range(len(at) - 1):
-            lo, f_lo, hi, f_hi = at[i], miss[i], at[i + 1], miss[i + 1]
-            if math.isnan(f_lo) or math.isnan(f_hi):
-                continue
-            if (f_lo < 0.0) != (f_hi < 0.0) or abs(f_lo) <= touch or abs(f_hi) <= touch:
-                # The end is as exact as the positions the move passes through: a move that
-                # runs far out and back lands to the rounding of how far it ran (searched
-                # to the least of that, so that a tiny move near rest lands too).
-                ran_lo = abs(integrate(_truncate(push, lo), 0.0, self.v, self.a)[0])
-                tau = _illinois(f, lo, hi, scale, END_TOL * max(max(10.0 * scale, ran_lo), 1e-300))
-                ran = abs(integrate(_truncate(push, tau), 0.0, self.v, self.a)[0])
-                if abs(f(tau)) <= END_TOL * max(max(10.0 * scale, ran), 1e-300):
-                    pieces = self.pushed(push, tau, shape)
-                    if peak_speed(pieces, self.v, self.a) > speed_bound:
-                        continue  # lands, but passes vmax on the way
-                    landings.append(pieces)
-                    if self.a_end == 0.0:
-                        break
-        return landings
-
-    def _where_defined(self, push: Pieces, shape: float, ts: list[float],
-                       breaks: list[float]) -> tuple[list[float], list[float]]:  # fmt: skip
-        """Sample times and the distance error f (``pushed_miss``) there, of ``push`` for one
-        ``shape`` of the transition to the end, over the push. That shape reaches the end
-        state (f is not NaN) on whole intervals between the ``breaks`` (``_shape_breaks``:
-        where its conditions on the state change), to the breaks' rounding (which, with a
-        large speed and a small change of it, can be far more than the times' own). So each
-        interval is tried at its ends and its middle: one where the middle reaches it is
-        sampled at its ends (the last point before an edge, to rounding, see
-        ``_last_defined``), its middle and the points of ``ts`` inside; one where only an
-        end does, a window that opens at that break, from the end to its edge, with the
-        points of ``ts`` inside. Elsewhere one NaN sample stands between the others (no
-        landing across it). (Two lists of floats and f called as the method, not a closure:
-        in the compiled copy, where it runs most, no tuple per sample and an unboxed call.)"""
-
-        def f(t: float) -> float:
-            return self.pushed_miss(push, t, shape)
-
-        total = duration(push)
-        cuts = [0.0]
-        for b in sorted(breaks):  # (no set: hashing floats is no cheaper than the sort)
-            if cuts[-1] < b < total:
-                cuts.append(b)
-        cuts.append(total)
-        at_cuts = [self.pushed_miss(push, t, shape) for t in cuts]
-        at: list[float] = []
-        miss: list[float] = []
-        for i in range(len(cuts) - 1):
-            lo, hi = cuts[i], cuts[i + 1]
-            f_lo, f_hi = at_cuts[i], at_cuts[i + 1]
-            mid = 0.5 * (lo + hi)
-            f_mid = self.pushed_miss(push, mid, shape)
-            if not math.isnan(f_mid):
-                t, f_t = _last_defined(f, mid, lo, f_lo)
-                at.append(t)
-                miss.append(f_t)
-                self._grid(push, shape, ts, lo, mid, at, miss)
-                at.append(mid)
-                miss.append(f_mid)
-                self._grid(push, shape, ts, mid, hi, at, miss)
-                t, f_t = _last_defined(f, mid, hi, f_hi)
-                at.append(t)
-                miss.append(f_t)
-                continue
-            if not math.isnan(f_lo):  # a window after the break at lo
-                edge = _edge(f, lo, mid, near_good=True)
-                at.append(lo)
-                miss.append(f_lo)
-                self._grid(push, shape, ts, lo, edge, at, miss)
-                at.append(edge)
-                miss.append(self.pushed_miss(push, edge, shape))
-            at.append(mid)
-            miss.append(f_mid)
-            if not math.isnan(f_hi):  # a window before the break at hi
-                edge = _edge(f, hi, mid, near_good=True)
-                at.append(edge)
-                miss.append(self.pushed_miss(push, edge, shape))
-                self._grid(push, shape, ts, edge, hi, at, miss)
-                at.append(hi)
-                miss.append(f_hi)
-        return at, miss
-
-    def _grid(self, push: Pieces, shape: float, ts: list[float], lo: float, hi: float,
-              at: list[float], miss: list[float]) -> None:  # fmt: skip
-        """The points of ``ts`` strictly between ``lo`` and ``hi``, and ``pushed_miss`` there,
-        appended to ``at`` and ``miss``."""
-        for t in ts:
-            if lo < t < hi:
-                at.append(t)
-                miss.append(self.pushed_miss(push, t, shape))
+            scan.where_defined(breaks)
+        return scan.landings
 
 
 def peak_speed(pieces: Pieces, v: float, a: float) -> float:
@@ -579,53 +475,167 @@ def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     return top
 
 
-def _last_defined(f: Callable[[float], float], inside: float, end: float,
-                  f_end: float) -> tuple[float, float]:  # fmt: skip
+class Region:
+    """A set of times (or speeds) by membership: what ``bisect_edge`` bisects. A native
+    class, so that the compiled bisection calls it unboxed (a closure is a Python call
+    with boxed floats)."""
+
+    def inside(self, t: float) -> bool:
+        raise NotImplementedError
+
+
+class PushMiss(Region):
+    """How far pushing for t along ``push``, then the transition of ``shape`` to the end,
+    ends from the target (``at``: ``MoveSolver.pushed_miss``; ``inside``: where that shape
+    reaches the end state), and the landings found from samples fed in order of time
+    (``add``, ``sample``): each sign change (or a sample on the target within rounding)
+    between two defined neighbours, solved. One native object per push and shape: the
+    root searches call it unboxed, and the samples need no lists."""
+
+    __slots__ = ("f_last", "landings", "push", "scale", "shape", "solver", "speed_bound",
+                 "t_last", "total", "touch")  # fmt: skip
+
+    def __init__(self, solver: MoveSolver, push: Pieces, shape: float = 0.0) -> None:
+        self.solver, self.push, self.shape = solver, push, shape
+        self.total = duration(push)
+        self.scale = max(abs(solver.d), solver.p_scale)
+        # A sample on the target within rounding lands too, crossing or not: at the critical
+        # distance the longest push lands exactly (and the cruise at vmax is 0 long).
+        self.touch = END_TOL * self.scale
+        self.speed_bound = solver._speed_bound()
+        self.landings: list[Pieces] = []
+        self.t_last, self.f_last = 0.0, math.nan
+
+    def at(self, t: float) -> float:
+        return self.solver.pushed_miss(self.push, t, self.shape)
+
+    def inside(self, t: float) -> bool:
+        return not math.isnan(self.at(t))
+
+    def sample(self, t: float) -> float:
+        """``at(t)``, added as the next sample."""
+        f = self.at(t)
+        self.add(t, f)
+        return f
+
+    def add(self, t: float, f: float) -> None:
+        """The next sample (t, f(t)): a landing between it and the one before, where f
+        crosses 0 or either lies on the target."""
+        lo, f_lo = self.t_last, self.f_last
+        self.t_last, self.f_last = t, f
+        if math.isnan(f_lo) or math.isnan(f):
+            return  # (no landing across a shape that cannot reach)
+        if (f_lo < 0.0) != (f < 0.0) or abs(f_lo) <= self.touch or abs(f) <= self.touch:
+            self._land(lo, t)
+
+    def _land(self, lo: float, hi: float) -> None:
+        """The landing between ``lo`` and ``hi``, if it lands and keeps vmax. The end is as
+        exact as the positions the move passes through: a move that runs far out and back
+        lands to the rounding of how far it ran (searched to the least of that, so that a
+        tiny move near rest lands too)."""
+        solver, push, scale = self.solver, self.push, self.scale
+        ran_lo = abs(integrate(_truncate(push, lo), 0.0, solver.v, solver.a)[0])
+        tau = _illinois(self, lo, hi, scale, END_TOL * max(max(10.0 * scale, ran_lo), 1e-300))
+        ran = abs(integrate(_truncate(push, tau), 0.0, solver.v, solver.a)[0])
+        if abs(self.at(tau)) > END_TOL * max(max(10.0 * scale, ran), 1e-300):
+            return
+        pieces = solver.pushed(push, tau, self.shape)
+        if peak_speed(pieces, solver.v, solver.a) <= self.speed_bound:
+            self.landings.append(pieces)  # (else it lands, but passes vmax on the way)
+
+    def grid(self, lo: float, hi: float) -> None:
+        """The ``SHAPED_SCAN`` grid's points strictly between ``lo`` and ``hi``, sampled."""
+        for k in range(SHAPED_SCAN + 1):
+            t = self.total * k / SHAPED_SCAN
+            if lo < t < hi:
+                self.sample(t)
+
+    def where_defined(self, breaks: list[float]) -> None:
+        """Samples over the push where the shape reaches the end state. It does (f is not
+        NaN) on whole intervals between the ``breaks`` (``MoveSolver._shape_breaks``: where
+        its conditions on the state change), to the breaks' rounding (which, with a large
+        speed and a small change of it, can be far more than the times' own). So each
+        interval is tried at its ends and its middle: one where the middle reaches it is
+        sampled at its ends (the last point before an edge, to rounding, see
+        ``_last_defined``), its middle and the grid's points inside; one where only an end
+        does, a window that opens at that break, from the end to its edge, with the grid's
+        points inside. Elsewhere one NaN sample stands between the others (no landing
+        across it)."""
+        cuts = [0.0]
+        for b in sorted(breaks):  # (no set: hashing floats is no cheaper than the sort)
+            if cuts[-1] < b < self.total:
+                cuts.append(b)
+        cuts.append(self.total)
+        f_hi = self.at(0.0)
+        for i in range(len(cuts) - 1):
+            lo, hi = cuts[i], cuts[i + 1]
+            f_lo, f_hi = f_hi, self.at(hi)
+            mid = 0.5 * (lo + hi)
+            f_mid = self.at(mid)
+            if not math.isnan(f_mid):
+                t, f_t = _last_defined(self, mid, lo, f_lo)
+                self.add(t, f_t)
+                self.grid(lo, mid)
+                self.add(mid, f_mid)
+                self.grid(mid, hi)
+                t, f_t = _last_defined(self, mid, hi, f_hi)
+                self.add(t, f_t)
+                continue
+            if not math.isnan(f_lo):  # a window after the break at lo
+                edge = _edge(self, lo, mid, near_good=True)
+                self.add(lo, f_lo)
+                self.grid(lo, edge)
+                self.sample(edge)
+            self.add(mid, f_mid)
+            if not math.isnan(f_hi):  # a window before the break at hi
+                edge = _edge(self, hi, mid, near_good=True)
+                self.sample(edge)
+                self.grid(edge, hi)
+                self.add(hi, f_hi)
+
+
+def _last_defined(f: PushMiss, inside: float, end: float, f_end: float) -> tuple[float, float]:
     """(t, f(t)) at the point nearest ``end`` (an interval's end, ``f_end`` its value) on
     the way from ``inside`` where ``f`` is defined: ``end`` itself, or, where the edge there
     is off by rounding, the last defined point next to it (``_edge``)."""
     if not math.isnan(f_end):
         return end, f_end
     edge = _edge(f, inside, end, near_good=False)
-    return edge, f(edge)
+    return edge, f.at(edge)
 
 
-def _edge(f: Callable[[float], float], good: float, bad: float, near_good: bool) -> float:
+def _edge(f: PushMiss, good: float, bad: float, near_good: bool) -> float:
     """The last point from ``good`` (f defined) toward ``bad`` (NaN) where ``f`` is
     defined, known to lie near one of them (a break, to its rounding): bracketed by
     points ever farther from that one (a handful of ulps first), then bisected to the last
     bit, in a few evaluations where a bisection of the whole gap takes some fifty."""
     anchor, other = (good, bad) if near_good else (bad, good)
-
-    def inside(t: float) -> bool:
-        return not math.isnan(f(t))
-
     last = anchor
     for k in (48, 32, 16, 8, 1):
         t = anchor + (other - anchor) * 2.0**-k
-        if inside(t) != near_good:  # past the edge, seen from the anchor
-            return bisect_edge(inside, last, t) if near_good else bisect_edge(inside, t, last)
+        if f.inside(t) != near_good:  # past the edge, seen from the anchor
+            return bisect_edge(f, last, t) if near_good else bisect_edge(f, t, last)
         last = t
-    return bisect_edge(inside, last, other) if near_good else bisect_edge(inside, other, last)
+    return bisect_edge(f, last, other) if near_good else bisect_edge(f, other, last)
 
 
-def bisect_edge(inside: Callable[[float], bool], good: float, bad: float) -> float:
-    """The last point on the ``good`` side of where ``inside`` turns false between ``good``
+def bisect_edge(region: Region, good: float, bad: float) -> float:
+    """The last point on the ``good`` side of where ``region`` ends, between ``good``
     (inside) and ``bad`` (not), by bisection to the last bit."""
     for _ in range(ROOT_ITERATIONS):
         mid = 0.5 * (good + bad)
         if mid in (good, bad):
             break
-        if inside(mid):
+        if region.inside(mid):
             good = mid
         else:
             bad = mid
     return good
 
 
-def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float,
+def _illinois(f: PushMiss, lo: float, hi: float, p_scale: float,
               tol_at_most: float = math.inf) -> float:  # fmt: skip
-    """A root of ``f`` on [lo, hi]: regula falsi with the Illinois fix, safeguarded by bisection.
+    """A root of ``f.at`` on [lo, hi]: regula falsi with the Illinois fix, safeguarded by bisection.
 
     The distance can be flat over part of the bracket (pushing along the stop's own first arc
     changes nothing), where regula falsi alone crawls; a bisection step follows any step that
@@ -634,7 +644,7 @@ def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float,
     is huge, and a tolerance taken from it alone ended short moves short (nor
     ``tol_at_most``, the caller's).
     """
-    f_lo, f_hi = f(lo), f(hi)
+    f_lo, f_hi = f.at(lo), f.at(hi)
     tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), END_TOL * max(p_scale, abs(f_lo)))
     tol = min(tol, tol_at_most)
     if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
@@ -647,7 +657,7 @@ def _illinois(f: Callable[[float], float], lo: float, hi: float, p_scale: float,
         x = 0.5 * (lo + hi) if bisect else (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
         if not lo < x < hi:
             x = 0.5 * (lo + hi)
-        f_x = f(x)
+        f_x = f.at(x)
         if abs(f_x) <= tol:
             return x
         if (f_x < 0.0) == (f_lo < 0.0):
