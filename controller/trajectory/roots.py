@@ -9,19 +9,28 @@ from collections.abc import Callable
 
 def quadratic_roots(c2: float, c1: float, c0: float) -> list[float]:
     """Real roots of c2 t^2 + c1 t + c0, ascending, computed without cancellation."""
+    r1, r2 = quadratic_root_pair(c2, c1, c0)
+    if math.isnan(r1):
+        return []
+    return [r1] if math.isnan(r2) else [r1, r2]
+
+
+def quadratic_root_pair(c2: float, c1: float, c0: float) -> tuple[float, float]:
+    """``quadratic_roots`` as two numbers, NaN for a root that is not there (no list: the
+    compiled copy returns them unboxed)."""
     if c2 == 0.0:
-        return [] if c1 == 0.0 else [-c0 / c1]
+        return (math.nan, math.nan) if c1 == 0.0 else (-c0 / c1, math.nan)
     disc = c1 * c1 - 4.0 * c2 * c0
     if disc < 0.0:
         # A double root hidden by rounding still counts as a touch.
         if disc > -1e-12 * c1 * c1:
-            return [-c1 / (2.0 * c2)]
-        return []
+            return (-c1 / (2.0 * c2), math.nan)
+        return (math.nan, math.nan)
     q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
     if q == 0.0:
-        return [0.0]
+        return (0.0, math.nan)
     r1, r2 = q / c2, c0 / q
-    return [r1, r2] if r1 <= r2 else [r2, r1]
+    return (r1, r2) if r1 <= r2 else (r2, r1)
 
 
 def first_quadratic_root(c2: float, c1: float, c0: float, t_max: float) -> float | None:

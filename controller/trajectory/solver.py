@@ -27,7 +27,11 @@ from dataclasses import replace
 from typing import Final
 
 from controller.trajectory.poly import apex_speed, evaluate
-from controller.trajectory.roots import first_quadratic_root, quadratic_roots
+from controller.trajectory.roots import (
+    first_quadratic_root,
+    quadratic_root_pair,
+    quadratic_roots,
+)
 from controller.trajectory.shapes import (
     Moving,
     Pieces,
@@ -221,36 +225,12 @@ class MoveSolver:
 
     def pushed(self, push: Pieces, tau: float, shape: float = 0.0) -> Pieces:
         """Pushing for ``tau`` then the transition to the end (of ``shape``, which the
-        caller has found to reach it)."""
+        caller has found to reach it): how far it ends from the target is ``PushMiss.at``."""
         head = _truncate(push, tau)
         _, v, a = integrate(head, 0.0, self.v, self.a)
         tail = self._end_shaped(v, a, shape)
         assert tail is not None
         return head + tail
-
-    def pushed_miss(self, push: Pieces, tau: float, shape: float = 0.0) -> float:
-        """How far ``pushed(push, tau, shape)`` ends from the target (its distance minus d;
-        NaN where that shape cannot reach the end state; whether it passes vmax on the way
-        is for the landing to check, so that the miss is continuous across that edge)."""
-        p, v, a = 0.0, self.v, self.a
-        for t, j in push:
-            step = min(t, tau)
-            p, v, a = evaluate(p, v, a, j, step)
-            tau -= step
-            if tau <= 0.0:
-                break
-        if shape == 0.0:
-            return p + self._to_end_distance(v, a) - self.d
-        # the tail as _end_shaped's, run piece by piece as integrate runs them
-        t1, j1, hold, t2, j2 = self._shaped_times(v, a, shape)
-        if j1 == 0.0:
-            return math.nan
-        p, v, a = run_piece(p, v, a, j1, t1)
-        if not math.isnan(hold):
-            p, v, a = run_piece(p, v, a, 0.0, hold)
-        if not math.isnan(t2):
-            p, v, a = run_piece(p, v, a, j2, t2)
-        return p - self.d
 
     def direction(self) -> float:
         """+1 or -1: the way to push; 0 when the plain transition to the end velocity lands on
@@ -425,21 +405,20 @@ class MoveSolver:
         appear or vanish (``shapes.moving_times``): where the squared peak it needs, X = s
         (v_end - v) + (a**2 + a_end**2) / 2 (a quadratic in the push time on each piece),
         passes 0, a_end**2 or a**2, and where a passes 0 or +-a_end."""
-        breaks = []
+        breaks: list[float] = []
         t_start, v, a, a_end = 0.0, self.v, self.a, self.a_end
         for t, j in push:
             c0 = s * (self.v_end - v) + 0.5 * (a * a + a_end * a_end)
             c1, c2 = a * j - s * a, 0.5 * (j * j - s * j)
-            local = quadratic_roots(c2, c1, c0)
-            local += quadratic_roots(c2, c1, c0 - a_end * a_end)
+            _add_roots(breaks, t_start, t, c2, c1, c0)
+            _add_roots(breaks, t_start, t, c2, c1, c0 - a_end * a_end)
             # X = a**2: s (v_end - v) + (a_end**2 - a**2) / 2 = 0.
             at_a = s * (self.v_end - v) + 0.5 * (a_end * a_end - a * a)
-            local += quadratic_roots(-0.5 * (s * j + j * j), -s * a - a * j, at_a)
+            _add_roots(breaks, t_start, t, -0.5 * (s * j + j * j), -s * a - a * j, at_a)
             if j != 0.0:
-                local += [(x - a) / j for x in (0.0, a_end, -a_end)]
-            for b in local:
-                if 0.0 < b < t:
-                    breaks.append(t_start + b)
+                _add_roots(breaks, t_start, t, 0.0, j, a)  # a passes 0,
+                _add_roots(breaks, t_start, t, 0.0, j, a - a_end)  # a_end
+                _add_roots(breaks, t_start, t, 0.0, j, a + a_end)  # and -a_end
             _, v, a = evaluate(0.0, v, a, j, t)
             t_start += t
         return breaks
@@ -475,6 +454,17 @@ def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     return top
 
 
+def _add_roots(out: list[float], t_start: float, t: float, c2: float, c1: float,
+               c0: float) -> None:  # fmt: skip
+    """The roots of c2 b^2 + c1 b + c0 inside a piece (0 < b < t) that starts at
+    ``t_start``, appended to ``out`` as times from the push's start."""
+    r1, r2 = quadratic_root_pair(c2, c1, c0)
+    if 0.0 < r1 < t:  # (False for NaN)
+        out.append(t_start + r1)
+    if 0.0 < r2 < t:
+        out.append(t_start + r2)
+
+
 class Region:
     """A set of times (or speeds) by membership: what ``bisect_edge`` bisects. A native
     class, so that the compiled bisection calls it unboxed (a closure is a Python call
@@ -486,7 +476,7 @@ class Region:
 
 class PushMiss(Region):
     """How far pushing for t along ``push``, then the transition of ``shape`` to the end,
-    ends from the target (``at``: ``MoveSolver.pushed_miss``; ``inside``: where that shape
+    ends from the target (``at``; ``inside``: where that shape
     reaches the end state), and the landings found from samples fed in order of time
     (``add``, ``sample``): each sign change (or a sample on the target within rounding)
     between two defined neighbours, solved. One native object per push and shape: the
@@ -506,8 +496,31 @@ class PushMiss(Region):
         self.landings: list[Pieces] = []
         self.t_last, self.f_last = 0.0, math.nan
 
-    def at(self, t: float) -> float:
-        return self.solver.pushed_miss(self.push, t, self.shape)
+    def at(self, tau: float) -> float:
+        """How far ``solver.pushed(push, tau, shape)`` ends from the target (its distance
+        minus d; NaN where that shape cannot reach the end state; whether it passes vmax on
+        the way is for the landing to check, so that the miss is continuous across that
+        edge)."""
+        solver = self.solver
+        p, v, a = 0.0, solver.v, solver.a
+        for t, j in self.push:
+            step = min(t, tau)
+            p, v, a = evaluate(p, v, a, j, step)
+            tau -= step
+            if tau <= 0.0:
+                break
+        if self.shape == 0.0:
+            return p + solver._to_end_distance(v, a) - solver.d
+        # the tail as _end_shaped's, run piece by piece as integrate runs them
+        t1, j1, hold, t2, j2 = solver._shaped_times(v, a, self.shape)
+        if j1 == 0.0:
+            return math.nan
+        p, v, a = run_piece(p, v, a, j1, t1)
+        if not math.isnan(hold):
+            p, v, a = run_piece(p, v, a, 0.0, hold)
+        if not math.isnan(t2):
+            p, v, a = run_piece(p, v, a, j2, t2)
+        return p - solver.d
 
     def inside(self, t: float) -> bool:
         return not math.isnan(self.at(t))
