@@ -282,5 +282,5 @@ def test_a_push_judged_out_of_reach_has_no_landing_of_any_shape() -> None:
                 continue
             skipped += 1
             for shape in (1.0, -1.0, 2.0, -2.0):
-                assert solver._landings(push, shape) == [], (start, target, lim, s, shape)
+                assert solver._landings(push, (shape,)) == [], (start, target, lim, s, shape)
     assert skipped > 50

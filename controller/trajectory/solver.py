@@ -352,13 +352,7 @@ class MoveSolver:
             push = self._push(s) if self.a_end == 0.0 else self._push_on(s)
             if self.a_end != 0.0 and self._out_of_reach(push):
                 continue
-            # (the breaks of each sign of shape, computed once for the shapes of that sign)
-            breaks = ([self._shape_breaks(push, 1.0), self._shape_breaks(push, -1.0)]
-                      if self.a_end != 0.0 else [[], []])  # fmt: skip
-            for shape in shapes:
-                of_sign = breaks[0] if shape > 0.0 else breaks[1]
-                candidates += [[*self.brake, *landing]
-                               for landing in self._landings(push, shape, of_sign)]  # fmt: skip
+            candidates += [[*self.brake, *landing] for landing in self._landings(push, shapes)]
         if not candidates:  # no cruise fits and no scanned push landed (rare)
             raise PlanningError("no profile reaches the target at the target velocity and "
                                 "acceleration")  # fmt: skip
@@ -423,23 +417,18 @@ class MoveSolver:
             t_start += t
         return breaks
 
-    def _landings(self, push: Pieces, shape: float = 0.0,
-                  breaks: list[float] | None = None) -> list[Pieces]:  # fmt: skip
-        """The pieces of every push that, followed by the transition to the end (of
-        ``shape``; ``breaks``: the push's ``_shape_breaks`` of its sign), lands on the
-        target: each sign change of the distance error over the push, scanned, then solved.
-        (The shortest push is the sooner one when the end is at a = 0; with an end
-        acceleration a longer push can land sooner.)"""
-        scan = PushMiss(self, push, shape)
-        if shape == 0.0:
-            for k in range(LANDING_SCAN + 1):
-                scan.sample(scan.total * k / LANDING_SCAN)
-                if scan.landings:
-                    break  # the shortest push that lands
-        else:  # only where the shape reaches the end state, between breaks
-            if breaks is None:
-                breaks = self._shape_breaks(push, math.copysign(1.0, shape))
-            scan.where_defined(breaks)
+    def _landings(self, push: Pieces, shapes: tuple[float, ...] = (0.0,)) -> list[Pieces]:
+        """The pieces of every push that, followed by the transition to the end (of each of
+        ``shapes``), lands on the target: each sign change of the distance error over the
+        push, scanned, then solved (``PushMiss``). (The shortest push is the sooner one when
+        the end is at a = 0; with an end acceleration a longer push can land sooner.)"""
+        scan = PushMiss(self, push)
+        # (the breaks of each sign of shape, computed once for the shapes of that sign)
+        moving = shapes != (0.0,)
+        up = self._shape_breaks(push, 1.0) if moving else []
+        down = self._shape_breaks(push, -1.0) if moving else []
+        for shape in shapes:
+            scan.scan(shape, up if shape > 0.0 else down)
         return scan.landings
 
 
@@ -476,17 +465,17 @@ class Region:
 
 class PushMiss(Region):
     """How far pushing for t along ``push``, then the transition of ``shape`` to the end,
-    ends from the target (``at``; ``inside``: where that shape
-    reaches the end state), and the landings found from samples fed in order of time
-    (``add``, ``sample``): each sign change (or a sample on the target within rounding)
-    between two defined neighbours, solved. One native object per push and shape: the
+    ends from the target (``at``; ``inside``: where that shape reaches the end state), and
+    the landings found from samples fed in order of time (``add``, ``sample``; ``scan``
+    feeds them for one shape): each sign change (or a sample on the target within
+    rounding) between two defined neighbours, solved. One native object per push: the
     root searches call it unboxed, and the samples need no lists."""
 
     __slots__ = ("f_last", "landings", "push", "scale", "shape", "solver", "speed_bound",
                  "t_last", "total", "touch")  # fmt: skip
 
-    def __init__(self, solver: MoveSolver, push: Pieces, shape: float = 0.0) -> None:
-        self.solver, self.push, self.shape = solver, push, shape
+    def __init__(self, solver: MoveSolver, push: Pieces) -> None:
+        self.solver, self.push, self.shape = solver, push, 0.0
         self.total = duration(push)
         self.scale = max(abs(solver.d), solver.p_scale)
         # A sample on the target within rounding lands too, crossing or not: at the critical
@@ -495,6 +484,21 @@ class PushMiss(Region):
         self.speed_bound = solver._speed_bound()
         self.landings: list[Pieces] = []
         self.t_last, self.f_last = 0.0, math.nan
+
+    def scan(self, shape: float, breaks: list[float]) -> None:
+        """The landings of the push followed by ``shape`` (``breaks``: the push's
+        ``MoveSolver._shape_breaks`` of its sign), added to ``landings``: to rest or a
+        moving end at a = 0 (``shape`` 0) the first of a scan of the push, else each one
+        where the shape reaches the end state (``where_defined``)."""
+        self.shape, self.t_last, self.f_last = shape, 0.0, math.nan
+        if shape != 0.0:
+            self.where_defined(breaks)
+            return
+        found = len(self.landings)
+        for k in range(LANDING_SCAN + 1):
+            self.sample(self.total * k / LANDING_SCAN)
+            if len(self.landings) > found:
+                break  # the shortest push that lands
 
     def at(self, tau: float) -> float:
         """How far ``solver.pushed(push, tau, shape)`` ends from the target (its distance
