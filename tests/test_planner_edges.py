@@ -121,6 +121,22 @@ def test_a_landing_in_a_window_that_opens_at_a_break_off_by_its_rounding(
     _ends_at(traj, target, v_end, a_end)
 
 
+def test_a_landing_search_that_ends_where_its_shape_does_not_reach_is_no_landing() -> None:
+    """A replan 0.35 s before the end of a plan at 1.3e9/s (the near-the-end family): the
+    root search of one shape's landing ends on a time, next to the edge of where that shape
+    reaches the end state, where it does not (its error is NaN). That is no landing (a
+    rewrite of the check as "off by more than the tolerance" took NaN as on target and
+    built the shape that is not there: AssertionError)."""
+    start = State(5.741262952221374e16, 1330306263.3719888, 0.07495631482950726)
+    lim = Limits(vmax=1362691489.928044, amax=0.9506084541849725, jmax=0.0311620529425867,
+                 dmax=0.9506084541849725)  # fmt: skip
+    target, v_end, a_end = 5.741262999385362e16, 1330306263.396605, 0.06390830803515368
+    traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end)
+    assert traj.duration == pytest.approx(0.3545339844813354, rel=1e-9)
+    _ends_at(traj, target, v_end, a_end)
+    check_profile(traj, lim)
+
+
 @pytest.mark.parametrize("position", [1.0, 1000.0, -3.7e6])
 @pytest.mark.parametrize("ulps", [1, 10, 63, 127, 1000])
 def test_a_move_of_a_few_ulps_of_its_position_is_a_move_not_a_step(position, ulps) -> None:

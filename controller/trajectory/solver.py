@@ -263,7 +263,9 @@ class MoveSolver:
         if peaked is not None:
             return peaked
         push = self._push(sign)
-        tau = _illinois(PushMiss(self, push), 0.0, duration(push), max(abs(self.d), self.p_scale))
+        f, total = PushMiss(self, push), duration(push)
+        scale = max(abs(self.d), self.p_scale)
+        tau, _ = _illinois(f, 0.0, f.at(0.0), total, f.at(total), scale)
         return [*self.brake, *self.pushed(push, tau)]
 
     def _peaked_move(self, sign: float) -> Pieces | None:
@@ -543,19 +545,20 @@ class PushMiss(Region):
         if math.isnan(f_lo) or math.isnan(f):
             return  # (no landing across a shape that cannot reach)
         if (f_lo < 0.0) != (f < 0.0) or abs(f_lo) <= self.touch or abs(f) <= self.touch:
-            self._land(lo, t)
+            self._land(lo, f_lo, t, f)
 
-    def _land(self, lo: float, hi: float) -> None:
-        """The landing between ``lo`` and ``hi``, if it lands and keeps vmax. The end is as
-        exact as the positions the move passes through: a move that runs far out and back
-        lands to the rounding of how far it ran (searched to the least of that, so that a
-        tiny move near rest lands too)."""
+    def _land(self, lo: float, f_lo: float, hi: float, f_hi: float) -> None:
+        """The landing between ``lo`` and ``hi`` (the error there ``f_lo`` and ``f_hi``), if
+        it lands and keeps vmax. The end is as exact as the positions the move passes
+        through: a move that runs far out and back lands to the rounding of how far it ran
+        (searched to the least of that, so that a tiny move near rest lands too)."""
         solver, push, scale = self.solver, self.push, self.scale
         ran_lo = abs(integrate(_truncate(push, lo), 0.0, solver.v, solver.a)[0])
-        tau = _illinois(self, lo, hi, scale, END_TOL * max(max(10.0 * scale, ran_lo), 1e-300))
+        tol = END_TOL * max(max(10.0 * scale, ran_lo), 1e-300)
+        tau, f = _illinois(self, lo, f_lo, hi, f_hi, scale, tol)
         ran = abs(integrate(_truncate(push, tau), 0.0, solver.v, solver.a)[0])
-        if abs(self.at(tau)) > END_TOL * max(max(10.0 * scale, ran), 1e-300):
-            return
+        if not abs(f) <= END_TOL * max(max(10.0 * scale, ran), 1e-300):
+            return  # (NaN too: the search ended where the shape does not reach)
         pieces = solver.pushed(push, tau, self.shape)
         if peak_speed(pieces, solver.v, solver.a) <= self.speed_bound:
             self.landings.append(pieces)  # (else it lands, but passes vmax on the way)
@@ -650,9 +653,10 @@ def bisect_edge(region: Region, good: float, bad: float) -> float:
     return good
 
 
-def _illinois(f: PushMiss, lo: float, hi: float, p_scale: float,
-              tol_at_most: float = math.inf) -> float:  # fmt: skip
-    """A root of ``f.at`` on [lo, hi]: regula falsi with the Illinois fix, safeguarded by bisection.
+def _illinois(f: PushMiss, lo: float, f_lo: float, hi: float, f_hi: float, p_scale: float,
+              tol_at_most: float = math.inf) -> tuple[float, float]:  # fmt: skip
+    """A root of ``f.at`` on [lo, hi] (``f_lo``, ``f_hi``: its values there, which the
+    caller has) and f there: regula falsi with the Illinois fix, safeguarded by bisection.
 
     The distance can be flat over part of the bracket (pushing along the stop's own first arc
     changes nothing), where regula falsi alone crawls; a bisection step follows any step that
@@ -661,22 +665,22 @@ def _illinois(f: PushMiss, lo: float, hi: float, p_scale: float,
     is huge, and a tolerance taken from it alone ended short moves short (nor
     ``tol_at_most``, the caller's).
     """
-    f_lo, f_hi = f.at(lo), f.at(hi)
     tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), END_TOL * max(p_scale, abs(f_lo)))
     tol = min(tol, tol_at_most)
     if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
-        return lo if abs(f_lo) <= abs(f_hi) else hi
+        return (lo, f_lo) if abs(f_lo) <= abs(f_hi) else (hi, f_hi)
     side = 0
     bisect = False
-    x = lo
+    x, f_x = lo, f_lo
+    width, before = hi - lo, math.inf
     for _ in range(ROOT_ITERATIONS):
-        width = hi - lo
+        width, before = hi - lo, width
         x = 0.5 * (lo + hi) if bisect else (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
         if not lo < x < hi:
             x = 0.5 * (lo + hi)
         f_x = f.at(x)
         if abs(f_x) <= tol:
-            return x
+            return x, f_x
         if (f_x < 0.0) == (f_lo < 0.0):
             lo, f_lo = x, f_x
             if side == -1:
@@ -689,8 +693,8 @@ def _illinois(f: PushMiss, lo: float, hi: float, p_scale: float,
             side = 1
         if hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
             break
-        bisect = hi - lo > 0.5 * width and not bisect
-    return x
+        bisect = hi - lo > 0.5 * before and not bisect
+    return x, f_x
 
 
 def solver_for(start: State, target: float, limits: Limits, v_end: float = 0.0,
