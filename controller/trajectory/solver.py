@@ -626,11 +626,16 @@ def _last_defined(f: PushMiss, inside: float, end: float, f_end: float) -> tuple
 
 def _edge(f: PushMiss, good: float, bad: float, near_good: bool) -> float:
     """The last point from ``good`` (f defined) toward ``bad`` (NaN) where ``f`` is
-    defined, known to lie near one of them (a break, to its rounding): bracketed by
-    points ever farther from that one (a handful of ulps first), then bisected to the last
-    bit, in a few evaluations where a bisection of the whole gap takes some fifty."""
+    defined, known to lie near one of them (a break, to its rounding): that one's next
+    number first, then points ever farther from it (a handful of ulps first), then bisected
+    to the last bit, in a few evaluations where a bisection of the whole gap takes some
+    fifty."""
     anchor, other = (good, bad) if near_good else (bad, good)
-    last = anchor
+    # Mostly the edge is that one to the last bit (of 1,450 in 400 plans, 1,256): the next
+    # number toward the other end is past it already.
+    last = math.nextafter(anchor, other)
+    if f.inside(last) != near_good:
+        return anchor if near_good else last
     for k in (48, 32, 16, 8, 1):
         t = anchor + (other - anchor) * 2.0**-k
         if f.inside(t) != near_good:  # past the edge, seen from the anchor
