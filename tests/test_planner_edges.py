@@ -273,11 +273,13 @@ def test_a_push_judged_out_of_reach_has_no_landing_of_any_shape() -> None:
     """Arriving accelerating, a push direction whose every landing would have to cover the
     distance faster than its speed bound allows is not scanned (``_out_of_reach``). The
     bound must hold: on random moves (limits over decades, half asymmetric), no push it
-    skips lands with any shape, and it does skip pushes of the longer moves."""
+    skips lands with any shape, and it does skip pushes of the longer moves, and many
+    pushes away from the target of the shorter ones (after which the axis moves away:
+    a bound at the speed limit kept them, and they doubled the time of a short move)."""
     from controller.trajectory.solver import solver_for
 
     rng = np.random.default_rng(31)
-    skipped = 0
+    skipped = short_away = short_away_skipped = 0
     for i in range(300):
         amax = 10.0 ** rng.uniform(-2, 2)
         jmax = amax / 10.0 ** rng.uniform(-2, 2)
@@ -294,9 +296,12 @@ def test_a_push_judged_out_of_reach_has_no_landing_of_any_shape() -> None:
             continue
         for s in (1.0, -1.0):
             push = solver._push_on(s)
+            short_away += s != solver.direction() and abs(target) < scale
             if not solver._out_of_reach(push):
                 continue
             skipped += 1
+            short_away_skipped += s != solver.direction() and abs(target) < scale
             for shape in (1.0, -1.0, 2.0, -2.0):
                 assert solver._landings(push, (shape,)) == [], (start, target, lim, s, shape)
     assert skipped > 50
+    assert short_away_skipped > 0.3 * short_away  # (100 of 222; a bound at V skipped 17)

@@ -30,7 +30,6 @@ from controller.trajectory.poly import apex_speed, evaluate
 from controller.trajectory.roots import (
     first_quadratic_root,
     quadratic_root_pair,
-    quadratic_roots,
 )
 from controller.trajectory.shapes import (
     Moving,
@@ -358,37 +357,59 @@ class MoveSolver:
         if not candidates:  # no cruise fits and no scanned push landed (rare)
             raise PlanningError("no profile reaches the target at the target velocity and "
                                 "acceleration")  # fmt: skip
-        return min(candidates, key=duration)
+        best, best_s = candidates[0], duration(candidates[0])
+        for pieces in candidates:  # (min(key=) calls duration boxed, compiled)
+            took_s = duration(pieces)
+            if took_s < best_s:
+                best, best_s = pieces, took_s
+        return best
 
     def _out_of_reach(self, push: Pieces) -> bool:
         """Whether no landing of ``push`` followed by any shape of the transition to the
-        moving end (``shapes.moving_times``) can reach the target. A landing's speed stays
-        within the bound V ``_landings`` holds it to. The push runs at most as far as it
-        ever gets from its start (``_push_extent``); the transition's two ramps last at
-        most 3 A + |a_end| (A the larger acceleration limit: from at most A to at most
-        A + |a_end|) and cover at most V times that; its hold, at an acceleration of at
-        least low (the lower limit) for h, runs between two speeds within V that differ by
-        low h, so it covers at most h (V - low h / 2) <= V**2 / (2 low). Most moves long
-        enough to cruise need no scan of the pushes that way at all."""
-        speed = self._speed_bound()
+        moving end (``shapes.moving_times``) can reach the target. Toward the target (the
+        sign of d), the push gets at most as far as its farthest point that way, and the
+        transition after it runs at most at U: its speed passes the higher of its ends
+        only where its acceleration turns from that way to the other, which happens at
+        most once, on its first ramp (then at its start's speed plus a0**2 / 2) or on its
+        last (the end's speed plus a_end**2 / 2), a0 and a_end counted only if they push
+        that way and against it respectively; nor can a landing pass the speed bound V
+        ``_landings`` holds it to. The transition's two ramps last at most 3 A + |a_end|
+        (A the larger acceleration limit: from at most A to at most A + |a_end|) and cover
+        at most U times that; its hold, at an acceleration of at least low (the lower
+        limit) for h, runs between two speeds up to U that differ by low h, so it covers at
+        most U**2 / (2 low) that way. A push away from the target, after which the axis
+        moves away, reaches no farther than its start's own speed carries it; and most
+        moves long enough to cruise need no scan of the pushes either way."""
+        sigma = 1.0 if self.d > 0.0 else -1.0
+        toward, ran, v_push, a_push = self._push_extent(push, sigma)
+        a_end = sigma * self.a_end
+        start = v_push + 0.5 * a_push * a_push  # (a_push >= 0: a pushing toward)
+        end = sigma * self.v_end + (0.5 * a_end * a_end if a_end < 0.0 else 0.0)
+        speed = max(0.0, min(self._speed_bound(), max(start, end)))
         a_top, a_low = max(1.0, self.dmax), min(1.0, self.dmax)
-        ran = self._push_extent(push)
-        reach = ran + speed * (3.0 * a_top + abs(self.a_end)) + speed * speed / (2.0 * a_low)
+        reach = toward + speed * (3.0 * a_top + abs(self.a_end)) + speed * speed / (2.0 * a_low)
         slack = END_TOL * max(10.0 * max(abs(self.d), self.p_scale), ran)
         return reach + slack < abs(self.d)
 
-    def _push_extent(self, push: Pieces) -> float:
-        """The farthest ``push`` gets from where it starts: at its pieces' ends, or where
-        one turns (v = 0 inside it)."""
+    def _push_extent(self, push: Pieces, sigma: float) -> tuple[float, float, float, float]:
+        """How far ``push`` gets from its start in direction ``sigma`` (>= 0) and either way,
+        and the highest speed and acceleration it has that way (the acceleration >= 0): its
+        positions at its pieces' ends and where one turns (v = 0 inside it), its speeds at
+        their ends and where a passes 0 inside one."""
         p, v, a = 0.0, self.v, self.a
-        far = 0.0
+        toward = ran = 0.0
+        v_top, a_top = sigma * v, max(0.0, sigma * a)
         for t, j in push:
-            for turn in quadratic_roots(0.5 * j, a, v):
-                if 0.0 < turn < t:
-                    far = max(far, abs(evaluate(p, v, a, j, turn)[0]))
+            turn1, turn2 = quadratic_root_pair(0.5 * j, a, v)
+            if 0.0 < turn1 < t:  # (False for NaN)
+                toward, ran = _farther(toward, ran, sigma * evaluate(p, v, a, j, turn1)[0])
+            if 0.0 < turn2 < t:
+                toward, ran = _farther(toward, ran, sigma * evaluate(p, v, a, j, turn2)[0])
+            v_top = max(v_top, sigma * apex_speed(v, a, j, t))
             p, v, a = evaluate(p, v, a, j, t)
-            far = max(far, abs(p))
-        return far
+            toward, ran = _farther(toward, ran, sigma * p)
+            v_top, a_top = max(v_top, sigma * v), max(a_top, sigma * a)
+        return toward, ran, v_top, a_top
 
     def _speed_bound(self) -> float:
         """The highest speed a landing may pass: vmax, or where a start beyond it (braked
@@ -443,6 +464,12 @@ def peak_speed(pieces: Pieces, v: float, a: float) -> float:
         _, v, a = evaluate(0.0, v, a, j, t)
         top = max(top, abs(v))
     return top
+
+
+def _farther(toward: float, ran: float, x: float) -> tuple[float, float]:
+    """The farthest a push gets one way and either way (``toward``, ``ran``), with a point
+    ``x`` that way of it."""
+    return max(toward, x), max(ran, abs(x))
 
 
 def _add_roots(out: list[float], t_start: float, t: float, c2: float, c1: float,
