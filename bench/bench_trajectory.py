@@ -65,7 +65,7 @@ def main(n: int = 20_000) -> None:
     sample = _times(lambda _: traj.sample(grid), range(200))
     rows = [("plan_move", ours, theirs), ("at(t)", at_ours, at_theirs)]
     rows += _sync_rows(rng, n // 5)
-    rows.append(_accelerating_row(rng, n // 50))
+    rows.append(_accelerating_row(rng, n // 5))
     print("| operation | ours median | ours p99 | Ruckig median | Ruckig p99 | ratio (median) "
           "| ratio (p99) |")  # fmt: skip
     print("|---|---|---|---|---|---|---|")

@@ -185,7 +185,7 @@ class LeastMove:
             return  # already there, at rest
         self.n, self.solver = solver_for(start, target, limits, v_end, a_end)
         self.pieces = self.n.to_user(self.solver.solve())
-        for t, _ in self.pieces:
+        for t, _j in self.pieces:
             self.duration += t
 
     def trajectory(self) -> Trajectory:
@@ -333,7 +333,7 @@ def _four_jerks(solver: MoveSolver, want: float) -> Pieces | None:
             return [(t1, s), (t2, -s), (t1_top - t1, s), (t2_top - t2, -s)]
 
         def miss(t1: float, t2: float) -> tuple[float, float]:
-            p, v, _ = integrate(pieces(t1, t2), 0.0, solver.v, solver.a)
+            p, v, _a = integrate(pieces(t1, t2), 0.0, solver.v, solver.a)
             return v - solver.v_end, p - solver.d
 
         points = [
@@ -389,18 +389,18 @@ def _held_four(solver: MoveSolver, want: float) -> Pieces | None:
                 return [(x[n], k[n]) for n in range(4)]
 
             def miss(x_f: float, x_g: float) -> tuple[float, float]:
-                p, v, _ = integrate(pieces(x_f, x_g), 0.0, solver.v, solver.a)
+                p, v, _a = integrate(pieces(x_f, x_g), 0.0, solver.v, solver.a)
                 return v - solver.v_end, p - solver.d
 
             points = []
             for m in range(_FOUR_JERK_GRID + 1):
                 for n in range(_FOUR_JERK_GRID + 1 - m):
                     x_f, x_g = total * m / _FOUR_JERK_GRID, total * n / _FOUR_JERK_GRID
-                    if min(t for t, _ in pieces(x_f, x_g)) >= 0.0:
+                    if min(t for t, _j in pieces(x_f, x_g)) >= 0.0:
                         points.append((x_f, x_g))
             for found in fit.roots(miss, points, total, total):
                 out = pieces(*found)
-                if min(t for t, _ in out) < -1e-12 * total:
+                if min(t for t, _j in out) < -1e-12 * total:
                     continue
                 out = [(max(0.0, t), jerk) for t, jerk in out]
                 a, top = solver.a, 0.0

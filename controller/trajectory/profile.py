@@ -238,7 +238,7 @@ class Trajectory:
         ts = np.asarray(ts, dtype=float)
         out = np.empty((4, ts.size))
         if not self._rows:
-            p, v, _ = self._end
+            p, v, _a = self._end
             out[0] = p + v * np.maximum(ts, 0.0)
             out[1] = v
             out[2:] = 0.0
@@ -297,7 +297,7 @@ class Trajectory:
             t = first_quadratic_root(seg.jerk / 2.0, seg.a, seg.v - v, seg.duration)
             if t is not None:
                 return t0 + t
-        _, v_end, a_end = self._end
+        _p, v_end, a_end = self._end
         if v_end == v:
             return self.duration
         if a_end != 0.0 and (v - v_end) / a_end > 0.0:

@@ -321,7 +321,7 @@ def _keeps_sign(pieces: Pieces, v: float, a: float) -> bool:
     for t, j in pieces:
         if sign * apex_speed(v, a, j, t) <= 0.0:
             return False
-        _, v, a = evaluate(0.0, v, a, j, t)
+        _p, v, a = evaluate(0.0, v, a, j, t)
         if sign * v <= 0.0:
             return False
     return True
@@ -411,6 +411,6 @@ def run_piece(p: float, v: float, a: float, j: float, t: float) -> tuple[float, 
 def duration(pieces: Pieces) -> float:
     """Total time of ``pieces`` (a loop: sum() over a generator is boxed, compiled)."""
     total = 0.0
-    for t, _ in pieces:
+    for t, _j in pieces:
         total += t
     return total

@@ -155,7 +155,7 @@ class MoveSolver:
         a_limit = 1.0 if a * v >= 0.0 else self.dmax  # speeding up, or slowing down
         if abs(a) > a_limit:
             pieces.append(((abs(a) - a_limit) / 1.0, -math.copysign(1.0, a)))
-            _, v, a = integrate(pieces, 0.0, v, a)
+            _p, v, a = integrate(pieces, 0.0, v, a)
         v_stop = stop_velocity(v, a, 1.0)
         if abs(v_stop) > self.vmax:
             # Slow to where a full-jerk release would end exactly at vmax; keep the direction.
@@ -226,7 +226,7 @@ class MoveSolver:
         """Pushing for ``tau`` then the transition to the end (of ``shape``, which the
         caller has found to reach it): how far it ends from the target is ``PushMiss.at``."""
         head = _truncate(push, tau)
-        _, v, a = integrate(head, 0.0, self.v, self.a)
+        _p, v, a = integrate(head, 0.0, self.v, self.a)
         tail = self._end_shaped(v, a, shape)
         assert tail is not None
         return head + tail
@@ -264,7 +264,7 @@ class MoveSolver:
         push = self._push(sign)
         f, total = PushMiss(self, push), duration(push)
         scale = max(abs(self.d), self.p_scale)
-        tau, _ = _illinois(f, 0.0, f.at(0.0), total, f.at(total), scale)
+        tau, _f = _illinois(f, 0.0, f.at(0.0), total, f.at(total), scale)
         return [*self.brake, *self.pushed(push, tau)]
 
     def _peaked_move(self, sign: float) -> Pieces | None:
@@ -282,7 +282,7 @@ class MoveSolver:
 
         def miss(speed: float) -> tuple[float, float]:
             """(distance missed, its slope) peaking at ``speed`` in direction ``sign``."""
-            d1, _, peak1 = transition_extent(self.v, self.a, sign * speed, 1.0, 1.0, self.dmax)
+            d1, _t, peak1 = transition_extent(self.v, self.a, sign * speed, 1.0, 1.0, self.dmax)
             d2, peak2 = rest_transition(speed, 1.0, self.dmax)
             f = sign * d1 + d2 - sign * self.d
             if peak1 <= 0.0 or peak2 <= 0.0:
@@ -324,7 +324,7 @@ class MoveSolver:
         there until the speed reaches vmax. A landing whose transition to the end would
         pass vmax is refused (``_landings``)."""
         push = self._push(sign)
-        _, v, a = integrate(push, 0.0, self.v, self.a)
+        _p, v, a = integrate(push, 0.0, self.v, self.a)
         limit = 1.0 if sign * v >= 0.0 else min(1.0, self.dmax)
         if sign * a < limit:
             ramp = limit - sign * a
@@ -334,7 +334,7 @@ class MoveSolver:
             if reach is not None:
                 return [*push, (reach, sign)]
             push = [*push, (ramp, sign)]
-            _, v, a = integrate(push[-1:], 0.0, v, a)
+            _p, v, a = integrate(push[-1:], 0.0, v, a)
         hold = (self.vmax - sign * v) / limit
         return [*push, (max(0.0, hold), 0.0)]
 
@@ -436,7 +436,7 @@ class MoveSolver:
                 _add_roots(breaks, t_start, t, 0.0, j, a)  # a passes 0,
                 _add_roots(breaks, t_start, t, 0.0, j, a - a_end)  # a_end
                 _add_roots(breaks, t_start, t, 0.0, j, a + a_end)  # and -a_end
-            _, v, a = evaluate(0.0, v, a, j, t)
+            _p, v, a = evaluate(0.0, v, a, j, t)
             t_start += t
         return breaks
 
@@ -461,7 +461,7 @@ def peak_speed(pieces: Pieces, v: float, a: float) -> float:
     top = abs(v)
     for t, j in pieces:
         top = max(top, abs(apex_speed(v, a, j, t)))
-        _, v, a = evaluate(0.0, v, a, j, t)
+        _p, v, a = evaluate(0.0, v, a, j, t)
         top = max(top, abs(v))
     return top
 
