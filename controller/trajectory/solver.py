@@ -691,8 +691,10 @@ def _illinois(f: PushMiss, lo: float, f_lo: float, hi: float, f_hi: float, p_sca
     caller has) and f there: regula falsi with the Illinois fix, safeguarded by bisection.
 
     The distance can be flat over part of the bracket (pushing along the stop's own first arc
-    changes nothing), where regula falsi alone crawls; a bisection step follows any step that
-    failed to halve the bracket. The tolerance follows the scale of the problem, but never
+    changes nothing), where regula falsi alone crawls; a bisection step follows two steps
+    that together failed to halve the bracket (one alone often does not, and then Illinois
+    scales the side it kept and its next step cuts deep: a bisection after each such step
+    took 13.9 evaluations a search, this 9.6). The tolerance follows the scale of the problem, but never
     exceeds END_TOL of the positions ``p_scale``: with vmax high against amax**2/jmax f(hi)
     is huge, and a tolerance taken from it alone ended short moves short (nor
     ``tol_at_most``, the caller's).
