@@ -694,10 +694,10 @@ def _illinois(f: PushMiss, lo: float, f_lo: float, hi: float, f_hi: float, p_sca
     changes nothing), where regula falsi alone crawls; a bisection step follows two steps
     that together failed to halve the bracket (one alone often does not, and then Illinois
     scales the side it kept and its next step cuts deep: a bisection after each such step
-    took 13.9 evaluations a search, this 9.6). The tolerance follows the scale of the problem, but never
-    exceeds END_TOL of the positions ``p_scale``: with vmax high against amax**2/jmax f(hi)
-    is huge, and a tolerance taken from it alone ended short moves short (nor
-    ``tol_at_most``, the caller's).
+    took 13.9 evaluations a search, this 9.6). The tolerance follows the scale of the
+    problem, but never exceeds END_TOL of the positions ``p_scale``: with vmax high against
+    amax**2/jmax f(hi) is huge, and a tolerance taken from it alone ended short moves short
+    (nor ``tol_at_most``, the caller's).
     """
     tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), END_TOL * max(p_scale, abs(f_lo)))
     tol = min(tol, tol_at_most)
