@@ -135,8 +135,19 @@ def transition_extent(
     if a_target == 0.0 and v_target == v_stop:
         t = abs(a0) / jmax
         return evaluate(0.0, v0, a0, -math.copysign(jmax, a0), t)[0], t, abs(a0)
+    if a_target != 0.0:  # (the unboxed times of to_moving_in: no list of pieces)
+        t1, j1, hold, t2, j2 = moving_in_times(v0, a0, v_target, a_target, jmax, amax, dmax)
+        p, v, a = evaluate(0.0, v0, a0, j1, t1)
+        t_total, last = t1, t1
+        if not math.isnan(hold):
+            p, v, a = evaluate(p, v, a, 0.0, hold)
+            t_total, last = t_total + hold, hold
+        if not math.isnan(t2):
+            p, v, a = evaluate(p, v, a, j2, t2)
+            t_total, last = t_total + t2, t2
+        return p, t_total, last * jmax
     s, alim = _dispatch(v0, a0, v_target, jmax, amax, dmax, v_stop)
-    if alim == 0.0 or a_target != 0.0:
+    if alim == 0.0:
         p, v, a, t_total, last = 0.0, v0, a0, 0.0, 0.0
         for t, j in transition(v0, a0, v_target, jmax, amax, dmax, a_target):
             p, v, a = evaluate(p, v, a, j, t)

@@ -421,7 +421,8 @@ class MoveSolver:
         """Push times where a shape of sign ``s`` of the transition to the end state can
         appear or vanish (``shapes.moving_times``): where the squared peak it needs, X = s
         (v_end - v) + (a**2 + a_end**2) / 2 (a quadratic in the push time on each piece),
-        passes 0, a_end**2 or a**2, and where a passes 0 or +-a_end."""
+        passes 0, a_end**2 or a**2, and where a passes 0 or a_end (where the peak's least,
+        the larger of the two accelerations, changes sign or which one it is)."""
         breaks: list[float] = []
         t_start, v, a, a_end = 0.0, self.v, self.a, self.a_end
         for t, j in push:
@@ -434,8 +435,7 @@ class MoveSolver:
             _add_roots(breaks, t_start, t, -0.5 * (s * j + j * j), -s * a - a * j, at_a)
             if j != 0.0:
                 _add_roots(breaks, t_start, t, 0.0, j, a)  # a passes 0,
-                _add_roots(breaks, t_start, t, 0.0, j, a - a_end)  # a_end
-                _add_roots(breaks, t_start, t, 0.0, j, a + a_end)  # and -a_end
+                _add_roots(breaks, t_start, t, 0.0, j, a - a_end)  # and a_end
             _p, v, a = evaluate(0.0, v, a, j, t)
             t_start += t
         return breaks
