@@ -591,11 +591,16 @@ class PushMiss(Region):
             self.landings.append(pieces)  # (else it lands, but passes vmax on the way)
 
     def grid(self, lo: float, hi: float) -> None:
-        """The ``SHAPED_SCAN`` grid's points strictly between ``lo`` and ``hi``, sampled."""
-        for k in range(SHAPED_SCAN + 1):
+        """The ``SHAPED_SCAN`` grid's points strictly between ``lo`` and ``hi``, sampled
+        (from the one before ``lo``, the rounding of its index aside)."""
+        k = max(0, int(lo / self.total * SHAPED_SCAN) - 1) if self.total > 0.0 else 0
+        while k <= SHAPED_SCAN:
             t = self.total * k / SHAPED_SCAN
-            if lo < t < hi:
+            if t >= hi:
+                break
+            if lo < t:
                 self.sample(t)
+            k += 1
 
     def where_defined(self, breaks: list[float]) -> None:
         """Samples over the push where the shape reaches the end state. It does (f is not
