@@ -373,13 +373,15 @@ class MoveSolver:
         most once, on its first ramp (then at its start's speed plus a0**2 / 2) or on its
         last (the end's speed plus a_end**2 / 2), a0 and a_end counted only if they push
         that way and against it respectively; nor can a landing pass the speed bound V
-        ``_landings`` holds it to. The transition's two ramps last at most 3 A + |a_end|
-        (A the larger acceleration limit: from at most A to at most A + |a_end|) and cover
-        at most U times that; its hold, at an acceleration of at least low (the lower
-        limit) for h, runs between two speeds up to U that differ by low h, so it covers at
-        most U**2 / (2 low) that way. A push away from the target, after which the axis
-        moves away, reaches no farther than its start's own speed carries it; and most
-        moves long enough to cruise need no scan of the pushes either way."""
+        ``_landings`` holds it to. Its first ramp lasts at most 2 A (A the larger
+        acceleration limit: from at most A to at most A) and covers at most U times that;
+        its last, at most A + |a_end|, runs no faster than the end's speed plus A**2 / 2
+        (the most its acceleration, linear from at most A to a_end, can take off on the
+        way); its hold, at an acceleration of at least low (the lower limit) for h, runs
+        between two speeds up to U that differ by low h, so it covers at most
+        U**2 / (2 low) that way. A push away from the target, after which the axis moves
+        away, reaches no farther than its start's own speed carries it; and most moves
+        long enough to cruise need no scan of the pushes either way."""
         sigma = 1.0 if self.d > 0.0 else -1.0
         toward, ran, v_push, a_push = self._push_extent(push, sigma)
         a_end = sigma * self.a_end
@@ -387,7 +389,9 @@ class MoveSolver:
         end = sigma * self.v_end + (0.5 * a_end * a_end if a_end < 0.0 else 0.0)
         speed = max(0.0, min(self._speed_bound(), max(start, end)))
         a_top, a_low = max(1.0, self.dmax), min(1.0, self.dmax)
-        reach = toward + speed * (3.0 * a_top + abs(self.a_end)) + speed * speed / (2.0 * a_low)
+        last = max(0.0, min(speed, sigma * self.v_end + 0.5 * a_top * a_top))
+        reach = (toward + speed * 2.0 * a_top + last * (a_top + abs(self.a_end))
+                 + speed * speed / (2.0 * a_low))  # fmt: skip
         slack = END_TOL * max(10.0 * max(abs(self.d), self.p_scale), ran)
         return reach + slack < abs(self.d)
 
