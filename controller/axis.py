@@ -140,6 +140,10 @@ class Axis:
         self.feed = 1.0  # the feed override (feed.py), set by the runtime for every axis
         # The running move's rest, replanned when the override changes: (its command, it).
         self.remainder: tuple[int, feed.Remainder] | None = None
+        # A stop of an axis of a coordinated move, which brings every axis of it to rest on
+        # its path (the runtime's; True if it did); and the stop trajectory it gave this one.
+        self.stop_group: Callable[[Axis, int], bool] | None = None
+        self._path_stop: Trajectory | None = None
         self._task: Generator[None, None, None] | None = self._bring_up()
 
     @property
@@ -412,11 +416,13 @@ class Axis:
             yield
 
     def _controlled_stop(self) -> Generator[None, None, None]:
-        """A jerk-limited stop from the commanded state, while the drive follows."""
+        """A jerk-limited stop from the commanded state, while the drive follows (or the
+        stop on its coordinated move's path it is on, ``stop_along``)."""
         if self.traj is None and self._cmd[1] == 0.0 and self._cmd[2] == 0.0:
             return
-        self.traj = plan_velocity(self.cmd, 0.0, self.limits)
-        self.traj_start_ns = self.cmd_ns
+        if self.traj is not self._path_stop:  # (one on its coordinated move's path goes on)
+            self.traj = plan_velocity(self.cmd, 0.0, self.limits)
+            self.traj_start_ns = self.cmd_ns
         while self.traj is not None and self._enabled_ns is not None:
             yield
 
@@ -620,6 +626,8 @@ class Axis:
         return self._queue(seq, apply)
 
     def _apply_stop(self, seq: int, quick: bool) -> None:
+        if not quick and self.stop_group is not None and self.stop_group(self, seq):
+            return  # its coordinated move stops on its path, this axis under ``seq``
         self._take_charge(seq)
         if self.state is AxisState.HOMING:  # the drive's own motion: its quick stop, then off
             self._start_task(self._switch_off(seq, quick=True))
@@ -627,12 +635,22 @@ class Axis:
             if quick:
                 self.state = AxisState.QUICK_STOP
                 self._start_task(self._switch_off(seq, quick=True))
+            elif self.state is AxisState.STOPPING and self.traj is self._path_stop:
+                pass  # already coming to rest on its move's path: this stop owns that
             else:
                 self.traj = plan_velocity(self.cmd, 0.0, self.limits)
                 self.traj_start_ns = self.cmd_ns
                 self.state = AxisState.STOPPING
         else:  # nothing to stop (or a sequence that stops by itself is under way)
             self._finished(seq)
+
+    def stop_along(self, traj: Trajectory, seq: int) -> None:
+        """Come to rest along ``traj`` (from the commanded state: its coordinated move's
+        path, ``Runtime``), under stop command ``seq``."""
+        self._take_charge(seq)
+        self.traj = self._path_stop = traj
+        self.traj_start_ns = self.cmd_ns
+        self.state = AxisState.STOPPING
 
     def _switch_off(self, seq: int, quick: bool = False) -> Generator[None, None, None]:
         """Stop (jerk-limited, or ``quick``: the drive's quick stop), then switch off."""
@@ -654,6 +672,8 @@ class Axis:
         seq = new_command_seq()
 
         def apply() -> None:
+            if self.stop_group is not None:  # a coordinated move stops on its path first
+                self.stop_group(self, seq)
             self._take_charge(seq)
             if self.state is not _FAULT and (self.state is not AxisState.DISABLED
                                              or self.feedback.powered):  # fmt: skip

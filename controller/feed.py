@@ -12,6 +12,8 @@ the axes come to rest on the path at their own limits (a pause) and hold there, 
 in charge, until a higher override resumes it from there.
 
 Jogs, stops and homing are not fed: they run at their own limits whatever the override.
+A stop of a coordinated move is planned here all the same, as 0 at the axes' own limits, so
+that it too comes to rest on the path (``Runtime._stop_on_path``).
 """
 
 from __future__ import annotations

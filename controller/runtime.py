@@ -72,6 +72,7 @@ class Runtime:
         self._build_feedback()
         for a in self.axes.values():
             a.drive.on_layout = self._build_feedback  # bring-up found its layout
+            a.stop_group = self._stop_on_path
         self._channel = cfg.bus.channel
         self.malformed_frames = 0
         self.foreign_frames = 0
@@ -233,6 +234,33 @@ class Runtime:
 
         self.commands.put(apply)
         return group
+
+    def _stop_on_path(self, axis: Axis, seq: int) -> bool:
+        """A stop (or a switch-off) of ``axis`` while it runs a coordinated move (a line, or
+        a path with blended corners): every axis of the move comes to rest on its path, at
+        its own limits (as at the feed override's 0, ``feed.py``), each under a stop command
+        of its own (``axis`` under ``seq``); one axis stopping alone would leave the path,
+        and the others would go on. False (the axis stops by itself) where the move is not
+        coordinated, or its stop cannot be planned in this cycle (inside a blend, where it
+        is on no straight line)."""
+        rest = axis.fed()
+        if rest is None:
+            return False
+        members = [self.axes[name] for name in rest.axes()]
+        if len(members) < 2 or any(a.fed() is not rest for a in members):
+            return False
+        what = "the stop of the move of " + ", ".join(a.name for a in members)
+        lead = members[0]
+        try:
+            trajs = feed.replanned(rest, [a.cmd for a in members], 0.0, what,
+                                   (lead.cmd_ns - lead.traj_start_ns) / 1e9)  # fmt: skip
+        except feed.NotNow:
+            return False
+        if trajs is None:
+            return False
+        for a, traj in zip(members, trajs, strict=True):
+            a.stop_along(traj, seq if a is axis else new_command_seq())
+        return True
 
     def set_feed(self, k: float) -> None:
         """Queue a feed override change (``feed.py``): in its cycle, every running move under

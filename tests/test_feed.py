@@ -187,3 +187,45 @@ def test_a_pause_inside_a_blended_corner_halts_just_after_it_on_the_next_line() 
         corner = np.hypot(s[:, 1] - 100.0, s[:, 4]).min()
         assert 1.0 < corner <= 2.0 + 1e-9  # the corner was blended, within its tolerance
         assert s[-1, 1] == pytest.approx(100.0) and s[-1, 4] == pytest.approx(100.0)
+
+
+def _on_the_line(s: np.ndarray) -> None:
+    """Every commanded sample of y is x / 2 (the line to (600, 300)), each axis inside its
+    limits throughout."""
+    for col in (1, 4):
+        _within_limits(s[:, 0], s[:, col], s[:, col + 1], s[:, col + 2])
+    np.testing.assert_allclose(s[:, 4], s[:, 1] / 2.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("axis", [None, "x", "y"])
+def test_a_stop_of_a_coordinated_move_comes_to_rest_on_its_line(axis) -> None:
+    """Stopping every axis of a coordinated move, or any one of them, brings all of them to
+    rest on its line, each at its own limits: each stopping by itself left the line by
+    1.5 mm (x at 160.2, y at 78.6 for 80.1), and a stop of one let the other go on to its
+    target (220 mm off the line)."""
+    with Run() as r:
+        given = r.client.call("move", targets={"x": 600.0, "y": 300.0})
+        x, y = r.session.axis("x"), r.session.axis("y")
+        r.until(lambda: x.cmd.p > 150.0)  # at full speed
+        stops = r.client.call("stop", axis=axis)["stops"]
+        for stop in stops:
+            assert r.client.call("wait", seq=stop["seq"])["outcome"] == "done"
+        r.until(lambda: not x.moving and not y.moving)
+        assert r.client.call("wait", seq=given["seq"])["outcome"] == "superseded"
+        s = r.array()
+        _on_the_line(s)
+        assert 150.0 < s[-1, 1] < 600.0 and s[-1, 2] == 0.0 and s[-1, 5] == 0.0
+
+
+def test_switching_off_during_a_coordinated_move_stops_it_on_its_line_first() -> None:
+    """The way out (``motion off``, a shutdown) stops a moving axis before switching it
+    off: a coordinated move, on its line."""
+    with Run() as r:
+        r.client.call("move", targets={"x": 600.0, "y": 300.0})
+        x, y = r.session.axis("x"), r.session.axis("y")
+        r.until(lambda: x.cmd.p > 150.0)
+        r.machine.disable(["x", "y"])
+        r.until(lambda: x.switched_off and y.switched_off)
+        s = r.array()
+        _on_the_line(s)
+        assert 150.0 < s[-1, 1] < 600.0

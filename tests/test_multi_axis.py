@@ -196,3 +196,37 @@ def test_coordinated_move_through_the_service(tmp_path: Path) -> None:
     finally:
         code, err = svc.stop()
     assert code == 0, err
+
+
+def test_ctrl_c_stops_a_coordinated_move_on_its_line_and_reports_every_axis(tmp_path) -> None:
+    """Ctrl-C in direct mode stops a coordinated move with its axes together, on its line
+    (each stopping by itself left it, 1.5 mm on 400 x 200), and the report is the move's,
+    of every axis (it was the first axis's stop's, naming x alone)."""
+    import re
+    import signal
+    import time
+
+    config = _config(tmp_path, 2)
+    trace = tmp_path / "t.log"
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli.main", "--config",
+                             str(config), "move", "x=400", "y=200", "--json", "--trace",
+                             str(trace)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    end = time.monotonic() + 60.0
+    moving = False
+    while not moving and time.monotonic() < end:  # x's setpoint 20 mm along (0x201)
+        assert proc.poll() is None, proc.communicate()
+        if trace.exists():
+            setpoints = re.findall(r" 201#([0-9A-F]{16})", trace.read_text())
+            moving = any(int.from_bytes(bytes.fromhex(d[:8]), "little", signed=True) > 20_000
+                         for d in setpoints)  # fmt: skip
+        time.sleep(0.02)
+    assert moving, "the move never started"
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "stopped under control" in err, err
+    report = json.loads(out)
+    assert report["outcome"] == "interrupted"
+    final = report["final_position"]
+    assert set(final) == {"x", "y"} and 20.0 < final["x"] < 400.0
+    assert final["y"] == pytest.approx(final["x"] / 2.0, abs=1e-6)

@@ -318,10 +318,15 @@ def _interrupted(client: Any, args: argparse.Namespace, unit: str, given: dict,
     stopped = [client.call("wait", seq=stop["seq"], timeout_s=30.0) for stop in stops]
     progress.done()
     jog = given["kind"] == "jog"
-    if stopped and "report" in stopped[0]:
-        report = {**stopped[0]["report"], "outcome": "done" if jog else "interrupted",
-                  "target": given.get("target")}  # fmt: skip
-        _print_report(report, unit, args.json)
+    if given.get("axis") is None:  # a coordinated move: its own report, of every axis
+        moved = client.call("wait", seq=given["seq"], timeout_s=30.0)
+        report = moved.get("report")
+    else:
+        report = stopped[0].get("report") if stopped else None
+        if report is not None:
+            report = {**report, "target": given.get("target")}
+    if report is not None:
+        _print_report({**report, "outcome": "done" if jog else "interrupted"}, unit, args.json)
     if jog:
         return 0
     signum = getattr(err, "signum", signal.SIGINT)
