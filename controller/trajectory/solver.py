@@ -364,9 +364,10 @@ class MoveSolver:
                 best, best_s = pieces, took_s
         return best
 
-    def _out_of_reach(self, push: Pieces) -> bool:
-        """Whether no landing of ``push`` followed by any shape of the transition to the
-        moving end (``shapes.moving_times``) can reach the target. Toward the target (the
+    def _out_of_reach(self, push: Pieces, lo: float = 0.0, hi: float = math.inf) -> bool:
+        """Whether no landing of ``push`` (pushed for lo..hi) followed by any shape of the
+        transition to the moving end (``shapes.moving_times``) can reach the target. Toward
+        the target (the
         sign of d), the push gets at most as far as its farthest point that way, and the
         transition after it runs at most at U: its speed passes the higher of its ends
         only where its acceleration turns from that way to the other, which happens at
@@ -383,7 +384,7 @@ class MoveSolver:
         away, reaches no farther than its start's own speed carries it; and most moves
         long enough to cruise need no scan of the pushes either way."""
         sigma = 1.0 if self.d > 0.0 else -1.0
-        toward, ran, v_push, a_push = self._push_extent(push, sigma)
+        toward, ran, v_push, a_push = self._push_extent(push, sigma, lo, hi)
         a_end = sigma * self.a_end
         start = v_push + 0.5 * a_push * a_push  # (a_push >= 0: a pushing toward)
         end = sigma * self.v_end + (0.5 * a_end * a_end if a_end < 0.0 else 0.0)
@@ -395,25 +396,50 @@ class MoveSolver:
         slack = END_TOL * max(10.0 * max(abs(self.d), self.p_scale), ran)
         return reach + slack < abs(self.d)
 
-    def _push_extent(self, push: Pieces, sigma: float) -> tuple[float, float, float, float]:
-        """How far ``push`` gets from its start in direction ``sigma`` (>= 0) and either way,
-        and the highest speed and acceleration it has that way (the acceleration >= 0): its
-        positions at its pieces' ends and where one turns (v = 0 inside it), its speeds at
-        their ends and where a passes 0 inside one."""
+    def _push_extent(self, push: Pieces, sigma: float, lo: float = 0.0,
+                     hi: float = math.inf) -> tuple[float, float, float, float]:  # fmt: skip
+        """How far ``push``, pushed for lo..hi, gets from its start in direction ``sigma``
+        and either way, and the highest speed and acceleration it has that way (the
+        acceleration >= 0): its positions at its pieces' ends (and lo and hi) and where one
+        turns (v = 0 inside it), its speeds at those ends and where a passes 0 inside one
+        (an empty window: -inf that way, the start's speed and acceleration)."""
         p, v, a = 0.0, self.v, self.a
-        toward = ran = 0.0
-        v_top, a_top = sigma * v, max(0.0, sigma * a)
+        toward, ran = -math.inf, 0.0
+        v_top, a_top = -math.inf, 0.0
+        t_start = 0.0
         for t, j in push:
-            turn1, turn2 = quadratic_root_pair(0.5 * j, a, v)
-            if 0.0 < turn1 < t:  # (False for NaN)
-                toward, ran = _farther(toward, ran, sigma * evaluate(p, v, a, j, turn1)[0])
-            if 0.0 < turn2 < t:
-                toward, ran = _farther(toward, ran, sigma * evaluate(p, v, a, j, turn2)[0])
-            v_top = max(v_top, sigma * apex_speed(v, a, j, t))
+            s0, s1 = max(lo, t_start), min(hi, t_start + t)
+            if s0 <= s1:  # the part of this piece inside the window, from its state at s0
+                p0, v0, a0 = (p, v, a) if s0 == t_start else evaluate(p, v, a, j, s0 - t_start)
+                span = s1 - s0
+                turn1, turn2 = quadratic_root_pair(0.5 * j, a0, v0)
+                if 0.0 < turn1 < span:  # (False for NaN)
+                    toward, ran = _farther(toward, ran, sigma * evaluate(p0, v0, a0, j, turn1)[0])
+                if 0.0 < turn2 < span:
+                    toward, ran = _farther(toward, ran, sigma * evaluate(p0, v0, a0, j, turn2)[0])
+                p1, v1, a1 = evaluate(p0, v0, a0, j, span)
+                toward, ran = _farther(toward, ran, sigma * p0)
+                toward, ran = _farther(toward, ran, sigma * p1)
+                v_top = max(
+                    max(v_top, sigma * v0), max(sigma * v1, sigma * apex_speed(v0, a0, j, span))
+                )
+                a_top = max(a_top, max(sigma * a0, sigma * a1))
             p, v, a = evaluate(p, v, a, j, t)
-            toward, ran = _farther(toward, ran, sigma * p)
-            v_top, a_top = max(v_top, sigma * v), max(a_top, sigma * a)
+            t_start += t
+        if v_top == -math.inf:  # (an empty window, or no push: the start alone)
+            v_top, a_top = sigma * self.v, max(0.0, sigma * self.a)
         return toward, ran, v_top, a_top
+
+    def _landing_window(self, push: Pieces, cuts: list[float]) -> tuple[float, float]:
+        """The push times from and to which a landing of ``push`` can reach the target: the
+        intervals between ``cuts`` (ascending, from 0 to the push's end) that cannot
+        (``_out_of_reach`` of each) left out at either end."""
+        first, last = 0, len(cuts) - 1
+        while first < last and self._out_of_reach(push, cuts[first], cuts[first + 1]):
+            first += 1
+        while last > first and self._out_of_reach(push, cuts[last - 1], cuts[last]):
+            last -= 1
+        return cuts[first], cuts[last]
 
     def _speed_bound(self) -> float:
         """The highest speed a landing may pass: vmax, or where a start beyond it (braked
@@ -454,6 +480,8 @@ class MoveSolver:
         moving = shapes != (0.0,)
         up = self._shape_breaks(push, 1.0) if moving else []
         down = self._shape_breaks(push, -1.0) if moving else []
+        if moving:  # (where landings can be, on the intervals of every break)
+            scan.t_from, scan.t_to = self._landing_window(push, _cuts(up + down, scan.total))
         for shape in shapes:
             scan.scan(shape, up if shape > 0.0 else down)
         return scan.landings
@@ -474,6 +502,16 @@ def _farther(toward: float, ran: float, x: float) -> tuple[float, float]:
     """The farthest a push gets one way and either way (``toward``, ``ran``), with a point
     ``x`` that way of it."""
     return max(toward, x), max(ran, abs(x))
+
+
+def _cuts(breaks: list[float], total: float) -> list[float]:
+    """0, the ``breaks`` inside (0, total) ascending, once each, and ``total``."""
+    cuts = [0.0]
+    for b in sorted(breaks):  # (no set: hashing floats is no cheaper than the sort)
+        if cuts[-1] < b < total:
+            cuts.append(b)
+    cuts.append(total)
+    return cuts
 
 
 def _add_roots(out: list[float], t_start: float, t: float, c2: float, c1: float,
@@ -505,7 +543,7 @@ class PushMiss(Region):
     root searches call it unboxed, and the samples need no lists."""
 
     __slots__ = ("f_last", "landings", "push", "scale", "shape", "solver", "speed_bound",
-                 "t_last", "total", "touch")  # fmt: skip
+                 "t_from", "t_last", "t_to", "total", "touch")  # fmt: skip
 
     def __init__(self, solver: MoveSolver, push: Pieces) -> None:
         self.solver, self.push, self.shape = solver, push, 0.0
@@ -517,6 +555,8 @@ class PushMiss(Region):
         self.speed_bound = solver._speed_bound()
         self.landings: list[Pieces] = []
         self.t_last, self.f_last = 0.0, math.nan
+        # The push times a landing can be between (``MoveSolver._landing_window``).
+        self.t_from, self.t_to = 0.0, math.inf
 
     def scan(self, shape: float, breaks: list[float]) -> None:
         """The landings of the push followed by ``shape`` (``breaks``: the push's
@@ -616,15 +656,17 @@ class PushMiss(Region):
         ``_last_defined``), its middle and the grid's points inside; one where only an end
         does, a window that opens at that break, from the end to its edge, with the grid's
         points inside. Elsewhere one NaN sample stands between the others (no landing
-        across it)."""
-        cuts = [0.0]
-        for b in sorted(breaks):  # (no set: hashing floats is no cheaper than the sort)
-            if cuts[-1] < b < self.total:
-                cuts.append(b)
-        cuts.append(self.total)
-        f_hi = self.at(0.0)
-        for i in range(len(cuts) - 1):
+        across it). Intervals outside the landing window (``t_from``..``t_to``) are not
+        sampled."""
+        cuts = _cuts(breaks, self.total)
+        first = 0
+        while first < len(cuts) - 1 and cuts[first + 1] <= self.t_from:
+            first += 1
+        f_hi = self.at(cuts[first])
+        for i in range(first, len(cuts) - 1):
             lo, hi = cuts[i], cuts[i + 1]
+            if lo >= self.t_to:
+                return
             f_lo, f_hi = f_hi, self.at(hi)
             mid = 0.5 * (lo + hi)
             f_mid = self.at(mid)
