@@ -189,6 +189,24 @@ def test_asymmetric_limits_arriving_accelerating_are_as_quick_as_ruckig() -> Non
         assert traj.duration <= theirs * (1 + 1e-6), (start, target, lim, v_end, a_end)
 
 
+def test_a_transition_that_passes_rest_at_its_very_end_slows_under_dmax() -> None:
+    """Arriving at -0.0014/s and speeding up at -0.0149/s², the last transition slows the
+    axis under dmax and, as its acceleration turns, takes it 0.0003/s past rest: its speed
+    does not keep one sign, and it ran under the lower limit all the way (1377.27 s, 4.7%
+    slower than Ruckig; the worst of five in campaigns with seeds 11-14). Past rest its
+    acceleration keeps within amax, so dmax serves (``shapes._within_both``)."""
+    start = State(96955.57200877188, -2.571668580144752, -0.023424757900288258)
+    lim = Limits(vmax=11.067886469849947, amax=0.02434009036086852, jmax=0.06613818510968426,
+                 dmax=0.03348728389820396)  # fmt: skip
+    target, v_end, a_end = 85715.99669278515, -0.0014437486924775238, -0.014864970754655146
+    traj = plan_move(start, target, lim, target_velocity=v_end, target_acceleration=a_end)
+    _ends_at(traj, target, v_end, a_end)
+    check_profile(traj, lim)
+    theirs = Oracle().move([(start.p, start.v, start.a)], [target], [lim], [False],
+                           target_velocities=[v_end], target_accelerations=[a_end])  # fmt: skip
+    assert traj.duration == pytest.approx(theirs, rel=1e-6)  # 1315.23 s, Ruckig's
+
+
 # A start, limits, target state and minimum duration (s) arriving accelerating.
 _WINDOW = (State(0.0, 0.4901783581494227, 0.0),
            Limits(vmax=0.5126491770652879, amax=552.9378648732048, jmax=817.3295462377248),

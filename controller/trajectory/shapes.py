@@ -18,6 +18,7 @@ import math
 from typing import Final
 
 from controller.trajectory.poly import A_DUST, apex_speed, evaluate
+from controller.trajectory.roots import quadratic_root_pair
 
 Pieces = list[tuple[float, float]]  # (duration, jerk) per constant-jerk piece
 _EPS: Final = 2.0**-52  # a float's relative rounding
@@ -311,8 +312,9 @@ def moving_in_times(v0: float, a0: float, v1: float, a1: float, jmax: float, ama
                     low_peak: bool = False) -> Moving:  # fmt: skip
     """``moving_times`` under the limit of the side it runs on: amax where its peak speeds
     the axis up, dmax where it slows it down, when the speed keeps one sign all the way
-    (checked on the pieces); else, or where that one cannot serve, under the lower of the
-    two."""
+    (checked on the pieces), or where it passes 0 its acceleration keeps within both limits
+    even so (``_within_both``: a last ramp that takes the axis a little past rest while its
+    acceleration turns); else, or where that one cannot serve, under the lower of the two."""
     low = min(amax, dmax)
     if amax != dmax and v0 != 0.0 and (v0 > 0.0) == (v1 > 0.0) and v1 != 0.0:
         s = shape if shape != 0.0 else (1.0 if v1 >= direct_velocity(v0, a0, a1, jmax) else -1.0)
@@ -320,7 +322,8 @@ def moving_in_times(v0: float, a0: float, v1: float, a1: float, jmax: float, ama
         if side > low:
             m = moving_times(v0, a0, v1, a1, jmax, side, shape, low_peak)
             pieces = as_pieces(m)
-            if pieces is not None and _keeps_sign(pieces, v0, a0):
+            if pieces is not None and (_keeps_sign(pieces, v0, a0)
+                                       or _within_both(pieces, v0, a0, amax, dmax)):  # fmt: skip
                 return m
     return moving_times(v0, a0, v1, a1, jmax, low, shape, low_peak)
 
@@ -335,6 +338,33 @@ def _keeps_sign(pieces: Pieces, v: float, a: float) -> bool:
         _p, v, a = evaluate(0.0, v, a, j, t)
         if sign * v <= 0.0:
             return False
+    return True
+
+
+def _within_both(pieces: Pieces, v: float, a: float, amax: float, dmax: float) -> bool:
+    """Whether along ``pieces`` from (v, a) the acceleration keeps within amax wherever it
+    speeds the axis up (a v > 0) and within dmax wherever it slows it down: on each stretch
+    between the points where v or a passes 0 (inside a piece) one of the two applies, and a,
+    linear on a piece, is largest at a stretch's ends."""
+    slack = 1.0 + 1e-12
+    for t, j in pieces:
+        cuts = [0.0, t]
+        r1, r2 = quadratic_root_pair(0.5 * j, a, v)
+        if 0.0 < r1 < t:  # (False for NaN)
+            cuts.append(r1)
+        if 0.0 < r2 < t:
+            cuts.append(r2)
+        if j != 0.0 and 0.0 < -a / j < t:
+            cuts.append(-a / j)
+        cuts.sort()
+        for k in range(len(cuts) - 1):
+            lo, hi = cuts[k], cuts[k + 1]
+            mid = 0.5 * (lo + hi)
+            _p, v_mid, a_mid = evaluate(0.0, v, a, j, mid)
+            limit = amax if a_mid * v_mid > 0.0 else dmax
+            if max(abs(a + j * lo), abs(a + j * hi)) > limit * slack:
+                return False
+        _p, v, a = evaluate(0.0, v, a, j, t)
     return True
 
 
