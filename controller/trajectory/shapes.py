@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from typing import Final
 
-from controller.trajectory.poly import A_DUST, apex_speed, evaluate
+from controller.trajectory.poly import A_DUST, evaluate
 from controller.trajectory.roots import quadratic_root_pair
 
 Pieces = list[tuple[float, float]]  # (duration, jerk) per constant-jerk piece
@@ -311,10 +311,10 @@ def moving_in_times(v0: float, a0: float, v1: float, a1: float, jmax: float, ama
                     dmax: float, shape: float = 0.0,
                     low_peak: bool = False) -> Moving:  # fmt: skip
     """``moving_times`` under the limit of the side it runs on: amax where its peak speeds
-    the axis up, dmax where it slows it down, when the speed keeps one sign all the way
-    (checked on the pieces), or where it passes 0 its acceleration keeps within both limits
-    even so (``_within_both``: a last ramp that takes the axis a little past rest while its
-    acceleration turns); else, or where that one cannot serve, under the lower of the two."""
+    the axis up, dmax where it slows it down, where its acceleration keeps within both
+    limits all the way (``_within_both``; it may not where the speed passes 0, though a last
+    ramp that takes the axis a little past rest while its acceleration turns does); else,
+    or where that one cannot serve, under the lower of the two."""
     low = min(amax, dmax)
     if amax != dmax and v0 != 0.0 and (v0 > 0.0) == (v1 > 0.0) and v1 != 0.0:
         s = shape if shape != 0.0 else (1.0 if v1 >= direct_velocity(v0, a0, a1, jmax) else -1.0)
@@ -322,23 +322,9 @@ def moving_in_times(v0: float, a0: float, v1: float, a1: float, jmax: float, ama
         if side > low:
             m = moving_times(v0, a0, v1, a1, jmax, side, shape, low_peak)
             pieces = as_pieces(m)
-            if pieces is not None and (_keeps_sign(pieces, v0, a0)
-                                       or _within_both(pieces, v0, a0, amax, dmax)):  # fmt: skip
+            if pieces is not None and _within_both(pieces, v0, a0, amax, dmax):
                 return m
     return moving_times(v0, a0, v1, a1, jmax, low, shape, low_peak)
-
-
-def _keeps_sign(pieces: Pieces, v: float, a: float) -> bool:
-    """Whether the speed along ``pieces`` from (v, a) keeps the sign of v (at each piece's
-    end and where its acceleration passes 0)."""
-    sign = 1.0 if v > 0.0 else -1.0
-    for t, j in pieces:
-        if sign * apex_speed(v, a, j, t) <= 0.0:
-            return False
-        _p, v, a = evaluate(0.0, v, a, j, t)
-        if sign * v <= 0.0:
-            return False
-    return True
 
 
 def _within_both(pieces: Pieces, v: float, a: float, amax: float, dmax: float) -> bool:

@@ -22,6 +22,7 @@ whether the user works in metres or in drive counts.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Final
@@ -367,9 +368,8 @@ class MoveSolver:
     def _out_of_reach(self, push: Pieces, lo: float = 0.0, hi: float = math.inf) -> bool:
         """Whether no landing of ``push`` (pushed for lo..hi) followed by any shape of the
         transition to the moving end (``shapes.moving_times``) can reach the target. Toward
-        the target (the
-        sign of d), the push gets at most as far as its farthest point that way, and the
-        transition after it runs at most at U: its speed passes the higher of its ends
+        the target (the sign of d), the push gets at most as far as its farthest point that
+        way, and the transition after it runs at most at U: its speed passes the higher of its ends
         only where its acceleration turns from that way to the other, which happens at
         most once, on its first ramp (then at its start's speed plus a0**2 / 2) or on its
         last (the end's speed plus a_end**2 / 2), a0 and a_end counted only if they push
@@ -525,13 +525,14 @@ def _add_roots(out: list[float], t_start: float, t: float, c2: float, c1: float,
         out.append(t_start + r2)
 
 
-class Region:
+class Region(ABC):
     """A set of times (or speeds) by membership: what ``bisect_edge`` bisects. A native
     class, so that the compiled bisection calls it unboxed (a closure is a Python call
     with boxed floats)."""
 
+    @abstractmethod
     def inside(self, t: float) -> bool:
-        raise NotImplementedError
+        """Whether ``t`` is in the set."""
 
 
 class PushMiss(Region):
@@ -579,13 +580,7 @@ class PushMiss(Region):
         the way is for the landing to check, so that the miss is continuous across that
         edge)."""
         solver = self.solver
-        p, v, a = 0.0, solver.v, solver.a
-        for t, j in self.push:
-            step = min(t, tau)
-            p, v, a = evaluate(p, v, a, j, step)
-            tau -= step
-            if tau <= 0.0:
-                break
+        p, v, a = self.pushed_to(tau)
         if self.shape == 0.0:
             return p + solver._to_end_distance(v, a) - solver.d
         # the tail as _end_shaped's, run piece by piece as integrate runs them
@@ -598,6 +593,18 @@ class PushMiss(Region):
         if not math.isnan(t2):
             p, v, a = run_piece(p, v, a, j2, t2)
         return p - solver.d
+
+    def pushed_to(self, tau: float) -> tuple[float, float, float]:
+        """(p, v, a) after pushing for ``tau`` (from the solver's start, p = 0)."""
+        solver = self.solver
+        p, v, a = 0.0, solver.v, solver.a
+        for t, j in self.push:
+            step = min(t, tau)
+            p, v, a = evaluate(p, v, a, j, step)
+            tau -= step
+            if tau <= 0.0:
+                break
+        return p, v, a
 
     def inside(self, t: float) -> bool:
         return not math.isnan(self.at(t))
@@ -623,14 +630,14 @@ class PushMiss(Region):
         it lands and keeps vmax. The end is as exact as the positions the move passes
         through: a move that runs far out and back lands to the rounding of how far it ran
         (searched to the least of that, so that a tiny move near rest lands too)."""
-        solver, push, scale = self.solver, self.push, self.scale
-        ran_lo = abs(integrate(_truncate(push, lo), 0.0, solver.v, solver.a)[0])
+        solver, scale = self.solver, self.scale
+        ran_lo = abs(self.pushed_to(lo)[0])
         tol = END_TOL * max(max(10.0 * scale, ran_lo), 1e-300)
         tau, f = _illinois(self, lo, f_lo, hi, f_hi, scale, tol)
-        ran = abs(integrate(_truncate(push, tau), 0.0, solver.v, solver.a)[0])
+        ran = abs(self.pushed_to(tau)[0])
         if not abs(f) <= END_TOL * max(max(10.0 * scale, ran), 1e-300):
             return  # (NaN too: the search ended where the shape does not reach)
-        pieces = solver.pushed(push, tau, self.shape)
+        pieces = solver.pushed(self.push, tau, self.shape)
         if peak_speed(pieces, solver.v, solver.a) <= self.speed_bound:
             self.landings.append(pieces)  # (else it lands, but passes vmax on the way)
 
