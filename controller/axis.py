@@ -420,7 +420,7 @@ class Axis:
         stop on its coordinated move's path it is on, ``stop_along``)."""
         if self.traj is None and self._cmd[1] == 0.0 and self._cmd[2] == 0.0:
             return
-        if self.traj is not self._path_stop:  # (one on its coordinated move's path goes on)
+        if not self._on_path_stop():  # (one on its coordinated move's path goes on)
             self.traj = plan_velocity(self.cmd, 0.0, self.limits)
             self.traj_start_ns = self.cmd_ns
         while self.traj is not None and self._enabled_ns is not None:
@@ -635,14 +635,16 @@ class Axis:
             if quick:
                 self.state = AxisState.QUICK_STOP
                 self._start_task(self._switch_off(seq, quick=True))
-            elif self.state is AxisState.STOPPING and self.traj is self._path_stop:
-                pass  # already coming to rest on its move's path: this stop owns that
-            else:
+            elif not self._on_path_stop():  # (one on its move's path goes on, this stop's)
                 self.traj = plan_velocity(self.cmd, 0.0, self.limits)
                 self.traj_start_ns = self.cmd_ns
                 self.state = AxisState.STOPPING
         else:  # nothing to stop (or a sequence that stops by itself is under way)
             self._finished(seq)
+
+    def _on_path_stop(self) -> bool:
+        """Whether the axis is coming to rest on its coordinated move's path (``stop_along``)."""
+        return self._path_stop is not None and self.traj is self._path_stop
 
     def stop_along(self, traj: Trajectory, seq: int) -> None:
         """Come to rest along ``traj`` (from the commanded state: its coordinated move's

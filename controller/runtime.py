@@ -244,23 +244,32 @@ class Runtime:
         coordinated, or its stop cannot be planned in this cycle (inside a blend, where it
         is on no straight line)."""
         rest = axis.fed()
-        if rest is None:
+        if rest is None or len(rest.axes()) < 2:
             return False
-        members = [self.axes[name] for name in rest.axes()]
-        if len(members) < 2 or any(a.fed() is not rest for a in members):
-            return False
-        what = "the stop of the move of " + ", ".join(a.name for a in members)
-        lead = members[0]
         try:
-            trajs = feed.replanned(rest, [a.cmd for a in members], 0.0, what,
-                                   (lead.cmd_ns - lead.traj_start_ns) / 1e9)  # fmt: skip
+            replanned = self._replan(rest, 0.0, "the stop of ")
         except feed.NotNow:
             return False
-        if trajs is None:
+        if replanned is None:
             return False
-        for a, traj in zip(members, trajs, strict=True):
+        for a, traj in zip(*replanned, strict=True):
             a.stop_along(traj, seq if a is axis else new_command_seq())
         return True
+
+    def _replan(self, rest: feed.Remainder, k: float,
+                doing: str = "") -> tuple[list[Axis], list[Trajectory]] | None:  # fmt: skip
+        """The axes of the running move ``rest`` and their trajectories replanned under
+        override ``k`` from where they are commanded (``feed.replanned``: None, logged, if it
+        cannot be; NotNow passes through); None too where one of its axes no longer runs it
+        (it stops: a fault, and the group stops with it). ``doing``: what the log names."""
+        members = [self.axes[name] for name in rest.axes()]
+        if any(a.fed() is not rest for a in members):
+            return None
+        what = doing + "the move of " + ", ".join(a.name for a in members)
+        lead = members[0]
+        trajs = feed.replanned(rest, [a.cmd for a in members], k, what,
+                               (lead.cmd_ns - lead.traj_start_ns) / 1e9)  # fmt: skip
+        return None if trajs is None else (members, trajs)
 
     def set_feed(self, k: float) -> None:
         """Queue a feed override change (``feed.py``): in its cycle, every running move under
@@ -287,19 +296,13 @@ class Runtime:
             seen.add(id(rest))
             if only is not None and not any(rest is r for r in only):
                 continue
-            members = [self.axes[name] for name in rest.axes()]
-            if any(a.fed() is not rest for a in members):
-                continue  # one of its axes stops (a fault): the group stops with it
-            what = "the move of " + ", ".join(a.name for a in members)
-            lead = members[0]
             try:
-                trajs = feed.replanned(rest, [a.cmd for a in members], self.feed, what,
-                                       (lead.cmd_ns - lead.traj_start_ns) / 1e9)  # fmt: skip
+                replanned = self._replan(rest, self.feed)
             except feed.NotNow:
                 waiting.append(rest)
                 continue
-            if trajs is not None:
-                for a, traj in zip(members, trajs, strict=True):
+            if replanned is not None:
+                for a, traj in zip(*replanned, strict=True):
                     a.follow(traj)
         self._feed_waiting = waiting
 
