@@ -217,6 +217,9 @@ def run(args: tuple[int, int, int]) -> dict:
         rel = traj.duration / expected - 1.0 if expected > 0.0 else traj.duration
         beyond = abs(traj.duration - expected) > max(1e-6 * expected,
                                                      rounding_s(start, vt, at, lim))  # fmt: skip
+        if beyond and rel > 0.0 and traj.duration - expected <= _ulp_s(start, target, vt, at, lim):
+            out["oracle_inexact"] += 1  # Ruckig's is quicker by an ulp of the positions
+            continue
         if beyond and rel > 0.0 and not _oracle_within(oracle, lim):
             out["oracle_inexact"] += 1  # Ruckig's is quicker by passing a limit: no oracle
             continue
@@ -239,6 +242,18 @@ def rounding_s(start: State, vt: float, at: float, lim: Limits) -> float:
     a_top = max(abs(start.a), abs(at))
     v_top = max(abs(start.v), abs(vt))
     return 8.0 * sys.float_info.epsilon * (a_top / lim.jmax + v_top / lim.amax)
+
+
+def _ulp_s(start: State, target: float, vt: float, at: float, lim: Limits) -> float:
+    """The time an ulp of the target stands for: how much sooner the move ends one ulp
+    short of it. Ruckig's end counts as on the target within two ulps of its position,
+    and at a far offset a tiny move is a few ulps long: Ruckig's can stop most of an ulp
+    short, on a position that rounds onto the target (its profile's own distance shows
+    it), and be quicker by that much."""
+    short = target - math.copysign(math.ulp(target), target - start.p)
+    took = plan_move(start, target, lim, target_velocity=vt, target_acceleration=at).duration
+    return took - plan_move(start, short, lim, target_velocity=vt,
+                            target_acceleration=at).duration  # fmt: skip
 
 
 def main() -> None:

@@ -150,6 +150,24 @@ def test_a_move_of_a_few_ulps_of_its_position_is_a_move_not_a_step(position, ulp
     assert traj.at(traj.duration)[0] == target
 
 
+def test_a_tiny_move_far_out_takes_as_long_as_the_same_move_at_zero() -> None:
+    """11 ulps at 4.7e18 (a campaign case of seed 13, 1.2% slower than Ruckig there): a
+    move is the same move wherever it starts, so its time is Ruckig's for the same distance
+    from 0. Ruckig's own plan at the offset is quicker because it stops 389 of the 11,264
+    units short, on a position that rounds onto the target (an ulp there is 1,024): the
+    campaign counts that as Ruckig off its target (``_ulp_s``)."""
+    lim = Limits(vmax=797269.4273691581, amax=0.0058579870817376395, jmax=6.080217622050484e-06)
+    start, target = 4.691719827242693e18, 4.691719827242704e18
+    distance = target - start  # (exact: 11 ulps)
+    far = plan_move(State(start), target, lim)
+    near = plan_move(State(0.0), distance, lim)
+    theirs = Oracle().move([(0.0, 0.0, 0.0)], [distance], [lim])
+    assert far.duration == pytest.approx(near.duration, rel=1e-12, abs=0.0)
+    assert far.duration == pytest.approx(theirs, rel=1e-12, abs=0.0)
+    assert far.at(far.duration)[0] == target
+    check_profile(far, lim)
+
+
 def test_asymmetric_limits_arriving_accelerating_are_as_quick_as_ruckig() -> None:
     """dmax != amax with a target acceleration: the transition to the moving end ran under
     the lower of the two all the way (1,710 of 10,900 campaign cases slower, up to 2.3x);

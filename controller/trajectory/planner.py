@@ -83,17 +83,18 @@ def _beyond(traj: Trajectory, limits: Limits, start: State) -> str | None:
     full jerk reaches, are the bound)."""
     v_top, up_top, down_top, j_top = traj.peaks()
     slack = 1.0 + _LIMIT_SLACK
-    a0 = abs(start.a)
-    braked = abs(stop_velocity(start.v, start.a, limits.jmax))
-    v_lim = max(max(limits.vmax, abs(start.v)), braked) * slack
-    if j_top > limits.jmax * slack:
-        return f"jerk {j_top:.6g} beyond jmax {limits.jmax:.6g}"
-    if up_top > max(limits.amax, a0) * slack:
-        return f"acceleration {up_top:.6g} speeding up, beyond amax {limits.amax:.6g}"
-    if down_top > max(limits.decel, a0) * slack:
-        return f"acceleration {down_top:.6g} slowing down, beyond dmax {limits.decel:.6g}"
+    v0, a0 = start.v, start.a
+    vmax, amax, decel, jmax = limits.vmax, limits.amax, limits.decel, limits.jmax
+    braked = abs(stop_velocity(v0, a0, jmax))
+    v_lim = max(max(vmax, abs(v0)), braked) * slack
+    if j_top > jmax * slack:
+        return f"jerk {j_top:.6g} beyond jmax {jmax:.6g}"
+    if up_top > max(amax, abs(a0)) * slack:
+        return f"acceleration {up_top:.6g} speeding up, beyond amax {amax:.6g}"
+    if down_top > max(decel, abs(a0)) * slack:
+        return f"acceleration {down_top:.6g} slowing down, beyond dmax {decel:.6g}"
     if v_top > v_lim:
-        return f"velocity {v_top:.6g} beyond vmax {limits.vmax:.6g}"
+        return f"velocity {v_top:.6g} beyond vmax {vmax:.6g}"
     return None
 
 
@@ -102,8 +103,9 @@ def _check_target_state(v_end: float, a_end: float, limits: Limits) -> None:
     within the limits (the lower of amax and dmax: which one binds depends on how the axis
     arrives), and not one that can only be reached through a speed above vmax (arriving
     with a slowing the axis, it came from a faster speed: at least v + a**2 / 2 jmax)."""
-    if abs(v_end) > limits.vmax:
-        raise PlanningError(f"target_velocity {v_end!r} exceeds vmax {limits.vmax!r}")
+    vmax = limits.vmax
+    if abs(v_end) > vmax:
+        raise PlanningError(f"target_velocity {v_end!r} exceeds vmax {vmax!r}")
     if a_end == 0.0:
         return
     a_limit = min(limits.amax, limits.decel)
@@ -111,10 +113,10 @@ def _check_target_state(v_end: float, a_end: float, limits: Limits) -> None:
         raise PlanningError(f"target_acceleration {a_end!r} exceeds {a_limit!r} (the lower "
                             "of amax and dmax)")  # fmt: skip
     before = v_end - a_end * abs(a_end) / (2.0 * limits.jmax)
-    if abs(before) > limits.vmax:
+    if abs(before) > vmax:
         raise PlanningError(f"target_velocity {v_end!r} with target_acceleration {a_end!r} "
                             f"can only be reached from {before:.6g}, beyond vmax "
-                            f"{limits.vmax!r}")  # fmt: skip
+                            f"{vmax!r}")  # fmt: skip
 
 
 # The public functions take any object and check it themselves (a PlanningError naming the

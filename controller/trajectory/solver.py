@@ -75,13 +75,15 @@ class Normalized:
     __slots__ = ("a", "dmax", "j", "p", "t", "v", "vmax")
 
     def __init__(self, limits: Limits) -> None:
-        self.t = limits.amax / limits.jmax  # time to reach amax at full jerk
-        self.a = limits.amax
-        self.v = limits.amax * self.t
+        # (each limit read once: Limits is an interpreted class, each read a lookup by name)
+        amax, jmax = limits.amax, limits.jmax
+        self.t = amax / jmax  # time to reach amax at full jerk
+        self.a = amax
+        self.v = amax * self.t
         self.p = self.v * self.t
-        self.j = limits.jmax
+        self.j = jmax
         self.vmax = limits.vmax / self.v
-        self.dmax = limits.decel / limits.amax
+        self.dmax = limits.decel / amax
 
     @property
     def holds(self) -> tuple[float, float]:
@@ -477,11 +479,13 @@ class MoveSolver:
         the end is at a = 0; with an end acceleration a longer push can land sooner.)"""
         scan = PushMiss(self, push)
         # (the breaks of each sign of shape, computed once for the shapes of that sign)
-        moving = shapes != (0.0,)
-        up = self._shape_breaks(push, 1.0) if moving else []
-        down = self._shape_breaks(push, -1.0) if moving else []
-        if moving:  # (where landings can be, on the intervals of every break)
-            scan.t_from, scan.t_to = self._landing_window(push, _cuts(up + down, scan.total))
+        up: list[float] = []
+        down: list[float] = []
+        if shapes != (0.0,):
+            up = _cuts(self._shape_breaks(push, 1.0), scan.total)
+            down = _cuts(self._shape_breaks(push, -1.0), scan.total)
+            # (where landings can be, on the intervals of every break)
+            scan.t_from, scan.t_to = self._landing_window(push, _merged(up, down))
         for shape in shapes:
             scan.scan(shape, up if shape > 0.0 else down)
         return scan.landings
@@ -512,6 +516,22 @@ def _cuts(breaks: list[float], total: float) -> list[float]:
             cuts.append(b)
     cuts.append(total)
     return cuts
+
+
+def _merged(cuts: list[float], more: list[float]) -> list[float]:
+    """Two ``_cuts`` of one push as one: ascending, each time once."""
+    out: list[float] = []
+    i, k = 0, 0
+    while i < len(cuts) or k < len(more):
+        if k == len(more) or (i < len(cuts) and cuts[i] <= more[k]):
+            t = cuts[i]
+            i += 1
+        else:
+            t = more[k]
+            k += 1
+        if not out or out[-1] < t:
+            out.append(t)
+    return out
 
 
 def _add_roots(out: list[float], t_start: float, t: float, c2: float, c1: float,
@@ -559,14 +579,14 @@ class PushMiss(Region):
         # The push times a landing can be between (``MoveSolver._landing_window``).
         self.t_from, self.t_to = 0.0, math.inf
 
-    def scan(self, shape: float, breaks: list[float]) -> None:
-        """The landings of the push followed by ``shape`` (``breaks``: the push's
-        ``MoveSolver._shape_breaks`` of its sign), added to ``landings``: to rest or a
-        moving end at a = 0 (``shape`` 0) the first of a scan of the push, else each one
+    def scan(self, shape: float, cuts: list[float]) -> None:
+        """The landings of the push followed by ``shape`` (``cuts``: the ``_cuts`` of the
+        push's ``MoveSolver._shape_breaks`` of its sign), added to ``landings``: to rest or
+        a moving end at a = 0 (``shape`` 0) the first of a scan of the push, else each one
         where the shape reaches the end state (``where_defined``)."""
         self.shape, self.t_last, self.f_last = shape, 0.0, math.nan
         if shape != 0.0:
-            self.where_defined(breaks)
+            self.where_defined(cuts)
             return
         found = len(self.landings)
         for k in range(LANDING_SCAN + 1):
@@ -653,9 +673,9 @@ class PushMiss(Region):
                 self.sample(t)
             k += 1
 
-    def where_defined(self, breaks: list[float]) -> None:
+    def where_defined(self, cuts: list[float]) -> None:
         """Samples over the push where the shape reaches the end state. It does (f is not
-        NaN) on whole intervals between the ``breaks`` (``MoveSolver._shape_breaks``: where
+        NaN) on whole intervals between the ``cuts`` (of ``MoveSolver._shape_breaks``: where
         its conditions on the state change), to the breaks' rounding (which, with a large
         speed and a small change of it, can be far more than the times' own). So each
         interval is tried at its ends and its middle: one where the middle reaches it is
@@ -665,7 +685,6 @@ class PushMiss(Region):
         points inside. Elsewhere one NaN sample stands between the others (no landing
         across it). Intervals outside the landing window (``t_from``..``t_to``) are not
         sampled."""
-        cuts = _cuts(breaks, self.total)
         first = 0
         while first < len(cuts) - 1 and cuts[first + 1] <= self.t_from:
             first += 1
@@ -792,10 +811,11 @@ def _illinois(f: PushMiss, lo: float, f_lo: float, hi: float, f_hi: float, p_sca
 def solver_for(start: State, target: float, limits: Limits, v_end: float = 0.0,
             a_end: float = 0.0) -> tuple[Normalized, MoveSolver]:  # fmt: skip
     n = normalized(start, limits, a_end)
-    d = (target - start.p) / n.p
+    p0 = start.p
+    d = (target - p0) / n.p
     if not math.isfinite(d):
-        raise PlanningError(f"target {target!r} is too far from {start.p!r} for these limits")
-    p_scale = max(abs(start.p), abs(target)) / n.p
+        raise PlanningError(f"target {target!r} is too far from {p0!r} for these limits")
+    p_scale = max(abs(p0), abs(target)) / n.p
     return n, MoveSolver(start.v / n.v, start.a / n.a, d, n.vmax, n.dmax, p_scale,
                           v_end / n.v, a_end / n.a)  # fmt: skip
 
@@ -826,15 +846,16 @@ def reachable(limits: Limits, start: State, a_end: float = 0.0) -> Limits:
     >>> reachable(Limits(vmax=1.0, amax=1.0, jmax=math.inf), State()).jmax
     1000000000000.0
     """
-    jmax = planned_jmax(limits.vmax, limits.amax, limits.jmax)
-    if jmax != limits.jmax:
+    vmax, amax, decel, jmax_asked = limits.vmax, limits.amax, limits.decel, limits.jmax
+    jmax = planned_jmax(vmax, amax, jmax_asked)
+    if jmax != jmax_asked:
         limits = replace(limits, jmax=jmax)
     a0 = max(abs(start.a), abs(a_end))
-    span = limits.vmax + max(abs(start.v), limits.vmax)
-    bound = 2.0 * (math.sqrt(limits.jmax * span) + a0)
-    if limits.amax <= bound and limits.decel <= bound:
+    span = vmax + max(abs(start.v), vmax)
+    bound = 2.0 * (math.sqrt(jmax * span) + a0)
+    if amax <= bound and decel <= bound:
         return limits
-    return replace(limits, amax=min(limits.amax, bound), dmax=min(limits.decel, bound))
+    return replace(limits, amax=min(amax, bound), dmax=min(decel, bound))
 
 
 def solve_bracketed(
