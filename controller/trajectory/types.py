@@ -97,7 +97,7 @@ class Limits:
         return out
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class State:
     """Position, velocity and acceleration of one axis at one instant."""
 
@@ -105,10 +105,20 @@ class State:
     v: float = 0.0
     a: float = 0.0
 
-    def __post_init__(self) -> None:
-        p, v, a = self.p, self.v, self.a
-        if (type(p) is float and type(v) is float and type(a) is float  # the common case,
-                and math.isfinite(p) and math.isfinite(v) and math.isfinite(a)):  # fmt: skip
-            return  # without a call per field (a State is made per plan and per cycle)
-        for name in ("p", "v", "a"):
-            object.__setattr__(self, name, check_number(f"State.{name}", getattr(self, name)))
+    def __init__(self, p: float = 0.0, v: float = 0.0, a: float = 0.0) -> None:
+        # A State is made per plan and per cycle: the common case (finite floats; NaN
+        # fails the comparisons too) without a call per field, set through the slots
+        # themselves (a frozen dataclass's own __init__ and __post_init__ took 3x as long).
+        if not (type(p) is float and type(v) is float and type(a) is float
+                and -_INF < p < _INF and -_INF < v < _INF and -_INF < a < _INF):  # fmt: skip
+            p = check_number("State.p", p)
+            v = check_number("State.v", v)
+            a = check_number("State.a", a)
+        _SET_P(self, p)
+        _SET_V(self, v)
+        _SET_A(self, a)
+
+
+_INF = math.inf
+# (the slots' own setters: a frozen dataclass refuses plain assignment)
+_SET_P, _SET_V, _SET_A = (vars(State)[name].__set__ for name in ("p", "v", "a"))
