@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -638,6 +640,35 @@ def test_minimum_duration_in_a_blocked_length_takes_the_next_one_ruckig_names() 
     p, v, _ = _end_of(traj)
     assert p == pytest.approx(target, abs=1e-9) and v == pytest.approx(vt, abs=1e-9)
     assert traj.sample(np.linspace(0.0, traj.duration, 101))[1].min() < 0.0  # back first
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    ((math.nan,), r"State\.p must be finite, got nan"),
+    ((0.0, math.inf), r"State\.v must be finite, got inf"),
+    ((0.0, 0.0, -math.inf), r"State\.a must be finite, got -inf"),
+    ((True,), r"State\.p must be a number, got True \(bool\)"),
+    (("1",), r"State\.p must be a number, got '1' \(str\)"),
+    ((0.0, None), r"State\.v must be a number, got None \(NoneType\)"),
+])  # fmt: skip
+def test_a_state_refuses_what_is_not_a_finite_number(args, message) -> None:
+    with pytest.raises(PlanningError, match=message):
+        State(*args)
+
+
+def test_a_state_is_a_frozen_value() -> None:
+    """Made per plan and per cycle by its own __init__ (the slots set directly): ints are
+    taken as floats, and it stays a frozen dataclass (equal by value, hashable, pickled,
+    replaced)."""
+    state = State(1, 2.5)
+    assert (state.p, state.v, state.a) == (1.0, 2.5, 0.0) and type(state.p) is float
+    assert state == State(1.0, 2.5, 0.0) and hash(state) == hash(State(1.0, 2.5, 0.0))
+    assert pickle.loads(pickle.dumps(state)) == state
+    assert dataclasses.replace(state, a=-1.0) == State(1.0, 2.5, -1.0)
+    assert State(v=3.0) == State(0.0, 3.0, 0.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        state.p = 2.0  # type: ignore[misc]
+    with pytest.raises(PlanningError, match=r"State\.v must be finite"):
+        dataclasses.replace(state, v=math.nan)
 
 
 def test_target_state_arguments_are_checked() -> None:
