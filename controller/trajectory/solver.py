@@ -58,6 +58,8 @@ END_TOL: Final = 1e-10
 _FLAT_MISS: Final = 1e-6  # of the move: a plain transition missing by less is the move (direction)
 POSITION_ULPS: Final = 64  # or by less than this many units in the last place of the positions
 ROOT_ITERATIONS: Final = 200
+# A landing's distance error within this many ulps of the move's positions is rounding.
+_NOISE_ULPS: Final = 8.0
 # A move arriving moving: the push is scanned at this many points for its first landing.
 LANDING_SCAN: Final = 48
 # Arriving accelerating, for each shape of the last transition: this many, besides the
@@ -653,7 +655,9 @@ class PushMiss(Region):
         solver, scale = self.solver, self.scale
         ran_lo = abs(self.pushed_to(lo)[0])
         tol = END_TOL * max(max(10.0 * scale, ran_lo), 1e-300)
-        tau, f = _illinois(self, lo, f_lo, hi, f_hi, scale, tol)
+        # (the error's own rounding: the move's positions relative to its start)
+        noise = _NOISE_ULPS * 2.0**-52 * max(abs(solver.d), ran_lo)
+        tau, f = _illinois(self, lo, f_lo, hi, f_hi, scale, tol, noise)
         ran = abs(self.pushed_to(tau)[0])
         if not abs(f) <= END_TOL * max(max(10.0 * scale, ran), 1e-300):
             return  # (NaN too: the search ended where the shape does not reach)
@@ -763,7 +767,8 @@ def bisect_edge(region: Region, good: float, bad: float) -> float:
 
 
 def _illinois(f: PushMiss, lo: float, f_lo: float, hi: float, f_hi: float, p_scale: float,
-              tol_at_most: float = math.inf) -> tuple[float, float]:  # fmt: skip
+              tol_at_most: float = math.inf,
+              noise: float = 0.0) -> tuple[float, float]:  # fmt: skip
     """A root of ``f.at`` on [lo, hi] (``f_lo``, ``f_hi``: its values there, which the
     caller has) and f there: regula falsi with the Illinois fix, safeguarded by bisection.
 
@@ -777,15 +782,19 @@ def _illinois(f: PushMiss, lo: float, f_lo: float, hi: float, f_hi: float, p_sca
     (nor ``tol_at_most``, the caller's).
     """
     tol = min(1e-15 * max(abs(f_lo), abs(f_hi)), END_TOL * max(p_scale, abs(f_lo)))
-    tol = min(tol, tol_at_most)
+    tol = min(max(tol, noise), tol_at_most)
     if abs(f_lo) <= tol or (f_lo < 0.0) == (f_hi < 0.0):
         return (lo, f_lo) if abs(f_lo) <= abs(f_hi) else (hi, f_hi)
     side = 0
     bisect = False
     x, f_x = lo, f_lo
     width, before = hi - lo, math.inf
+    # |f| now and two steps before: regula falsi often closes in from one side, the bracket
+    # staying wide while |f| falls fast; only where neither shrinks is it crawling.
+    err, err_last, err_before = min(abs(f_lo), abs(f_hi)), math.inf, math.inf
     for _ in range(ROOT_ITERATIONS):
         width, before = hi - lo, width
+        err_last, err_before = err, err_last
         x = 0.5 * (lo + hi) if bisect else (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
         if not lo < x < hi:
             x = 0.5 * (lo + hi)
@@ -804,7 +813,8 @@ def _illinois(f: PushMiss, lo: float, f_lo: float, hi: float, f_hi: float, p_sca
             side = 1
         if hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
             break
-        bisect = hi - lo > 0.5 * before and not bisect
+        err = abs(f_x)
+        bisect = hi - lo > 0.5 * before and err > 0.25 * err_before and not bisect
     return x, f_x
 
 
