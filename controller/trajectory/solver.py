@@ -557,6 +557,16 @@ class Region(ABC):
         """Whether ``t`` is in the set."""
 
 
+class _Piece:
+    """One piece of a push, with the state at its start (from the push's start, p = 0): a
+    native object, read without unboxing a tuple of boxed floats at every sample."""
+
+    __slots__ = ("a", "j", "p", "t", "v")
+
+    def __init__(self, t: float, j: float, p: float, v: float, a: float) -> None:
+        self.t, self.j, self.p, self.v, self.a = t, j, p, v, a
+
+
 class PushMiss(Region):
     """How far pushing for t along ``push``, then the transition of ``shape`` to the end,
     ends from the target (``at``; ``inside``: where that shape reaches the end state), and
@@ -565,11 +575,18 @@ class PushMiss(Region):
     rounding) between two defined neighbours, solved. One native object per push: the
     root searches call it unboxed, and the samples need no lists."""
 
-    __slots__ = ("f_last", "landings", "push", "scale", "shape", "solver", "speed_bound",
-                 "t_from", "t_last", "t_to", "total", "touch")  # fmt: skip
+    __slots__ = ("f_last", "landings", "pieces", "push", "scale", "shape", "solver",
+                 "speed_bound", "t_from", "t_last", "t_to", "total", "touch")  # fmt: skip
 
     def __init__(self, solver: MoveSolver, push: Pieces) -> None:
         self.solver, self.push, self.shape = solver, push, 0.0
+        # (each piece from the state at its start: ``pushed_to`` runs one piece, not all
+        # before it, at each of some sixty samples a plan)
+        self.pieces: list[_Piece] = []
+        p, v, a = 0.0, solver.v, solver.a
+        for t, j in push:
+            self.pieces.append(_Piece(t, j, p, v, a))
+            p, v, a = evaluate(p, v, a, j, t)
         self.total = duration(push)
         self.scale = max(abs(solver.d), solver.p_scale)
         # A sample on the target within rounding lands too, crossing or not: at the critical
@@ -618,15 +635,18 @@ class PushMiss(Region):
 
     def pushed_to(self, tau: float) -> tuple[float, float, float]:
         """(p, v, a) after pushing for ``tau`` (from the solver's start, p = 0)."""
-        solver = self.solver
-        p, v, a = 0.0, solver.v, solver.a
-        for t, j in self.push:
-            step = min(t, tau)
-            p, v, a = evaluate(p, v, a, j, step)
-            tau -= step
-            if tau <= 0.0:
-                break
-        return p, v, a
+        last = len(self.pieces) - 1
+        if last < 0:
+            return 0.0, self.solver.v, self.solver.a
+        # Whole pieces off ``tau`` one by one (as ``MoveSolver.pushed`` truncates the push:
+        # a landing is built from the very state its search found).
+        k = 0
+        piece = self.pieces[0]
+        while k < last and not tau <= piece.t:  # (NaN: to the end, as min() takes it)
+            tau -= piece.t
+            k += 1
+            piece = self.pieces[k]
+        return evaluate(piece.p, piece.v, piece.a, piece.j, min(piece.t, tau))
 
     def inside(self, t: float) -> bool:
         return not math.isnan(self.at(t))
