@@ -63,9 +63,9 @@ _NOISE_ULPS: Final = 8.0
 # A move arriving moving: the push is scanned at this many points for its first landing.
 LANDING_SCAN: Final = 48
 # Arriving accelerating, for each shape of the last transition: this many, besides the
-# shape's breaks and the middle between each two (``PushMiss.where_defined``). On 12,000 random
-# plans and the campaign's 120,000, 48 and even 1 gave the same plans: between breaks the
-# distance error had no pair of crossings a middle would not see; 8 keeps a margin.
+# shape's breaks and the middle between each two (``PushMiss.where_defined``). On 12,600
+# random plans and the campaign's 120,000, 48, 8 and 4 gave the same plans, 1 missed a
+# landing (a pair of crossings between breaks that the middle did not see): 8 keeps a margin.
 SHAPED_SCAN: Final = 8
 # A start state this many times beyond the limits is not a state the axis can be in.
 _MAX_START_RATIO: Final = 1e9
