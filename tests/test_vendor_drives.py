@@ -30,9 +30,11 @@ from tests.test_service import ROOT, Service, workdir
 
 _channels = itertools.count()
 # canopen's node answers from a thread of its own in this process, not within the cycle: on
-# a loaded machine (the suite runs a test file per core) that thread once stalled for more
-# than three 5 ms cycles, which the controller rightly judged lost feedback.
-PERIOD_MS = 10.0
+# a loaded machine (the suite runs a test file per core) that thread stalled for more than
+# three 5 ms cycles once, and for more than three 10 ms cycles once (a fresh-clone CI run),
+# which the controller rightly judged lost feedback. A drive is its own hardware; here it
+# shares two cores with the suite, so the cycle is long enough for that thread's stalls.
+PERIOD_MS = 20.0
 PDO_OBJECTS = range(0x1400, 0x1C00)
 
 
