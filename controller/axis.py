@@ -541,21 +541,19 @@ class Axis:
 
     def _plan_motion(self, plan: Callable[[State], Trajectory], for_ns: int | None = None,
                      rest: Callable[[State], feed.Remainder] | None = None) -> int:  # fmt: skip
-        """Queue the motion ``plan(start)`` gives, planned in the cycle from the commanded
-        state (planned here once too, so that what it cannot plan is refused at once);
-        ``for_ns``: it ends with a jerk-limited stop after this long; ``rest``: a move under
-        the feed override, its remainder (``feed.py``) from its start."""
-        plan(self.cmd)
+        """Queue the motion ``plan(start)`` gives from the commanded state, planned here
+        (what it cannot plan is refused at once) for the cycle that starts it
+        (``feed.Prepared``); ``for_ns``: it ends with a jerk-limited stop after this long;
+        ``rest``: a move under the feed override, its remainder (``feed.py``) from its
+        start."""
+        prepared = feed.Prepared(
+            lambda starts: ([plan(starts[0])], None if rest is None else rest(starts[0])),
+            [self.cmd], self.feed, f"axis {self.name}")  # fmt: skip
         seq = new_command_seq()
 
         def apply() -> None:
             if self.can_start():
-                start = self.cmd
-                traj = plan(start)
-                remainder = None if rest is None else rest(start)
-                if remainder is not None and self.feed != 1.0:
-                    fed = feed.replanned(remainder, [start], self.feed, f"axis {self.name}")
-                    traj = traj if fed is None else fed[0]
+                (traj,), remainder = prepared.at([self.cmd], self.feed)
                 self.start_trajectory(traj, seq, remainder)
                 if for_ns is not None:
                     self._stop_at_ns = self.now_ns + for_ns

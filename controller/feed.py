@@ -19,6 +19,7 @@ that it too comes to rest on the path (``Runtime._stop_on_path``).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -142,6 +143,38 @@ class PathRest:
                                self.plan.tolerances[first:])  # fmt: skip
         self.path, self.first = path, first
         return path.trajs
+
+
+# A command's motion from its axes' start states: per axis its trajectory, and what it has
+# to run under a later override (None: not fed, a jog).
+MotionPlan = Callable[[list[State]], tuple[list[Trajectory], "Remainder | None"]]
+
+
+class Prepared:
+    """A command's motion planned as the command is queued (what cannot be planned is
+    refused then, to its caller), kept for the cycle that starts it: ``at`` gives that
+    very plan where the axes are commanded where they were then and the override is the
+    same, and plans again, inside the cycle, only where they are not (the axes were
+    still moving when it was queued). Planned only inside the cycle, a long plan held the
+    loop past its deadlines: a program's path of 100 blended corners took 63 ms of one
+    2 ms cycle, 30 deadlines missed, the SYNC a drive watches stopped for as long."""
+
+    def __init__(self, plan: MotionPlan, starts: list[State], k: float, what: str) -> None:
+        self._plan, self._what = plan, what
+        self._starts, self._k = starts, k
+        self._made = self._fed(starts, k)
+
+    def at(self, starts: list[State], k: float) -> tuple[list[Trajectory], Remainder | None]:
+        """The motion from ``starts`` under the override ``k``."""
+        if starts == self._starts and k == self._k:
+            return self._made
+        return self._fed(starts, k)
+
+    def _fed(self, starts: list[State], k: float) -> tuple[list[Trajectory], Remainder | None]:
+        trajs, rest = self._plan(starts)
+        if rest is not None and k != 1.0:
+            trajs = replanned(rest, starts, k, self._what) or trajs
+        return trajs, rest
 
 
 def replanned(rem: Remainder, starts: list[State], k: float, what: str,

@@ -23,12 +23,11 @@ from controller.drive.profile import BusProtocol, FastHandler, Received, is_data
 from controller.drive.registry import profile_class
 from controller.errors import InputError
 from controller.faults import Fault, FaultKind
-from controller.trajectory import Limits, Trajectory
+from controller.trajectory import Limits, State, Trajectory
 
 log = logging.getLogger(__name__)
 
 # A group's plan, made in the cycle: each axis's trajectory, and what the feed replans.
-GroupPlan = Callable[[], tuple[list[Trajectory], feed.Remainder]]
 
 SEND_RETRIES = 1  # per frame, within the cycle
 SEND_FAIL_CYCLES = 3  # consecutive failing cycles before the bus is declared lost
@@ -167,14 +166,14 @@ class Runtime:
     def move_sync(self, targets: Mapping[str, float], limits: Mapping[str, Limits],
                   sync: str = "phase") -> MoveGroup:  # fmt: skip
         """Queue a move of several axes planned with plan_sync: all start in the same cycle
-        and arrive together. Checked here (soft limits, enabled), planned in the cycle from
-        each axis's commanded state."""
+        and arrive together. Checked and planned here (soft limits, enabled) from each
+        axis's commanded state, for the cycle that starts it (``feed.Prepared``)."""
         members = self._members(targets)
         for a in members:
             a.check_target(targets[a.name])
 
-        def plan() -> tuple[list[Trajectory], feed.Remainder]:
-            trajs = plans.sync([a.cmd for a in members], [targets[a.name] for a in members],
+        def plan(starts: list[State]) -> tuple[list[Trajectory], feed.Remainder | None]:
+            trajs = plans.sync(starts, [targets[a.name] for a in members],
                                [limits[a.name] for a in members], [a.cfg for a in members],
                                sync, self.cfg.loop.period_ms / 1e3)  # fmt: skip
             return trajs, feed.Line([a.cfg for a in members], [targets[a.name] for a in members],
@@ -184,11 +183,14 @@ class Runtime:
 
     def move_path(self, run: list) -> MoveGroup:
         """Queue a program's coordinated steps with blended corners (``program.path``): one
-        motion of their axes, planned in the cycle from where they are commanded."""
+        motion of their axes, planned here from where they are commanded, for the cycle
+        that starts it (``feed.Prepared``)."""
         members = self._members(run[0].targets)
 
-        def plan() -> tuple[list[Trajectory], feed.Remainder]:
-            steps, path = program.path(run, self.cfg, {a.name: a.cmd for a in members})
+        def plan(starts: list[State]) -> tuple[list[Trajectory], feed.Remainder | None]:
+            steps, path = program.path(
+                run, self.cfg, {a.name: s for a, s in zip(members, starts, strict=True)}
+            )
             return path.trajs, feed.PathRest([a.cfg for a in members], steps, path)
 
         return self._queue_group(members, plan)
@@ -203,12 +205,13 @@ class Runtime:
             members.append(axis)
         return members
 
-    def _queue_group(self, members: list[Axis], plan: GroupPlan) -> MoveGroup:
-        """Queue a motion of several axes: planned here once (refused at once if it cannot
-        be), then in the cycle from their commanded states, under the feed override; all
-        start in that cycle, or none does."""
+    def _queue_group(self, members: list[Axis], plan: feed.MotionPlan) -> MoveGroup:
+        """Queue a motion of several axes from their commanded states, under the feed
+        override: planned here (refused at once if it cannot be) for the cycle that starts
+        it (``feed.Prepared``); all start in that cycle, or none does."""
         group = MoveGroup(new_command_seq(), {a.name: a.fault_count for a in members})
-        plan()
+        prepared = feed.Prepared(plan, [a.cmd for a in members], self.feed,
+                                 f"coordinated move {group.seq}")  # fmt: skip
 
         def apply() -> None:
             try:
@@ -218,11 +221,7 @@ class Runtime:
                     for a in members:  # all or none: a coordinated move never starts in part
                         a.refuse(group.seq, why)
                     return
-                start = [a.cmd for a in members]
-                trajs, rest = plan()
-                if self.feed != 1.0:
-                    trajs = feed.replanned(rest, start, self.feed,
-                                           f"coordinated move {group.seq}") or trajs  # fmt: skip
+                trajs, rest = prepared.at([a.cmd for a in members], self.feed)
             except Exception as err:
                 log.exception("coordinated move %d failed", group.seq)
                 for a in members:

@@ -7,11 +7,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from controller import feed, program
 from controller.clock import SimClock
 from controller.direct import LocalClient
 from controller.errors import InputError
 from controller.machine import Machine
 from controller.session import Session
+from controller.trajectory import State, Trajectory, plan_move
 from tests.conftest import make_multi_config
 
 CFG = make_multi_config({"name": "x"}, {"name": "y", "cia402": {"node_id": 2}})
@@ -229,3 +231,66 @@ def test_switching_off_during_a_coordinated_move_stops_it_on_its_line_first() ->
         s = r.array()
         _on_the_line(s)
         assert 150.0 < s[-1, 1] < 600.0
+
+
+def test_a_motion_planned_when_queued_is_not_planned_again_in_the_cycle() -> None:
+    """``feed.Prepared``: the plan made as a command is queued is the one its cycle starts,
+    where the axes are commanded where they were and the override is the same (a long plan,
+    a blended path, held the loop past its deadlines when it was made again in the cycle);
+    from another start, or under another override, it is planned again (and fed)."""
+    made: list[tuple[float, ...]] = []
+
+    def plan(starts: list[State]) -> tuple[list[Trajectory], feed.Remainder | None]:
+        made.append(tuple(s.p for s in starts))
+        rest = feed.Legs(CFG.axis("x"), starts[0].p, [program.Leg(50.0, LIM)])
+        return [plan_move(starts[0], 50.0, LIM)], rest
+
+    prepared = feed.Prepared(plan, [State(0.0)], 1.0, "test")
+    (first,), _ = prepared.at([State(0.0)], 1.0)
+    assert made == [(0.0,)]  # (planned once, when queued)
+    assert first.duration == pytest.approx(plan_move(State(0.0), 50.0, LIM).duration)
+    (moved,), _ = prepared.at([State(10.0)], 1.0)
+    assert made == [(0.0,), (10.0,)] and moved.at(0.0)[0] == 10.0
+    (slowed,), _ = prepared.at([State(0.0)], 0.5)
+    assert len(made) == 3 and slowed.duration == pytest.approx(2.0 * first.duration, rel=1e-6)
+
+
+def test_a_program_path_is_planned_outside_the_cycle(monkeypatch) -> None:
+    """A blended path of 40 corners and a blended chain of one axis: neither is planned
+    inside a cycle (there one took 63 ms of a 2 ms cycle for 100 corners); each runs."""
+    in_cycle = [False]
+    planned_in_cycle: list[str] = []
+    for name in ("path", "chain"):
+        real = getattr(program, name)
+
+        def spy(*args, real=real, name=name, **kwargs):
+            if in_cycle[0]:
+                planned_in_cycle.append(name)
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(program, name, spy)
+    zigzag = [{"move": {"x": 2.0 * (i % 2), "y": 0.5 * i}, "blend_tolerance": 0.5}
+              for i in range(1, 41)]  # fmt: skip
+    chain = [{"move": {"x": 5.0 + i}, "buffer": "blend_low"} for i in range(10)]
+    chain[0].pop("buffer")  # (it starts from the path's end at rest)
+    with Run() as run:
+        loop = run.session.loop
+        cycle = loop.cycle
+
+        def marked(now_ns: int) -> int | None:
+            in_cycle[0] = True
+            try:
+                return cycle(now_ns)
+            finally:
+                in_cycle[0] = False
+
+        loop.cycle = marked
+        given = run.client.call("run", program={"step": [{"move": {"x": 0.0, "y": 0.0}},
+                                                         *zigzag, *chain]})  # fmt: skip
+        while not (result := run.client.call("wait", program=given["program"],
+                                             timeout_s=1.0))["done"]:  # fmt: skip
+            pass
+    assert result["outcome"] == "done", result
+    assert [r["blended"] for r in result["reports"]].count(True) == 49  # (40 + 9 blends)
+    assert run.samples[-1][1] == pytest.approx(14.0)  # x (after the time): the chain's end
+    assert planned_in_cycle == [], planned_in_cycle

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from controller import axis as axis_mod
-from controller import plans as plans_mod
+from controller import feed as feed_mod
 from controller.axis import AxisState
 from controller.clock import SimClock
 from controller.direct import LocalClient
@@ -244,15 +244,15 @@ def test_disable_stops_under_control_first_then_confirms() -> None:
 def test_a_command_that_fails_in_the_cycle_is_refused_and_the_loop_goes_on(monkeypatch) -> None:
     with _session() as s:
         ax = s.axis()
-        real = plans_mod.plan_move
-        armed = []  # once the command is checked: the plans made inside the cycle fail
+        real = feed_mod.Prepared.at
+        armed = []  # once the command is queued: what its cycle runs of it fails
 
-        def fails_in_the_cycle(*args, **kwargs):
+        def fails_in_the_cycle(self, *args, **kwargs):
             if armed:
                 raise ZeroDivisionError("float division by zero")
-            return real(*args, **kwargs)
+            return real(self, *args, **kwargs)
 
-        monkeypatch.setattr(plans_mod, "plan_move", fails_in_the_cycle)
+        monkeypatch.setattr(feed_mod.Prepared, "at", fails_in_the_cycle)
         seq = ax.move(10.0)
         armed.append(True)
         s.run_until(lambda: ax.outcome(seq, 0) is not None, 1.0)
