@@ -603,6 +603,12 @@ class Axis:
         self.traj = traj
         self.traj_start_ns = self.cmd_ns
 
+    def adopt(self, rest: feed.Remainder) -> None:
+        """The running move's remainder from now on: ``rest``, a copy of it replanned ahead
+        (``Runtime.set_feed``), whose plan the axis now follows."""
+        if self.remainder is not None:
+            self.remainder = (self.remainder[0], rest)
+
     def stop_now(self) -> int:
         """A jerk-limited stop, inside the cycle (e.g. another axis of the move faulted)."""
         seq = new_command_seq()

@@ -2,8 +2,9 @@
 
 The override k (0..1.5, `motion override PCT`) scales every move's limits as it is planned:
 velocity by k, acceleration by k^2, jerk by k^3 (``plans.scaled``), so a path runs k times
-as fast and stays the same path. A change replans the rest of every running move, in one
-cycle, from where its axes are commanded: a move or a program's blended moves to the same
+as fast and stays the same path. A change replans the rest of every running move, outside
+the loop, from where its axes will be commanded a few cycles on, for that cycle
+(``Runtime.set_feed``): a move or a program's blended moves to the same
 targets (``Legs``), a coordinated move along its line (``Line``), a path with blended
 corners from its next straight part on (``PathRest``). Where the new limits cannot
 hold from the state the axes are in (slowing from full speed), they are first braked into
@@ -59,6 +60,11 @@ class Remainder(Protocol):
         planned; NotNow if not in this cycle."""
         ...
 
+    def copy(self) -> Remainder:
+        """A copy to replan ahead of time (``replan`` advances the remainder it is called
+        on), put in its place once its axes take the plan it gave."""
+        ...
+
 
 class NotNow(Exception):
     """A remainder that cannot be replanned in this cycle (a path inside a blend, where it
@@ -92,6 +98,9 @@ class Legs:
             return [plan_velocity(start, 0.0, self.cfg.limits)]
         return [program.plan_legs(self.legs, self.cfg, start, k)[0]]
 
+    def copy(self) -> Legs:
+        return Legs(self.cfg, self.origin, list(self.legs))
+
 
 @dataclass
 class Line:
@@ -111,6 +120,9 @@ class Line:
         scaled = [plans.scaled(lim, k, c.limits) for lim, c in zip(self.limits, self.cfgs,
                                                                      strict=True)]  # fmt: skip
         return plans.line(starts, self.targets, scaled, self.cfgs, self.mode)
+
+    def copy(self) -> Line:
+        return self  # (replan changes nothing of it)
 
 
 @dataclass
@@ -143,6 +155,9 @@ class PathRest:
                                self.plan.tolerances[first:])  # fmt: skip
         self.path, self.first = path, first
         return path.trajs
+
+    def copy(self) -> PathRest:
+        return PathRest(self.cfgs, self.plan, self.path, self.first)
 
 
 # A command's motion from its axes' start states: per axis its trajectory, and what it has

@@ -23,7 +23,7 @@ from controller.drive.profile import BusProtocol, FastHandler, Received, is_data
 from controller.drive.registry import profile_class
 from controller.errors import InputError
 from controller.faults import Fault, FaultKind
-from controller.trajectory import Limits, State, Trajectory
+from controller.trajectory import Limits, PlanningError, State, Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,33 @@ class MoveGroup:
 
     seq: int
     faults_before: dict[str, int]
+
+
+# A running move's replan under a new override is planned outside the loop, from where its
+# axes will be this many cycles on at least (``Runtime.set_feed``), so that no cycle waits
+# for it: a path of 100 blended corners takes some 50 ms to replan.
+AHEAD_CYCLES = 3
+
+
+@dataclass(eq=False)
+class _Ahead:
+    """A running move (``rest``, of ``members``) replanned ahead of time for the cycle that
+    commands ``at_ns`` (``planned``: the remainder that replan advanced), from where the
+    trajectories its axes ran then (``was``: each one and its start) put them at that time."""
+
+    rest: feed.Remainder
+    planned: feed.Remainder
+    members: list[Axis]
+    was: list[tuple[Trajectory | None, int]]  # (None: held at rest, a pause)
+    trajs: list[Trajectory]
+    at_ns: int
+
+    def holds(self) -> bool:
+        """Whether the axes are where it was planned from: the same move, along the same
+        trajectories, commanded at its time (the states then are the very ones it took)."""
+        return all(a.fed() is self.rest and a.traj is traj and a.traj_start_ns == start
+                   and a.cmd_ns == self.at_ns
+                   for a, (traj, start) in zip(self.members, self.was, strict=True))  # fmt: skip
 
 
 class Runtime:
@@ -64,6 +91,7 @@ class Runtime:
         self.groups: list[MoveGroup] = []
         self.feed = 1.0  # the feed override (feed.py); set in the cycle (set_feed)
         self._feed_waiting: list[feed.Remainder] = []  # replans a blend put off (NotNow)
+        self._feed_ahead: list[_Ahead] = []  # replans made ahead, waiting for their cycle
         # The cyclic feedback, every cycle from every axis, goes straight into the drive's
         # feedback (the general decode builds a dict per frame): id -> (length, unpack, apply).
         self._feedback: dict[int, FastHandler] = {}
@@ -142,6 +170,8 @@ class Runtime:
                 command()
             except Exception:  # commands refuse themselves; this is the last line
                 log.exception("a command failed in the cycle")
+        if self._feed_ahead:
+            self._take_ahead()
         if self._feed_waiting:
             self._refeed(self._feed_waiting)
         for axis in self.axes.values():
@@ -271,21 +301,102 @@ class Runtime:
         return None if trajs is None else (members, trajs)
 
     def set_feed(self, k: float) -> None:
-        """Queue a feed override change (``feed.py``): in its cycle, every running move under
-        the feed is replanned from where its axes are; one that cannot be goes on as planned
-        (logged); one that cannot be in this cycle (inside a blend), in the first that can.
-        ``k`` is checked by the caller (``feed.override_of``)."""
+        """Queue a feed override change (``feed.py``), for the next cycle: every running
+        move under the feed is replanned under it, here, from where its axes will be a few
+        cycles on (``_plan_ahead``), and takes that plan in that cycle; one that cannot be
+        planned ahead so (the axes left that trajectory since, or it ends first), in the
+        next cycle from where they are; one that cannot be replanned at all goes on as
+        planned (logged); one that cannot be in that cycle (inside a blend), in the first
+        that can. ``k`` is checked by the caller (``feed.override_of``)."""
+        ahead = self._plan_ahead(k)
 
         def apply() -> None:
             self.feed = k
             for axis in self.axes.values():
                 axis.feed = k
-            self._refeed(None)
+            self._feed_ahead = ahead  # (an earlier change's, not yet taken, is superseded)
+            self._refeed(None, skip=[a.rest for a in ahead])
 
         self.commands.put(apply)
 
-    def _refeed(self, only: list[feed.Remainder] | None) -> None:
-        """Replan the running moves under the feed (``only`` these, if given)."""
+    def _plan_ahead(self, k: float) -> list[_Ahead]:
+        """The running moves under the feed replanned under ``k``, outside the loop, each
+        for a cycle at least AHEAD_CYCLES on (the first after that where it is on a straight
+        part), from the state its axes' trajectories give them then; those that cannot be
+        are left to the cycle. Where planning them took so long that that cycle has come,
+        planned again further ahead (twice the time taken), and at most three times."""
+        groups: dict[int, tuple[feed.Remainder, list[Axis]]] = {}
+        for axis in list(self.axes.values()):
+            rest = axis.fed()
+            if rest is not None and id(rest) not in groups:
+                groups[id(rest)] = (rest, [self.axes[n] for n in rest.axes()])
+        if not groups:
+            return []
+        period_ns = self.cfg.loop.period_ns
+        lead_ns = AHEAD_CYCLES * period_ns
+        for _attempt in range(3):
+            now_ns = max(a.cmd_ns for a in self.axes.values())
+            t0 = time.perf_counter_ns()
+            ahead = [
+                a
+                for rest, members in groups.values()
+                if (a := self._ahead(rest, members, k, now_ns + lead_ns)) is not None
+            ]
+            took_ns = time.perf_counter_ns() - t0
+            if all(a.cmd_ns + period_ns < x.at_ns for x in ahead for a in x.members):
+                return ahead  # (each ready a cycle before its own)
+            lead_ns = (max(a.cmd_ns for a in self.axes.values()) - now_ns
+                       + (2 * took_ns // period_ns + 1) * period_ns)  # fmt: skip
+        return []
+
+    def _ahead(self, rest: feed.Remainder, members: list[Axis], k: float,
+               at_ns: int) -> _Ahead | None:  # fmt: skip
+        """``rest`` replanned under ``k`` for the cycle commanding ``at_ns`` or the first
+        after it where it can be (a path: on a straight part), on a copy, from where the
+        axes' trajectories put them then (or where they are held, paused); None where a
+        trajectory ends first, or it cannot be planned (the cycle tries, and says)."""
+        was = [(a.traj, a.traj_start_ns) for a in members]
+        held = [a.cmd for a in members]
+        ends_ns = min((start + round(traj.duration * 1e9) for traj, start in was
+                       if traj is not None), default=at_ns + 1)  # fmt: skip
+        lead_start_ns = was[0][1]
+        while at_ns < ends_ns:
+            starts = [here if traj is None else State(*traj.at((at_ns - start) / 1e9)[:3])
+                      for (traj, start), here in zip(was, held, strict=True)]  # fmt: skip
+            planned = rest.copy()
+            try:
+                trajs = planned.replan(starts, k, (at_ns - lead_start_ns) / 1e9)
+            except feed.NotNow:
+                at_ns += self.cfg.loop.period_ns
+                continue
+            except (PlanningError, InputError):
+                return None
+            return _Ahead(rest, planned, members, was, trajs, at_ns)
+        return None
+
+    def _take_ahead(self) -> None:
+        """The replans made ahead whose cycle came: taken where the axes are where they
+        were planned from, else replanned here (the loop ran late past their cycle), or
+        dropped (the move ended, or another command took over)."""
+        due = [x for x in self._feed_ahead if all(a.cmd_ns >= x.at_ns for a in x.members)]
+        if not due:
+            return
+        self._feed_ahead = [x for x in self._feed_ahead if x not in due]  # (by identity)
+        late: list[feed.Remainder] = []
+        for x in due:
+            if x.holds():
+                for a, traj in zip(x.members, x.trajs, strict=True):
+                    a.follow(traj)
+                    a.adopt(x.planned)
+            elif all(a.fed() is x.rest for a in x.members):
+                late.append(x.rest)
+        if late:
+            self._refeed(late)
+
+    def _refeed(self, only: list[feed.Remainder] | None,
+                skip: list[feed.Remainder] | None = None) -> None:  # fmt: skip
+        """Replan the running moves under the feed (``only`` these, if given; not those
+        of ``skip``: planned ahead)."""
         waiting: list[feed.Remainder] = []
         seen: set[int] = set()
         for axis in self.axes.values():
@@ -294,6 +405,8 @@ class Runtime:
                 continue
             seen.add(id(rest))
             if only is not None and not any(rest is r for r in only):
+                continue
+            if skip is not None and any(rest is r for r in skip):
                 continue
             try:
                 replanned = self._replan(rest, self.feed)

@@ -294,3 +294,112 @@ def test_a_program_path_is_planned_outside_the_cycle(monkeypatch) -> None:
     assert [r["blended"] for r in result["reports"]].count(True) == 49  # (40 + 9 blends)
     assert run.samples[-1][1] == pytest.approx(14.0)  # x (after the time): the chain's end
     assert planned_in_cycle == [], planned_in_cycle
+
+
+def _path_program(corners: int) -> dict:
+    zigzag = [{"move": {"x": 200.0 * (i % 2), "y": 20.0 * i}, "blend_tolerance": 0.5}
+              for i in range(1, corners + 1)]  # fmt: skip
+    return {"step": [{"move": {"x": 0.0, "y": 0.0}}, *zigzag]}
+
+
+def _marked_cycles(run: Run) -> list[bool]:
+    """A flag that is True while a cycle runs (the loop's cycle function, wrapped)."""
+    in_cycle = [False]
+    loop = run.session.loop
+    cycle = loop.cycle
+
+    def marked(now_ns: int) -> int | None:
+        in_cycle[0] = True
+        try:
+            return cycle(now_ns)
+        finally:
+            in_cycle[0] = False
+
+    loop.cycle = marked
+    return in_cycle
+
+
+def test_an_override_of_a_long_path_is_replanned_ahead_not_inside_a_cycle(monkeypatch) -> None:
+    """50 % given on a path of 12 blended corners, halfway along a segment: the rest of the
+    path is replanned outside the loop, from where the axes will be a few cycles on, and
+    taken in that cycle (inside it, a path of 100 corners took 52 ms of one 2 ms cycle: 29
+    deadlines missed while the axes moved); the path then runs at half speed, inside the
+    limits, to its end."""
+    from controller import blend
+
+    real = blend.plan_path
+    in_cycle_plans: list[bool] = []
+    with Run() as run:
+        in_cycle = _marked_cycles(run)
+
+        def spy(*args, **kwargs):
+            in_cycle_plans.append(in_cycle[0])
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(blend, "plan_path", spy)
+        given = run.client.call("run", program=_path_program(12))
+        y = run.session.axis("y")
+        run.until(lambda: y.cmd.p > 50.0)  # (halfway from the 2nd corner to the 3rd)
+        before = len(in_cycle_plans)
+        run.client.call("override", percent=50)
+        while not (result := run.client.call("wait", program=given["program"],
+                                             timeout_s=1.0))["done"]:  # fmt: skip
+            pass
+    assert result["outcome"] == "done", result
+    assert len(in_cycle_plans) > before and not any(in_cycle_plans[before:]), in_cycle_plans
+    s = run.array()
+    for col in (1, 4):
+        _within_limits(s[:, 0], s[:, col], s[:, col + 1], s[:, col + 2])
+    assert s[-1, 1] == pytest.approx(0.0) and s[-1, 4] == pytest.approx(240.0)
+    assert np.all(np.diff(s[:, 4]) >= -1e-9)  # y never goes back: the path is kept
+    late = s[:, 4] > 100.0  # well after the change: each axis at most at half its vmax
+    assert np.abs(s[late][:, [2, 5]]).max() <= 0.5 * LIM.vmax * (1 + 1e-6)
+
+
+def test_a_stop_given_before_a_planned_ahead_override_is_taken_stays_a_stop() -> None:
+    """A replan made ahead is taken only where the axes still run the move it was made of,
+    along the same trajectories: a stop given right after the override wins, and the
+    axis stays at rest (the switch does not set it moving again)."""
+    with Run() as run:
+        given = run.client.call("move", axis="x", target=800.0)
+        x = run.session.axis("x")
+        run.until(lambda: x.cmd.p > 100.0)
+        run.client.call("override", percent=50)
+        (stop,) = run.client.call("stop", axis="x")["stops"]
+        assert run.client.call("wait", seq=stop["seq"])["outcome"] == "done"
+        held = x.cmd.p
+        run.session.run_until(lambda: False, 0.5)
+        assert x.cmd.v == 0.0 and x.cmd.p == held and not x.moving
+        assert run.client.call("wait", seq=given["seq"])["outcome"] == "superseded"
+
+
+def test_a_long_path_paused_and_resumed_is_replanned_in_no_cycle(monkeypatch) -> None:
+    """Resuming a paused path replans all of its rest: from where the axes are held, ahead
+    of the cycle that takes it, as any change; the path then runs to its end."""
+    from controller import blend
+
+    real = blend.plan_path
+    in_cycle_plans: list[bool] = []
+    with Run() as run:
+        in_cycle = _marked_cycles(run)
+
+        def spy(*args, **kwargs):
+            in_cycle_plans.append(in_cycle[0])
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(blend, "plan_path", spy)
+        given = run.client.call("run", program=_path_program(12))
+        x, y = run.session.axis("x"), run.session.axis("y")
+        run.until(lambda: y.cmd.p > 50.0)
+        run.client.call("pause")
+        run.until(lambda: x.cmd.v == 0.0 and y.cmd.v == 0.0 and x.cmd.a == 0.0)
+        before = len(in_cycle_plans)
+        run.client.call("resume")
+        while not (result := run.client.call("wait", program=given["program"],
+                                             timeout_s=1.0))["done"]:  # fmt: skip
+            pass
+    assert result["outcome"] == "done", result
+    assert len(in_cycle_plans) > before and not any(in_cycle_plans[before:]), in_cycle_plans
+    s = run.array()
+    assert s[-1, 1] == pytest.approx(0.0) and s[-1, 4] == pytest.approx(240.0)
+    assert np.all(np.diff(s[:, 4]) >= -1e-9)
