@@ -8,7 +8,10 @@ the loop, from where its axes will be commanded a few cycles on, for that cycle
 targets (``Legs``), a coordinated move along its line (``Line``), a path with blended
 corners from its next straight part on (``PathRest``). Where the new limits cannot
 hold from the state the axes are in (slowing from full speed), they are first braked into
-them at the axes' own limits, so nothing passes a configured limit during the change. At 0
+them at the axes' own limits, so nothing passes a configured limit during the change. A
+replan that would take an axis past the targets it still has (too near one to stop there
+in time under the new limits: ``past_the_targets``) is not taken: the move goes on as
+planned, a path until a later segment where it can. At 0
 the axes come to rest on the path at their own limits (a pause) and hold there, the move still
 in charge, until a higher override resumes it from there.
 
@@ -27,6 +30,7 @@ from typing import Protocol
 from controller import blend, plans, program
 from controller.config import AxisConfig
 from controller.errors import InputError
+from controller.guard import POSITION_SLACK_COUNTS
 from controller.trajectory import Limits, PlanningError, State, Trajectory, plan_velocity
 
 log = logging.getLogger(__name__)
@@ -68,7 +72,27 @@ class Remainder(Protocol):
 
 class NotNow(Exception):
     """A remainder that cannot be replanned in this cycle (a path inside a blend, where it
-    is on no straight line): tried again every cycle until it can."""
+    is on no straight line, or on a segment too near its end to slow down in time): tried
+    again every cycle until it can."""
+
+
+def past_the_targets(trajs: list[Trajectory], starts: list[State],
+                     targets: list[list[float]], cfgs: list[AxisConfig]) -> str | None:  # fmt: skip
+    """Where a replan takes an axis beyond the span of where it is and the targets it still
+    has (``targets``, per axis), or None. Slowed down on the way, the new limits may not
+    stop an axis in time: a move to 20 mm at full speed, slowed to 50 % at 10 mm, ran on to
+    30.2 mm and came back; a path overshot its corner by 10.5 mm where it may cut 0.5."""
+    for traj, start, goal, cfg in zip(trajs, starts, targets, cfgs, strict=True):
+        lo, hi = min(start.p, *goal), max(start.p, *goal)
+        slack = POSITION_SLACK_COUNTS / cfg.counts_per_unit
+        low, high = traj.extent()
+        if low < lo - slack or high > hi + slack:
+            worst = low if low < lo - slack else high
+            return (
+                f"slowed here, axis {cfg.name} cannot stop in time: it would run to "
+                f"{worst:.6g} {cfg.unit}, past {lo if worst < lo else hi:.6g} {cfg.unit}"
+            )
+    return None
 
 
 @dataclass
@@ -96,7 +120,11 @@ class Legs:
             self.legs.pop(0)
         if k == 0.0:
             return [plan_velocity(start, 0.0, self.cfg.limits)]
-        return [program.plan_legs(self.legs, self.cfg, start, k)[0]]
+        trajs = [program.plan_legs(self.legs, self.cfg, start, k)[0]]
+        past = past_the_targets(trajs, starts, [[leg.target for leg in self.legs]], [self.cfg])
+        if past is not None:
+            raise PlanningError(past)  # (it goes on as planned: on time, on target)
+        return trajs
 
     def copy(self) -> Legs:
         return Legs(self.cfg, self.origin, list(self.legs))
@@ -117,9 +145,14 @@ class Line:
     def replan(self, starts: list[State], k: float, elapsed_s: float) -> list[Trajectory]:
         if k == 0.0:
             return plans.line_stop(starts, self.targets, self.cfgs)
+
         scaled = [plans.scaled(lim, k, c.limits) for lim, c in zip(self.limits, self.cfgs,
                                                                      strict=True)]  # fmt: skip
-        return plans.line(starts, self.targets, scaled, self.cfgs, self.mode)
+        trajs = plans.line(starts, self.targets, scaled, self.cfgs, self.mode)
+        past = past_the_targets(trajs, starts, [[t] for t in self.targets], self.cfgs)
+        if past is not None:
+            raise PlanningError(past)  # (it goes on as planned: on time, on target)
+        return trajs
 
     def copy(self) -> Line:
         return self  # (replan changes nothing of it)
@@ -134,6 +167,7 @@ class PathRest:
     plan: program.PathPlan
     path: blend.Path | None  # as it runs now; None while a pause's stop runs or holds
     first: int = 0  # the plan's segment the running path (or the stop) is on
+    not_before: int = 0  # the plan's segment a replan waits for (too near a waypoint)
 
     def axes(self) -> list[str]:
         return self.plan.names
@@ -149,15 +183,22 @@ class PathRest:
             trajs = plans.line_stop(starts, self.plan.waypoints[first], self.cfgs)
             self.path, self.first = None, first
             return trajs
+        if first < self.not_before:
+            raise NotNow
         limits = [[plans.scaled(lim, k, c.limits) for lim, c in zip(row, self.cfgs, strict=True)]
                   for row in self.plan.limits[first:]]  # fmt: skip
         path = blend.plan_path(starts, self.plan.waypoints[first:], limits, self.cfgs,
                                self.plan.tolerances[first:])  # fmt: skip
+        targets = [[w[i] for w in self.plan.waypoints[first:]] for i in range(len(self.cfgs))]
+        if past_the_targets(path.trajs, starts, targets, self.cfgs) is not None:
+            # Too near the waypoint ahead to slow down before it: from the next segment on.
+            self.not_before = first + 1
+            raise NotNow
         self.path, self.first = path, first
         return path.trajs
 
     def copy(self) -> PathRest:
-        return PathRest(self.cfgs, self.plan, self.path, self.first)
+        return PathRest(self.cfgs, self.plan, self.path, self.first, self.not_before)
 
 
 # A command's motion from its axes' start states: per axis its trajectory, and what it has

@@ -360,10 +360,10 @@ class Runtime:
         ends_ns = min((start + round(traj.duration * 1e9) for traj, start in was
                        if traj is not None), default=at_ns + 1)  # fmt: skip
         lead_start_ns = was[0][1]
+        planned = rest.copy()  # (one for every cycle tried: what it waits for, it keeps)
         while at_ns < ends_ns:
             starts = [here if traj is None else State(*traj.at((at_ns - start) / 1e9)[:3])
                       for (traj, start), here in zip(was, held, strict=True)]  # fmt: skip
-            planned = rest.copy()
             try:
                 trajs = planned.replan(starts, k, (at_ns - lead_start_ns) / 1e9)
             except feed.NotNow:

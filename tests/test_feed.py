@@ -403,3 +403,55 @@ def test_a_long_path_paused_and_resumed_is_replanned_in_no_cycle(monkeypatch) ->
     s = run.array()
     assert s[-1, 1] == pytest.approx(0.0) and s[-1, 4] == pytest.approx(240.0)
     assert np.all(np.diff(s[:, 4]) >= -1e-9)
+
+
+def test_a_move_slowed_too_near_its_target_to_stop_in_time_is_not_taken_past_it(caplog):
+    """A move to 20 mm at full speed, slowed to 50 % at 10 mm: under the new limits it could
+    not stop before 30.2 mm (and came back). It goes on as planned, on its target, and the
+    log says why; the next move is planned under the override."""
+    with Run() as run:
+        given = run.client.call("move", axis="x", target=20.0)
+        x = run.session.axis("x")
+        run.until(lambda: x.cmd.p > 10.0)
+        run.client.call("override", percent=50)
+        done = run.client.call("wait", seq=given["seq"])
+        assert done["outcome"] == "done"
+        assert done["report"]["actual_position"] == pytest.approx(20.0, abs=0.01)
+        s = run.array()
+        assert s[:, 1].max() <= 20.0 + 1e-6
+        assert "cannot stop in time" in caplog.text and "past 20 mm" in caplog.text
+        run.client.call("move", axis="x", target=0.0)
+        run.until(lambda: not x.moving)
+        back = run.array()[len(s) :]  # the move back: under the override, at half speed
+        assert np.abs(back[:, 2]).max() == pytest.approx(0.5 * LIM.vmax, rel=1e-6)
+
+
+def test_a_path_slowed_near_a_corner_keeps_its_tolerance() -> None:
+    """A zigzag of short segments at full speed, slowed to 50 %: replanned there, it ran
+    10.5 mm past its corner (blend_tolerance 0.5). A segment too short to slow down before
+    its waypoint is left as planned, the override taken from a later one where it can."""
+    steps = [{"move": {"x": 20.0 * (i % 2), "y": 5.0 * i}, "blend_tolerance": 0.5}
+             for i in range(1, 9)]  # fmt: skip
+    with Run() as run:
+        given = run.client.call("run", program={"step": [{"move": {"x": 0.0, "y": 0.0}},
+                                                         *steps]})  # fmt: skip
+        y = run.session.axis("y")
+        run.until(lambda: y.cmd.p > 2.5)
+        run.client.call("override", percent=50)
+        while not (result := run.client.call("wait", program=given["program"],
+                                             timeout_s=1.0))["done"]:  # fmt: skip
+            pass
+    assert result["outcome"] == "done", result
+    s = run.array()
+    pts = np.column_stack([s[:, 1], s[:, 4]])
+    corners = [(0.0, 0.0)] + [(20.0 * (i % 2), 5.0 * i) for i in range(1, 9)]
+    off = np.min([_to_segment(pts, corners[k], corners[k + 1]) for k in range(8)], axis=0)
+    assert off.max() <= 0.5 + 1e-6, off.max()
+    assert pts[:, 0].min() >= -1e-6 and pts[:, 0].max() <= 20.0 + 1e-6
+
+
+def _to_segment(points: np.ndarray, a: tuple, b: tuple) -> np.ndarray:
+    """Each point's distance to the segment from ``a`` to ``b``."""
+    a_, d = np.array(a), np.array(b) - np.array(a)
+    t = np.clip((points - a_) @ d / (d @ d), 0.0, 1.0)
+    return np.linalg.norm(points - (a_ + np.outer(t, d)), axis=1)
