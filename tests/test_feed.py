@@ -258,52 +258,24 @@ def test_a_motion_planned_when_queued_is_not_planned_again_in_the_cycle() -> Non
 def test_a_program_path_is_planned_outside_the_cycle(monkeypatch) -> None:
     """A blended path of 40 corners and a blended chain of one axis: neither is planned
     inside a cycle (there one took 63 ms of a 2 ms cycle for 100 corners); each runs."""
-    in_cycle = [False]
-    planned_in_cycle: list[str] = []
-    for name in ("path", "chain"):
-        real = getattr(program, name)
-
-        def spy(*args, real=real, name=name, **kwargs):
-            if in_cycle[0]:
-                planned_in_cycle.append(name)
-            return real(*args, **kwargs)
-
-        monkeypatch.setattr(program, name, spy)
     zigzag = [{"move": {"x": 2.0 * (i % 2), "y": 0.5 * i}, "blend_tolerance": 0.5}
               for i in range(1, 41)]  # fmt: skip
     chain = [{"move": {"x": 5.0 + i}, "buffer": "blend_low"} for i in range(10)]
     chain[0].pop("buffer")  # (it starts from the path's end at rest)
     with Run() as run:
-        loop = run.session.loop
-        cycle = loop.cycle
-
-        def marked(now_ns: int) -> int | None:
-            in_cycle[0] = True
-            try:
-                return cycle(now_ns)
-            finally:
-                in_cycle[0] = False
-
-        loop.cycle = marked
+        plans_made = _plans_made(monkeypatch, run, program, ("path", "chain"))
         given = run.client.call("run", program={"step": [{"move": {"x": 0.0, "y": 0.0}},
                                                          *zigzag, *chain]})  # fmt: skip
-        while not (result := run.client.call("wait", program=given["program"],
-                                             timeout_s=1.0))["done"]:  # fmt: skip
-            pass
+        result = _until_done(run, given)
     assert result["outcome"] == "done", result
     assert [r["blended"] for r in result["reports"]].count(True) == 49  # (40 + 9 blends)
     assert run.samples[-1][1] == pytest.approx(14.0)  # x (after the time): the chain's end
-    assert planned_in_cycle == [], planned_in_cycle
+    assert plans_made and not any(plans_made), plans_made
 
 
-def _path_program(corners: int) -> dict:
-    zigzag = [{"move": {"x": 200.0 * (i % 2), "y": 20.0 * i}, "blend_tolerance": 0.5}
-              for i in range(1, corners + 1)]  # fmt: skip
-    return {"step": [{"move": {"x": 0.0, "y": 0.0}}, *zigzag]}
-
-
-def _marked_cycles(run: Run) -> list[bool]:
-    """A flag that is True while a cycle runs (the loop's cycle function, wrapped)."""
+def _plans_made(monkeypatch, run: Run, module: object, names: tuple[str, ...]) -> list[bool]:
+    """For each call of ``module``'s functions ``names`` from now on, whether it was made
+    inside a cycle (the loop's cycle function, wrapped, raises a flag while it runs)."""
     in_cycle = [False]
     loop = run.session.loop
     cycle = loop.cycle
@@ -316,7 +288,29 @@ def _marked_cycles(run: Run) -> list[bool]:
             in_cycle[0] = False
 
     loop.cycle = marked
-    return in_cycle
+    made: list[bool] = []
+    for name in names:
+        real = getattr(module, name)
+
+        def spy(*args, real=real, **kwargs):
+            made.append(in_cycle[0])
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(module, name, spy)
+    return made
+
+
+def _until_done(run: Run, given: dict) -> dict:
+    while not (result := run.client.call("wait", program=given["program"],
+                                         timeout_s=1.0))["done"]:  # fmt: skip
+        pass
+    return result
+
+
+def _path_program(corners: int) -> dict:
+    zigzag = [{"move": {"x": 200.0 * (i % 2), "y": 20.0 * i}, "blend_tolerance": 0.5}
+              for i in range(1, corners + 1)]  # fmt: skip
+    return {"step": [{"move": {"x": 0.0, "y": 0.0}}, *zigzag]}
 
 
 def test_an_override_of_a_long_path_is_replanned_ahead_not_inside_a_cycle(monkeypatch) -> None:
@@ -327,26 +321,16 @@ def test_an_override_of_a_long_path_is_replanned_ahead_not_inside_a_cycle(monkey
     limits, to its end."""
     from controller import blend
 
-    real = blend.plan_path
-    in_cycle_plans: list[bool] = []
     with Run() as run:
-        in_cycle = _marked_cycles(run)
-
-        def spy(*args, **kwargs):
-            in_cycle_plans.append(in_cycle[0])
-            return real(*args, **kwargs)
-
-        monkeypatch.setattr(blend, "plan_path", spy)
+        plans_made = _plans_made(monkeypatch, run, blend, ("plan_path",))
         given = run.client.call("run", program=_path_program(12))
         y = run.session.axis("y")
         run.until(lambda: y.cmd.p > 50.0)  # (halfway from the 2nd corner to the 3rd)
-        before = len(in_cycle_plans)
+        before = len(plans_made)
         run.client.call("override", percent=50)
-        while not (result := run.client.call("wait", program=given["program"],
-                                             timeout_s=1.0))["done"]:  # fmt: skip
-            pass
+        result = _until_done(run, given)
     assert result["outcome"] == "done", result
-    assert len(in_cycle_plans) > before and not any(in_cycle_plans[before:]), in_cycle_plans
+    assert len(plans_made) > before and not any(plans_made[before:]), plans_made
     s = run.array()
     for col in (1, 4):
         _within_limits(s[:, 0], s[:, col], s[:, col + 1], s[:, col + 2])
@@ -378,28 +362,18 @@ def test_a_long_path_paused_and_resumed_is_replanned_in_no_cycle(monkeypatch) ->
     of the cycle that takes it, as any change; the path then runs to its end."""
     from controller import blend
 
-    real = blend.plan_path
-    in_cycle_plans: list[bool] = []
     with Run() as run:
-        in_cycle = _marked_cycles(run)
-
-        def spy(*args, **kwargs):
-            in_cycle_plans.append(in_cycle[0])
-            return real(*args, **kwargs)
-
-        monkeypatch.setattr(blend, "plan_path", spy)
+        plans_made = _plans_made(monkeypatch, run, blend, ("plan_path",))
         given = run.client.call("run", program=_path_program(12))
         x, y = run.session.axis("x"), run.session.axis("y")
         run.until(lambda: y.cmd.p > 50.0)
         run.client.call("pause")
         run.until(lambda: x.cmd.v == 0.0 and y.cmd.v == 0.0 and x.cmd.a == 0.0)
-        before = len(in_cycle_plans)
+        before = len(plans_made)
         run.client.call("resume")
-        while not (result := run.client.call("wait", program=given["program"],
-                                             timeout_s=1.0))["done"]:  # fmt: skip
-            pass
+        result = _until_done(run, given)
     assert result["outcome"] == "done", result
-    assert len(in_cycle_plans) > before and not any(in_cycle_plans[before:]), in_cycle_plans
+    assert len(plans_made) > before and not any(plans_made[before:]), plans_made
     s = run.array()
     assert s[-1, 1] == pytest.approx(0.0) and s[-1, 4] == pytest.approx(240.0)
     assert np.all(np.diff(s[:, 4]) >= -1e-9)
@@ -438,9 +412,7 @@ def test_a_path_slowed_near_a_corner_keeps_its_tolerance() -> None:
         y = run.session.axis("y")
         run.until(lambda: y.cmd.p > 2.5)
         run.client.call("override", percent=50)
-        while not (result := run.client.call("wait", program=given["program"],
-                                             timeout_s=1.0))["done"]:  # fmt: skip
-            pass
+        result = _until_done(run, given)
     assert result["outcome"] == "done", result
     s = run.array()
     pts = np.column_stack([s[:, 1], s[:, 4]])
