@@ -187,11 +187,17 @@ class PathRest:
             raise NotNow
         limits = [[plans.scaled(lim, k, c.limits) for lim, c in zip(row, self.cfgs, strict=True)]
                   for row in self.plan.limits[first:]]  # fmt: skip
+        # Too near the waypoint ahead to slow down before it: from the next segment on. The
+        # segment it is on, alone, says so first (a line; the path a search of every corner).
+        ahead = self.plan.waypoints[first]
+        lone = plans.line(starts, ahead, limits[0], self.cfgs)
+        if past_the_targets(lone, starts, [[w] for w in ahead], self.cfgs) is not None:
+            self.not_before = first + 1
+            raise NotNow
         path = blend.plan_path(starts, self.plan.waypoints[first:], limits, self.cfgs,
                                self.plan.tolerances[first:])  # fmt: skip
         targets = [[w[i] for w in self.plan.waypoints[first:]] for i in range(len(self.cfgs))]
         if past_the_targets(path.trajs, starts, targets, self.cfgs) is not None:
-            # Too near the waypoint ahead to slow down before it: from the next segment on.
             self.not_before = first + 1
             raise NotNow
         self.path, self.first = path, first

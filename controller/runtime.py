@@ -173,7 +173,7 @@ class Runtime:
         if self._feed_ahead:
             self._take_ahead()
         if self._feed_waiting:
-            self._refeed(self._feed_waiting)
+            self._feed_waiting = self._refeed(self._feed_waiting)
         for axis in self.axes.values():
             try:
                 axis.update(now_ns)
@@ -315,7 +315,7 @@ class Runtime:
             for axis in self.axes.values():
                 axis.feed = k
             self._feed_ahead = ahead  # (an earlier change's, not yet taken, is superseded)
-            self._refeed(None, skip=[a.rest for a in ahead])
+            self._feed_waiting = self._refeed(None, skip=[a.rest for a in ahead])
 
         self.commands.put(apply)
 
@@ -376,7 +376,7 @@ class Runtime:
 
     def _take_ahead(self) -> None:
         """The replans made ahead whose cycle came: taken where the axes are where they
-        were planned from, else replanned here (the loop ran late past their cycle), or
+        were planned from, else replanned in this cycle (the loop ran late past theirs), or
         dropped (the move ended, or another command took over)."""
         due = [x for x in self._feed_ahead if all(a.cmd_ns >= x.at_ns for a in x.members)]
         if not due:
@@ -390,13 +390,13 @@ class Runtime:
                     a.adopt(x.planned)
             elif all(a.fed() is x.rest for a in x.members):
                 late.append(x.rest)
-        if late:
-            self._refeed(late)
+        self._feed_waiting += late  # (replanned with those waiting, next in this cycle)
 
     def _refeed(self, only: list[feed.Remainder] | None,
-                skip: list[feed.Remainder] | None = None) -> None:  # fmt: skip
+                skip: list[feed.Remainder] | None = None) -> list[feed.Remainder]:  # fmt: skip
         """Replan the running moves under the feed (``only`` these, if given; not those
-        of ``skip``: planned ahead)."""
+        of ``skip``: planned ahead); returns those that cannot be in this cycle (NotNow),
+        to try again in the next."""
         waiting: list[feed.Remainder] = []
         seen: set[int] = set()
         for axis in self.axes.values():
@@ -416,7 +416,7 @@ class Runtime:
             if replanned is not None:
                 for a, traj in zip(*replanned, strict=True):
                     a.follow(traj)
-        self._feed_waiting = waiting
+        return waiting
 
     def group_outcome(self, group: MoveGroup) -> str | None:
         return group_outcome(
