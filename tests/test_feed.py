@@ -427,3 +427,30 @@ def _to_segment(points: np.ndarray, a: tuple, b: tuple) -> np.ndarray:
     a_, d = np.array(a), np.array(b) - np.array(a)
     t = np.clip((points - a_) @ d / (d @ d), 0.0, 1.0)
     return np.linalg.norm(points - (a_ + np.outer(t, d)), axis=1)
+
+
+def test_a_replan_made_ahead_whose_cycle_passed_is_made_again_in_the_cycle() -> None:
+    """The loop can run late past the cycle a replan was made for (a pause of the machine):
+    the axes are then no longer where it was planned from, and the move is replanned in the
+    cycle from where they are, with those already waiting (two moves here, each alone)."""
+    with Run() as run:
+        rt = run.session.runtime
+        x, y = run.session.axis("x"), run.session.axis("y")
+        moves = [run.client.call("move", axis=a.name, target=800.0) for a in (x, y)]
+        run.until(lambda: x.cmd.p > 100.0)
+        past_ns = x.cmd_ns - rt.cfg.loop.period_ns  # (a cycle that has run already)
+        for a in (x, y):
+            ahead = rt._ahead(a.fed(), [a], 0.5, past_ns)
+            assert ahead is not None and not ahead.holds()
+            rt._feed_ahead.append(ahead)
+        rt.feed = x.feed = y.feed = 0.5
+        run.until(lambda: x.cmd.p > 400.0)
+        assert abs(x.cmd.v) == pytest.approx(0.5 * LIM.vmax, rel=1e-6)
+        assert abs(y.cmd.v) == pytest.approx(0.5 * LIM.vmax, rel=1e-6)
+        assert not rt._feed_ahead and not rt._feed_waiting
+        for given in moves:
+            assert run.client.call("wait", seq=given["seq"])["outcome"] == "done"
+        s = run.array()
+        for col in (1, 4):
+            _within_limits(s[:, 0], s[:, col], s[:, col + 1], s[:, col + 2])
+            assert s[:, col].max() <= 800.0 + 1e-6
