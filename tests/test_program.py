@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from controller import program
+from controller.cli import run as run_cli
 from controller.clock import SimClock
 from controller.direct import LocalClient
 from controller.errors import InputError
@@ -155,12 +156,18 @@ def _rpdo_x(rec: Recorder) -> np.ndarray:
     return np.array(rows, dtype=float) / 1000.0
 
 
-def test_buffered_steps_arrive_at_rest_and_blended_ones_pass_without_stopping() -> None:
+def test_buffered_steps_arrive_at_rest_and_blended_ones_pass_without_stopping(capsys) -> None:
     rec = Recorder()
     result, _s = _run({"step": [{"move": {"x": 100.0}}, {"move": {"x": 200.0}},
                                 {"move": {"x": 300.0}, "buffer": "blend_low"}]}, rec)  # fmt: skip
     assert result["outcome"] == "done", result
     assert [r["outcome"] for r in result["reports"]] == ["done", "done", "done"]
+    # Steps 2 and 3 run as one command: 200 is passed on the way, the drive stops at 300.
+    assert [r["passed_on_the_way"] for r in result["reports"]] == [False, True, False]
+    run_cli._print(result, as_json=False)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == "step 2 move: done, passed on the way", lines
+    assert lines[2] == "step 3 move (blended): done, drive at 300.0", lines
     sp = _rpdo_x(rec)
     stopped = np.flatnonzero((sp[:, 0] == 100.0) & (sp[:, 1] == 0.0))
     assert stopped.size >= 2  # at rest there (buffered), before the next step starts

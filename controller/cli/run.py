@@ -92,6 +92,8 @@ def _print(result: dict, as_json: bool) -> None:
         report = r.get("report") or {}
         where = report.get("actual_position")
         shown = "" if where is None else f", drive at {where}"
+        if r.get("passed_on_the_way"):  # (the run's report is its last step's)
+            shown = ", passed on the way"
         blended = " (blended)" if r.get("blended") else ""
         print(f"step {r['step']} {r['kind']}{blended}: {r['outcome']}{shown}")
     print(f"program: {result['outcome']}"

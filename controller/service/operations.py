@@ -423,8 +423,12 @@ class Operations:
         result = await self._decided(cmd, MAX_WAIT_S)
         report = await self.link.call("report", cmd=cmd)
         for step in steps:
+            # (one command for the run: its report is where the last step's drive stopped;
+            # the steps before it are passed on the way, not stopped at)
             run.reports.append({"step": step.index, "kind": step.kind, "outcome": result,
-                                "blended": step is not first, "report": report})  # fmt: skip
+                                "blended": step is not first,
+                                "passed_on_the_way": step is not steps[-1],
+                                "report": report})  # fmt: skip
         run.running = None
         return result
 
