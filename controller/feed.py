@@ -10,7 +10,7 @@ corners from its next straight part on (``PathRest``). Where the new limits cann
 hold from the state the axes are in (slowing from full speed), they are first braked into
 them at the axes' own limits, so nothing passes a configured limit during the change. A
 replan that would take an axis past the targets it still has (too near one to stop there
-in time under the new limits: ``past_the_targets``) is not taken: the move goes on as
+in time under the new limits: ``not_past``) is not taken: the move goes on as
 planned, a path until a later segment where it can. At 0
 the axes come to rest on the path at their own limits (a pause) and hold there, the move still
 in charge, until a higher override resumes it from there.
@@ -76,23 +76,28 @@ class NotNow(Exception):
     again every cycle until it can."""
 
 
-def past_the_targets(trajs: list[Trajectory], starts: list[State],
-                     targets: list[list[float]], cfgs: list[AxisConfig]) -> str | None:  # fmt: skip
-    """Where a replan takes an axis beyond the span of where it is and the targets it still
-    has (``targets``, per axis), or None. Slowed down on the way, the new limits may not
-    stop an axis in time: a move to 20 mm at full speed, slowed to 50 % at 10 mm, ran on to
-    30.2 mm and came back; a path overshot its corner by 10.5 mm where it may cut 0.5."""
+class PastTargets(PlanningError):
+    """A replan that would take an axis past the targets it still has (``not_past``)."""
+
+
+def not_past(trajs: list[Trajectory], starts: list[State], targets: list[list[float]],
+             cfgs: list[AxisConfig]) -> list[Trajectory]:  # fmt: skip
+    """``trajs``, a replan, unless it takes an axis beyond the span of where it is and the
+    targets it still has (``targets``, per axis): PastTargets then. Slowed down on the way,
+    the new limits may not stop an axis in time: a move to 20 mm at full speed, slowed to
+    50 % at 10 mm, ran on to 30.2 mm and came back; a path overshot its corner by 10.5 mm
+    where it may cut 0.5. (A PlanningError: the move goes on as planned, on target.)"""
     for traj, start, goal, cfg in zip(trajs, starts, targets, cfgs, strict=True):
         lo, hi = min(start.p, *goal), max(start.p, *goal)
         slack = POSITION_SLACK_COUNTS / cfg.counts_per_unit
         low, high = traj.extent()
         if low < lo - slack or high > hi + slack:
             worst = low if low < lo - slack else high
-            return (
+            raise PastTargets(
                 f"slowed here, axis {cfg.name} cannot stop in time: it would run to "
                 f"{worst:.6g} {cfg.unit}, past {lo if worst < lo else hi:.6g} {cfg.unit}"
             )
-    return None
+    return trajs
 
 
 @dataclass
@@ -120,11 +125,8 @@ class Legs:
             self.legs.pop(0)
         if k == 0.0:
             return [plan_velocity(start, 0.0, self.cfg.limits)]
-        trajs = [program.plan_legs(self.legs, self.cfg, start, k)[0]]
-        past = past_the_targets(trajs, starts, [[leg.target for leg in self.legs]], [self.cfg])
-        if past is not None:
-            raise PlanningError(past)  # (it goes on as planned: on time, on target)
-        return trajs
+        return not_past([program.plan_legs(self.legs, self.cfg, start, k)[0]], starts,
+                        [[leg.target for leg in self.legs]], [self.cfg])  # fmt: skip
 
     def copy(self) -> Legs:
         return Legs(self.cfg, self.origin, list(self.legs))
@@ -145,14 +147,10 @@ class Line:
     def replan(self, starts: list[State], k: float, elapsed_s: float) -> list[Trajectory]:
         if k == 0.0:
             return plans.line_stop(starts, self.targets, self.cfgs)
-
         scaled = [plans.scaled(lim, k, c.limits) for lim, c in zip(self.limits, self.cfgs,
                                                                      strict=True)]  # fmt: skip
-        trajs = plans.line(starts, self.targets, scaled, self.cfgs, self.mode)
-        past = past_the_targets(trajs, starts, [[t] for t in self.targets], self.cfgs)
-        if past is not None:
-            raise PlanningError(past)  # (it goes on as planned: on time, on target)
-        return trajs
+        return not_past(plans.line(starts, self.targets, scaled, self.cfgs, self.mode),
+                        starts, [[t] for t in self.targets], self.cfgs)  # fmt: skip
 
     def copy(self) -> Line:
         return self  # (replan changes nothing of it)
@@ -190,16 +188,16 @@ class PathRest:
         # Too near the waypoint ahead to slow down before it: from the next segment on. The
         # segment it is on, alone, says so first (a line; the path a search of every corner).
         ahead = self.plan.waypoints[first]
-        lone = plans.line(starts, ahead, limits[0], self.cfgs)
-        if past_the_targets(lone, starts, [[w] for w in ahead], self.cfgs) is not None:
-            self.not_before = first + 1
-            raise NotNow
-        path = blend.plan_path(starts, self.plan.waypoints[first:], limits, self.cfgs,
-                               self.plan.tolerances[first:])  # fmt: skip
         targets = [[w[i] for w in self.plan.waypoints[first:]] for i in range(len(self.cfgs))]
-        if past_the_targets(path.trajs, starts, targets, self.cfgs) is not None:
+        try:
+            not_past(plans.line(starts, ahead, limits[0], self.cfgs), starts,
+                     [[w] for w in ahead], self.cfgs)  # fmt: skip
+            path = blend.plan_path(starts, self.plan.waypoints[first:], limits, self.cfgs,
+                                   self.plan.tolerances[first:])  # fmt: skip
+            not_past(path.trajs, starts, targets, self.cfgs)
+        except PastTargets:
             self.not_before = first + 1
-            raise NotNow
+            raise NotNow from None
         self.path, self.first = path, first
         return path.trajs
 

@@ -27,8 +27,6 @@ from controller.trajectory import Limits, PlanningError, State, Trajectory
 
 log = logging.getLogger(__name__)
 
-# A group's plan, made in the cycle: each axis's trajectory, and what the feed replans.
-
 SEND_RETRIES = 1  # per frame, within the cycle
 SEND_FAIL_CYCLES = 3  # consecutive failing cycles before the bus is declared lost
 
